@@ -1,0 +1,50 @@
+"""The project's one exception tree.
+
+Every error a user can trigger is a :class:`MotionLibError`; the CLI prints its
+message as one line and exits with code 1.  ``AnalysisError`` also derives from
+``ValueError`` so that pure-numpy callers can catch the usual type.
+"""
+
+from __future__ import annotations
+
+
+class MotionLibError(Exception):
+    """Base of every error motionlib raises on purpose."""
+
+
+class AnalysisError(MotionLibError, ValueError):
+    """Bad input to the analysis functions (names the channel and what is wrong)."""
+
+
+class ParseError(MotionLibError, ValueError):
+    """A motion file could not be read; the message names file, line and field."""
+
+    def __init__(self, path: str, line: int | None, message: str) -> None:
+        self.path = str(path)
+        self.line = line
+        self.detail = message
+        where = f"{self.path}:{line}" if line is not None else self.path
+        super().__init__(f"{where}: {message}")
+
+
+class SchemaError(MotionLibError):
+    """The library's database schema is missing, too old or inconsistent."""
+
+
+class LibraryLocked(MotionLibError):
+    """Another process holds the library's DuckDB file."""
+
+
+class NotFound(MotionLibError, KeyError):
+    """A motion, channel, joint or parameter set that does not exist."""
+
+    def __str__(self) -> str:  # KeyError would add quotes around the message
+        return str(self.args[0]) if self.args else ""
+
+
+class QueryError(MotionLibError, ValueError):
+    """A search query that cannot be parsed; the message points at the column."""
+
+
+class RetargetError(MotionLibError):
+    """MoM could not produce a valid motion (infeasible target, no skeleton, ...)."""

@@ -1,0 +1,1 @@
+"""Formats, DuckDB/Parquet persistence, ingest, queries, reports and the CLI."""
