@@ -1,0 +1,243 @@
+"""Leave-one-out validation of memory-based simulation against real motions.
+
+For a group of motions of one task (``--where``): hide each motion in turn, simulate
+its recorded final effector position from the others (retrieval → MoM, next
+candidate on failure), and compare the prediction with the hidden real motion:
+
+- ``rms_deg``: RMS joint-angle error over time.  Both motions are resampled to a
+  common normalised time base (``N_SAMPLES`` points on ``t / T`` in [0, 1]) because
+  takes of one task differ in duration; errors are wrapped to [-180, 180) after
+  unwrapping each channel over time.  Joint angles = rotation channels of every
+  joint but the root: the root's rotation is the subject's heading in the capture
+  volume, not a posture.
+- ``final_posture_deg``: RMS over the same channels at the last frame.
+- ``path_cm``: RMS over normalised time of the distance between the effector paths,
+  each in its motion's task frame (the prediction in its source sample's frame,
+  where the target was expressed), centimetres.
+
+Two baselines in the same rows: (a) the nearest sample unmodified, time-normalised;
+(b) the nearest sample's final posture moved onto the target by damped
+least-squares IK (:mod:`retarget._ik`; chain from the root's child to the effector,
+root fixed) with every channel interpolated linearly from the sample's start posture.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from analysis import NotFound, QueryError, RetargetError
+
+from ._retrieval import allowed_ids, open_index, rank
+from ._simulate import adapt_first_feasible, human_id
+
+#: Points of the common normalised time base.
+N_SAMPLES = 101
+
+
+@dataclass(frozen=True)
+class Errors:
+    """Prediction-vs-real errors of one motion."""
+
+    rms_deg: float
+    final_posture_deg: float
+    path_cm: float
+
+
+def joint_angle_columns(motion: Any) -> list[int]:
+    """Rotation channels of every joint except the root (heading is not a posture)."""
+    root = motion.skeleton.root.name if motion.skeleton is not None else None
+    return [i for i, c in enumerate(motion.channels) if c.kind == "rotation" and c.joint != root]
+
+
+def resample_normalised(values: np.ndarray, times: np.ndarray, n: int = N_SAMPLES,
+                        *, angles: bool = True) -> np.ndarray:
+    """Resample to ``n`` points of normalised time ``t / T``.
+
+    Parameters
+    ----------
+    values : ndarray, shape (F, C)
+    times : ndarray, shape (F,)
+    angles : bool
+        Unwrap each column (period 360°) before interpolating, so a ±180° crossing of
+        an Euler angle does not interpolate through zero.
+
+    Returns
+    -------
+    ndarray, shape (n, C)
+    """
+    v = np.asarray(values, dtype=np.float64)
+    t = np.asarray(times, dtype=np.float64)
+    if v.shape[0] != t.shape[0] or v.ndim != 2:
+        raise QueryError(f"resample: values {v.shape} do not match times {t.shape}")
+    if angles:
+        v = np.unwrap(v, period=360.0, axis=0)
+    span = t[-1] - t[0]
+    if v.shape[0] == 1 or span <= 0:
+        return np.repeat(v[:1], n, axis=0)
+    u = (t - t[0]) / span
+    grid = np.linspace(0.0, 1.0, n)
+    return np.column_stack([np.interp(grid, u, v[:, c]) for c in range(v.shape[1])])
+
+
+def wrap_deg(d: np.ndarray) -> np.ndarray:
+    """Angle differences wrapped to [-180, 180)."""
+    return (np.asarray(d, dtype=np.float64) + 180.0) % 360.0 - 180.0
+
+
+def effector_path_task_m(motion: Any, joint: str, frame: Any) -> np.ndarray:
+    """Effector positions over time in a task frame, metres, shape (F, 3)."""
+    from retarget._fk import forward_kinematics
+
+    pose = forward_kinematics(motion.skeleton, motion.values)
+    return np.asarray(frame.to_task(pose.position(joint)), dtype=np.float64)
+
+
+def compare(pred: Any, pred_path_m: np.ndarray, real: Any, real_path_m: np.ndarray) -> Errors:
+    """Errors of a predicted motion against a real one (same channel names).
+
+    Parameters
+    ----------
+    pred, real : Motion
+    pred_path_m, real_path_m : ndarray, shape (F_pred, 3), (F_real, 3)
+        Effector paths in metres (task frames).
+    """
+    real_cols = {real.channels[i].name: i for i in joint_angle_columns(real)}
+    pairs = [(i, real_cols[pred.channels[i].name]) for i in joint_angle_columns(pred)
+             if pred.channels[i].name in real_cols]
+    if not pairs:
+        raise QueryError(f"{pred.name} and {real.name} share no joint-angle channel")
+    pi, ri = (np.asarray(x) for x in zip(*pairs))
+    a = resample_normalised(pred.values[:, pi], pred.times)
+    b = resample_normalised(real.values[:, ri], real.times)
+    d = wrap_deg(a - b)
+    final = wrap_deg(pred.values[-1, pi] - real.values[-1, ri])
+    pa = resample_normalised(pred_path_m, pred.times, angles=False)
+    pb = resample_normalised(real_path_m, real.times, angles=False)
+    path = np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1)))
+    return Errors(rms_deg=float(np.sqrt(np.mean(d ** 2))),
+                  final_posture_deg=float(np.sqrt(np.mean(final ** 2))),
+                  path_cm=float(100.0 * path))
+
+
+def ik_baseline(sample: Any, joint: str, target_world: np.ndarray) -> tuple[Any, Any]:
+    """Baseline (b): DLS IK of the sample's final posture, linear from its start posture.
+
+    Returns
+    -------
+    motion : Motion
+        Same frames, times and skeleton as ``sample``.
+    ik : retarget._ik.IKResult
+    """
+    from retarget._ik import interpolate_postures, solve_ik
+
+    ik = solve_ik(sample.skeleton, sample.values[-1], joint, target_world, unit_m=sample.unit_m)
+    rotation = np.asarray([c.kind == "rotation" for c in sample.channels])
+    values = interpolate_postures(sample.values[0], ik.values, sample.n_frames, rotation=rotation)
+    return sample.with_values(values, name=f"{sample.name}-ik"), ik
+
+
+def _summary(rows: list[dict]) -> dict[str, Any]:
+    keys = ("rms_deg", "final_posture_deg", "path_cm", "baseline_nearest_rms_deg",
+            "baseline_nearest_final_posture_deg", "baseline_nearest_path_cm", "baseline_ik_rms_deg",
+            "baseline_ik_final_posture_deg", "baseline_ik_path_cm")
+    ok = [r for r in rows if r.get("rms_deg") is not None]
+    out: dict[str, Any] = {"n": len(rows), "n_simulated": len(ok), "n_failed": len(rows) - len(ok)}
+    for k in keys:
+        vals = np.asarray([r[k] for r in rows if r.get(k) is not None], dtype=np.float64)
+        out[f"mean_{k}"] = float(vals.mean()) if vals.size else None
+        out[f"median_{k}"] = float(np.median(vals)) if vals.size else None
+    out["mom_beats_nearest"] = sum(r["rms_deg"] < r["baseline_nearest_rms_deg"] for r in ok)
+    out["mom_beats_ik"] = sum(r["rms_deg"] < r["baseline_ik_rms_deg"] for r in ok
+                              if r.get("baseline_ik_rms_deg") is not None)
+    modes: dict[str, int] = {}
+    for r in ok:
+        modes[str(r.get("mom_mode"))] = modes.get(str(r.get("mom_mode")), 0) + 1
+    out["mom_modes"] = modes
+    out["time_normalised_samples"] = N_SAMPLES
+    return out
+
+
+def validate(lib: Any, where: str | None = None, *, effector: str | None = None, top: int = 3,
+             stature: float | None = None, mom_options: dict | None = None) -> dict[str, Any]:
+    """Leave-one-out validation over the motions matching ``where``.
+
+    Parameters
+    ----------
+    lib : store.Library
+    where : str, optional
+        Search-language filter selecting the group (motions of one task).
+    effector : str, optional
+        Effector or joint (default the right hand).
+    top : int
+        Candidates MoM may try per hidden motion.
+
+    Returns
+    -------
+    dict
+        ``{"rows": [...], "summary": {...}}`` (the ``validate --json`` document).
+    """
+    from retarget._taskframe import task_frame
+
+    index, _ = open_index(lib)
+    name = index.resolve_effector(effector)
+    rows_idx = index.rows_of(name)
+    group_ids = index.motion_ids[rows_idx]
+    allowed = allowed_ids(lib, where)
+    if allowed is not None:
+        keep = np.isin(group_ids, allowed)
+        rows_idx, group_ids = rows_idx[keep], group_ids[keep]
+    if group_ids.size < 2:
+        raise NotFound(f"validation needs at least 2 motions with the effector {name!r}"
+                       f"{' matching ' + repr(where) if where else ''}; found {group_ids.size}")
+    rows: list[dict[str, Any]] = []
+    for r, mid in zip(rows_idx, group_ids):
+        t0 = time.perf_counter()
+        mid = int(mid)
+        target = index.positions[r]
+        real = lib.load_motion(mid)
+        real_joint = index.joints[r]
+        real_path = effector_path_task_m(real, real_joint, task_frame(real))
+        cands = rank(index, target, effector=name, allowed=group_ids, exclude=[mid],
+                     stature=stature, top=top)
+        row: dict[str, Any] = {"id": human_id(lib, mid), "motion_id": mid,
+                               "target_task_m": [float(v) for v in target]}
+        nearest = cands[0]
+        sample = lib.load_motion(nearest.motion_id)
+        sample_frame = task_frame(sample)
+        row["nearest"] = human_id(lib, nearest.motion_id)
+        row["nearest_distance_m"] = nearest.distance_m
+        base_a = compare(sample, effector_path_task_m(sample, nearest.joint, sample_frame), real, real_path)
+        target_world = np.asarray(sample_frame.to_world(target[None, :]), dtype=np.float64).reshape(3)
+        try:
+            ik_motion, ik = ik_baseline(sample, nearest.joint, target_world)
+            base_b = compare(ik_motion, effector_path_task_m(ik_motion, nearest.joint, sample_frame),
+                             real, real_path)
+            row["baseline_ik_error_m"] = ik.error_m
+        except RetargetError as e:
+            base_b, row["baseline_ik_error"] = None, str(e)
+        try:
+            chosen, source, result, _tw, attempts = adapt_first_feasible(lib, cands, target, mom_options)
+            frame = sample_frame if chosen.motion_id == nearest.motion_id else task_frame(source)
+            pred = compare(result.motion, effector_path_task_m(result.motion, chosen.joint, frame),
+                           real, real_path)
+            row.update(predicted_from=human_id(lib, chosen.motion_id), rms_deg=pred.rms_deg,
+                       final_posture_deg=pred.final_posture_deg, path_cm=pred.path_cm,
+                       mom_mode=result.report.get("mode"),
+                       hand_error_m=result.report.get("hand_error_m"),
+                       mom_attempts=len(attempts))
+        except RetargetError as e:
+            row.update(predicted_from=None, rms_deg=None, final_posture_deg=None, path_cm=None,
+                       mom_mode=None, mom_error=str(e))
+        row.update(baseline_nearest_rms_deg=base_a.rms_deg,
+                   baseline_nearest_final_posture_deg=base_a.final_posture_deg,
+                   baseline_nearest_path_cm=base_a.path_cm,
+                   baseline_ik_rms_deg=base_b.rms_deg if base_b else None,
+                   baseline_ik_final_posture_deg=base_b.final_posture_deg if base_b else None,
+                   baseline_ik_path_cm=base_b.path_cm if base_b else None,
+                   time_s=time.perf_counter() - t0)
+        rows.append(row)
+    return {"rows": rows, "summary": _summary(rows)}

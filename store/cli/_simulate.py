@@ -1,0 +1,123 @@
+"""``motionlib simulate`` and ``motionlib validate`` (memory-based simulation, issue 7)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import click
+
+from ._common import echo_csv, echo_json, echo_table, lib_option, main, note, output_options
+
+
+def _open(lib: Path, *, write: bool):
+    """Open the library for writing when asked and possible, else read-only."""
+    from store import Library
+
+    if write and os.access(lib, os.W_OK):
+        return Library.open(lib)
+    return Library.open(lib, read_only=True)
+
+
+def _fmt(v, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}f}"
+
+
+@main.command("simulate")
+@click.option("--target", nargs=3, type=float, required=True, metavar="X Y Z",
+              help="Target in metres, task frame (X forward, Y left, Z up; origin at the support toe).")
+@click.option("--effector", default=None, metavar="JOINT", help="Effector or joint (default: right hand).")
+@click.option("--where", default=None, metavar="QUERY", help="Search-language filter on the candidates.")
+@click.option("--like", default=None, metavar="ID", help="Reference motion for the structural term.")
+@click.option("--stature", type=float, default=None, metavar="M",
+              help="Stature (m) normalising the distance of candidates without one in metadata.")
+@click.option("--top", type=click.IntRange(min=1), default=5, show_default=True,
+              help="Candidates ranked and tried by MoM in turn.")
+@click.option("--no-store", is_flag=True, help="Do not store the result as a variant.")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Output motion file (.bvh, .csv, .parquet).")
+@lib_option
+@output_options
+def simulate_cmd(target, effector, where, like, stature, top, no_store, output, lib, fmt) -> None:
+    """Simulate a motion for a new target: nearest stored sample, adapted by MoM.
+
+    Candidates are the library's recorded motions matching --where that have the
+    effector; the ranking (every score term) and MoM's verification report are shown.
+
+    Example: motionlib simulate --target 0.45 -0.2 1.1 -o reach.bvh
+    """
+    from store._simulate import simulate
+
+    with _open(lib, write=not no_store) as library:
+        sim = simulate(library, target, effector=effector, where=where, like=like, stature=stature,
+                       top=top, output=output, store=None if not no_store else False)
+    doc = sim.as_dict()
+    if fmt == "json":
+        echo_json(doc)
+        return
+    if fmt == "csv":
+        echo_csv(doc["ranking"])
+        return
+    echo_table([{"rank": i + 1, "id": r["id"], "distance_m": _fmt(r["distance_m"]),
+                 "normalised_by": r["normalised_by"], "distance_term": _fmt(r["distance_term"]),
+                 "structural": _fmt(r["structural"]), "score": _fmt(r["score"])}
+                for i, r in enumerate(doc["ranking"])])
+    for a in doc["attempts"]:
+        if not a["ok"]:
+            note(f"MoM could not adapt {a['id']}: {a['reason']}")
+    rep = doc["verification"]
+    click.echo(f"chosen: {doc['chosen']}  hand error {_fmt(rep.get('hand_error_m'), 4)} m, "
+               f"ROM excess {_fmt(rep.get('rom_max_excess_deg'), 2)} deg, "
+               f"frames out of balance {rep.get('frames_out_of_balance')}, mode {rep.get('mode')}")
+    click.echo(f"wrote {doc['output']}" + (f" (variant {doc['variant_id']})" if doc["variant_id"] else ""))
+
+
+@main.command("validate")
+@click.option("--where", default=None, metavar="QUERY",
+              help="The group: motions of one task (search language).")
+@click.option("--effector", default=None, metavar="JOINT", help="Effector or joint (default: right hand).")
+@click.option("--top", type=click.IntRange(min=1), default=3, show_default=True,
+              help="Candidates MoM may try per hidden motion.")
+@lib_option
+@output_options
+def validate_cmd(where, effector, top, lib, fmt) -> None:
+    """Leave-one-out validation of memory-based simulation on a group of motions.
+
+    Each motion is hidden, its final effector position simulated from the others,
+    and the prediction compared with it (RMS joint angle over normalised time, final
+    posture, effector path), beside the nearest sample unmodified and DLS IK + linear
+    interpolation.
+
+    Example: motionlib validate --where 'description ~ "walk"'
+    """
+    from store._validate import validate
+
+    with _open(lib, write=False) as library:
+        doc = validate(library, where, effector=effector, top=top)
+    if fmt == "json":
+        echo_json(doc)
+        return
+    if fmt == "csv":
+        echo_csv(doc["rows"])
+        return
+    echo_table(validation_table(doc["rows"]))
+    s = doc["summary"]
+    click.echo(f"mean RMS joint angle: MoM {_fmt(s['mean_rms_deg'], 2)} deg, nearest "
+               f"{_fmt(s['mean_baseline_nearest_rms_deg'], 2)} deg, IK {_fmt(s['mean_baseline_ik_rms_deg'], 2)} deg "
+               f"({s['n_simulated']}/{s['n']} simulated; MoM modes {s['mom_modes']})")
+
+
+def validation_table(rows: list[dict]) -> list[dict]:
+    """The rows of ``validate``'s text table (also used for the README tables)."""
+    return [{"id": r["id"], "from": r.get("predicted_from") or "-", "mode": r.get("mom_mode") or "-",
+             "rms_deg": _fmt(r.get("rms_deg"), 2), "final_deg": _fmt(r.get("final_posture_deg"), 2),
+             "path_cm": _fmt(r.get("path_cm"), 1),
+             "nearest_rms": _fmt(r.get("baseline_nearest_rms_deg"), 2),
+             "nearest_path_cm": _fmt(r.get("baseline_nearest_path_cm"), 1),
+             "ik_rms": _fmt(r.get("baseline_ik_rms_deg"), 2),
+             "ik_path_cm": _fmt(r.get("baseline_ik_path_cm"), 1)} for r in rows]
+
+
+# ---------------------------------------------------------------------------
+# `motionlib demo` (issue 7) is written here by the lead, below this line.
+# ---------------------------------------------------------------------------
