@@ -1,0 +1,436 @@
+"""Biovision Hierarchy (BVH): reader and writer.
+
+The HIERARCHY part is small and parsed token by token (so a brace on the same line
+as its ``JOINT`` and any mix of tabs and spaces are fine).  The MOTION block is most
+of the file and is parsed without a Python loop per value: pyarrow splits the block
+on ASCII whitespace and casts the tokens to float64 in C++, and numpy counts the
+values on every line from the raw bytes, so a line with a wrong value count is
+caught and named even when the total happens to add up.
+
+Every malformed file raises one :class:`analysis.ParseError` naming the file, the
+1-based line and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+
+from analysis import MotionLibError, ParseError
+from retarget import BVH_CHANNELS, POSITION, ROTATION, Joint, Motion, Skeleton
+
+from ._common import apply_skip, decode_utf8, read_bytes
+
+__all__ = ["load", "loads", "save", "dumps"]
+
+_KEYWORDS = ", ".join(BVH_CHANNELS)
+
+
+class _Tokens:
+    """The HIERARCHY part as a stream of ``(token, line)`` pairs."""
+
+    def __init__(self, text: str, path: str, end_line: int) -> None:
+        self.items: list[tuple[str, int]] = []
+        for number, line in enumerate(text.split("\n"), start=1):
+            # '{' and '}' are their own tokens even when written without spaces
+            for tok in line.replace("{", " { ").replace("}", " } ").split():
+                self.items.append((tok, number))
+        self.pos = 0
+        self.path = path
+        self.end_line = end_line  # the MOTION line (or last line): where EOF errors point
+
+    def peek(self) -> tuple[str, int] | None:
+        return self.items[self.pos] if self.pos < len(self.items) else None
+
+    def next(self, what: str) -> tuple[str, int]:
+        item = self.peek()
+        if item is None:
+            raise ParseError(self.path, self.end_line, f"hierarchy ends early: expected {what}")
+        self.pos += 1
+        return item
+
+    def expect(self, literal: str, context: str) -> int:
+        tok, line = self.next(f"'{literal}' {context}")
+        if tok != literal:
+            raise ParseError(self.path, line, f"expected '{literal}' {context}, found '{tok}'")
+        return line
+
+    def number(self, context: str) -> float:
+        tok, line = self.next(f"a number ({context})")
+        try:
+            value = float(tok)
+        except ValueError:
+            raise ParseError(self.path, line, f"expected a number ({context}), found '{tok}'") from None
+        if not math.isfinite(value):
+            raise ParseError(self.path, line, f"{context}: value '{tok}' is not finite")
+        return value
+
+
+def _parse_hierarchy(tokens: _Tokens) -> Skeleton:
+    path = tokens.path
+    first = tokens.peek()
+    if first is None or first[0] != "HIERARCHY":
+        raise ParseError(path, first[1] if first else 1,
+                         f"expected 'HIERARCHY' at the start of a BVH file, found '{first[0] if first else ''}'")
+    tokens.pos += 1
+    tok, line = tokens.next("'ROOT <name>'")
+    if tok != "ROOT":
+        raise ParseError(path, line, f"expected 'ROOT <name>', found '{tok}'")
+
+    joints: list[dict] = []
+    first_line: dict[str, int] = {}
+
+    def joint_block(kind: str, parent: int) -> None:
+        name, line = tokens.next(f"a name after {kind}")
+        if name in ("{", "}"):
+            raise ParseError(path, line, f"expected a joint name after {kind}, found '{name}'")
+        if name in first_line:
+            raise ParseError(path, line, f"duplicate joint name '{name}' (first declared at line {first_line[name]})")
+        first_line[name] = line
+        context = f"after {kind} {name}"
+        open_line = tokens.expect("{", context)
+        tokens.expect("OFFSET", f"in {kind} {name}")
+        offset = [tokens.number(f"OFFSET of {name}") for _ in range(3)]
+        channels: list[str] = []
+        item = tokens.peek()
+        if item is not None and item[0] == "CHANNELS":
+            tokens.pos += 1
+            count_tok, count_line = tokens.next(f"the channel count of {name}")
+            try:
+                count = int(count_tok)
+            except ValueError:
+                raise ParseError(path, count_line, f"CHANNELS of {name}: expected a channel count, "
+                                 f"found '{count_tok}'") from None
+            if not 0 <= count <= 6:
+                raise ParseError(path, count_line, f"CHANNELS of {name}: count must be 0..6, got {count}")
+            for _ in range(count):
+                keyword, kline = tokens.next(f"a channel name of {name}")
+                if keyword not in BVH_CHANNELS:
+                    raise ParseError(path, kline, f"unknown channel name '{keyword}' in {name} "
+                                     f"(expected one of {_KEYWORDS}; CHANNELS declares {count})")
+                if keyword in channels:
+                    raise ParseError(path, kline, f"channel '{keyword}' repeated in {name}")
+                channels.append(keyword)
+        index = len(joints)
+        joints.append({"name": name, "parent": parent, "offset": offset,
+                       "channels": tuple(channels), "end_site": None})
+        while True:
+            item = tokens.peek()
+            if item is None:
+                raise ParseError(path, tokens.end_line,
+                                 f"unbalanced braces: the '{{' of {kind} {name} (line {open_line}) is not "
+                                 "closed before the MOTION section")
+            tok, line = item
+            tokens.pos += 1
+            if tok == "}":
+                return
+            if tok == "JOINT":
+                joint_block("JOINT", index)
+            elif tok == "End":
+                tokens.expect("Site", "after 'End'")
+                tokens.expect("{", f"after End Site of {name}")
+                tokens.expect("OFFSET", f"in the End Site of {name}")
+                end = [tokens.number(f"End Site OFFSET of {name}") for _ in range(3)]
+                tokens.expect("}", f"closing the End Site of {name}")
+                if joints[index]["end_site"] is not None:
+                    raise ParseError(path, line, f"joint {name} has a second End Site")
+                joints[index]["end_site"] = end
+            elif tok == "ROOT":
+                raise ParseError(path, line, f"ROOT inside {kind} {name}: a '}}' is missing before it")
+            else:
+                raise ParseError(path, line, f"expected JOINT, End Site or '}}' in {kind} {name}, found '{tok}'")
+
+    joint_block("ROOT", -1)
+    item = tokens.peek()
+    if item is not None:
+        tok, line = item
+        if tok == "}":
+            raise ParseError(path, line, "unbalanced braces: '}' without a matching '{'")
+        if tok == "ROOT":
+            raise ParseError(path, line, "a second ROOT: only single-root skeletons are supported")
+        raise ParseError(path, line, f"unexpected '{tok}' after the ROOT block (expected MOTION)")
+    try:
+        return Skeleton(tuple(Joint(**j) for j in joints))
+    except MotionLibError as e:  # pragma: no cover - the checks above come first
+        raise ParseError(path, None, str(e)) from e
+
+
+def _header_value(line: bytes, key: str, path: str, number: int) -> str:
+    text = line.decode("utf-8").strip()
+    head, colon, value = text.partition(":")
+    if not colon or " ".join(head.split()) != key:
+        raise ParseError(path, number, f"expected '{key}: <value>', found '{text[:60]}'")
+    return value.strip()
+
+
+def _data_line_counts(data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """Values on each line of ``data`` and each line's start offset (numpy on bytes)."""
+    b = np.frombuffer(data, dtype=np.uint8)
+    ws = b <= 32  # space, tab, CR, LF and other control bytes separate values
+    starts = np.flatnonzero(~ws & np.concatenate(([True], ws[:-1])))
+    newlines = np.flatnonzero(b == 10)
+    ends = np.concatenate((newlines, [b.size]))
+    per_line = np.diff(np.concatenate(([0], np.searchsorted(starts, ends))))
+    line_starts = np.concatenate(([0], newlines + 1))
+    return per_line, line_starts
+
+
+def _slow_bad_token(data: bytes, line_starts: np.ndarray, rows: np.ndarray) -> tuple[int, str] | None:
+    """Find the first non-numeric token (error path only)."""
+    for row in rows:
+        start = int(line_starts[row])
+        end = data.find(b"\n", start)
+        for tok in data[start: None if end < 0 else end].split():
+            try:
+                if "_" in tok.decode() or not math.isfinite(float(tok)):
+                    return int(row), tok.decode()
+            except ValueError:
+                return int(row), tok.decode(errors="replace")
+    return None
+
+
+def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
+    text = decode_utf8(raw, path)
+    # MOTION must be a line of its own; search bytes so offsets stay byte offsets
+    lines_before = 0
+    motion_at = -1
+    pos = 0
+    while True:
+        found = raw.find(b"MOTION", pos)
+        if found < 0:
+            break
+        line_start = raw.rfind(b"\n", 0, found) + 1
+        line_end = raw.find(b"\n", found)
+        if raw[line_start:line_end if line_end >= 0 else None].strip() == b"MOTION":
+            motion_at = line_start
+            break
+        pos = found + 6
+    if motion_at < 0:
+        raise ParseError(path, text.count("\n") + 1, "no MOTION section (the file may be truncated)")
+    lines_before = raw.count(b"\n", 0, motion_at)
+    motion_line = lines_before + 1
+    skeleton = _parse_hierarchy(_Tokens(raw[:motion_at].decode("utf-8").lstrip("\ufeff"), path, motion_line))
+
+    # "Frames:" and "Frame Time:" follow MOTION, blank lines allowed in between
+    cursor = raw.find(b"\n", motion_at)
+    number = motion_line
+    header: list[tuple[bytes, int]] = []
+    while len(header) < 2:
+        if cursor < 0:
+            what = "'Frames: <n>'" if not header else "'Frame Time: <seconds>'"
+            raise ParseError(path, number, f"file ends before {what}")
+        start = cursor + 1
+        cursor = raw.find(b"\n", start)
+        number += 1
+        line = raw[start: cursor if cursor >= 0 else None]
+        if line.strip():
+            header.append((line, number))
+    (frames_raw, frames_line), (time_raw, time_line) = header
+    frames_text = _header_value(frames_raw, "Frames", path, frames_line)
+    try:
+        n_frames = int(frames_text)
+    except ValueError:
+        raise ParseError(path, frames_line, f"Frames: expected a whole number, found '{frames_text}'") from None
+    if n_frames <= 0:
+        raise ParseError(path, frames_line, f"Frames: {n_frames}: a motion needs at least 1 frame")
+    time_text = _header_value(time_raw, "Frame Time", path, time_line)
+    try:
+        frame_time = float(time_text)
+    except ValueError:
+        raise ParseError(path, time_line, f"Frame Time: expected seconds, found '{time_text}'") from None
+    if not (math.isfinite(frame_time) and frame_time > 0):
+        raise ParseError(path, time_line, f"Frame Time must be a positive number of seconds, got {time_text}")
+
+    n_channels = sum(len(j.channels) for j in skeleton.joints)
+    if n_channels == 0:
+        raise ParseError(path, motion_line, "the hierarchy declares no CHANNELS")
+    data = raw[cursor + 1:] if cursor >= 0 else b""
+    first_data_line = time_line + 1
+    per_line, line_starts = _data_line_counts(data)
+    rows = np.flatnonzero(per_line)  # blank lines (e.g. a trailing one) hold no frame
+    wrong = rows[per_line[rows] != n_channels]
+    if wrong.size:
+        row = int(wrong[0])
+        got = int(per_line[row])
+        hint = " (the file is truncated mid-frame)" if row == rows[-1] and got < n_channels else ""
+        raise ParseError(path, first_data_line + row,
+                         f"expected {n_channels} values per frame (the hierarchy declares {n_channels} "
+                         f"channels), found {got}{hint}")
+    if rows.size < n_frames:
+        last = first_data_line + int(rows[-1]) if rows.size else time_line
+        raise ParseError(path, frames_line,
+                         f"Frames: declares {n_frames} frames but only {rows.size} frame lines follow "
+                         f"(last at line {last}; the file is truncated)")
+    if rows.size > n_frames:
+        raise ParseError(path, first_data_line + int(rows[n_frames]),
+                         f"more frame lines than 'Frames: {n_frames}' (line {frames_line}) declares")
+
+    body = data.strip()
+    offsets = pa.py_buffer(np.array([0, len(body)], dtype=np.int64))
+    tokens = pc.ascii_split_whitespace(pa.LargeStringArray.from_buffers(1, offsets, pa.py_buffer(body)))
+    try:
+        values = pc.cast(tokens.flatten(), pa.float64()).to_numpy(zero_copy_only=False)
+        bad_row = None
+        if not np.isfinite(values).all():
+            bad_row = int(rows[np.flatnonzero(~np.isfinite(values))[0] // n_channels])
+    except pa.ArrowInvalid:
+        values = None
+        bad_row = -1
+    if bad_row is not None:
+        found = _slow_bad_token(data, line_starts, rows if bad_row < 0 else np.array([bad_row]))
+        if found is not None:
+            row, tok = found
+            raise ParseError(path, first_data_line + row,
+                             f"expected a finite number in the frame data, found '{tok}'")
+        if values is None:  # pyarrow refused a token that Python reads: take Python's reading
+            values = np.array(body.split(), dtype=np.float64)
+    motion = Motion(
+        name=Path(path).stem,
+        channels=skeleton.channels(),
+        values=values.reshape(n_frames, n_channels),
+        times=np.arange(n_frames, dtype=np.float64) * frame_time,
+        fps=1.0 / frame_time,
+        skeleton=skeleton,
+        source=str(path),
+        format="bvh",
+        meta={"frame_time": frame_time},
+    )
+    return apply_skip(motion, skip_frames)
+
+
+def load(path: str | Path, *, skip_frames: int | str = 0) -> Motion:
+    """Read a BVH file.
+
+    Parameters
+    ----------
+    path : str or Path
+    skip_frames : int or "auto"
+        Frames to drop at the start (``"auto"``: the converter T-pose rule of
+        :func:`store.formats.leading_tpose_frames`); ``Motion.first_frame`` records it.
+
+    Returns
+    -------
+    Motion
+        ``values`` of shape (n_frames, n_channels) in the file's channel layout,
+        degrees and file units; ``fps = 1 / frame_time``; ``meta["frame_time"]``.
+
+    Raises
+    ------
+    ParseError
+        Naming the file, the 1-based line and what was expected.
+    """
+    return _parse(read_bytes(path), str(path), skip_frames)
+
+
+def loads(text: str, path: str = "<string>", *, skip_frames: int | str = 0) -> Motion:
+    """Parse BVH ``text``; ``path`` names it in errors and gives ``Motion.name``."""
+    return _parse(text.encode("utf-8"), str(path), skip_frames)
+
+
+# ----------------------------------------------------------------------------- writer
+
+def _baked(motion: Motion) -> tuple[Skeleton, np.ndarray]:
+    """Skeleton and values with every ASF ``axis`` folded into the angles.
+
+    BVH has no per-joint axis, so ``A @ R(angles) @ A.T`` is re-expressed as Euler
+    angles of the joint's own rotation order (3 axes; joints with fewer rotation
+    channels get the missing axes, keeping their position channels first).
+    """
+    from scipy.spatial.transform import Rotation
+
+    skeleton = motion.skeleton
+    assert skeleton is not None
+    columns: list[np.ndarray] = []
+    joints: list[Joint] = []
+    col = 0
+    for joint in skeleton.joints:
+        block = motion.values[:, col: col + len(joint.channels)]
+        col += len(joint.channels)
+        axis = joint.axis
+        order = joint.rotation_order
+        if axis is None or np.allclose(axis, np.eye(3)) or not order:
+            joints.append(Joint(joint.name, joint.parent, joint.offset, joint.channels, joint.end_site))
+            columns.append(block)
+            continue
+        full = order if len(order) == 3 else order + "".join(a for a in "ZYX" if a not in order)
+        angles = np.zeros((motion.n_frames, 3))
+        for k, keyword in enumerate(joint.channels):
+            kind, ax = BVH_CHANNELS[keyword]
+            if kind == ROTATION:
+                angles[:, full.index(ax)] = block[:, k]
+        local = axis @ Rotation.from_euler(full, angles, degrees=True).as_matrix() @ axis.T
+        new_angles = Rotation.from_matrix(local).as_euler(full, degrees=True)
+        positions = [(k, kw) for k, kw in enumerate(joint.channels) if BVH_CHANNELS[kw][0] == POSITION]
+        channels = tuple(kw for _, kw in positions) + tuple(f"{a}rotation" for a in full)
+        columns.append(np.column_stack([block[:, k] for k, _ in positions] + [new_angles]))
+        joints.append(Joint(joint.name, joint.parent, joint.offset, channels, joint.end_site))
+    return Skeleton(tuple(joints)), np.concatenate(columns, axis=1)
+
+
+def _fmt(x: float, precision: int) -> str:
+    s = f"{x:.{precision}f}"
+    return "0" if float(s) == 0 else s.rstrip("0").rstrip(".") if "." in s else s
+
+
+def dumps(motion: Motion, precision: int = 6) -> str:
+    """BVH text of ``motion`` (see :func:`save`)."""
+    if motion.skeleton is None:
+        raise MotionLibError(f"{motion.source or motion.name}: BVH needs a skeleton; this motion "
+                             f"({motion.format or 'table'}) has none: save it as .csv or .parquet")
+    skeleton, values = _baked(motion)
+    out = ["HIERARCHY"]
+    children: dict[int, list[int]] = {i: [] for i in range(len(skeleton.joints))}
+    for i, j in enumerate(skeleton.joints):
+        if j.parent >= 0:
+            children[j.parent].append(i)
+
+    def vec(v: np.ndarray) -> str:
+        return " ".join(_fmt(float(x), precision) for x in v)
+
+    def write(i: int, depth: int) -> None:
+        j = skeleton.joints[i]
+        pad = "\t" * depth
+        out.append(f"{pad}{'ROOT' if j.parent < 0 else 'JOINT'} {j.name}")
+        out.append(f"{pad}{{")
+        out.append(f"{pad}\tOFFSET {vec(j.offset)}")
+        # "CHANNELS 0" rather than no line: some importers require the line on every joint
+        out.append(f"{pad}\tCHANNELS {len(j.channels)} {' '.join(j.channels)}".rstrip())
+        for c in children[i]:
+            write(c, depth + 1)
+        if j.end_site is not None:
+            out.extend([f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET {vec(j.end_site)}", f"{pad}\t}}"])
+        out.append(f"{pad}}}")
+
+    write(0, 0)
+    frame_time = motion.meta.get("frame_time")
+    if not isinstance(frame_time, float) or not math.isclose(frame_time * motion.fps, 1.0, rel_tol=1e-9):
+        frame_time = 1.0 / motion.fps
+    out += ["MOTION", f"Frames: {motion.n_frames}", f"Frame Time: {frame_time!r}"]
+    # %-formatting of whole rows is C code per row; '-0' becomes '0' so files diff cleanly
+    rounded = np.round(values, precision) + 0.0
+    line = " ".join([f"%.{precision}f"] * values.shape[1])
+    out += [line % tuple(row) for row in rounded.tolist()]
+    return "\n".join(out) + "\n"
+
+
+def save(motion: Motion, path: str | Path, precision: int = 6) -> None:
+    """Write ``motion`` as BVH.
+
+    Keeps the hierarchy, each joint's channel order, End Sites and the frame time;
+    values are printed with ``precision`` decimals (so a reload matches to
+    ``0.5 * 10**-precision``).  Joints with an ASF ``axis`` get that axis folded into
+    their Euler angles (BVH has no such field).
+
+    Parameters
+    ----------
+    motion : Motion
+        Must have a skeleton.
+    path : str or Path
+    precision : int
+        Decimals for offsets and frame values.
+    """
+    Path(path).write_text(dumps(motion, precision), encoding="utf-8", newline="\n")
