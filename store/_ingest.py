@@ -1,0 +1,466 @@
+"""Ingest and re-analysis: worker processes parse and analyse, one writer commits.
+
+``ingest(lib, paths)`` walks files and folders, hashes each file in a worker (a file
+whose content hash is already current in the library is skipped without parsing),
+parses it, drops the converter's T-pose frame, applies the metadata CSV (the CSV's
+true frame rate wins), resolves units, runs SMSR under the library's current parameter
+set and computes the final hand positions in the task frame.  The parent process is
+the only writer: it commits finished motions in batches (:meth:`Library.commit_batch`),
+each batch atomically.
+
+``analyze(lib, params)`` re-analyses every stored motion from its stored frames into a
+parameter set (new, or an interrupted one it resumes).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+import numpy as np
+
+from analysis import (
+    DEFAULT_PARAMS,
+    DEFAULT_POSITION_EPS_M,
+    MotionLibError,
+    ParseError,
+    SMSRParams,
+    structures_from_motion,
+)
+from retarget import Channel, Motion
+
+from ._analyse import channel_eps_dx, resolve_skip_frames
+from ._library import Library
+
+#: Extensions a folder walk picks up; ``.asf`` is a skeleton (read with its ``.amc``).
+_WALK_SKIP = {".asf"}
+#: Commit a batch when it holds this many motions, or after this many seconds.
+BATCH_MOTIONS = 64
+BATCH_SECONDS = 2.0
+HAND_ROLES = ("right_hand", "left_hand")
+#: Relative difference from which a metadata frame rate replaces the file's.
+FPS_TOLERANCE = 1e-3
+
+
+@dataclass(frozen=True)
+class PreparedMotion:
+    """A parsed and analysed motion ready for :meth:`Library.commit_batch` (picklable)."""
+
+    motion: Motion
+    structure: Any  # analysis.MotionStructure under ``param_set_id`` (or None)
+    param_set_id: int | None
+    content_hash: str
+    origin: str = "file"
+    source_path: str | None = None
+    file_size: int | None = None
+    file_fps: float | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+    notes: tuple[str, ...] = ()
+    #: ``(role, joint, x_m, y_m, z_m)`` in the task frame.
+    effectors: tuple[tuple[str, str, float, float, float], ...] = ()
+    segment_map: dict[str, str] = field(default_factory=dict)
+    variant: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True)
+class IngestOptions:
+    params: SMSRParams = DEFAULT_PARAMS
+    param_set_id: int | None = None
+    eps_dx_position_m: float = DEFAULT_POSITION_EPS_M
+    units: str | None = None
+    up: str | None = None
+    metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
+    skip_frames: str | int = "auto"
+
+
+@dataclass
+class IngestResult:
+    ingested: int = 0
+    skipped: int = 0
+    failed: list[dict[str, str]] = field(default_factory=list)
+    motions: list[int] = field(default_factory=list)
+    skipped_motions: list[int] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+    bytes: int = 0
+    seconds: float = 0.0
+
+    @property
+    def exit_code(self) -> int:
+        return 1 if self.failed else 0
+
+
+# ------------------------------------------------------------------ analysis bits
+def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M):
+    """SMSR of every channel (rotation eps_dx in degrees, translations 1 cm in file units)."""
+    return structures_from_motion(motion.values, motion.times, names=list(motion.channel_names),
+                                  params=params,
+                                  eps_dx=channel_eps_dx(motion, params, eps_dx_position_m))
+
+
+def hand_effectors(motion: Motion) -> tuple[tuple, dict[str, str], list[str]]:
+    """Final right/left hand positions in the task frame, the role map and notes.
+
+    A motion without a skeleton (a joint-angle table) has no effectors; the note says so.
+    """
+    if motion.skeleton is None:
+        return (), {}, ["no effector positions: the motion has no skeleton"]
+    from retarget import final_effector_task_m, find_effector
+
+    rows, roles, notes = [], {}, []
+    for role in HAND_ROLES:
+        try:
+            joint = find_effector(motion.skeleton, role)
+            if not isinstance(joint, str):
+                joint = motion.skeleton.joints[int(joint)].name
+            pos = np.asarray(final_effector_task_m(motion, joint), dtype=np.float64).reshape(3)
+        except MotionLibError as e:
+            notes.append(f"no {role.replace('_', ' ')} position: {e}")
+            continue
+        rows.append((role, joint, float(pos[0]), float(pos[1]), float(pos[2])))
+        roles[role] = joint
+    return tuple(rows), roles, notes
+
+
+def prepare_motion(motion: Motion, *, params: SMSRParams, param_set_id: int | None,
+                   eps_dx_position_m: float = DEFAULT_POSITION_EPS_M, structure: Any = None,
+                   metadata: dict[str, Any] | None = None, origin: str = "file",
+                   content_hash: str | None = None, file_size: int | None = None,
+                   source_path: str | None = None, file_fps: float | None = None,
+                   notes: Sequence[str] = ()) -> PreparedMotion:
+    """Analyse ``motion`` (unless ``structure`` is given) and compute its effectors."""
+    if structure is None:
+        structure = analyse(motion, params, eps_dx_position_m)
+    elif tuple(structure.names) != motion.channel_names:
+        raise MotionLibError(f"{motion.name}: structure channels do not match the motion's")
+    effectors, roles, eff_notes = hand_effectors(motion)
+    if content_hash is None:
+        content_hash = hashlib.sha256(np.ascontiguousarray(motion.values).tobytes()).hexdigest()
+    return PreparedMotion(
+        motion=motion, structure=structure, param_set_id=param_set_id, content_hash=content_hash,
+        origin=origin, source_path=source_path, file_size=file_size, file_fps=file_fps,
+        metadata=dict(metadata or {}), notes=tuple(notes) + tuple(eff_notes), effectors=effectors,
+        segment_map=roles)
+
+
+# ------------------------------------------------------------------- metadata CSV
+def _pick(header: list[str], *names: str) -> int | None:
+    low = [h.strip().lower() for h in header]
+    for n in names:
+        if n in low:
+            return low.index(n)
+    return None
+
+
+def read_metadata(path: str | Path) -> dict[str, dict[str, Any]]:
+    """Metadata keyed by file stem from a CSV.
+
+    Accepts CMU's trial index (``Subject, Trial #, Motion Description, framerate``; stem
+    ``02_06``) or any CSV with a ``stem``/``name``/``file`` column and optional
+    ``subject``, ``trial``, ``description``, ``category``, ``fps``/``framerate``.
+    ``category`` defaults to the description's text before ``" - "``.
+    """
+    path = Path(path)
+    try:
+        with open(path, newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.reader(f))
+    except OSError as e:
+        raise MotionLibError(f"cannot read metadata {path}: {e.strerror}") from None
+    if not rows:
+        raise ParseError(str(path), 1, "empty metadata CSV")
+    header = rows[0]
+    i_stem = _pick(header, "stem", "name", "file")
+    i_subj = _pick(header, "subject")
+    i_trial = _pick(header, "trial #", "trial")
+    i_desc = _pick(header, "motion description", "description")
+    i_cat = _pick(header, "category")
+    i_fps = _pick(header, "framerate", "fps", "frame rate")
+    if i_stem is None and (i_subj is None or i_trial is None):
+        raise ParseError(str(path), 1, "metadata CSV needs a 'stem' column or 'Subject' and "
+                                       f"'Trial #' columns; header is {header}")
+    out: dict[str, dict[str, Any]] = {}
+    for line, row in enumerate(rows[1:], start=2):
+        if not any(cell.strip() for cell in row):
+            continue
+
+        def cell(i: int | None) -> str | None:
+            return row[i].strip() if i is not None and i < len(row) and row[i].strip() else None
+
+        subject, trial = cell(i_subj), cell(i_trial)
+        if i_stem is not None:
+            stem = cell(i_stem)
+            if stem is None:
+                raise ParseError(str(path), line, "empty stem")
+            stem = Path(stem).stem
+        else:
+            try:
+                stem = f"{int(subject):02d}_{int(trial):02d}"
+            except (TypeError, ValueError):
+                raise ParseError(str(path), line, f"subject {subject!r} / trial {trial!r} are not "
+                                                  "integers") from None
+        desc = cell(i_desc)
+        entry: dict[str, Any] = {"subject": subject, "trial": trial, "description": desc,
+                                 "category": cell(i_cat) or (desc.split(" - ")[0].strip()
+                                                             if desc else None)}
+        fps = cell(i_fps)
+        if fps is not None:
+            try:
+                entry["fps"] = float(fps)
+            except ValueError:
+                raise ParseError(str(path), line, f"frame rate {fps!r} is not a number") from None
+            if not (np.isfinite(entry["fps"]) and entry["fps"] > 0):
+                raise ParseError(str(path), line, f"frame rate {fps!r} must be positive")
+        out[stem] = entry
+    return out
+
+
+# ------------------------------------------------------------------ file workers
+def collect_paths(paths: Iterable[str | Path], exclude: Iterable[str | Path] = ()
+                  ) -> tuple[list[Path], list[dict[str, str]]]:
+    """Files to ingest (folders walked recursively, sorted) and paths that do not exist."""
+    from .formats import SUPPORTED_EXTENSIONS
+
+    skip = {Path(p).resolve() for p in exclude}
+    files: list[Path] = []
+    missing: list[dict[str, str]] = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            for f in sorted(p.rglob("*")):
+                if (f.is_file() and f.suffix.lower() in SUPPORTED_EXTENSIONS
+                        and f.suffix.lower() not in _WALK_SKIP and f.resolve() not in skip):
+                    files.append(f.resolve())
+        elif p.is_file():
+            files.append(p.resolve())
+        else:
+            missing.append({"path": str(p), "error": "no such file or directory"})
+    seen: set[Path] = set()
+    unique = [f for f in files if not (f in seen or seen.add(f))]
+    return unique, missing
+
+
+def file_hash(path: Path) -> tuple[str, int]:
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as f:
+        while chunk := f.read(1 << 20):
+            h.update(chunk)
+            size += len(chunk)
+    return h.hexdigest(), size
+
+
+def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = frozenset()
+                 ) -> tuple[str, Any]:
+    """Parse and analyse one file: ``("ok", PreparedMotion)`` or ``("skip", hash)``."""
+    from retarget import with_units
+
+    from .formats import load
+
+    content_hash, size = file_hash(path)
+    if content_hash in known:
+        return "skip", content_hash
+    motion = load(path)
+    notes: list[str] = []
+    n, msg = resolve_skip_frames(motion, options.skip_frames)
+    if msg:
+        notes.append(msg)
+    motion = motion.drop_frames(n)
+    meta = dict(options.metadata.get(path.stem, {}))
+    file_fps = float(motion.fps)
+    true_fps = meta.pop("fps", None)
+    # Within 0.1 % the file and the CSV agree (a BVH "Frame Time: .0083333" is 120 fps
+    # rounded); beyond that the CSV knows the capture rate (CMU's converter wrote 120
+    # into every file, also for subjects captured at 60).
+    if true_fps is not None and abs(true_fps - file_fps) > FPS_TOLERANCE * file_fps:
+        motion = replace(motion, fps=float(true_fps), times=motion.times * (file_fps / true_fps))
+        notes.append(f"frame rate {true_fps:g} fps from the metadata CSV replaces the file's "
+                     f"{file_fps:g} fps")
+    if motion.skeleton is not None:
+        motion, report = with_units(motion, units=options.units, up=options.up)
+        summary = report.get("summary") if isinstance(report, dict) else None
+        if summary:
+            notes.append(str(summary))
+    if motion.n_frames < 2:
+        raise MotionLibError(f"{path}: SMSR needs at least 2 frames, the file has {motion.n_frames}")
+    prepared = prepare_motion(
+        motion, params=options.params, param_set_id=options.param_set_id,
+        eps_dx_position_m=options.eps_dx_position_m, metadata=meta, content_hash=content_hash,
+        file_size=size, source_path=str(path), file_fps=file_fps, notes=notes)
+    return "ok", prepared
+
+
+_STATE: dict[str, Any] = {}
+
+
+def _init_worker(options: IngestOptions, known: frozenset[str]) -> None:
+    _STATE["options"] = options
+    _STATE["known"] = known
+
+
+def _work(path: Path) -> tuple[str, Path, Any, int]:
+    try:
+        status, value = prepare_file(path, _STATE["options"], _STATE["known"])
+    except MotionLibError as e:
+        return "fail", path, str(e), _size(path)
+    except (OSError, ValueError, IndexError, KeyError) as e:  # a reader bug: still name the file
+        return "fail", path, f"{path}: {type(e).__name__}: {e}", _size(path)
+    size = value.file_size if status == "ok" else _size(path)
+    return status, path, value, size or 0
+
+
+def _size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+def _pool(jobs: int, initializer: Callable, initargs: tuple) -> Any:
+    # forkserver: workers start from a clean server process rather than forking the
+    # writer, which holds DuckDB threads and locks that a fork would copy mid-state.
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(["store._ingest"])
+    return ctx.Pool(jobs, initializer=initializer, initargs=initargs)
+
+
+def _results(func: Callable, items: Sequence, jobs: int, initializer: Callable,
+             initargs: tuple) -> Iterator:
+    if jobs <= 1 or len(items) <= 1:
+        initializer(*initargs)
+        for item in items:
+            yield func(item)
+        return
+    with _pool(min(jobs, len(items)), initializer, initargs) as pool:
+        yield from pool.imap_unordered(func, items, chunksize=1)
+
+
+def default_jobs() -> int:
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+               else (os.cpu_count() or 1))
+
+
+def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | None = None,
+           jobs: int | None = None, units: str | None = None, up: str | None = None,
+           on_progress: Callable[[int, int], None] | None = None,
+           batch_motions: int = BATCH_MOTIONS) -> IngestResult:
+    """Ingest files and folders into ``lib``; see the module docstring.
+
+    ``on_progress(files_done, bytes_done)`` is called after each file.
+    """
+    start = time.perf_counter()
+    result = IngestResult()
+    meta = read_metadata(metadata) if metadata else {}
+    files, missing = collect_paths(paths, exclude=[metadata] if metadata else [])
+    result.failed.extend(missing)
+    pid, params, pos_m = lib.param_set()
+    options = IngestOptions(params=params, param_set_id=pid, eps_dx_position_m=pos_m,
+                            units=units, up=up, metadata=meta)
+    known = frozenset(lib.known_hashes())
+    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+
+    pending: list[PreparedMotion] = []
+    batch_hashes: set[str] = set()
+    last_flush = time.monotonic()
+    done = 0
+
+    def flush() -> None:
+        nonlocal last_flush
+        if pending:
+            result.motions.extend(lib.commit_batch(pending))
+            result.ingested += len(pending)
+            for p in pending:
+                result.notes.extend(f"{p.motion.name}: {n}" for n in p.notes
+                                    if n.startswith("frame rate"))
+            pending.clear()
+        last_flush = time.monotonic()
+
+    for status, path, value, size in _results(_work, files, jobs, _init_worker, (options, known)):
+        done += 1
+        result.bytes += size
+        if status == "fail":
+            result.failed.append({"path": str(path), "error": value})
+        elif status == "skip" or value.content_hash in batch_hashes:
+            result.skipped += 1
+            h = value if status == "skip" else value.content_hash
+            mid = lib.motion_for_hash(h)
+            if mid is not None:
+                result.skipped_motions.append(mid)
+        else:
+            batch_hashes.add(value.content_hash)
+            pending.append(value)
+            if len(pending) >= batch_motions or time.monotonic() - last_flush > BATCH_SECONDS:
+                flush()
+        if on_progress is not None:
+            on_progress(done, result.bytes)
+    flush()
+    result.seconds = time.perf_counter() - start
+    return result
+
+
+# ------------------------------------------------------------------ re-analysis
+def _init_analyze(lib_path: Path, params: SMSRParams, pos_m: float) -> None:
+    from ._frames import FrameReader
+
+    _STATE["reader"] = FrameReader(lib_path)
+    _STATE["params"] = params
+    _STATE["pos_m"] = pos_m
+
+
+def _analyze_one(task: tuple) -> tuple[int, Any]:
+    mid, name, frames_file, row_group, fps, unit_m, channels = task
+    times, values = _STATE["reader"].read(frames_file, row_group, mid)
+    motion = Motion(name=name, channels=tuple(Channel(*c) for c in channels), values=values,
+                    times=times, fps=fps, unit_m=unit_m)
+    return mid, analyse(motion, _STATE["params"], _STATE["pos_m"])
+
+
+def analyze(lib: Library, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
+            jobs: int | None = None, on_progress: Callable[[int, int], None] | None = None,
+            batch_motions: int = 256) -> dict[str, Any]:
+    """Re-analyse every stored motion from its stored frames into a parameter set.
+
+    Resumes an interrupted run with the same thresholds; otherwise makes a new set,
+    which becomes the current one when complete.  Returns ``{"param_set", "analysed",
+    "resumed", "seconds"}``.
+    """
+    from analysis import ANALYSIS_VERSION
+
+    start = time.perf_counter()
+    row = lib.con.execute(
+        "SELECT id FROM param_sets WHERE NOT complete AND eps_slope = ? AND eps_time = ? AND "
+        "eps_dx = ? AND eps_dx_position_m = ? AND analysis_version = ? ORDER BY id DESC LIMIT 1",
+        [params.eps_slope, params.eps_time, params.eps_dx, eps_dx_position_m,
+         ANALYSIS_VERSION]).fetchone()
+    resumed = row is not None
+    pid = int(row[0]) if resumed else lib.create_param_set(
+        params, eps_dx_position_m=eps_dx_position_m, complete=False,
+        note="motionlib analyze")
+    tasks = [(r[0], r[1], r[2], r[3], r[4], r[5], [tuple(c) for c in r[6]]) for r in lib.con.execute(
+        """
+        SELECT m.id, m.name, m.frames_file, m.frames_row_group, m.fps, m.unit_m,
+               list([n.name, n.joint, n.kind, n.axis] ORDER BY c.idx)
+        FROM motions m JOIN channels c ON c.motion_id = m.id JOIN channel_names n ON n.id = c.name_id
+        WHERE NOT EXISTS (SELECT 1 FROM structures s WHERE s.param_set_id = ? AND s.motion_id = m.id)
+        GROUP BY ALL ORDER BY m.frames_file, m.frames_row_group
+        """, [pid]).fetchall()]
+    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    pending: list[tuple[int, Any]] = []
+    done = 0
+    for mid, structure in _results(_analyze_one, tasks, jobs, _init_analyze,
+                                   (lib.path, params, eps_dx_position_m)):
+        pending.append((mid, structure))
+        done += 1
+        if len(pending) >= batch_motions:
+            lib.add_structures(pid, pending)
+            pending.clear()
+        if on_progress is not None:
+            on_progress(done, len(tasks))
+    lib.add_structures(pid, pending)
+    lib.con.execute("UPDATE param_sets SET complete = true WHERE id = ?", [pid])
+    return {"param_set": pid, "params": params.as_dict(), "eps_dx_position_m": eps_dx_position_m,
+            "analysed": done, "resumed": resumed, "seconds": time.perf_counter() - start}

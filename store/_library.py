@@ -1,0 +1,815 @@
+"""The motion library: a directory with a DuckDB catalog and Parquet frames.
+
+``Library.open(path)`` takes DuckDB's one-writer lock (a second process gets
+:class:`~analysis.LibraryLocked`), applies pending migrations and, as the writer,
+deletes frames files a crash left unreferenced.  Motions are written in batches by
+:meth:`Library.commit_batch`: frames file first (durable, renamed into place), then one
+catalog transaction with every row of every motion of the batch, so a motion is
+either fully present or absent.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import replace
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Sequence
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+import sqlalchemy as sa
+from duckdb_engine import ConnectionWrapper
+from sqlalchemy.pool import StaticPool
+
+from analysis import (
+    ANALYSIS_VERSION,
+    DEFAULT_PARAMS,
+    DEFAULT_POSITION_EPS_M,
+    LibraryLocked,
+    MotionLibError,
+    NotFound,
+    SchemaError,
+    SMSRParams,
+)
+from retarget import Channel, Joint, Motion, Skeleton
+
+from . import _frames, _migrate
+
+if TYPE_CHECKING:
+    from analysis import MotionStructure
+
+    from ._ingest import PreparedMotion
+
+CATALOG = "catalog.duckdb"
+
+_MOTION_COLUMNS = (
+    "id", "name", "version", "origin", "source_path", "content_hash", "file_size", "format",
+    "fps", "file_fps", "n_frames", "first_frame", "duration_s", "n_channels", "unit_m", "up_axis",
+    "skeleton_id", "subject", "trial", "description", "category", "meta", "notes",
+    "frames_file", "frames_row_group", "ingested_at", "superseded_by",
+)
+
+#: ``ls`` rows: the human id is the name where one current motion has it, else name@version.
+_LIST_SQL = """
+WITH cur AS (
+    SELECT name, count(*) AS n FROM motions WHERE superseded_by IS NULL GROUP BY name
+)
+SELECT CASE WHEN m.superseded_by IS NULL AND cur.n = 1 THEN m.name
+            ELSE m.name || '@' || m.version END AS id,
+       m.id AS motion_id, m.name, m.version, m.origin, m.source_path, m.format, m.fps,
+       m.n_frames, m.duration_s, m.n_channels, m.first_frame, m.subject, m.trial,
+       m.description, m.category, m.unit_m, m.up_axis, m.skeleton_id, m.content_hash,
+       m.superseded_by, m.ingested_at
+FROM motions m LEFT JOIN cur ON cur.name = m.name
+"""
+
+
+def _plain(value: Any) -> Any:
+    """JSON-safe copy: numpy to Python, non-finite floats to None (DuckDB rejects NaN JSON)."""
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _plain(value.tolist())
+    if isinstance(value, np.generic):
+        return _plain(value.item())
+    if isinstance(value, float):
+        return value if np.isfinite(value) else None
+    if isinstance(value, SMSRParams):
+        return value.as_dict()
+    if value is None or isinstance(value, (str, int, bool)):
+        return value
+    return str(value)
+
+
+def to_json(value: Any) -> str:
+    return json.dumps(_plain(value), allow_nan=False)
+
+
+def _utcnow() -> datetime:
+    return datetime.now(timezone.utc).replace(tzinfo=None)
+
+
+def skeleton_to_json(skeleton: Skeleton) -> list[dict[str, Any]]:
+    """Plain-JSON form of a skeleton (offsets in file units)."""
+    return [{
+        "name": j.name,
+        "parent": j.parent,
+        "offset": [float(v) for v in j.offset],
+        "channels": list(j.channels),
+        "end_site": None if j.end_site is None else [float(v) for v in j.end_site],
+        "axis": None if j.axis is None else np.asarray(j.axis, dtype=float).tolist(),
+    } for j in skeleton.joints]
+
+
+def skeleton_from_json(joints: list[dict[str, Any]]) -> Skeleton:
+    return Skeleton(tuple(Joint(
+        name=j["name"], parent=int(j["parent"]), offset=np.array(j["offset"], dtype=float),
+        channels=tuple(j["channels"]),
+        end_site=None if j["end_site"] is None else np.array(j["end_site"], dtype=float),
+        axis=None if j["axis"] is None else np.array(j["axis"], dtype=float),
+    ) for j in joints))
+
+
+def _connect(catalog: Path, read_only: bool) -> duckdb.DuckDBPyConnection:
+    try:
+        return duckdb.connect(str(catalog), read_only=read_only)
+    except duckdb.IOException as e:
+        text = str(e)
+        if "lock" in text.lower():
+            pid = re.search(r"PID (\d+)", text)
+            who = f" (process {pid.group(1)})" if pid else ""
+            raise LibraryLocked(
+                f"library {catalog.parent} is in use by another motionlib process{who}; "
+                "try again when it has finished") from None
+        raise SchemaError(f"cannot open library catalog {catalog}: {text}") from e
+
+
+class Library:
+    """An open motion library; use :meth:`open` and close it (or use ``with``).
+
+    Attributes
+    ----------
+    path : Path
+        The library directory.
+    con : duckdb.DuckDBPyConnection
+        Raw DuckDB connection (bulk inserts, Arrow queries).
+    engine : sqlalchemy.Engine
+        SQLAlchemy engine on the same database (migrations, ORM use).
+    read_only : bool
+    """
+
+    def __init__(self, path: Path, con: duckdb.DuckDBPyConnection, read_only: bool) -> None:
+        self.path = path
+        self.con = con
+        self.read_only = read_only
+        self.engine = sa.create_engine("duckdb://", creator=lambda: ConnectionWrapper(con.cursor()),
+                                       poolclass=StaticPool)
+        self.frames = _frames.FrameReader(path)
+        self._caches: dict[str, Any] | None = None
+        #: Frames files removed at open (left by an interrupted writer).
+        self.removed_orphans: list[str] = []
+        #: Migrations applied at open.
+        self.migrated: list[str] = []
+
+    # ---------------------------------------------------------------- opening
+    @classmethod
+    def open(cls, path: str | Path, *, create: bool = False, read_only: bool = False,
+             migrate: bool = True) -> "Library":
+        """Open (or with ``create`` make) the library at ``path``.
+
+        Raises
+        ------
+        LibraryLocked
+            Another process has the library open for writing.
+        NotFound
+            No library at ``path`` and ``create`` is False.
+        SchemaError
+            Migrations are pending and ``migrate`` is False, or the catalog is damaged.
+        """
+        path = Path(path).expanduser().resolve()
+        catalog = path / CATALOG
+        if not catalog.exists():
+            if not create:
+                raise NotFound(f"no library at {path}; create one with `motionlib init --lib {path}`")
+            if read_only:
+                raise MotionLibError("cannot create a library read-only")
+            path.mkdir(parents=True, exist_ok=True)
+        _frames.frames_dir(path).mkdir(parents=True, exist_ok=True) if not read_only else None
+        lib = cls(path, _connect(catalog, read_only), read_only)
+        try:
+            todo = _migrate.pending(lib.engine)
+            if todo:
+                if not migrate:
+                    raise SchemaError(f"library {path} needs migrations {', '.join(todo)}; run "
+                                      f"`motionlib db upgrade --lib {path}`")
+                if read_only:
+                    # Migrating needs the write lock: do it, then reopen read-only.
+                    lib.close()
+                    with cls.open(path, migrate=True) as writer:
+                        migrated = writer.migrated
+                    lib = cls(path, _connect(catalog, True), True)
+                    lib.migrated = migrated
+                else:
+                    lib.migrated = _migrate.upgrade(lib.engine)
+            if not read_only and _migrate.current(lib.engine) == _migrate.head():
+                lib._ensure_param_set()
+                referenced = [r[0] for r in lib.con.execute(
+                    "SELECT DISTINCT frames_file FROM motions").fetchall()]
+                lib.removed_orphans = _frames.remove_orphans(path, referenced)
+        except BaseException:
+            lib.close()
+            raise
+        return lib
+
+    def close(self) -> None:
+        self.frames.close()
+        self.engine.dispose()
+        try:
+            self.con.close()
+        except duckdb.Error:
+            pass
+
+    def __enter__(self) -> "Library":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def revision(self) -> str | None:
+        return _migrate.current(self.engine)
+
+    def _require_writer(self) -> None:
+        if self.read_only:
+            raise MotionLibError(f"library {self.path} is open read-only")
+
+    def _ensure_param_set(self) -> None:
+        if not self.con.execute("SELECT count(*) FROM param_sets").fetchone()[0]:
+            self.create_param_set(DEFAULT_PARAMS, complete=True, note="default (paper) thresholds")
+
+    # ---------------------------------------------------------- parameter sets
+    def create_param_set(self, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
+                         complete: bool = False, note: str | None = None) -> int:
+        self._require_writer()
+        return int(self.con.execute(
+            "INSERT INTO param_sets (eps_slope, eps_time, eps_dx, eps_dx_position_m, "
+            "analysis_version, complete, created_at, note) VALUES (?, ?, ?, ?, ?, ?, ?, ?) "
+            "RETURNING id",
+            [params.eps_slope, params.eps_time, params.eps_dx, eps_dx_position_m, ANALYSIS_VERSION,
+             complete, _utcnow(), note]).fetchone()[0])
+
+    def param_sets(self) -> list[dict[str, Any]]:
+        rows = self.con.execute(
+            "SELECT id, eps_slope, eps_time, eps_dx, eps_dx_position_m, analysis_version, complete, "
+            "created_at, note, (SELECT count(DISTINCT motion_id) FROM structures s "
+            "WHERE s.param_set_id = p.id) AS n_motions FROM param_sets p ORDER BY id").fetchall()
+        keys = ("id", "eps_slope", "eps_time", "eps_dx", "eps_dx_position_m", "analysis_version",
+                "complete", "created_at", "note", "n_motions")
+        return [dict(zip(keys, r)) for r in rows]
+
+    def param_set(self, param_set: int | None = None) -> tuple[int, SMSRParams, float]:
+        """``(id, params, eps_dx_position_m)`` of a set (default: the newest complete one)."""
+        if param_set is None:
+            row = self.con.execute(
+                "SELECT id, eps_slope, eps_time, eps_dx, eps_dx_position_m FROM param_sets "
+                "WHERE complete ORDER BY id DESC LIMIT 1").fetchone()
+            if row is None:
+                raise SchemaError(f"library {self.path} has no complete parameter set")
+        else:
+            row = self.con.execute(
+                "SELECT id, eps_slope, eps_time, eps_dx, eps_dx_position_m FROM param_sets "
+                "WHERE id = ?", [int(param_set)]).fetchone()
+            if row is None:
+                known = ", ".join(str(p["id"]) for p in self.param_sets())
+                raise NotFound(f"no parameter set {param_set} (known: {known})")
+        return int(row[0]), SMSRParams(float(row[1]), float(row[2]), float(row[3])), float(row[4])
+
+    def current_param_set(self) -> tuple[int, SMSRParams]:
+        """The parameter set queries use unless told otherwise: the newest complete one."""
+        pid, params, _ = self.param_set()
+        return pid, params
+
+    # ------------------------------------------------------------------- refs
+    def resolve(self, ref: str | int) -> int:
+        """Numeric motion id of ``ref``: a numeric id, ``name@version`` or a name.
+
+        A bare name means the current (not superseded) motion of that name; when several
+        current motions share it, the error lists their ids.
+        """
+        text = str(ref).strip()
+        if re.fullmatch(r"\d+", text):
+            if self.con.execute("SELECT 1 FROM motions WHERE id = ?", [int(text)]).fetchone():
+                return int(text)
+            raise NotFound(f"no motion with id {text}")
+        m = re.fullmatch(r"(.+)@(\d+)", text)
+        if m:
+            row = self.con.execute("SELECT id FROM motions WHERE name = ? AND version = ?",
+                                   [m.group(1), int(m.group(2))]).fetchone()
+            if row is None:
+                raise NotFound(f"no motion {text}")
+            return int(row[0])
+        rows = self.con.execute(
+            "SELECT id, version, superseded_by IS NULL AS current, source_path FROM motions "
+            "WHERE name = ? ORDER BY version", [text]).fetchall()
+        if not rows:
+            raise NotFound(f"no motion named {text!r} (see `motionlib ls`)")
+        current = [r for r in rows if r[2]]
+        if len(current) == 1:
+            return int(current[0][0])
+        if not current:
+            return int(rows[-1][0])
+        listing = ", ".join(f"{text}@{r[1]} (id {r[0]}, {r[3]})" for r in current)
+        raise NotFound(f"{text!r} is ambiguous: {listing}; use one of these ids")
+
+    def list_motions(self, *, include_superseded: bool = False, ids: Sequence[int] | None = None,
+                     where: str | None = None, param_set: int | None = None) -> list[dict[str, Any]]:
+        """Rows for ``motionlib ls``, ordered by name and version.
+
+        ``where`` is a structure query handed to ``store.query`` (the search part);
+        ``ids`` restricts to given motion ids.
+        """
+        sql = _LIST_SQL
+        conds, args = [], []
+        if not include_superseded:
+            conds.append("m.superseded_by IS NULL")
+        if ids is not None:
+            ids = [int(i) for i in ids]
+            if not ids:
+                return []
+            conds.append(f"m.id IN ({', '.join('?' * len(ids))})")
+            args.extend(ids)
+        if where:
+            conds.append(self._where_sql(where, param_set, args))
+        if conds:
+            sql += " WHERE " + " AND ".join(conds)
+        sql += " ORDER BY m.name, m.version"
+        cur = self.con.execute(sql, args)
+        keys = [d[0] for d in cur.description]
+        return [dict(zip(keys, r)) for r in cur.fetchall()]
+
+    def _where_sql(self, where: str, param_set: int | None, args: list[Any]) -> str:
+        """SQL condition on ``motions m`` for a ``--where`` query (hook for ``store.query``).
+
+        ``store.query.compile_query(ast, param_set_id)`` returns ``(sql, params)``: either a
+        condition on the alias ``m`` or a ``SELECT`` whose first column is ``motions.id``;
+        its positional parameters are appended to ``args``.
+        """
+        try:
+            from store import query
+        except ModuleNotFoundError as e:
+            raise MotionLibError("--where needs the structure query module store.query, "
+                                 "which is not installed") from e
+        pid = self.param_set(param_set)[0]
+        sql, params = query.compile_query(query.parse(where), pid)
+        if isinstance(params, dict):
+            raise MotionLibError("store.query returned named parameters; ls expects positional")
+        args.extend(params or [])
+        if sql.lstrip().upper().startswith(("SELECT", "WITH")):
+            return f"m.id IN (SELECT #1 FROM ({sql}))"
+        return f"({sql})"
+
+    def motion_info(self, ref: str | int) -> dict[str, Any]:
+        """Every catalog field of a motion, with metadata, notes, effectors and variant info."""
+        mid = self.resolve(ref)
+        row = self.list_motions(include_superseded=True, ids=[mid])[0]
+        full = self.con.execute(f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?",
+                                [mid]).fetchone()
+        info = dict(zip(_MOTION_COLUMNS, full))
+        info.update(row)
+        info["motion_id"] = mid
+        info["meta"] = json.loads(info["meta"])
+        info["notes"] = json.loads(info["notes"])
+        info["effectors"] = {r[0]: {"joint": r[1], "position_task_m": [r[2], r[3], r[4]]}
+                             for r in self.con.execute(
+                                 "SELECT effector, joint, x_m, y_m, z_m FROM effectors "
+                                 "WHERE motion_id = ? ORDER BY effector", [mid]).fetchall()}
+        var = self.con.execute("SELECT source_motion_id, kind, target, params, report FROM variants "
+                               "WHERE motion_id = ?", [mid]).fetchone()
+        info["variant_of"] = None if var is None else {
+            "source_motion_id": var[0], "kind": var[1], "target": json.loads(var[2]),
+            "params": json.loads(var[3]), "report": json.loads(var[4])}
+        info["ingested_at"] = str(info["ingested_at"])
+        return info
+
+    # ------------------------------------------------------------------ reads
+    def _skeleton(self, skeleton_id: int | None) -> Skeleton | None:
+        if skeleton_id is None:
+            return None
+        row = self.con.execute("SELECT joints FROM skeletons WHERE id = ?", [skeleton_id]).fetchone()
+        if row is None:
+            raise SchemaError(f"skeleton {skeleton_id} is missing from the catalog")
+        return skeleton_from_json(json.loads(row[0]))
+
+    def _channels(self, mid: int) -> list[Channel]:
+        rows = self.con.execute(
+            "SELECT n.name, n.joint, n.kind, n.axis FROM channels c JOIN channel_names n "
+            "ON n.id = c.name_id WHERE c.motion_id = ? ORDER BY c.idx", [mid]).fetchall()
+        return [Channel(name=r[0], joint=r[1], kind=r[2], axis=r[3]) for r in rows]
+
+    def load_motion(self, ref: str | int) -> Motion:
+        """The stored motion (frames from Parquet, skeleton and metadata from the catalog)."""
+        mid = self.resolve(ref)
+        r = dict(zip(_MOTION_COLUMNS, self.con.execute(
+            f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?", [mid]).fetchone()))
+        times, values = self.frames.read(r["frames_file"], r["frames_row_group"], mid)
+        meta = json.loads(r["meta"])
+        for key in ("subject", "trial", "description", "category"):
+            if r[key] is not None:
+                meta.setdefault(key, r[key])
+        meta["library_id"] = mid
+        return Motion(
+            name=r["name"], channels=tuple(self._channels(mid)), values=values, times=times,
+            fps=r["fps"], skeleton=self._skeleton(r["skeleton_id"]), source=r["source_path"],
+            format=r["format"], first_frame=r["first_frame"], unit_m=r["unit_m"],
+            up_axis=r["up_axis"], meta=meta)
+
+    def structure(self, ref: str | int, param_set: int | None = None) -> "MotionStructure":
+        """SMSR of every channel of a stored motion under a parameter set (default current)."""
+        from analysis import ChannelStructure, MotionStructure
+
+        mid = self.resolve(ref)
+        pid, params, _ = self.param_set(param_set)
+        rows = self.con.execute(
+            "SELECT n.name, d.string, s.boundary_frames, s.boundary_times, s.boundary_values "
+            "FROM structures s JOIN channel_names n ON n.id = s.name_id "
+            "JOIN strings d ON d.id = s.string_id "
+            "WHERE s.param_set_id = ? AND s.motion_id = ? ORDER BY s.channel_idx",
+            [pid, mid]).fetchall()
+        if not rows:
+            raise NotFound(f"motion {ref} has no structures under parameter set {pid}; run "
+                           f"`motionlib analyze --lib {self.path}` with that set's thresholds")
+        channels = tuple(ChannelStructure(
+            name=r[0], string=r[1], boundary_frames=np.asarray(r[2], dtype=np.int64),
+            boundary_times=np.asarray(r[3], dtype=np.float64),
+            boundary_values=np.asarray(r[4], dtype=np.float64)) for r in rows)
+        return MotionStructure(channels=channels, params=params)
+
+    def show(self, ref: str | int, param_set: int | None = None) -> dict[str, Any]:
+        """The ``show --json`` document: ``structure --json``'s shape plus the metadata."""
+        from ._analyse import structure_report
+
+        info = self.motion_info(ref)
+        motion = self.load_motion(info["motion_id"])
+        pid = self.param_set(param_set)[0]
+        doc = structure_report(motion, self.structure(info["motion_id"], pid),
+                               file=info["source_path"] or info["id"])
+        doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
+        doc["param_set"] = pid
+        doc.update({k: v for k, v in info.items() if k not in doc})
+        return doc
+
+    def known_hashes(self) -> set[str]:
+        """Content hashes of current file motions (what ingest skips)."""
+        return {r[0] for r in self.con.execute(
+            "SELECT content_hash FROM motions WHERE superseded_by IS NULL AND origin = 'file'"
+        ).fetchall()}
+
+    def motion_for_hash(self, content_hash: str) -> int | None:
+        row = self.con.execute("SELECT min(id) FROM motions WHERE content_hash = ? AND "
+                               "superseded_by IS NULL", [content_hash]).fetchone()
+        return None if row[0] is None else int(row[0])
+
+    def counts(self) -> dict[str, int]:
+        from ._models import TABLES
+
+        return {t: int(self.con.execute(f"SELECT count(*) FROM {t}").fetchone()[0]) for t in TABLES}
+
+    def display_ids(self, mids: Sequence[int]) -> list[str]:
+        rows = {r["motion_id"]: r["id"] for r in self.list_motions(include_superseded=True, ids=mids)}
+        return [rows[int(m)] for m in mids]
+
+    # ---------------------------------------------------------------- writes
+    def add_motion(self, motion: Motion, *, structure: "MotionStructure | None" = None,
+                   metadata: dict[str, Any] | None = None, origin: str = "file",
+                   content_hash: str | None = None, file_size: int | None = None,
+                   notes: Sequence[str] = ()) -> int:
+        """Store one motion (analysed under the current parameter set unless given)."""
+        from ._ingest import prepare_motion
+
+        pid, params, pos_m = self.param_set()
+        prepared = prepare_motion(motion, params=params, param_set_id=pid, eps_dx_position_m=pos_m,
+                                  structure=structure, metadata=metadata, origin=origin,
+                                  content_hash=content_hash, file_size=file_size, notes=notes)
+        return self.commit_batch([prepared])[0]
+
+    def add_variant(self, source: str | int, motion: Motion, kind: str, target: Any,
+                    params: Any, report: Any) -> int:
+        """Store a motion derived from ``source`` (MoM) with its frames; returns its motion id.
+
+        The variant is analysed under the current parameter set and gets effectors like
+        any motion, so it can be searched and exported.
+        """
+        from ._ingest import prepare_motion
+
+        src = self.resolve(source)
+        pid, sparams, pos_m = self.param_set()
+        src_row = self.con.execute("SELECT subject, trial, description, category FROM motions "
+                                   "WHERE id = ?", [src]).fetchone()
+        metadata = dict(zip(("subject", "trial", "description", "category"), src_row))
+        prepared = prepare_motion(motion, params=sparams, param_set_id=pid, eps_dx_position_m=pos_m,
+                                  metadata=metadata, origin="variant")
+        prepared = replace(prepared, variant={"source_motion_id": src, "kind": str(kind),
+                                              "target": target, "params": params, "report": report})
+        return self.commit_batch([prepared])[0]
+
+    def _load_caches(self) -> dict[str, Any]:
+        if self._caches is None:
+            q = self.con.execute
+            self._caches = {
+                "skeleton": dict(q("SELECT hash, id FROM skeletons").fetchall()),
+                "channel": {(r[0], r[1], r[2], r[3]): r[4] for r in q(
+                    "SELECT name, joint, kind, axis, id FROM channel_names").fetchall()},
+                "string": dict(q("SELECT string, id FROM strings").fetchall()),
+                "version": dict(q("SELECT name, max(version) FROM motions GROUP BY name").fetchall()),
+                "path": {r[0]: (r[1], r[2]) for r in q(
+                    "SELECT source_path, id, content_hash FROM motions WHERE superseded_by IS NULL "
+                    "AND origin = 'file' AND source_path IS NOT NULL").fetchall()},
+            }
+        return self._caches
+
+    def _next_ids(self, sequence: str, n: int) -> list[int]:
+        if n == 0:
+            return []
+        return [int(r[0]) for r in self.con.execute(
+            f"SELECT nextval('{sequence}') FROM range(?)", [n]).fetchall()]
+
+    def commit_batch(self, batch: Sequence["PreparedMotion"]) -> list[int]:
+        """Store prepared motions atomically (all or none); returns their motion ids."""
+        self._require_writer()
+        return _commit_batch(self, batch)
+
+    def add_structures(self, param_set_id: int, items: Sequence[tuple[int, "MotionStructure"]]) -> None:
+        """Store re-analysed structures of existing motions, atomically (``analyze``)."""
+        self._require_writer()
+        if not items:
+            return
+        caches = self._load_caches()
+        mids = [int(m) for m, _ in items]
+        name_ids: dict[int, list[int]] = {}
+        for mid, idx, nid in self.con.execute(
+                f"SELECT motion_id, idx, name_id FROM channels WHERE motion_id IN "
+                f"({', '.join('?' * len(mids))}) ORDER BY motion_id, idx", mids).fetchall():
+            name_ids.setdefault(mid, []).append(nid)
+        new_str = sorted({cs.string for _, s in items for cs in s.channels} - set(caches["string"]))
+        str_ids = dict(zip(new_str, self._next_ids("strings_id_seq", len(new_str))))
+        cols: dict[str, list[Any]] = {k: [] for k in ("param_set_id", "motion_id", "channel_idx",
+                                                     "name_id", "string_id")}
+        bf, bt, bv = [], [], []
+        for mid, structure in items:
+            nids = name_ids.get(int(mid), [])
+            if len(nids) != len(structure.channels):
+                raise SchemaError(f"motion {mid}: {len(structure.channels)} structures for "
+                                  f"{len(nids)} channels")
+            for idx, (nid, cs) in enumerate(zip(nids, structure.channels)):
+                for k, v in zip(cols, (param_set_id, int(mid), idx, nid,
+                                       caches["string"].get(cs.string) or str_ids[cs.string])):
+                    cols[k].append(v)
+                bf.append(np.asarray(cs.boundary_frames, dtype=np.int64))
+                bt.append(np.asarray(cs.boundary_times, dtype=np.float64))
+                bv.append(np.asarray(cs.boundary_values, dtype=np.float64))
+        self.con.execute("BEGIN TRANSACTION")
+        try:
+            _insert(self.con, "strings", _strings_columns(new_str, str_ids))
+            _insert(self.con, "structures", {
+                "param_set_id": pa.array(cols["param_set_id"], pa.int32()),
+                "motion_id": pa.array(cols["motion_id"], pa.int64()),
+                "channel_idx": pa.array(cols["channel_idx"], pa.int32()),
+                "name_id": pa.array(cols["name_id"], pa.int32()),
+                "string_id": pa.array(cols["string_id"], pa.int64()),
+                "boundary_frames": _list_array(bf, pa.int64()),
+                "boundary_times": _list_array(bt, pa.float64()),
+                "boundary_values": _list_array(bv, pa.float64()),
+            })
+            self.con.execute("COMMIT")
+        except BaseException:
+            self.con.execute("ROLLBACK")
+            raise
+        caches["string"].update(str_ids)
+
+    def export(self, ref: str | int, out: str | Path) -> Path:
+        """Write a stored motion to ``out`` (.bvh needs a skeleton; .csv/.parquet any)."""
+        from . import formats
+
+        motion = self.load_motion(ref)
+        out = Path(out)
+        ext = out.suffix.lower()
+        if ext == ".bvh" and motion.skeleton is None:
+            raise MotionLibError(f"motion {ref} has no skeleton; export it as .csv or .parquet")
+        if ext not in (".bvh", ".csv", ".parquet"):
+            raise MotionLibError(f"cannot export to {out.name}: use .bvh, .csv or .parquet")
+        formats.save(motion, out)
+        return out
+
+
+# -------------------------------------------------------------------- the writer
+def _skeleton_hash(doc: list[dict[str, Any]], unit_m: float | None, up_axis: str | None) -> str:
+    canon = json.dumps({"joints": doc, "unit_m": unit_m, "up_axis": up_axis}, sort_keys=True,
+                       separators=(",", ":"))
+    return hashlib.sha256(canon.encode()).hexdigest()
+
+
+def _list_array(chunks: list[np.ndarray], value_type: pa.DataType) -> pa.ListArray:
+    lengths = np.fromiter((len(c) for c in chunks), dtype=np.int64, count=len(chunks))
+    offsets = np.zeros(len(chunks) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    flat = np.concatenate(chunks) if chunks else np.zeros(0)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, value_type))
+
+
+def _insert(con: duckdb.DuckDBPyConnection, table: str, data: dict[str, Any]) -> None:
+    arrow = pa.table(data)
+    if arrow.num_rows == 0:
+        return
+    view = f"_new_{table}"
+    con.register(view, arrow)
+    try:
+        cols = ", ".join(data)
+        con.execute(f"INSERT INTO {table} ({cols}) SELECT {cols} FROM {view}")
+    finally:
+        con.unregister(view)
+
+
+def _commit_batch(lib: Library, batch: Sequence["PreparedMotion"]) -> list[int]:
+    """Frames file, then one transaction with all rows of all motions of ``batch``."""
+    if not batch:
+        return []
+    caches = lib._load_caches()
+    now = _utcnow()
+
+    # Pass 1: dictionary entries this batch adds (ids allocated before the transaction;
+    # a rolled-back batch only leaves gaps in the sequences).
+    skel_docs: dict[int, tuple[str, list[dict[str, Any]]]] = {}
+    new_skel: dict[str, dict[str, Any]] = {}
+    new_chan: list[tuple[str, str, str, str]] = []
+    new_str: list[str] = []
+    seen_chan, seen_str = set(caches["channel"]), set(caches["string"])
+    for i, p in enumerate(batch):
+        m = p.motion
+        if m.skeleton is not None:
+            doc = skeleton_to_json(m.skeleton)
+            h = _skeleton_hash(doc, m.unit_m, m.up_axis)
+            skel_docs[i] = (h, doc)
+            if h not in caches["skeleton"] and h not in new_skel:
+                new_skel[h] = {"doc": doc, "unit_m": m.unit_m, "up_axis": m.up_axis,
+                               "root": m.skeleton.root.name, "segment_map": p.segment_map,
+                               "layout": [c.name for c in m.skeleton.channels()]}
+        for c in m.channels:
+            key = (c.name, c.joint, c.kind, c.axis)
+            if key not in seen_chan:
+                seen_chan.add(key)
+                new_chan.append(key)
+        if p.structure is not None:
+            for cs in p.structure.channels:
+                if cs.string not in seen_str:
+                    seen_str.add(cs.string)
+                    new_str.append(cs.string)
+    skel_ids = dict(zip(new_skel, lib._next_ids("skeletons_id_seq", len(new_skel))))
+    chan_ids = dict(zip(new_chan, lib._next_ids("channel_names_id_seq", len(new_chan))))
+    str_ids = dict(zip(new_str, lib._next_ids("strings_id_seq", len(new_str))))
+    mids = lib._next_ids("motions_id_seq", len(batch))
+
+    def skel_id(h: str) -> int:
+        return caches["skeleton"].get(h) or skel_ids[h]
+
+    def chan_id(key: tuple[str, str, str, str]) -> int:
+        return caches["channel"].get(key) or chan_ids[key]
+
+    def str_id(s: str) -> int:
+        return caches["string"].get(s) or str_ids[s]
+
+    # Pass 2: rows.
+    versions: dict[str, int] = {}
+    paths: dict[str, tuple[int, str]] = {}
+    superseded: list[tuple[int, int]] = []
+    motions: dict[str, list[Any]] = {k: [] for k in _MOTION_COLUMNS if k != "superseded_by"}
+    channels: dict[str, list[Any]] = {"motion_id": [], "idx": [], "name_id": []}
+    st: dict[str, list[Any]] = {k: [] for k in ("param_set_id", "motion_id", "channel_idx",
+                                                "name_id", "string_id")}
+    bf: list[np.ndarray] = []
+    bt: list[np.ndarray] = []
+    bv: list[np.ndarray] = []
+    eff: dict[str, list[Any]] = {k: [] for k in ("motion_id", "effector", "joint", "x_m", "y_m",
+                                                 "z_m")}
+    var: dict[str, list[Any]] = {k: [] for k in ("motion_id", "source_motion_id", "kind", "target",
+                                                 "params", "report", "created_at")}
+    tables = []
+    for i, (p, mid) in enumerate(zip(batch, mids)):
+        m = p.motion
+        version = versions.get(m.name, caches["version"].get(m.name, 0)) + 1
+        versions[m.name] = version
+        if p.source_path and p.origin == "file":
+            old = paths.get(p.source_path, caches["path"].get(p.source_path))
+            if old is not None:
+                superseded.append((old[0], mid))
+            paths[p.source_path] = (mid, p.content_hash)
+        row = {
+            "id": mid, "name": m.name, "version": version, "origin": p.origin,
+            "source_path": p.source_path, "content_hash": p.content_hash,
+            "file_size": p.file_size, "format": m.format or "", "fps": float(m.fps),
+            "file_fps": p.file_fps, "n_frames": m.n_frames, "first_frame": int(m.first_frame),
+            "duration_s": m.duration, "n_channels": m.n_channels, "unit_m": m.unit_m,
+            "up_axis": m.up_axis, "skeleton_id": skel_id(skel_docs[i][0]) if i in skel_docs else None,
+            "subject": _text(p.metadata.get("subject")), "trial": _text(p.metadata.get("trial")),
+            "description": p.metadata.get("description"), "category": p.metadata.get("category"),
+            "meta": to_json(m.meta), "notes": to_json(list(p.notes)), "frames_file": "",
+            "frames_row_group": i, "ingested_at": now,
+        }
+        for k, v in row.items():
+            motions[k].append(v)
+        for idx, c in enumerate(m.channels):
+            channels["motion_id"].append(mid)
+            channels["idx"].append(idx)
+            channels["name_id"].append(chan_id((c.name, c.joint, c.kind, c.axis)))
+        if p.structure is not None:
+            for idx, (c, cs) in enumerate(zip(m.channels, p.structure.channels)):
+                st["param_set_id"].append(p.param_set_id)
+                st["motion_id"].append(mid)
+                st["channel_idx"].append(idx)
+                st["name_id"].append(chan_id((c.name, c.joint, c.kind, c.axis)))
+                st["string_id"].append(str_id(cs.string))
+                bf.append(np.asarray(cs.boundary_frames, dtype=np.int64))
+                bt.append(np.asarray(cs.boundary_times, dtype=np.float64))
+                bv.append(np.asarray(cs.boundary_values, dtype=np.float64))
+        for role, joint, x, y, z in p.effectors:
+            for k, v in zip(eff, (mid, role, joint, float(x), float(y), float(z))):
+                eff[k].append(v)
+        if p.variant is not None:
+            v = p.variant
+            for k, val in zip(var, (mid, v["source_motion_id"], v["kind"], to_json(v["target"]),
+                                    to_json(v["params"]), to_json(v["report"]), now)):
+                var[k].append(val)
+        tables.append(_frames.motion_table(mid, m.times, m.values))
+
+    frames_file = _frames.write_batch(lib.path, tables)
+    motions["frames_file"] = [frames_file] * len(batch)
+    ts = pa.timestamp("us")
+    con = lib.con
+    con.execute("BEGIN TRANSACTION")
+    try:
+        _insert(con, "skeletons", {
+            "id": pa.array([skel_ids[h] for h in new_skel], pa.int64()),
+            "hash": list(new_skel),
+            "n_joints": [len(s["doc"]) for s in new_skel.values()],
+            "root": [s["root"] for s in new_skel.values()],
+            "joints": [to_json(s["doc"]) for s in new_skel.values()],
+            "channel_layout": pa.array([s["layout"] for s in new_skel.values()],
+                                       pa.list_(pa.string())),
+            "unit_m": pa.array([s["unit_m"] for s in new_skel.values()], pa.float64()),
+            "up_axis": pa.array([s["up_axis"] for s in new_skel.values()], pa.string()),
+            "segment_map": [to_json(s["segment_map"]) for s in new_skel.values()],
+            "created_at": pa.array([now] * len(new_skel), ts),
+        })
+        _insert(con, "channel_names", {
+            "id": pa.array([chan_ids[k] for k in new_chan], pa.int32()),
+            "name": [k[0] for k in new_chan], "joint": [k[1] for k in new_chan],
+            "kind": [k[2] for k in new_chan], "axis": [k[3] for k in new_chan],
+        })
+        _insert(con, "strings", _strings_columns(new_str, str_ids))
+        motions["ingested_at"] = pa.array(motions["ingested_at"], ts)
+        for k in ("unit_m", "file_fps"):
+            motions[k] = pa.array(motions[k], pa.float64())
+        for k in ("source_path", "up_axis", "subject", "trial", "description", "category"):
+            motions[k] = pa.array(motions[k], pa.string())
+        for k in ("skeleton_id", "file_size"):
+            motions[k] = pa.array(motions[k], pa.int64())
+        _insert(con, "motions", motions)
+        _insert(con, "channels", {
+            "motion_id": pa.array(channels["motion_id"], pa.int64()),
+            "idx": pa.array(channels["idx"], pa.int32()),
+            "name_id": pa.array(channels["name_id"], pa.int32()),
+        })
+        if st["motion_id"]:
+            _insert(con, "structures", {
+                "param_set_id": pa.array(st["param_set_id"], pa.int32()),
+                "motion_id": pa.array(st["motion_id"], pa.int64()),
+                "channel_idx": pa.array(st["channel_idx"], pa.int32()),
+                "name_id": pa.array(st["name_id"], pa.int32()),
+                "string_id": pa.array(st["string_id"], pa.int64()),
+                "boundary_frames": _list_array(bf, pa.int64()),
+                "boundary_times": _list_array(bt, pa.float64()),
+                "boundary_values": _list_array(bv, pa.float64()),
+            })
+        _insert(con, "effectors", eff)
+        var["created_at"] = pa.array(var["created_at"], ts)
+        _insert(con, "variants", var)
+        for old, new in superseded:
+            con.execute("UPDATE motions SET superseded_by = ? WHERE id = ?", [new, old])
+        con.execute("COMMIT")
+    except BaseException:
+        try:
+            con.execute("ROLLBACK")
+        finally:
+            (_frames.frames_dir(lib.path) / frames_file).unlink(missing_ok=True)
+        raise
+    # Only now do the caches learn about the batch (a rollback must not leave stale ids).
+    for h in new_skel:
+        caches["skeleton"][h] = skel_ids[h]
+    caches["channel"].update(chan_ids)
+    caches["string"].update(str_ids)
+    caches["version"].update(versions)
+    caches["path"].update(paths)
+    return mids
+
+
+def _text(value: Any) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    return str(value)
+
+
+def _strings_columns(new_str: list[str], str_ids: dict[str, int]) -> dict[str, Any]:
+    return {
+        "id": pa.array([str_ids[s] for s in new_str], pa.int64()),
+        "string": pa.array(new_str, pa.string()),
+        "n_segments": pa.array([len(s) for s in new_str], pa.int32()),
+        "n_u": pa.array([s.count("U") for s in new_str], pa.int32()),
+        "n_d": pa.array([s.count("D") for s in new_str], pa.int32()),
+        "n_s": pa.array([s.count("S") for s in new_str], pa.int32()),
+    }

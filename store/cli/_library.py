@@ -1,0 +1,327 @@
+"""Library commands: ``init``, ``db upgrade|downgrade|current``, ``ingest``, ``analyze``,
+``ls``, ``show``, ``export``.
+
+Every command takes ``--lib``; every command but ``init`` applies pending migrations
+itself when it opens the library.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import click
+
+from analysis import SMSRParams
+
+from ._common import echo_csv, echo_json, echo_table, is_tty, lib_option, main, note, output_options
+
+
+def _open(lib: Path, *, read_only: bool = False):
+    from .._library import Library
+
+    library = Library.open(lib, read_only=read_only)
+    if library.migrated:
+        note(f"applied migrations {', '.join(library.migrated)} to {library.path}")
+    if library.removed_orphans:
+        note(f"removed {len(library.removed_orphans)} frames file(s) left by an interrupted run")
+    return library
+
+
+class _Progress:
+    """tqdm bar on a terminal (files/s, MB/s); silent otherwise."""
+
+    def __init__(self, total: int, unit: str) -> None:
+        self.bar = None
+        self.start = time.perf_counter()
+        if is_tty() and total > 1:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, unit=unit, file=sys.stderr, dynamic_ncols=True,
+                            leave=False)
+
+    def __call__(self, done: int, nbytes: int | None = None) -> None:
+        if self.bar is None:
+            return
+        self.bar.n = done
+        if nbytes is not None:
+            rate = nbytes / 1e6 / max(time.perf_counter() - self.start, 1e-9)
+            self.bar.set_postfix_str(f"{rate:.1f} MB/s", refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@main.command("init")
+@lib_option
+def init_cmd(lib: Path) -> None:
+    """Create a library (a folder with catalog.duckdb and frames/).
+
+    Example: motionlib init --lib ./library
+    """
+    from .._library import CATALOG, Library
+
+    existed = (lib / CATALOG).exists()
+    with Library.open(lib, create=True) as library:
+        pid, params = library.current_param_set()
+        rev = library.revision()
+    click.echo(f"{'library already exists' if existed else 'created library'} {library.path} "
+               f"(schema {rev}, parameter set {pid}: eps_slope={params.eps_slope:g} "
+               f"eps_time={params.eps_time:g} eps_dx={params.eps_dx:g})")
+
+
+@main.group("db")
+def db_group() -> None:
+    """Schema migrations of a library's catalog.
+
+    Example: motionlib db upgrade --lib ./library
+    """
+
+
+@db_group.command("upgrade")
+@lib_option
+@click.argument("revision", default="head")
+def db_upgrade(lib: Path, revision: str) -> None:
+    """Apply migrations up to REVISION (default: head).
+
+    Example: motionlib db upgrade --lib ./library
+    """
+    from .. import _migrate
+
+    with _open_unmigrated(lib) as library:
+        applied = _migrate.upgrade(library.engine, revision)
+        rev = library.revision()
+        if rev == _migrate.head():
+            library._ensure_param_set()
+    click.echo(f"applied {', '.join(applied)}; now at {rev}" if applied else f"already at {rev}")
+
+
+@db_group.command("downgrade")
+@lib_option
+@click.argument("revision")
+def db_downgrade(lib: Path, revision: str) -> None:
+    """Revert migrations down to REVISION ('base' = empty schema).
+
+    Example: motionlib db downgrade 0001 --lib ./library
+    """
+    from .. import _migrate
+
+    with _open_unmigrated(lib) as library:
+        reverted = _migrate.downgrade(library.engine, revision)
+        rev = library.revision()
+    click.echo(f"reverted {', '.join(reverted)}; now at {rev or 'base'}" if reverted
+               else f"nothing to revert; at {rev or 'base'}")
+
+
+def _open_unmigrated(lib: Path):
+    """The library as it is, without applying migrations (for ``db`` commands)."""
+    from analysis import NotFound
+
+    from .._library import CATALOG, Library, _connect
+
+    path = lib.expanduser().resolve()
+    if not (path / CATALOG).exists():
+        raise NotFound(f"no library at {path}; create one with `motionlib init --lib {path}`")
+    return Library(path, _connect(path / CATALOG, False), False)
+
+
+@db_group.command("current")
+@lib_option
+def db_current(lib: Path) -> None:
+    """Print the catalog's schema revision and what is pending.
+
+    Example: motionlib db current --lib ./library
+    """
+    from .. import _migrate
+
+    path = lib.expanduser().resolve()
+    with _open_unmigrated(lib) as library:
+        rev = library.revision()
+        todo = _migrate.pending(library.engine)
+    click.echo(f"{rev or 'base'} (head {_migrate.head()}"
+               + (f"; pending {', '.join(todo)}: run `motionlib db upgrade --lib {path}`)" if todo
+                  else ", up to date)"))
+
+
+@main.command("ingest")
+@click.argument("paths", nargs=-1, required=True, type=click.Path(path_type=Path))
+@lib_option
+@click.option("--metadata", type=click.Path(exists=True, dir_okay=False, path_type=Path),
+              help="CSV keyed by file stem (e.g. CMU's trials.csv): subject, description, true fps.")
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
+              help="Worker processes (default: all cores).")
+@click.option("--units", type=click.Choice(["m", "cm", "mm", "in", "cmu"]), default=None,
+              help="File length unit (default: guessed per skeleton).")
+@click.option("--up", type=click.Choice(["x", "y", "z"], case_sensitive=False), default=None,
+              help="Up axis (default: guessed).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: int | None,
+               units: str | None, up: str | None, as_json: bool) -> None:
+    """Add motion files (folders are walked recursively) to the library.
+
+    Files already present (same content) are skipped; a changed file at the same path
+    becomes a new version.  Exit code 1 when some file failed.
+
+    Example: motionlib ingest ../shared/data/cmu/bvh --metadata ../shared/data/cmu/trials.csv
+    """
+    from .._ingest import collect_paths, ingest
+
+    with _open(lib) as library:
+        files, _ = collect_paths(paths, exclude=[metadata] if metadata else [])
+        progress = _Progress(len(files), "file")
+        try:
+            result = ingest(library, paths, metadata=metadata, jobs=jobs, units=units,
+                            up=up.upper() if up else None, on_progress=progress)
+        finally:
+            progress.close()
+        ids = library.display_ids(result.motions)
+        skipped_ids = library.display_ids(result.skipped_motions)
+    for n in result.notes:
+        note(n)
+    mb = result.bytes / 1e6
+    secs = max(result.seconds, 1e-9)
+    summary = (f"ingested {result.ingested}, skipped {result.skipped} already present, failed "
+               f"{len(result.failed)} in {result.seconds:.1f} s ({mb / secs:.1f} MB/s, "
+               f"{(result.ingested + result.skipped + len(result.failed)) / secs:.1f} files/s)")
+    if as_json:
+        echo_json({"ingested": result.ingested, "skipped": result.skipped, "failed": result.failed,
+                   "motions": ids, "skipped_motions": skipped_ids,
+                   "motion_ids": result.motions, "notes": result.notes,
+                   "seconds": result.seconds, "bytes": result.bytes})
+    else:
+        for f in result.failed:
+            note(f"failed: {f['error'] if f['error'].startswith(f['path']) else f['path'] + ': ' + f['error']}")
+        click.echo(summary)
+    if result.failed:
+        sys.exit(1)
+
+
+@main.command("analyze")
+@lib_option
+@click.option("--eps-slope", type=float, default=None, help="Near-flat slope threshold, deg/s.")
+@click.option("--eps-time", type=float, default=None, help="Minimum segment duration, s.")
+@click.option("--eps-dx", type=float, default=None, help="Minimum U/D displacement, deg.")
+@click.option("--eps-dx-position-m", type=float, default=None,
+              help="Minimum U/D displacement of translation channels, m (default 0.01).")
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
+              help="Worker processes (default: all cores).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_dx: float | None,
+                eps_dx_position_m: float | None, jobs: int | None, as_json: bool) -> None:
+    """Re-analyse every stored motion from its stored frames into a new parameter set.
+
+    Thresholds not given are taken from the current set; the new set becomes current.
+
+    Example: motionlib analyze --eps-time 0.2
+    """
+    from .._ingest import analyze
+
+    with _open(lib) as library:
+        _, cur, cur_pos = library.param_set()
+        params = SMSRParams(eps_slope=cur.eps_slope if eps_slope is None else eps_slope,
+                            eps_time=cur.eps_time if eps_time is None else eps_time,
+                            eps_dx=cur.eps_dx if eps_dx is None else eps_dx)
+        n = library.counts()["motions"]
+        progress = _Progress(n, "motion")
+        try:
+            report = analyze(library, params, jobs=jobs, on_progress=progress,
+                             eps_dx_position_m=cur_pos if eps_dx_position_m is None
+                             else eps_dx_position_m)
+        finally:
+            progress.close()
+    if as_json:
+        echo_json(report)
+        return
+    p = report["params"]
+    click.echo(f"parameter set {report['param_set']} (eps_slope={p['eps_slope']:g} "
+               f"eps_time={p['eps_time']:g} eps_dx={p['eps_dx']:g}): analysed "
+               f"{report['analysed']} motions in {report['seconds']:.1f} s"
+               + (" (resumed)" if report["resumed"] else "") + "; it is now the current set")
+
+
+_LS_COLUMNS = ["id", "motion_id", "name", "fps", "n_frames", "duration_s", "n_channels",
+               "category", "description", "source_path"]
+
+
+@main.command("ls")
+@lib_option
+@click.option("--where", default=None, help="Structure query (see `motionlib search --help`).")
+@click.option("--params", "param_set", type=int, default=None,
+              help="Parameter set for --where (default: the newest).")
+@click.option("--all", "include_superseded", is_flag=True, help="Include superseded versions.")
+@output_options
+def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_superseded: bool,
+           fmt: str) -> None:
+    """List the motions of the library.
+
+    Example: motionlib ls --json
+    """
+    with _open(lib, read_only=True) as library:
+        rows = library.list_motions(include_superseded=include_superseded, where=where,
+                                    param_set=param_set)
+    for r in rows:
+        r["ingested_at"] = str(r["ingested_at"])
+        r["duration_s"] = round(float(r["duration_s"]), 4)
+    if fmt == "json":
+        echo_json(rows)
+    elif fmt == "csv":
+        echo_csv(rows)
+    else:
+        echo_table([{**r, "duration_s": f"{r['duration_s']:.2f}", "fps": f"{r['fps']:g}"}
+                    for r in rows], _LS_COLUMNS)
+
+
+@main.command("show")
+@click.argument("ref")
+@lib_option
+@click.option("--params", "param_set", type=int, default=None,
+              help="Parameter set (default: the newest).")
+@click.option("--json", "as_json", is_flag=True, help="Print the full document as JSON.")
+def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
+    """Show a motion's metadata and each channel's SMSR string.
+
+    REF is the motion's name (e.g. 02_06), name@version or numeric id.
+
+    Example: motionlib show 02_06 --json
+    """
+    with _open(lib, read_only=True) as library:
+        doc = library.show(ref, param_set)
+    if as_json:
+        echo_json(doc)
+        return
+    click.echo(f"{doc['id']} (id {doc['motion_id']}): {doc['file']}")
+    click.echo(f"  {doc['n_frames']} frames at {doc['fps']:g} fps, {doc['duration_s']:.2f} s, "
+               f"first frame {doc['first_frame']}, {len(doc['channels'])} channels")
+    for key in ("subject", "trial", "category", "description"):
+        if doc.get(key):
+            click.echo(f"  {key}: {doc[key]}")
+    for role, e in doc["effectors"].items():
+        x, y, z = e["position_task_m"]
+        click.echo(f"  {role} ({e['joint']}) final position: ({x:.3f}, {y:.3f}, {z:.3f}) m")
+    for n in doc["notes"]:
+        click.echo(f"  note: {n}")
+    p = doc["params"]
+    click.echo(f"  parameter set {doc['param_set']}: eps_slope={p['eps_slope']:g} "
+               f"eps_time={p['eps_time']:g} eps_dx={p['eps_dx']:g}")
+    echo_table([{"channel": c["name"], "segments": len(c["string"]), "string": c["string"]}
+                for c in doc["channels"]])
+
+
+@main.command("export")
+@click.argument("ref")
+@lib_option
+@click.option("-o", "--output", "out", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Output file: .bvh, .parquet or .csv.")
+def export_cmd(ref: str, lib: Path, out: Path) -> None:
+    """Write a stored motion to a file.
+
+    Example: motionlib export 02_06 -o 02_06.bvh
+    """
+    with _open(lib, read_only=True) as library:
+        mid = library.resolve(ref)
+        path = library.export(mid, out)
+        info = library.motion_info(mid)
+    click.echo(f"wrote {info['id']} ({info['n_frames']} frames) to {path}")
