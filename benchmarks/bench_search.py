@@ -1,0 +1,383 @@
+"""Structure-search benchmark on a synthetic 1,000,000-motion x 60-channel library (issue 5).
+
+The library is built directly in the catalog schema of ``store/_models.py`` (DuckDB
+tables created from the SQLAlchemy models, rows bulk-loaded from Arrow):
+
+* the strings come from the real distribution: every CMU BVH trial in
+  ``../shared/data/cmu/bvh`` is analysed with SMSR; a synthetic motion is a random
+  time window (1.5-12 s) of one real trial, whose per-channel string is the run of
+  the trial's segments the window covers (the boundary points inside the window, the
+  window ends as first/last point), and 15% of a motion's channels take the same
+  channel of another window (more distinct combinations, same marginals);
+* 30% of the motions are generalised variants of an earlier synthetic motion: the
+  generalisation preserves every string (the paper's Eq. 5), so they repeat their
+  source's strings, and they get ``origin = 'variant'`` and a ``variants`` row;
+* metadata (subject, description, category) comes from the real CMU trial index.
+
+Then, in the same run, it times (p50/p95 over repeated runs, query values rotated):
+a 2-term query, a glob query and a count query through ``store._search.search``
+(dictionary-first evaluation over the sorted search index), the same queries through
+``compile_filter`` over the plain ``structures`` table, and the naive baseline that
+evaluates ``regexp_matches`` on every channel row.  It prints the build time of the
+library and of the search index, and the report's build time.
+
+Run:  .venv/bin/python benchmarks/bench_search.py [--motions 1000000] [--dir /tmp/x]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import shutil
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+SHARED = REPO.parent / "shared" / "data"
+
+JOINTS = ("LeftUpLeg", "LeftLeg", "LeftFoot", "RightUpLeg", "RightLeg", "RightFoot", "Spine",
+          "Spine1", "Neck", "Head", "LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand",
+          "RightShoulder", "RightArm", "RightForeArm", "RightHand")
+ROOT_CHANNELS = ("Hips.Xposition", "Hips.Yposition", "Hips.Zposition", "Hips.Zrotation",
+                 "Hips.Yrotation", "Hips.Xrotation")
+CHANNELS = ROOT_CHANNELS + tuple(f"{j}.{k}" for j in JOINTS
+                                 for k in ("Zrotation", "Yrotation", "Xrotation"))
+
+
+def read_bvh(path: Path) -> tuple[list[str], np.ndarray, float]:
+    """Channel names, values (frames x channels) and fps of a BVH file.
+
+    Uses the project's reader when it imports; otherwise a minimal reader (the benchmark
+    must not depend on the store's ingest being finished).
+    """
+    try:
+        from store.formats import bvh  # noqa: PLC0415
+
+        m = bvh.load(path)
+        return [c.name for c in m.channels], np.asarray(m.values), float(m.fps)
+    except ImportError:
+        text = path.read_text()
+        head, _, motion = text.partition("MOTION")
+        names: list[str] = []
+        joint = None
+        for line in head.splitlines():
+            w = line.split()
+            if w and w[0] in ("ROOT", "JOINT"):
+                joint = w[1]
+            elif w and w[0] == "CHANNELS":
+                names += [f"{joint}.{k}" for k in w[2:]]
+        lines = motion.strip().splitlines()
+        frame_time = float(lines[1].split(":")[1])
+        return names, np.loadtxt(lines[2:], dtype=np.float64, ndmin=2), 1.0 / frame_time
+
+
+def real_structures() -> list[dict]:
+    """SMSR of the CMU trials: per trial, per benchmark channel, string and boundaries."""
+    from analysis._smsr import structures_from_motion  # noqa: PLC0415
+
+    out = []
+    for path in sorted((SHARED / "cmu" / "bvh").rglob("*.bvh")):
+        names, values, fps = read_bvh(path)
+        values = values[1:]  # frame 1 is the converter's T-pose
+        idx = [names.index(c) for c in CHANNELS]
+        eps = [0.01 / 0.0564 if c.endswith("position") else 1.0 for c in CHANNELS]
+        st = structures_from_motion(values[:, idx], fps=fps, names=list(CHANNELS), eps_dx=eps)
+        out.append({"name": path.stem, "duration": (values.shape[0] - 1) / fps, "fps": fps,
+                    "channels": [(c.string, np.asarray(c.boundary_times),
+                                  np.asarray(c.boundary_values)) for c in st.channels]})
+    return out
+
+
+def make_windows(real: list[dict], n: int, rng: np.random.Generator, eps_time: float = 1 / 6):
+    """``n`` random windows of real trials -> per channel strings and boundary lists."""
+    src = rng.integers(0, len(real), n)
+    strings = np.empty((n, len(CHANNELS)), dtype=object)
+    times = np.empty((n, len(CHANNELS)), dtype=object)
+    values = np.empty((n, len(CHANNELS)), dtype=object)
+    meta = np.zeros((n, 3))  # source trial, duration, fps
+    for r, trial in enumerate(real):
+        w = np.flatnonzero(src == r)
+        if not len(w):
+            continue
+        dur = np.minimum(rng.uniform(1.5, 12.0, len(w)), trial["duration"])
+        a = rng.uniform(0, 1, len(w)) * (trial["duration"] - dur)
+        b = a + dur
+        meta[w] = np.column_stack([np.full(len(w), r), dur, np.full(len(w), trial["fps"])])
+        for c, (s, bt, bv) in enumerate(trial["channels"]):
+            k0 = np.searchsorted(bt, a + eps_time, "left")
+            k1 = np.searchsorted(bt, b - eps_time, "right") - 1
+            mid = np.searchsorted(bt, (a + b) / 2, "right") - 1
+            va = np.interp(a, bt, bv)
+            vb = np.interp(b, bt, bv)
+            for j, wi in enumerate(w.tolist()):
+                if k1[j] < k0[j]:
+                    seg = min(int(mid[j]), len(s) - 1)
+                    strings[wi, c] = s[seg]
+                    times[wi, c] = [0.0, float(dur[j])]
+                    values[wi, c] = [float(va[j]), float(vb[j])]
+                else:
+                    strings[wi, c] = s[k0[j] - 1:k1[j] + 1]
+                    inner = slice(k0[j], k1[j] + 1)
+                    times[wi, c] = [0.0, *(bt[inner] - a[j]).tolist(), float(dur[j])]
+                    values[wi, c] = [float(va[j]), *bv[inner].tolist(), float(vb[j])]
+    return strings, times, values, meta
+
+
+def read_trials() -> list[dict]:
+    with open(SHARED / "cmu" / "trials.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("Subject", "").strip().isdigit()]
+    out = []
+    for r in rows:
+        desc = (r.get("Motion Description") or "").strip() or "unknown"
+        out.append({"subject": r["Subject"].strip(), "trial": r["Trial #"].strip(),
+                    "description": desc,
+                    "category": desc.split(" - ")[0].split(",")[0].split("(")[0].strip().lower()})
+    return out
+
+
+def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_windows: int) -> dict:
+    """Write ``root/catalog.duckdb`` in the store schema; returns timings and sizes."""
+    import duckdb  # noqa: PLC0415
+    import sqlalchemy as sa  # noqa: PLC0415
+
+    from store._models import SEQUENCES, metadata  # noqa: PLC0415
+
+    t0 = time.perf_counter()
+    real = real_structures()
+    t_analyse = time.perf_counter() - t0
+    strings, btimes, bvalues, wmeta = make_windows(real, n_windows, rng)
+    n_ch = len(CHANNELS)
+
+    # dictionary of strings (ids in first-seen order, like an ingest would assign)
+    flat = strings.ravel()
+    uniq, inverse = np.unique(flat.astype(str), return_inverse=True)
+    wsid = (inverse.reshape(strings.shape) + 1).astype(np.int64)
+
+    # motions -> windows; 30% variants copy the window (and so the strings) of an earlier motion
+    win = rng.integers(0, n_windows, n_motions)
+    is_var = rng.random(n_motions) < 0.3
+    is_var[0] = False
+    src = np.where(is_var, (rng.random(n_motions) * np.arange(n_motions)).astype(np.int64), -1)
+    win = np.where(is_var, win[np.maximum(src, 0)], win)
+    # 15% of the channels of recorded motions come from another window (same channel)
+    key = win[:, None] * n_ch + np.arange(n_ch)[None, :]
+    mutate = (rng.random((n_motions, n_ch)) < 0.15) & ~is_var[:, None]
+    other = rng.integers(0, n_windows, (n_motions, n_ch)) * n_ch + np.arange(n_ch)[None, :]
+    key = np.where(mutate, other, key)
+    # a variant repeats its source motion's (possibly mutated) strings
+    for _ in range(3):  # chains of variants: follow sources a few levels
+        key = np.where(is_var[:, None], key[np.maximum(src, 0)], key)
+    t_gen = time.perf_counter() - t0
+
+    root.mkdir(parents=True, exist_ok=True)
+    db = root / "catalog.duckdb"
+    engine = sa.create_engine(f"duckdb:///{db}")
+    with engine.begin() as conn:
+        for seq in SEQUENCES:
+            seq.create(conn, checkfirst=True)
+        metadata.create_all(conn)
+    engine.dispose()
+    con = duckdb.connect(str(db))
+
+    trials = read_trials()
+    tri = rng.integers(0, len(trials), n_motions)
+    ids = np.arange(1, n_motions + 1, dtype=np.int64)
+    dur = wmeta[win, 1]
+    fps = wmeta[win, 2]
+    nfr = np.round(dur * fps).astype(np.int64) + 1
+    names = np.array([f"syn{i:07d}" for i in range(n_motions)], dtype=object)
+    subj = np.array([t["subject"] for t in trials], dtype=object)[tri]
+    desc = np.array([t["description"] for t in trials], dtype=object)[tri]
+    cat = np.array([t["category"] for t in trials], dtype=object)[tri]
+    motions = pa.table({
+        "id": ids, "name": names, "version": np.ones(n_motions, np.int32),
+        "origin": np.where(is_var, "variant", "file"), "subject": subj,
+        "trial": (tri % 40 + 1).astype(str), "description": desc, "category": cat,
+        "fps": fps, "n_frames": nfr, "duration_s": dur,
+    })
+    con.register("motions_in", motions)
+    con.execute("""
+        INSERT INTO skeletons VALUES (1, 'bench', 19, 'Hips', '[]', ?, 0.0564, 'Y', '{}', now())
+    """, [list(CHANNELS)])
+    con.execute(f"""
+        INSERT INTO motions (id, name, version, origin, source_path, content_hash, file_size, format,
+            fps, file_fps, n_frames, first_frame, duration_s, n_channels, unit_m, up_axis,
+            skeleton_id, subject, trial, description, category, meta, notes, frames_file,
+            frames_row_group, ingested_at, superseded_by)
+        SELECT id, name, version, origin, NULL, md5(name), NULL, 'bvh', fps, fps, n_frames, 1,
+               duration_s, {n_ch}, 0.0564, 'Y', 1, subject, trial, description, category, '{{}}',
+               '[]', 'bench.parquet', 0, now(), NULL FROM motions_in
+    """)
+    var_ids = ids[is_var]
+    con.register("variants_in", pa.table({"motion_id": var_ids, "source": src[is_var] + 1}))
+    con.execute("""INSERT INTO variants SELECT motion_id, source, 'generalize', 'null', '{}', '{}', now()
+                   FROM variants_in""")
+    con.execute("INSERT INTO channel_names SELECT i + 1, n, split_part(n, '.', 1), "
+                "CASE WHEN n LIKE '%position' THEN 'position' ELSE 'rotation' END, "
+                "left(split_part(n, '.', 2), 1) FROM (SELECT unnest(?) n, generate_subscripts(?, 1) - 1 i)",
+                [list(CHANNELS), list(CHANNELS)])
+    counts = {s: np.char.count(uniq.astype(str), s) for s in "UDS"}
+    con.register("strings_in", pa.table({
+        "id": np.arange(1, len(uniq) + 1, dtype=np.int64), "string": uniq.astype(str),
+        "n_segments": np.char.str_len(uniq.astype(str)), "n_u": counts["U"], "n_d": counts["D"],
+        "n_s": counts["S"]}))
+    con.execute("INSERT INTO strings SELECT * FROM strings_in")
+    con.execute("""INSERT INTO param_sets VALUES (1, 1/60, 1/6, 1.0, 0.01, 1, true, now(), 'bench')""")
+    # boundary lists live once per window-channel; rows reference them by key
+    wkeys = np.arange(n_windows * n_ch, dtype=np.int64)
+    bt = btimes.ravel()
+    bv = bvalues.ravel()
+    fr = [np.round(np.asarray(t) * wmeta[k // n_ch, 2]).astype(np.int64).tolist()
+          for k, t in zip(wkeys.tolist(), bt)]
+    con.register("bounds_in", pa.table({
+        "key": wkeys, "sid": wsid.ravel(), "bf": pa.array(fr, pa.list_(pa.int64())),
+        "bt": pa.array(list(bt), pa.list_(pa.float64())),
+        "bv": pa.array(list(bv), pa.list_(pa.float64()))}))
+    con.execute("CREATE TEMP TABLE bounds AS SELECT * FROM bounds_in")
+    n_rows = n_motions * n_ch
+    rows = pa.table({
+        "motion_id": np.repeat(ids, n_ch),
+        "idx": np.tile(np.arange(n_ch, dtype=np.int32), n_motions),
+        "key": key.ravel(),
+    })
+    con.register("rows_in", rows)
+    t_load0 = time.perf_counter()
+    con.execute("INSERT INTO channels SELECT motion_id, idx, idx + 1 FROM rows_in")
+    con.execute("""INSERT INTO structures SELECT 1, r.motion_id, r.idx, r.idx + 1, b.sid, b.bf, b.bt, b.bv
+                   FROM rows_in r JOIN bounds b USING (key) ORDER BY r.motion_id, r.idx""")
+    for seq, table in (("motions_id_seq", "motions"), ("strings_id_seq", "strings"),
+                       ("channel_names_id_seq", "channel_names"), ("param_sets_id_seq", "param_sets"),
+                       ("skeletons_id_seq", "skeletons")):
+        # advance the sequences past the bulk-loaded ids, as real inserts would have
+        nxt = con.execute(f"SELECT max(id) FROM {table}").fetchall()[0][0]
+        con.execute(f"SELECT max(nextval('{seq}')) FROM range({int(nxt)})")
+    con.execute("CHECKPOINT")
+    t_total = time.perf_counter() - t0
+    con.close()
+    return {"analyse_s": t_analyse, "generate_s": t_gen, "load_s": t_total - (t_load0 - t0),
+            "build_s": t_total, "rows": n_rows, "distinct_strings": int(len(uniq)),
+            "motions": n_motions, "channels": n_ch}
+
+
+def timeit(fn, values, repeat: int) -> tuple[float, float, object]:
+    ts = []
+    out = None
+    for i in range(repeat):
+        t = time.perf_counter()
+        out = fn(values[i % len(values)])
+        ts.append(time.perf_counter() - t)
+    ts.sort()
+    return statistics.median(ts) * 1e3, ts[min(len(ts) - 1, int(round(0.95 * (len(ts) - 1))))] * 1e3, out
+
+
+QUERIES = {
+    "2-term": ['RightForeArm.Xrotation ~ "{r}" and LeftUpLeg.Xrotation ~ "^UD"',
+               ["^SU", "^DUD", "^UDU", "SUS$", "^D$"]],
+    "glob": ['Right*.Zrotation ~ "{r}"', ["^SUSD", "DSUS", "^USDU", "SDSU"]],
+    "count": ['count(U in RightArm.*) > {r}', ["5", "6", "7", "8"]],
+}
+NAIVE = {  # the same matching done by evaluating regexp_matches on every channel row
+    "2-term": ("SELECT count(*) FROM (SELECT s.motion_id FROM structures s JOIN strings t ON t.id = s.string_id "
+               "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND "
+               "regexp_matches(CASE WHEN s.motion_id > 0 THEN t.string END, ?) AND c.name = 'RightForeArm.Xrotation' "
+               "INTERSECT SELECT s.motion_id FROM structures s JOIN strings t ON t.id = s.string_id "
+               "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND "
+               "regexp_matches(CASE WHEN s.motion_id > 0 THEN t.string END, '^UD') AND c.name = 'LeftUpLeg.Xrotation')"),
+    "glob": ("SELECT count(DISTINCT s.motion_id) FROM structures s JOIN strings t ON t.id = s.string_id "
+             "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND "
+             "regexp_matches(CASE WHEN s.motion_id > 0 THEN t.string END, ?) AND c.name GLOB 'Right*.Zrotation'"),
+    "count": ("SELECT count(*) FROM (SELECT s.motion_id FROM structures s JOIN strings t ON t.id = s.string_id "
+              "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND c.name GLOB 'RightArm.*' "
+              "GROUP BY s.motion_id HAVING sum(length(regexp_replace(CASE WHEN s.motion_id > 0 THEN t.string END, "
+              "'[^U]', '', 'g'))) > CAST(? AS INTEGER))"),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--motions", type=int, default=1_000_000)
+    ap.add_argument("--windows", type=int, default=20_000)
+    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--dir", type=Path, default=None, help="library directory (default: a temp dir)")
+    ap.add_argument("--keep", action="store_true", help="keep the library directory")
+    ap.add_argument("--no-report", action="store_true", help="skip timing the report")
+    args = ap.parse_args()
+
+    root = args.dir or Path(tempfile.mkdtemp(prefix="bench_search_"))
+    if (root / "catalog.duckdb").exists():
+        shutil.rmtree(root)
+    rng = np.random.default_rng(20040923)
+    info = build_library(root, args.motions, rng, args.windows)
+    print(f"library: {info['motions']:,} motions x {info['channels']} channels = {info['rows']:,} "
+          f"structure rows, {info['distinct_strings']:,} distinct strings")
+    print(f"build: {info['build_s']:.1f} s (SMSR of the CMU trials {info['analyse_s']:.1f} s, "
+          f"sampling {info['generate_s'] - info['analyse_s']:.1f} s, DuckDB load {info['load_s']:.1f} s)")
+
+    import duckdb  # noqa: PLC0415
+
+    from store._search import ensure_search_index, search  # noqa: PLC0415
+    from store.query import compile_filter  # noqa: PLC0415
+
+    con = duckdb.connect(str(root / "catalog.duckdb"))
+    lib = _BenchLib(con, root)
+    t = time.perf_counter()
+    source = ensure_search_index(lib)
+    print(f"search index ({source}): built in {time.perf_counter() - t:.1f} s")
+
+    print(f"\n{'query':8} {'search p50':>11} {'p95':>8} {'filter-only p50':>16} {'naive p50':>10} "
+          f"{'speed-up':>9}  hits (last run)")
+    ok = True
+    for label, (template, values) in QUERIES.items():
+        queries = [template.format(r=v) for v in values]
+        search(lib, queries[0], limit=20)  # warm-up: attach the index, compile regexes
+        p50, p95, table = timeit(lambda q: search(lib, q, limit=20), queries, args.repeat)
+
+        def plain(q: str) -> int:
+            where, params = compile_filter(q, 1)
+            return con.execute(f"SELECT count(*) FROM motions m WHERE {where}", params).fetchall()[0][0]
+
+        f50, _, n_plain = timeit(plain, queries, max(3, args.repeat // 4))
+        n50, _, n_naive = timeit(lambda v: con.execute(NAIVE[label], [v]).fetchall()[0][0], values,
+                                 max(3, args.repeat // 5))
+        speed = n50 / p50
+        ok &= p50 <= 100 and speed >= 10
+        total = table.schema.metadata.get(b"total_matches", b"?").decode() if table.schema.metadata else "?"
+        print(f"{label:8} {p50:9.1f}ms {p95:6.1f}ms {f50:14.1f}ms {n50:8.1f}ms {speed:8.1f}x  "
+              f"{total} (filter {n_plain}, naive {n_naive})  e.g. {queries[-1]}")
+    print(f"\ntarget p50 <= 100 ms and >= 10x naive: {'met' if ok else 'NOT met'}")
+
+    if not args.no_report:
+        from store._report import report  # noqa: PLC0415
+
+        t = time.perf_counter()
+        rep = report(lib)
+        print(f"report numbers: {time.perf_counter() - t:.1f} s "
+              f"({rep['motions']:,} motions, {rep['frames']:,} frames, {rep['hours']:.1f} h)")
+    con.close()
+    if not args.keep and args.dir is None:
+        shutil.rmtree(root)
+
+
+class _BenchLib:
+    """The two things search needs from a Library: the connection and the directory."""
+
+    def __init__(self, con, path: Path) -> None:
+        self.con = con
+        self.path = path
+        self.read_only = False
+
+    def current_param_set(self):
+        from analysis import SMSRParams  # noqa: PLC0415
+
+        return 1, SMSRParams()
+
+
+if __name__ == "__main__":
+    main()
