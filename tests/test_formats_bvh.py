@@ -1,0 +1,388 @@
+"""BVH reader/writer on every real BVH in shared/data, its quirk files, and broken copies."""
+
+from __future__ import annotations
+
+import re
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis import MotionLibError, ParseError
+from store import formats
+from store.formats import bvh
+
+
+def _header_counts(path: Path) -> tuple[int, int, float]:
+    """Frames, channel count and frame time read with plain regexes (an independent reading)."""
+    text = path.read_text()
+    frames = int(re.search(r"Frames:\s*(\d+)", text).group(1))
+    frame_time = float(re.search(r"Frame Time:\s*(\S+)", text).group(1))
+    channels = sum(int(n) for n in re.findall(r"CHANNELS\s+(\d+)", text))
+    return frames, channels, frame_time
+
+
+def _lines(path: Path) -> list[str]:
+    return path.read_text().split("\n")
+
+
+def _line_of(lines: list[str], pattern: str, start: int = 0) -> int:
+    """0-based index of the first line at or after ``start`` matching ``pattern``."""
+    return next(i for i in range(start, len(lines)) if re.search(pattern, lines[i]))
+
+
+def _write(tmp_path: Path, lines: list[str], name: str = "broken.bvh") -> Path:
+    p = tmp_path / name
+    p.write_text("\n".join(lines))
+    return p
+
+
+def _parse_error(path: Path) -> ParseError:
+    with pytest.raises(ParseError) as info:
+        bvh.load(path)
+    assert info.value.path == str(path)
+    return info.value
+
+
+def test_every_bvh_loads(all_bvh_files):
+    for path in all_bvh_files:
+        m = bvh.load(path)
+        frames, channels, frame_time = _header_counts(path)
+        assert m.values.shape == (frames, channels), path.name
+        assert m.name == path.stem and m.format == "bvh" and m.source == str(path)
+        assert m.meta["frame_time"] == frame_time
+        assert m.fps == pytest.approx(1.0 / frame_time)
+        np.testing.assert_allclose(m.times, np.arange(frames) / m.fps)
+        assert m.skeleton is not None and m.channels == m.skeleton.channels()
+
+
+def test_values_match_pybvh(all_bvh_files):
+    """pybvh (radians, root positions split off) is an independent reading of the same numbers."""
+    pybvh = pytest.importorskip("pybvh")
+    warnings.simplefilter("ignore")
+    for path in all_bvh_files:
+        ours = bvh.load(path)
+        theirs = pybvh.read_bvh_file(path)
+        rot = np.array([c.kind == "rotation" for c in ours.channels])
+        angles = ours.values[:, rot].reshape(ours.n_frames, -1, 3)
+        np.testing.assert_allclose(angles, np.degrees(theirs.joint_angles), atol=1e-9, err_msg=path.name)
+        root = ours.skeleton.root
+        pos = [ours.channel_index(f"{root.name}.{a}position") for a in "XYZ"]
+        np.testing.assert_allclose(ours.values[:, pos], theirs.root_pos, atol=1e-12, err_msg=path.name)
+
+
+def test_cmu_files_follow_the_documented_layout(cmu_bvh_files):
+    for path in cmu_bvh_files:
+        m = bvh.load(path)
+        sk = m.skeleton
+        assert len(sk.joints) == 31
+        assert sk.root.channels == ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")
+        assert all(j.channels == ("Zrotation", "Yrotation", "Xrotation") for j in sk.joints[1:])
+        assert sum(j.end_site is not None for j in sk.joints) == 7
+        assert m.meta["frame_time"] == 0.0083333  # written ".0083333"
+
+
+# --------------------------------------------------------------------------- quirk files
+
+def test_bvhio_zxy_two_frames(shared_data):
+    m = bvh.load(shared_data / "bvh-quirks" / "bvhio_example.bvh")
+    assert m.n_frames == 2
+    assert {j.rotation_order for j in m.skeleton.joints} == {"ZXY"}
+    np.testing.assert_allclose(m.values[:, :3], [[8.03, 35.01, 88.36], [7.81, 35.10, 86.47]])
+
+
+def test_pybvh_mixed_orders(shared_data):
+    m = bvh.load(shared_data / "bvh-quirks" / "pybvh_mixed_orders.bvh")
+    orders = {j.rotation_order for j in m.skeleton.joints}
+    assert {"XZY", "YZX", "ZYX", "XYZ"} <= orders
+
+
+def test_pybvh_rotation_first_root(shared_data):
+    m = bvh.load(shared_data / "bvh-quirks" / "pybvh_rotation_first_root.bvh")
+    assert m.skeleton.root.channels[:3] == ("Zrotation", "Xrotation", "Yrotation")
+    # columns stay in file order: the first three numbers of each frame are the root's Z, X, Y rotation
+    np.testing.assert_array_equal(m.column("Hips.Zrotation"), [5, 6, 7, 8])
+    np.testing.assert_array_equal(m.column("Hips.Xposition"), [10, 11, 12, 13])
+    np.testing.assert_array_equal(m.column("Hips.Zposition"), [-20, -19, -18, -17])
+
+
+def test_bvhtoolbox_scientific_notation_and_tab_frames(shared_data):
+    path = shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh"
+    assert "Frames:\t101" in path.read_text()
+    m = bvh.load(path)
+    lines = _lines(path)
+    first = _line_of(lines, r"^Frame Time") + 1
+    row = next(i for i in range(first, len(lines)) if "e-0" in lines[i])
+    tokens = lines[row].split()
+    col = next(k for k, t in enumerate(tokens) if "e-0" in t)
+    assert m.values[row - first, col] == float(tokens[col])
+    assert abs(m.values[row - first, col]) < 1e-3
+
+
+def test_mixamo_colon_names(shared_data):
+    m = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_mixamo_colons.bvh")
+    assert len(m.skeleton.joints) == 55
+    assert m.skeleton.root.name == "mixamorig:Hips"
+    assert m.channel_names[0] == "mixamorig:Hips.Xposition"
+    assert m.column("mixamorig:Spine.Zrotation").shape == (69,)
+
+
+@pytest.mark.parametrize("name, x0, child1", [("fairmotion_sinusoidal.bvh", -3.0, 5.0),
+                                              ("fairmotion_sinusoidal_2.bvh", -4.0, 2.0)])
+def test_fairmotion_triangle_wave_known_by_construction(shared_data, name, x0, child1):
+    m = bvh.load(shared_data / "bvh-quirks" / name)
+    assert m.skeleton.names == ("base", "child1", "child2", "child3")
+    assert all(j.end_site is None for j in m.skeleton.joints)
+    np.testing.assert_array_equal(m.skeleton.joints[1].offset, [0.0, child1, 0.0])
+    k = np.arange(120)
+    wave = -90.0 + (45.0 - np.abs(k % 90 - 45.0))  # -90 -> -45 -> -90 -> ...
+    expected = np.zeros((120, 15))
+    expected[:, :3] = [x0, 6.0, 5.0]
+    expected[:, m.channel_index("child2.Xrotation")] = wave
+    np.testing.assert_array_equal(m.values, expected)
+    assert m.fps == pytest.approx(60.0)
+
+
+def test_pymo_xyz_end_joints(shared_data):
+    m = bvh.load(shared_data / "bvh-quirks" / "pymo_walk_xyz.bvh")
+    assert m.n_frames == 1064
+    assert {j.rotation_order for j in m.skeleton.joints} == {"XYZ"}
+    end_joints = [j for j in m.skeleton.joints if j.name.endswith("_End")]
+    assert end_joints and all(j.end_site is not None for j in end_joints)
+
+
+# --------------------------------------------------------------------------- T-pose rule
+
+def test_leading_tpose_rule_on_every_file(all_bvh_files):
+    for path in all_bvh_files:
+        m = bvh.load(path)
+        expected = 1 if "cmu" in path.parts else 0
+        assert formats.leading_tpose_frames(m) == expected, path.name
+
+
+def test_skip_frames_auto(shared_data):
+    path = shared_data / "cmu" / "bvh" / "02" / "02_03.bvh"
+    full = bvh.load(path)
+    m = bvh.load(path, skip_frames="auto")
+    assert m.first_frame == 1 and m.n_frames == full.n_frames - 1
+    np.testing.assert_array_equal(m.values, full.values[1:])
+    assert m.times[0] == 0.0
+    quirk = bvh.load(shared_data / "bvh-quirks" / "fairmotion_sinusoidal.bvh", skip_frames="auto")
+    assert quirk.first_frame == 0 and quirk.n_frames == 120
+
+
+# --------------------------------------------------------------------------- format variants
+
+def test_crlf_tabs_to_spaces_and_brace_on_joint_line_parse_the_same(shared_data, tmp_path):
+    path = shared_data / "cmu" / "bvh" / "02" / "02_03.bvh"
+    ref = bvh.load(path)
+    text = path.read_text()
+    crlf = tmp_path / "crlf.bvh"
+    crlf.write_bytes(text.replace("\n", "\r\n").encode())
+    spaces = _write(tmp_path, [line.replace("\t", "  ") for line in text.split("\n")], "spaces.bvh")
+    inline = tmp_path / "inline.bvh"
+    inline.write_text(re.sub(r"(JOINT \S+)\n\s*\{", r"\1 {", text))
+    for variant in (crlf, spaces, inline):
+        m = bvh.load(variant)
+        np.testing.assert_array_equal(m.values, ref.values)
+        assert m.skeleton.names == ref.skeleton.names
+        assert [j.offset.tolist() for j in m.skeleton.joints] == [j.offset.tolist() for j in ref.skeleton.joints]
+
+
+def test_one_frame_and_frame_time_forms(shared_data, tmp_path):
+    lines = _lines(shared_data / "cmu" / "bvh" / "02" / "02_03.bvh")
+    at = _line_of(lines, r"^Frames:")
+    one = lines[:at] + ["Frames: 1", "Frame Time: 0.0083333", lines[at + 2]]
+    m = bvh.load(_write(tmp_path, one, "one.bvh"))
+    assert m.n_frames == 1 and m.fps == pytest.approx(1 / 0.0083333)
+    long_time = lines[:at] + ["Frames:\t1", "Frame Time:\t8.333333333333333e-03", lines[at + 2]]
+    assert bvh.load(_write(tmp_path, long_time, "sci.bvh")).fps == pytest.approx(120.0)
+
+
+def test_six_channel_joint_below_root(shared_data, tmp_path):
+    """Give Spine (not the root) position channels in front of its rotations."""
+    src = shared_data / "bvh-quirks" / "pybvh_rotation_first_root.bvh"
+    lines = _lines(src)
+    spine = _line_of(lines, r"JOINT Spine")
+    ch = _line_of(lines, r"CHANNELS", spine)
+    lines[ch] = lines[ch].replace("CHANNELS 3", "CHANNELS 6 Xposition Yposition Zposition")
+    first = _line_of(lines, r"^Frame Time") + 1
+    for i in range(first, len(lines)):
+        if lines[i].strip():
+            t = lines[i].split()
+            lines[i] = " ".join(t[:6] + ["0.5", "-1.5", str(i)] + t[6:])
+    m = bvh.load(_write(tmp_path, lines, "six.bvh"))
+    assert m.skeleton.joints[1].channels[:3] == ("Xposition", "Yposition", "Zposition")
+    np.testing.assert_array_equal(m.column("Spine.Zposition"), np.arange(first, first + 4))
+    np.testing.assert_array_equal(m.column("Spine.Zrotation"), bvh.load(src).column("Spine.Zrotation"))
+
+
+def test_loads_matches_load(shared_data):
+    path = shared_data / "bvh-quirks" / "bvhio_example.bvh"
+    m = bvh.loads(path.read_text(), str(path))
+    np.testing.assert_array_equal(m.values, bvh.load(path).values)
+    assert m.name == "bvhio_example"
+
+
+# --------------------------------------------------------------------------- malformed copies
+
+@pytest.fixture()
+def cmu_lines(shared_data) -> list[str]:
+    return _lines(shared_data / "cmu" / "bvh" / "02" / "02_03.bvh")
+
+
+def test_truncated_mid_frame(cmu_lines, tmp_path):
+    last = _line_of(cmu_lines, r"^Frame Time") + 100
+    cut = cmu_lines[:last] + [cmu_lines[last][: len(cmu_lines[last]) // 2]]
+    e = _parse_error(_write(tmp_path, cut))
+    assert e.line == last + 1 and "truncated mid-frame" in e.detail and "expected 96 values" in e.detail
+
+
+def test_truncated_at_a_line_end(cmu_lines, tmp_path):
+    frames_at = _line_of(cmu_lines, r"^Frames:")
+    e = _parse_error(_write(tmp_path, cmu_lines[: frames_at + 2 + 50]))
+    assert e.line == frames_at + 1 and "only 50 frame lines" in e.detail
+
+
+def test_wrong_value_count_in_a_middle_line(cmu_lines, tmp_path):
+    row = _line_of(cmu_lines, r"^Frame Time") + 30
+    cmu_lines[row] = " ".join(cmu_lines[row].split()[:-1])
+    cmu_lines[row + 1] = cmu_lines[row + 1] + " 1.0"  # the total still adds up
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == row + 1 and "found 95" in e.detail
+
+
+def test_corrupt_number(cmu_lines, tmp_path):
+    row = _line_of(cmu_lines, r"^Frame Time") + 77
+    tokens = cmu_lines[row].split()
+    tokens[40] = "1.2.3"
+    cmu_lines[row] = " ".join(tokens)
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == row + 1 and "'1.2.3'" in e.detail
+
+
+def test_non_finite_number(cmu_lines, tmp_path):
+    row = _line_of(cmu_lines, r"^Frame Time") + 5
+    cmu_lines[row] = cmu_lines[row].replace(" ", " nan ", 1)
+    cmu_lines[row] = " ".join(cmu_lines[row].split()[:96])
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == row + 1 and "finite" in e.detail
+
+
+def test_crlf_keeps_line_numbers(cmu_lines, tmp_path):
+    row = _line_of(cmu_lines, r"^Frame Time") + 12
+    cmu_lines[row] = cmu_lines[row].replace("0", "x", 1)
+    p = tmp_path / "crlf.bvh"
+    p.write_bytes("\r\n".join(cmu_lines).encode())
+    assert _parse_error(p).line == row + 1
+
+
+def test_dropped_opening_brace(cmu_lines, tmp_path):
+    joint = _line_of(cmu_lines, r"JOINT LeftUpLeg")
+    del cmu_lines[joint + 1]
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == joint + 2 and "expected '{' after JOINT LeftUpLeg" in e.detail
+
+
+def test_dropped_closing_brace(cmu_lines, tmp_path):
+    motion = _line_of(cmu_lines, r"^MOTION")
+    close = max(i for i in range(motion) if cmu_lines[i].strip() == "}" and i < motion - 1)
+    del cmu_lines[close]
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == motion  # MOTION moved up one line: the block is still open there
+    assert "unbalanced braces" in e.detail and "ROOT Hips" in e.detail
+
+
+def test_extra_closing_brace(cmu_lines, tmp_path):
+    motion = _line_of(cmu_lines, r"^MOTION")
+    cmu_lines.insert(motion, "}")
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == motion + 1 and "without a matching" in e.detail
+
+
+def test_duplicate_joint_name(cmu_lines, tmp_path):
+    first = _line_of(cmu_lines, r"JOINT LeftLeg")
+    second = _line_of(cmu_lines, r"JOINT RightLeg")
+    cmu_lines[second] = cmu_lines[second].replace("RightLeg", "LeftLeg")
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == second + 1 and f"first declared at line {first + 1}" in e.detail
+
+
+def test_unknown_channel_name(cmu_lines, tmp_path):
+    row = _line_of(cmu_lines, r"CHANNELS 3", _line_of(cmu_lines, r"JOINT LeftFoot"))
+    cmu_lines[row] = cmu_lines[row].replace("Yrotation", "Yrotaton")
+    e = _parse_error(_write(tmp_path, cmu_lines))
+    assert e.line == row + 1 and "unknown channel name 'Yrotaton'" in e.detail
+
+
+def test_zero_and_too_many_frames(cmu_lines, tmp_path):
+    at = _line_of(cmu_lines, r"^Frames:")
+    zero = list(cmu_lines)
+    zero[at] = "Frames: 0"
+    e = _parse_error(_write(tmp_path, zero, "zero.bvh"))
+    assert e.line == at + 1 and "at least 1 frame" in e.detail
+    more = list(cmu_lines)
+    n = int(more[at].split()[1])
+    more[at] = f"Frames: {n + 3}"
+    e = _parse_error(_write(tmp_path, more, "more.bvh"))
+    assert e.line == at + 1 and f"declares {n + 3} frames but only {n}" in e.detail
+    fewer = list(cmu_lines)
+    fewer[at] = f"Frames: {n - 1}"
+    e = _parse_error(_write(tmp_path, fewer, "fewer.bvh"))
+    assert e.line == at + 2 + n and "more frame lines" in e.detail
+
+
+def test_non_utf8_byte(cmu_lines, tmp_path):
+    row = _line_of(cmu_lines, r"JOINT Spine1")
+    data = "\n".join(cmu_lines).encode()
+    start = data.index(b"JOINT Spine1")
+    p = tmp_path / "latin1.bvh"
+    p.write_bytes(data[:start + 6] + b"\xe9" + data[start + 6:])
+    e = _parse_error(p)
+    assert e.line == row + 1 and "not UTF-8" in e.detail and "0xe9" in e.detail
+
+
+def test_bad_offset_and_missing_motion(cmu_lines, tmp_path):
+    off = _line_of(cmu_lines, r"OFFSET", _line_of(cmu_lines, r"JOINT Neck"))
+    bad = list(cmu_lines)
+    bad[off] = bad[off].replace("OFFSET", "OFFSET abc", 1)
+    e = _parse_error(_write(tmp_path, bad, "offset.bvh"))
+    assert e.line == off + 1 and "expected a number (OFFSET of Neck)" in e.detail
+    motion = _line_of(cmu_lines, r"^MOTION")
+    e = _parse_error(_write(tmp_path, cmu_lines[:motion], "nomotion.bvh"))
+    assert "no MOTION section" in e.detail
+
+
+def test_missing_file_is_a_parse_error(tmp_path):
+    with pytest.raises(ParseError, match="cannot read file"):
+        bvh.load(tmp_path / "nope.bvh")
+
+
+# --------------------------------------------------------------------------- writer
+
+def test_round_trip_every_file(all_bvh_files, tmp_path):
+    for path in all_bvh_files:
+        m = bvh.load(path)
+        out = tmp_path / path.name
+        bvh.save(m, out, precision=6)
+        back = bvh.load(out)
+        assert back.skeleton.names == m.skeleton.names, path.name
+        for a, b in zip(m.skeleton.joints, back.skeleton.joints):
+            assert a.channels == b.channels and a.parent == b.parent
+            np.testing.assert_allclose(b.offset, a.offset, atol=5e-7)
+            assert (a.end_site is None) == (b.end_site is None)
+            if a.end_site is not None:
+                np.testing.assert_allclose(b.end_site, a.end_site, atol=5e-7)
+        np.testing.assert_allclose(back.values, m.values, rtol=0, atol=5e-7 + 1e-12)
+        assert back.meta["frame_time"] == m.meta["frame_time"]
+
+
+def test_save_precision_and_no_skeleton(shared_data, tmp_path):
+    m = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
+    out = tmp_path / "p2.bvh"
+    bvh.save(m, out, precision=2)
+    np.testing.assert_allclose(bvh.load(out).values, m.values, atol=0.005 + 1e-12)
+    table = formats.load(shared_data / "opensim" / "inverse_kin.mot")
+    with pytest.raises(MotionLibError, match="BVH needs a skeleton"):
+        bvh.save(table, tmp_path / "x.bvh")
