@@ -1,0 +1,54 @@
+"""``motionlib structure FILE``: analyse one motion file without a library."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from analysis import DEFAULT_PARAMS, SMSRParams
+
+from .._analyse import structure_of_file
+from ._common import echo_json, echo_table, main, note
+
+
+def params_options(f):
+    """``--eps-slope/--eps-time/--eps-dx`` with the paper's defaults."""
+    f = click.option("--eps-dx", type=float, default=DEFAULT_PARAMS.eps_dx, show_default=True,
+                     help="Minimum displacement of a U/D segment, deg.")(f)
+    f = click.option("--eps-time", type=float, default=DEFAULT_PARAMS.eps_time,
+                     show_default="1/6", help="Minimum segment duration, s.")(f)
+    f = click.option("--eps-slope", type=float, default=DEFAULT_PARAMS.eps_slope,
+                     show_default="1/60 (1 deg/min)", help="Near-flat slope threshold, deg/s.")(f)
+    return f
+
+
+@main.command("structure")
+@click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
+@click.option("--json", "as_json", is_flag=True, help="Print the full structure as JSON.")
+@click.option("--skip-frames", default="auto", show_default=True,
+              help="Leading frames to drop: a number, or 'auto' to drop a converter's T-pose frame.")
+@click.option("--units", type=click.Choice(["m", "cm", "mm", "in", "cmu"]), default=None,
+              help="File length unit (default: guessed from the skeleton's height).")
+@click.option("--up", type=click.Choice(["x", "y", "z"], case_sensitive=False), default=None,
+              help="Up axis (default: guessed).")
+@params_options
+def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None, up: str | None,
+                  eps_slope: float, eps_time: float, eps_dx: float) -> None:
+    """Print each channel's SMSR string for one motion file.
+
+    Example: motionlib structure 02_06.bvh --json
+    """
+    params = SMSRParams(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx)
+    doc, notes = structure_of_file(file, skip_frames=skip_frames, params=params, units=units,
+                                   up=up.upper() if up else None)
+    if as_json:
+        echo_json(doc)
+        return
+    for n in notes:
+        note(n)
+    click.echo(f"{doc['file']}: {doc['n_frames']} frames at {doc['fps']:g} fps "
+               f"(first analysed frame {doc['first_frame']})")
+    rows = [{"channel": c["name"], "kind": c["kind"], "segments": len(c["string"]),
+             "string": c["string"]} for c in doc["channels"]]
+    echo_table(rows)
