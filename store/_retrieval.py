@@ -65,6 +65,10 @@ INDEX_FORMAT = 1
 class EffectorIndex:
     """k-d trees over the stored final effector positions, one per effector name.
 
+    Rows are sorted by (effector, motion id), so each effector's rows are one
+    contiguous slice with increasing motion ids (filters test membership by binary
+    search on the few rows the tree returns, never over the whole slice).
+
     Attributes
     ----------
     fingerprint : str
@@ -72,11 +76,13 @@ class EffectorIndex:
     motion_ids : ndarray, shape (n,), int64
         Motion of each row.
     effector_codes : ndarray, shape (n,), int32
-        Index into ``effectors`` of each row.
+        Index into ``effectors`` of each row (non-decreasing).
     effectors : tuple of str
         Effector names (``"right_hand"``).
-    joints : tuple of str
-        Joint of each row's effector, per row (``"RightHand"``).
+    joint_codes : ndarray, shape (n,), int32
+        Index into ``joint_names`` of each row's joint.
+    joint_names : tuple of str
+        Joints (``"RightHand"``).
     positions : ndarray, shape (n, 3), float64
         Final effector positions in the task frame, metres.
     statures : ndarray, shape (n,), float64
@@ -87,48 +93,68 @@ class EffectorIndex:
     motion_ids: np.ndarray
     effector_codes: np.ndarray
     effectors: tuple[str, ...]
-    joints: tuple[str, ...]
+    joint_codes: np.ndarray
+    joint_names: tuple[str, ...]
     positions: np.ndarray
     statures: np.ndarray
-    _rows: dict[str, np.ndarray] = field(default_factory=dict, repr=False)
+    _spans: dict[str, tuple[int, int]] = field(default_factory=dict, repr=False)
     _trees: dict[str, cKDTree] = field(default_factory=dict, repr=False)
+    _max_stature: dict[str, float] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         n = self.motion_ids.shape[0]
-        positions = np.asarray(self.positions, dtype=np.float64).reshape(n, 3)
+        positions = np.ascontiguousarray(self.positions, dtype=np.float64).reshape(n, 3)
         if not np.all(np.isfinite(positions)):
             bad = int(np.flatnonzero(~np.all(np.isfinite(positions), axis=1))[0])
             raise QueryError(f"effector index: motion {int(self.motion_ids[bad])} has a non-finite "
                              "final effector position")
         object.__setattr__(self, "positions", positions)
-        if not self._rows:
+        if np.any(np.diff(self.effector_codes) < 0):
+            raise QueryError("effector index: rows must be sorted by effector (use build_index)")
+        if not self._spans:
             for code, name in enumerate(self.effectors):
-                self._rows[name] = np.flatnonzero(self.effector_codes == code)
+                lo, hi = np.searchsorted(self.effector_codes, [code, code + 1])
+                self._spans[name] = (int(lo), int(hi))
+                known = self.statures[lo:hi][np.isfinite(self.statures[lo:hi])]
+                self._max_stature[name] = float(known.max()) if known.size else 0.0
         if not self._trees:
-            for name, rows in self._rows.items():
-                self._trees[name] = cKDTree(positions[rows])
+            for name, (lo, hi) in self._spans.items():
+                self._trees[name] = cKDTree(positions[lo:hi])
 
     @property
     def size(self) -> int:
         return int(self.motion_ids.shape[0])
 
+    def span(self, effector: str) -> tuple[int, int]:
+        """Row slice ``(start, stop)`` of one effector."""
+        return self._spans.get(effector, (0, 0))
+
     def rows_of(self, effector: str) -> np.ndarray:
         """Row indices of one effector, shape (m,)."""
-        return self._rows.get(effector, np.empty(0, dtype=np.int64))
+        lo, hi = self.span(effector)
+        return np.arange(lo, hi)
+
+    def joint(self, row: int) -> str:
+        return self.joint_names[int(self.joint_codes[row])]
 
     def tree(self, effector: str) -> cKDTree:
         return self._trees[effector]
 
+    def max_stature(self, effector: str) -> float:
+        """Largest known stature among the effector's rows (0 when none is known)."""
+        return self._max_stature.get(effector, 0.0)
+
     def resolve_effector(self, name: str | None) -> str:
         """Effector name for a user's ``--effector`` (an effector name or a joint name)."""
         name = name or DEFAULT_EFFECTOR
-        if name in self._rows:
+        if name in self._spans:
             return name
-        joints = np.asarray(self.joints, dtype=object)
-        for effector, rows in self._rows.items():
-            if rows.size and np.any(joints[rows] == name):
-                return effector
-        known = sorted(set(self.effectors) | set(self.joints))
+        if name in self.joint_names:
+            code = self.joint_names.index(name)
+            rows = np.flatnonzero(self.joint_codes == code)
+            if rows.size:
+                return self.effectors[int(self.effector_codes[rows[0]])]
+        known = sorted(set(self.effectors) | set(self.joint_names))
         raise NotFound(f"no stored motion has the effector {name!r}; known: {', '.join(known) or 'none'}")
 
 
@@ -143,15 +169,16 @@ def build_index(rows: Mapping[str, np.ndarray], fingerprint: str = "") -> Effect
     """
     motion_ids = np.asarray(rows["motion_id"], dtype=np.int64)
     n = motion_ids.shape[0]
-    names = np.asarray(rows["effector"], dtype=object)
-    effectors, codes = np.unique(names.astype(str), return_inverse=True) if n else (np.array([]), np.array([]))
-    positions = np.column_stack([np.asarray(rows[c], dtype=np.float64) for c in ("x_m", "y_m", "z_m")]) \
-        if n else np.empty((0, 3))
+    effectors, e_codes = np.unique(np.asarray(rows["effector"]).astype(str), return_inverse=True)
+    joints, j_codes = np.unique(np.asarray(rows["joint"]).astype(str), return_inverse=True)
+    positions = np.column_stack([np.asarray(rows[c], dtype=np.float64) for c in ("x_m", "y_m", "z_m")])
     statures = np.asarray(rows.get("stature_m", np.full(n, np.nan)), dtype=np.float64)
+    order = np.lexsort((motion_ids, e_codes))
     return EffectorIndex(
-        fingerprint=fingerprint, motion_ids=motion_ids, effector_codes=codes.astype(np.int32),
-        effectors=tuple(str(e) for e in effectors), joints=tuple(str(j) for j in rows["joint"]),
-        positions=positions, statures=statures,
+        fingerprint=fingerprint, motion_ids=motion_ids[order], effector_codes=e_codes[order].astype(np.int32),
+        effectors=tuple(str(e) for e in effectors), joint_codes=j_codes[order].astype(np.int32),
+        joint_names=tuple(str(j) for j in joints), positions=positions.reshape(n, 3)[order],
+        statures=statures[order],
     )
 
 
@@ -184,44 +211,38 @@ class Candidate:
 
 
 StructuralFn = Callable[[np.ndarray], np.ndarray]
-
-
-def _normalisers(statures: np.ndarray, stature: float | None) -> tuple[np.ndarray, np.ndarray]:
-    """Per-row divisor of the distance and its source code (0 metadata, 1 query, 2 none)."""
-    known = np.isfinite(statures) & (statures > 0)
-    fallback = float(stature) if stature else 1.0
-    norm = np.where(known, statures, fallback)
-    source = np.where(known, 0, 1 if stature else 2)
-    return norm, source
-
-
 _SOURCES = ("metadata", "query --stature", "none (metres)")
 
 
-def _candidates(index: EffectorIndex, rows: np.ndarray, distances: np.ndarray, target: np.ndarray,
-                stature: float | None, structural: StructuralFn | None,
-                weight: float) -> list[Candidate]:
-    norm, source = _normalisers(index.statures[rows], stature)
-    term = distances / norm
-    struct = structural(index.motion_ids[rows]) if structural is not None else np.zeros(rows.size)
-    struct = np.clip(np.asarray(struct, dtype=np.float64), 0.0, 1.0)
+def _top(index: EffectorIndex, rows: np.ndarray, d: np.ndarray, stature: float | None,
+         structural: StructuralFn | None, weight: float, top: int) -> list[Candidate]:
+    """Score rows (vectorised) and materialise the ``top`` best, ties by motion id."""
+    st = index.statures[rows]
+    known = np.isfinite(st) & (st > 0)
+    norm = np.where(known, st, float(stature) if stature else 1.0)
+    source = np.where(known, 0, 1 if stature else 2)
+    term = d / norm
+    if structural is not None:
+        struct = np.clip(np.asarray(structural(index.motion_ids[rows]), dtype=np.float64), 0.0, 1.0)
+    else:
+        struct = np.zeros(rows.size)
     score = term + weight * struct
-    out = []
-    for i, r in enumerate(rows):
-        out.append(Candidate(
-            motion_id=int(index.motion_ids[r]), effector=index.effectors[index.effector_codes[r]],
-            joint=index.joints[r], final_task_m=tuple(float(v) for v in index.positions[r]),
-            distance_m=float(distances[i]),
-            stature_m=float(norm[i]) if source[i] != 2 else None, stature_source=_SOURCES[source[i]],
-            distance_term=float(term[i]), structural=float(struct[i]), structural_weight=weight,
-            score=float(score[i]),
-        ))
-    return out
-
-
-def _order(cands: list[Candidate]) -> list[Candidate]:
-    # ties broken by motion id so that the ranking is reproducible
-    return sorted(cands, key=lambda c: (c.score, c.motion_id))
+    if rows.size > 4 * top:
+        part = np.argpartition(score, top)[: top + 1]
+        # keep every row tied with the cut so the tie-break by id below stays exact
+        cut = score[part].max()
+        part = np.flatnonzero(score <= cut)
+    else:
+        part = np.arange(rows.size)
+    order = part[np.lexsort((index.motion_ids[rows[part]], score[part]))][:top]
+    ename = index.effectors
+    return [Candidate(
+        motion_id=int(index.motion_ids[rows[i]]), effector=ename[int(index.effector_codes[rows[i]])],
+        joint=index.joint(rows[i]), final_task_m=tuple(float(v) for v in index.positions[rows[i]]),
+        distance_m=float(d[i]), stature_m=float(norm[i]) if source[i] != 2 else None,
+        stature_source=_SOURCES[int(source[i])], distance_term=float(term[i]),
+        structural=float(struct[i]), structural_weight=weight, score=float(score[i]),
+    ) for i in order]
 
 
 def _check_target(target: Iterable[float]) -> np.ndarray:
@@ -229,6 +250,22 @@ def _check_target(target: Iterable[float]) -> np.ndarray:
     if e.shape != (3,) or not np.all(np.isfinite(e)):
         raise QueryError(f"target must be 3 finite numbers (metres, task frame), got {target!r}")
     return e
+
+
+def _sorted_ids(ids: Iterable[int] | np.ndarray | None) -> np.ndarray | None:
+    if ids is None:
+        return None
+    a = np.asarray(ids if isinstance(ids, np.ndarray) else list(ids), dtype=np.int64).reshape(-1)
+    # SQL results arrive sorted; checking is O(n), sorting only when needed
+    return a if a.size < 2 or np.all(a[1:] > a[:-1]) else np.unique(a)
+
+
+def _member(ids: np.ndarray, sorted_set: np.ndarray) -> np.ndarray:
+    """``ids`` in ``sorted_set`` by binary search, shape of ``ids``."""
+    if sorted_set.size == 0:
+        return np.zeros(ids.shape, dtype=bool)
+    pos = np.minimum(np.searchsorted(sorted_set, ids), sorted_set.size - 1)
+    return sorted_set[pos] == ids
 
 
 def rank(index: EffectorIndex, target: Iterable[float], *, effector: str | None = None,
@@ -263,53 +300,57 @@ def rank(index: EffectorIndex, target: Iterable[float], *, effector: str | None 
     if top < 1:
         raise QueryError(f"--top must be at least 1, got {top}")
     name = index.resolve_effector(effector)
-    group = index.rows_of(name)
-    keep = np.ones(group.size, dtype=bool)
-    if allowed is not None:
-        keep &= np.isin(index.motion_ids[group], np.asarray(allowed, dtype=np.int64))
-    exclude = np.asarray(list(exclude), dtype=np.int64)
-    if exclude.size:
-        keep &= ~np.isin(index.motion_ids[group], exclude)
-    n_keep = int(keep.sum())
-    if n_keep == 0:
-        return []
-    norm, _ = _normalisers(index.statures[group], stature)
-    max_norm = float(norm[keep].max())
-    # A filter that leaves few candidates is cheaper to score directly than to dig
-    # them out of the tree one widening at a time.
-    if n_keep <= 4 * top or (allowed is not None and n_keep * 64 < group.size):
-        rows = group[keep]
-        d = np.linalg.norm(index.positions[rows] - e, axis=1)
-        return _order(_candidates(index, rows, d, e, stature, structural, weight))[:top]
+    lo, hi = index.span(name)
+    ids = index.motion_ids[lo:hi]
+    allow = _sorted_ids(allowed)
+    excl = _sorted_ids(exclude)
+    if excl is not None and excl.size == 0:
+        excl = None
+    if allow is not None and allow.size <= max(4 * top, (hi - lo) // 64):
+        # a filter that leaves few candidates: score those directly (binary search
+        # finds their rows) instead of digging them out of the tree
+        pos = np.minimum(np.searchsorted(ids, allow), max(hi - lo - 1, 0))
+        local = pos[ids[pos] == allow] if hi > lo else pos[:0]
+        if excl is not None:
+            local = local[~_member(ids[local], excl)]
+        rows = lo + local
+        d = np.sqrt(((index.positions[rows] - e) ** 2).sum(axis=1))
+        return _top(index, rows, d, stature, structural, weight, top)
+    # every unseen candidate lies at metric distance >= the k-th distance d_k and, all
+    # other terms being >= 0, scores >= d_k / (largest possible divisor)
+    max_norm = max(index.max_stature(name), float(stature) if stature else 1.0)
     tree = index.tree(name)
-    k = min(group.size, max(4 * top, 16))
-    while True:
+    m = hi - lo
+    k = min(m, max(4 * top, 16))
+    while k > 0:
         d, local = tree.query(e, k=k)
         d, local = np.atleast_1d(d), np.atleast_1d(local)
-        sel = keep[local]
-        cands = _order(_candidates(index, group[local[sel]], d[sel], e, stature, structural, weight))
-        exhausted = k >= group.size
-        # every unseen candidate lies at metric distance >= d[-1] and so scores >= bound
-        bound = d[-1] / max_norm
-        if exhausted or (len(cands) >= top and cands[top - 1].score <= bound):
-            return cands[:top]
-        k = min(group.size, k * 4)
+        sel = np.ones(local.size, dtype=bool)
+        if allow is not None:
+            sel &= _member(ids[local], allow)
+        if excl is not None:
+            sel &= ~_member(ids[local], excl)
+        cands = _top(index, lo + local[sel], d[sel], stature, structural, weight, top)
+        if k >= m or (len(cands) >= top and cands[-1].score < d[-1] / max_norm):
+            return cands
+        k = min(m, k * 4)
+    return []
 
 
-def rank_full_scan(index: EffectorIndex, target: Iterable[float], **kw: Any) -> list[Candidate]:
-    """Reference ranking: score every row (the benchmark's baseline and the tests' oracle)."""
+def rank_full_scan(index: EffectorIndex, target: Iterable[float], *, effector: str | None = None,
+                   allowed: np.ndarray | None = None, exclude: Iterable[int] = (),
+                   stature: float | None = None, structural: StructuralFn | None = None,
+                   weight: float = STRUCT_WEIGHT, top: int = 5) -> list[Candidate]:
+    """Reference ranking: score every row with numpy (the benchmark's baseline, the tests' oracle)."""
     e = _check_target(target)
-    top = kw.pop("top", 5)
-    name = index.resolve_effector(kw.pop("effector", None))
-    rows = index.rows_of(name)
-    allowed, exclude = kw.pop("allowed", None), list(kw.pop("exclude", ()))
+    rows = index.rows_of(index.resolve_effector(effector))
     if allowed is not None:
         rows = rows[np.isin(index.motion_ids[rows], np.asarray(allowed, dtype=np.int64))]
+    exclude = list(exclude)
     if exclude:
         rows = rows[~np.isin(index.motion_ids[rows], np.asarray(exclude, dtype=np.int64))]
     d = np.sqrt(((index.positions[rows] - e) ** 2).sum(axis=1))
-    return _order(_candidates(index, rows, d, e, kw.pop("stature", None), kw.pop("structural", None),
-                              kw.pop("weight", STRUCT_WEIGHT)))[:top]
+    return _top(index, rows, d, stature, structural, weight, top)
 
 
 # --------------------------------------------------------------------------- library side

@@ -199,7 +199,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         mid = int(mid)
         target = index.positions[r]
         real = lib.load_motion(mid)
-        real_joint = index.joints[r]
+        real_joint = index.joint(r)
         real_path = effector_path_task_m(real, real_joint, task_frame(real))
         cands = rank(index, target, effector=name, allowed=group_ids, exclude=[mid],
                      stature=stature, top=top)
