@@ -238,13 +238,13 @@ def _check_time_axis(times: object, fps: object, n: int, where: str) -> np.ndarr
         raise AnalysisError(f"{where}: times must have shape ({n},), got {t.shape}")
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
-        raise AnalysisError(f"{where}: time at frame {bad[0]} is {t[bad[0]]!r} (must be finite)")
+        raise AnalysisError(f"{where}: time at frame {bad[0]} is {float(t[bad[0]])!r} (must be finite)")
     steps = np.diff(t)
     bad = np.flatnonzero(steps <= 0)
     if bad.size:
         k = int(bad[0]) + 1
         raise AnalysisError(f"{where}: times must be strictly increasing; frame {k} "
-                            f"(t={t[k]!r}) is not after frame {k - 1} (t={t[k - 1]!r})")
+                            f"(t={float(t[k])!r}) is not after frame {k - 1} (t={float(t[k - 1])!r})")
     return np.ascontiguousarray(t)
 
 
@@ -274,7 +274,7 @@ def validate_trajectory(x: object, times: object = None, *, fps: object = None,
         raise AnalysisError(f"{where}: SMSR needs at least 2 samples, got {arr.shape[0]}")
     bad = _first_nonfinite(arr[:, None])
     if bad is not None:
-        raise AnalysisError(f"{where}: value at frame {bad[0]} is {arr[bad[0]]!r} (must be finite)")
+        raise AnalysisError(f"{where}: value at frame {bad[0]} is {float(arr[bad[0]])!r} (must be finite)")
     t = _check_time_axis(times, fps, arr.shape[0], where)
     return np.ascontiguousarray(arr), t
 
@@ -392,7 +392,7 @@ def structures_from_motion(values: object, times: object = None, *, fps: object 
     bad = _first_nonfinite(vals)
     if bad is not None:
         f, c = bad
-        raise AnalysisError(f"channel {names[c]}: value at frame {f} is {vals[f, c]!r} (must be finite)")
+        raise AnalysisError(f"channel {names[c]}: value at frame {f} is {float(vals[f, c])!r} (must be finite)")
     t = _check_time_axis(times, fps, n_frames, f"channel {names[0]}" if n_channels == 1 else "motion")
 
     k = _kernels()

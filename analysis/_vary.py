@@ -1,0 +1,262 @@
+"""GMP variants: "an infinite number of similar motion variants" (issue 6, paper section 2.2).
+
+A generalized motor program keeps the order of a motion's segments, their relative
+timing (phasing) and relative magnitudes, and exposes overall duration and magnitude
+as parameters.  :func:`vary` moves every channel's boundary points accordingly:
+
+- ``duration_scale`` S: every boundary time ``T_i`` becomes ``T_0 + S (T_i - T_0)``; the
+  variant is sampled at the original frame rate, so it has ``round(S K) + 1`` frames.
+  Boundary times are snapped to that frame grid, so the variant passes exactly through
+  its boundary points and re-analysis sees them at sample positions.
+- ``amplitude_scale`` A: ``beta_i = B_0 + A (B_i - B_0)``, i.e. every segment's
+  displacement is scaled by A about the start value (relative magnitudes kept).
+- ``jitter_time`` DT / ``jitter_angle`` DA: each interior boundary time moves by up to
+  DT (whole frames) and each boundary value after the first by up to DA, drawn
+  uniformly among the positions that keep every segment inside its
+  structure-preservation bound (see :func:`_jitter_values`).
+
+Each variant is then re-analysed by SMSR; a variant whose strings differ from the
+original's on any channel is returned with ``ok=False`` and the reason.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple, Sequence
+
+import numpy as np
+
+from ._errors import AnalysisError
+from ._generalize import _backward, _steps, generalize_trajectory
+from ._params import TOL, SMSRParams
+from ._smsr import MotionStructure, structure_from_trajectory, structures_from_motion
+
+#: Margin of the jitter bounds (fraction of eps_dx): jittered points stay this far inside
+#: the symbol thresholds, so a draw never lands on a threshold by rounding.
+JITTER_MARGIN = 1e-6
+
+
+class Variant(NamedTuple):
+    """One GMP variant.
+
+    Attributes
+    ----------
+    values : ndarray, shape (M, C), or None
+        The variant (None when it could not be built: segments collapsed in time).
+    times : ndarray, shape (M,), or None
+        Its time axis, s, at the original frame rate.
+    ok : bool
+        True when SMSR of every channel of the variant gives the original string.
+    reason : str
+        Why ``ok`` is False (empty otherwise).
+    """
+
+    values: np.ndarray | None
+    times: np.ndarray | None
+    ok: bool
+    reason: str
+
+
+def _positive(value: object, label: str, allow_zero: bool = False) -> float:
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise AnalysisError(f"vary: {label} must be a number, got {value!r}") from None
+    if not math.isfinite(v) or v < 0 or (v == 0 and not allow_zero):
+        need = "zero or positive" if allow_zero else "positive"
+        raise AnalysisError(f"vary: {label} must be {need} and finite, got {value!r}")
+    return v
+
+
+def _jitter_frames(rng: np.random.Generator, base: np.ndarray, reach: int, gap: int) -> np.ndarray:
+    """Interior boundary frames moved by up to ``reach`` frames, every gap >= ``gap``.
+
+    Drawn one after the other; the upper end of each draw leaves room for the rest of
+    the chain (backward bound), so a draw is never a dead end when the base is valid.
+    """
+    n = base.shape[0] - 1
+    out = base.copy()
+    hi_chain = np.empty(n + 1, dtype=np.int64)
+    hi_chain[n] = base[n]
+    for i in range(n - 1, 0, -1):
+        hi_chain[i] = min(base[i] + reach, hi_chain[i + 1] - gap)
+    for i in range(1, n):
+        lo = max(base[i] - reach, out[i - 1] + gap)
+        hi = hi_chain[i]
+        if lo <= hi:
+            out[i] = rng.integers(lo, hi + 1)
+    return out
+
+
+def _jitter_values(rng: np.random.Generator, base: np.ndarray, string: str, eps: float,
+                   reach: float) -> np.ndarray | None:
+    """Boundary values after the first moved by up to ``reach``, keeping every symbol.
+
+    Each value is drawn uniformly from ``[base_i - reach, base_i + reach]`` intersected
+    with the step bound of its segment from the value just drawn and with the values
+    from which the rest of the chain stays feasible.  S segments are kept rigid (their
+    end moves with their start, ``dbeta = dB``): tilting a plateau by more than
+    eps_slope removes the landmarks that made its ends boundary points (docs/analysis.md).
+    None when no such chain exists.
+    """
+    n = base.shape[0] - 1
+    steps = _steps(string, eps, JITTER_MARGIN, original_values=base, s_tilt=0.0)
+    boxes = np.stack([base - reach, base + reach], axis=1)
+    boxes[0] = base[0]
+    bwd = _backward((boxes[n, 0], boxes[n, 1]), steps, boxes)
+    if not bwd[0, 0] <= base[0] <= bwd[0, 1]:
+        return None
+    out = base.copy()
+    for i in range(1, n + 1):
+        lo = max(out[i - 1] + steps[i - 1, 0], bwd[i, 0])
+        hi = min(out[i - 1] + steps[i - 1, 1], bwd[i, 1])
+        if lo > hi:  # only by rounding, the backward chain guarantees a value
+            return None
+        out[i] = rng.uniform(lo, hi)
+    return out
+
+
+def vary(values: object, times: object, structure: MotionStructure, *,
+         duration_scale: float = 1.0, amplitude_scale: float = 1.0, jitter_time: float = 0.0,
+         jitter_angle: float = 0.0, n: int = 1, seed: int = 0, params: SMSRParams | None = None,
+         channels: Sequence[str] | None = None, s_mode: str = "additive",
+         tries: int = 20) -> list[Variant]:
+    """GMP variants of a motion, each re-verified by SMSR.
+
+    Parameters
+    ----------
+    values : array_like, shape (F, C)
+        The motion (degrees; translations in file units).
+    times : array_like, shape (F,)
+        Its time axis, s; must be uniform when ``duration_scale != 1`` or ``jitter_time > 0``.
+    structure : MotionStructure
+        SMSR of ``values`` (per-channel ``eps_dx`` is honoured).
+    duration_scale : float
+        Overall duration factor S (> 0).
+    amplitude_scale : float
+        Overall magnitude factor A (> 0), applied to the channels in ``channels``.
+    jitter_time : float
+        Maximum random shift of interior boundary times, s (``channels`` only).
+    jitter_angle : float
+        Maximum random shift of boundary values after the first, degrees / file units
+        (``channels`` only).
+    n : int
+        Number of variants.
+    seed : int
+        Seed of the random generator (variants are reproducible).
+    params : SMSRParams, optional
+        Thresholds of the re-verification (default ``structure.params``).
+    channels : sequence of str, optional
+        Channels to scale in amplitude and jitter (default: all).  The others are only
+        stretched in time with the duration (e.g. the root translation).
+    s_mode : {"additive", "paper"}
+        Form of Eq. 1 for S segments (see :func:`generalize_trajectory`).
+    tries : int
+        Draws per jittered channel: a draw whose re-analysis changes the channel's string
+        is rejected and redrawn, up to ``tries`` times (the bounds on boundary points are
+        necessary, not sufficient: see docs/analysis.md).  The last draw is kept, and
+        flagged, when none succeeds.  Duration and amplitude scaling are deterministic
+        and are never retried.
+
+    Returns
+    -------
+    list of Variant
+        ``(values, times, ok, reason)`` for each variant, in order.
+    """
+    if not isinstance(structure, MotionStructure):
+        raise AnalysisError(f"vary: structure must be a MotionStructure, got {type(structure).__name__}")
+    params = structure.params if params is None else params
+    if not isinstance(params, SMSRParams):
+        raise AnalysisError(f"vary: params must be an SMSRParams, got {type(params).__name__}")
+    vals = np.asarray(values, dtype=np.float64)
+    if vals.ndim != 2 or vals.shape[1] != len(structure):
+        raise AnalysisError(f"vary: values must have shape (n_frames, {len(structure)}), got {vals.shape}")
+    t = np.asarray(times, dtype=np.float64)
+    if t.shape != (vals.shape[0],) or t.shape[0] < 2:
+        raise AnalysisError(f"vary: times must have shape ({vals.shape[0]},) with at least 2 frames")
+    scale_t = _positive(duration_scale, "duration_scale")
+    scale_a = _positive(amplitude_scale, "amplitude_scale")
+    jit_t = _positive(jitter_time, "jitter_time", allow_zero=True)
+    jit_a = _positive(jitter_angle, "jitter_angle", allow_zero=True)
+    for label, count in (("n", n), ("tries", tries)):
+        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+            raise AnalysisError(f"vary: {label} must be a positive integer, got {count!r}")
+    selected = set(structure.names if channels is None else channels)
+    unknown = sorted(selected - set(structure.names))
+    if unknown:
+        raise AnalysisError(f"vary: no channel {unknown[0]!r} in the structure")
+
+    n_frames = t.shape[0]
+    dt = (t[-1] - t[0]) / (n_frames - 1)
+    if scale_t != 1.0 or jit_t > 0:
+        steps = np.diff(t)
+        if np.max(np.abs(steps - dt)) > 1e-6 * dt:
+            raise AnalysisError("vary: duration scaling and time jitter need a uniform time axis "
+                                f"(frame intervals range {steps.min():.6g}..{steps.max():.6g} s)")
+    if scale_t == 1.0:
+        tout = t.copy()
+    else:
+        tout = t[0] + np.arange(int(round(scale_t * (n_frames - 1))) + 1, dtype=np.float64) * dt
+    last = tout.shape[0] - 1
+    # Smallest frame gap that SMSR accepts as a segment (>= eps_time - TOL).
+    gap = max(1, math.ceil((params.eps_time - TOL) / dt))
+    while gap > 1 and (gap - 1) * dt >= params.eps_time - TOL:
+        gap -= 1
+    reach_t = int(math.floor(jit_t / dt + 1e-9))
+
+    base_frames = []
+    for ch in structure.channels:
+        f = np.rint(ch.boundary_frames.astype(np.float64) * scale_t).astype(np.int64)
+        f[-1] = last
+        base_frames.append(f)
+
+    rng = np.random.default_rng(seed)
+    names = list(structure.names)
+    eps = np.array([structure.eps_dx_of(c) for c in range(len(structure))])
+    out: list[Variant] = []
+    for _ in range(n):
+        new = np.empty((tout.shape[0], vals.shape[1]))
+        failed = None
+        for c, ch in enumerate(structure.channels):
+            base_beta = np.array(ch.boundary_values, dtype=np.float64)
+            random = ch.name in selected and (reach_t > 0 or jit_a > 0)
+            if ch.name in selected:
+                base_beta = base_beta[0] + scale_a * (base_beta - base_beta[0])
+            for _attempt in range(tries if random else 1):
+                f, beta = base_frames[c], base_beta
+                if ch.name in selected:
+                    if reach_t > 0 and np.all(np.diff(f) >= gap):
+                        f = _jitter_frames(rng, f, reach_t, gap)
+                    if jit_a > 0:
+                        jittered = _jitter_values(rng, beta, ch.string, float(eps[c]), jit_a)
+                        if jittered is not None:
+                            beta = jittered
+                if np.any(np.diff(f) <= 0):
+                    i = int(np.flatnonzero(np.diff(f) <= 0)[0])
+                    failed = (f"channel {ch.name}: duration scale {scale_t:g} shrinks segment "
+                              f"{i} ({ch.string[i]}) to less than one frame")
+                    break
+                new[:, c] = generalize_trajectory(vals[:, c], t, ch, tout[f], beta,
+                                                  s_mode=s_mode, out_times=tout)
+                if not random:
+                    break
+                again = structure_from_trajectory(new[:, c], tout, params=params,
+                                                  eps_dx=float(eps[c]), name=ch.name)
+                if again.string == ch.string:
+                    break
+            if failed is not None:
+                break
+        if failed is not None:
+            out.append(Variant(None, None, False, failed))
+            continue
+        check = structures_from_motion(new, tout, names=names, params=params, eps_dx=eps)
+        changed = [(ch.name, ch.string, got.string)
+                   for ch, got in zip(structure.channels, check.channels) if got.string != ch.string]
+        if changed:
+            shown = "; ".join(f"{nm}: {a} -> {b}" for nm, a, b in changed[:3])
+            more = f" (and {len(changed) - 3} more)" if len(changed) > 3 else ""
+            out.append(Variant(new, tout, False,
+                               f"{len(changed)} channel(s) changed structure: {shown}{more}"))
+        else:
+            out.append(Variant(new, tout, True, ""))
+    return out
