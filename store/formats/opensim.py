@@ -128,8 +128,9 @@ def _is_float(text: str) -> bool:
     return True
 
 
-def save(motion: Motion, path: str | Path, precision: int = 8) -> None:
-    """Write ``motion`` as a tab-separated OpenSim table (``inDegrees=yes``).
+def save(motion: Motion, path: str | Path, precision: int = 12) -> None:
+    """Write ``motion`` as a tab-separated OpenSim table (``inDegrees=yes``, ``precision``
+    significant digits).
 
     Translations are written as they are: OpenSim expects metres, so a motion whose
     ``unit_m`` is known and not 1 is scaled to metres first.
