@@ -35,7 +35,16 @@ def decode_utf8(raw: bytes, path: str | Path) -> str:
         column = e.start - (raw.rfind(b"\n", 0, e.start) + 1) + 1
         raise ParseError(str(path), line, f"not UTF-8 text: byte 0x{raw[e.start]:02x} at column {column} "
                          "(motion files are plain ASCII/UTF-8 text)") from e
-    return text[1:] if text.startswith("\ufeff") else text
+    return text.removeprefix("\ufeff")
+
+
+def is_float(text: str) -> bool:
+    """Whether Python reads ``text`` as a float (error paths: find the bad cell)."""
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def table_channel(name: str) -> Channel:

@@ -28,9 +28,9 @@ import numpy as np
 from analysis import MotionLibError, ParseError
 from retarget import Joint, Motion, Skeleton
 
-from ._common import apply_skip, decode_utf8, read_bytes
+from ._common import apply_skip, decode_utf8, is_float, read_bytes
 
-__all__ = ["load", "load_asf", "load_rest_pose", "euler_fixed", "find_asf"]
+__all__ = ["euler_fixed", "find_asf", "load", "load_asf", "load_rest_pose"]
 
 _DOF = {"rx": "Xrotation", "ry": "Yrotation", "rz": "Zrotation",
         "tx": "Xposition", "ty": "Yposition", "tz": "Zposition"}
@@ -65,7 +65,7 @@ def euler_fixed(angles_deg: np.ndarray, order: str) -> np.ndarray:
 
 
 class _Bone:
-    __slots__ = ("name", "line", "direction", "length", "axis", "axis_order", "dof", "limits")
+    __slots__ = ("axis", "axis_order", "direction", "dof", "length", "limits", "line", "name")
 
     def __init__(self, line: int) -> None:
         self.line = line
@@ -393,7 +393,7 @@ def load(amc_path: str | Path, asf_path: str | Path | None = None, *, fps: float
     try:
         flat_values = np.array(tokens_all, dtype=np.float64)
     except ValueError:
-        bad = next(i for i, t in enumerate(tokens_all) if not _is_float(t))
+        bad = next(i for i, t in enumerate(tokens_all) if not is_float(t))
         raise ParseError(amc, line_number[int(token_line[bad])],
                          f"expected a number, found '{tokens_all[bad]}'") from None
     values = np.zeros(len(frame_numbers) * n_channels)
@@ -413,14 +413,6 @@ def load(amc_path: str | Path, asf_path: str | Path | None = None, *, fps: float
         meta={**info, "first_frame_number": frame_numbers[0], "amc_radians": radians},
     )
     return apply_skip(motion, skip_frames)
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def load_rest_pose(asf_path: str | Path, *, fps: float = 120.0) -> Motion:

@@ -25,7 +25,7 @@ from retarget import BVH_CHANNELS, POSITION, ROTATION, Joint, Motion, Skeleton
 
 from ._common import apply_skip, decode_utf8, read_bytes
 
-__all__ = ["load", "loads", "save", "dumps"]
+__all__ = ["dumps", "load", "loads", "save"]
 
 _KEYWORDS = ", ".join(BVH_CHANNELS)
 

@@ -24,7 +24,15 @@ import numpy as np
 from analysis import MotionLibError, ParseError
 from retarget import POSITION, ROTATION, Motion
 
-from ._common import apply_skip, check_times, decode_utf8, fps_from_times, read_bytes, table_channel
+from ._common import (
+    apply_skip,
+    check_times,
+    decode_utf8,
+    fps_from_times,
+    is_float,
+    read_bytes,
+    table_channel,
+)
 
 __all__ = ["load", "save"]
 
@@ -91,7 +99,7 @@ def load(path: str | Path, *, skip_frames: int | str = 0, in_degrees: bool | Non
         try:
             rows.append([float(c) for c in cells])
         except ValueError:
-            bad = next(i for i, c in enumerate(cells) if not _is_float(c))
+            bad = next(i for i, c in enumerate(cells) if not is_float(c))
             raise ParseError(p, number + 1, f"column '{labels[bad]}': expected a number, "
                              f"found '{cells[bad]}'") from None
     if not rows:
@@ -118,14 +126,6 @@ def load(path: str | Path, *, skip_frames: int | str = 0, in_degrees: bool | Non
               "rows_declared": int(header["nRows"]) if header.get("nRows", "").isdigit() else None},
     )
     return apply_skip(motion, skip_frames)
-
-
-def _is_float(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def save(motion: Motion, path: str | Path, precision: int = 12) -> None:
