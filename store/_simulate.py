@@ -90,10 +90,9 @@ class Simulation:
 def human_id(lib: Any, motion_id: int) -> str:
     """The stable human-usable id of a motion (file stem where unique)."""
     try:
-        info = lib.motion_info(int(motion_id))
-    except NotFound:
+        return str(lib.display_ids([int(motion_id)])[0])
+    except (NotFound, KeyError, IndexError):
         return str(motion_id)
-    return str(info.get("id", motion_id))
 
 
 def structural_fn(lib: Any, like: str | None):
