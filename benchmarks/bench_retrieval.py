@@ -152,7 +152,8 @@ def bench_simulate(repeats: int) -> None:
     samples = REPO / "store" / "data" / "samples"
     tmp = Path(tempfile.mkdtemp(prefix="bench-simulate-"))
     lib_dir = tmp / "lib"
-    motionlib = [sys.executable, "-m", "store.cli"] if not shutil.which("motionlib") else ["motionlib"]
+    script = Path(sys.executable).with_name("motionlib")
+    motionlib = [str(script)] if script.exists() else [sys.executable, "-c", "from store.cli import main; main()"]
     try:
         s = time.perf_counter()
         subprocess.run([*motionlib, "ingest", str(samples), "--metadata", str(samples / "trials.csv"),

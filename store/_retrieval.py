@@ -12,8 +12,9 @@ effector, and each gets a score
                                                    from metadata, else the query's
                                                    ``--stature``, else 1 m: the
                                                    distance in plain metres)
-    structural    = normalised edit distance in [0, 1] to the ``--like`` motion
-                    (0 when no reference is given)
+    structural    = in [0, 1]: the normalised edit distance to the ``--like`` motion
+                    and/or the distance to the pattern terms of ``--where``
+                    (store._simulate.structural_fn); 0 without either
 
 The distances come from a k-d tree (``scipy.spatial.cKDTree``) per effector over the
 stored final positions, not from a scan: the tree yields neighbours in increasing

@@ -95,15 +95,8 @@ def human_id(lib: Any, motion_id: int) -> str:
         return str(motion_id)
 
 
-def structural_fn(lib: Any, like: str | None):
-    """``motion_ids -> structural distance`` to the ``--like`` reference (None when no reference).
-
-    Uses the structure search's :func:`store._search.similar` (normalised edit distance
-    between the strings of corresponding channels); a motion it does not rank (no
-    comparable channels) gets the maximum distance 1.
-    """
-    if not like:
-        return None
+def _like_distances(lib: Any, like: str) -> dict[int, float]:
+    """Structural distance of every motion to the reference (``store._search.similar``)."""
     from ._search import similar
 
     ref_id = lib.resolve(like)
@@ -116,10 +109,89 @@ def structural_fn(lib: Any, like: str | None):
             mid = int(mid)
         except (TypeError, ValueError):
             mid = lib.resolve(mid)
-        dist[mid] = float(r.get("distance", r.get("structural_distance", 1.0)))
+        dist[mid] = float(r.get("distance", 1.0))
+    return dist
+
+
+def pattern_terms(where: str | None) -> list[Any]:
+    """The query's structure-pattern terms (``CHANNELS ~ REGEX`` / ``= STRING``) not under ``not``."""
+    if not where:
+        return []
+    from .query import And, Match, Not, Or, parse
+
+    out: list[Any] = []
+
+    def walk(node: Any) -> None:
+        if isinstance(node, Match):
+            out.append(node)
+        elif isinstance(node, (And, Or)):
+            for item in node.items:
+                walk(item)
+        elif isinstance(node, Not):
+            return  # a negated pattern says what the motion must not be, not what it is like
+    walk(parse(where))
+    return out
+
+
+def _pattern_distances(lib: Any, terms: list[Any], motion_ids: np.ndarray) -> np.ndarray:
+    """Mean over the pattern terms of each motion's distance to the term, in [0, 1].
+
+    ``CHANNELS = STRING``: normalised edit distance ``lev / max(len)`` of the channel's
+    string to STRING (best channel for ``any``, worst for ``all``).  ``CHANNELS ~ REGEX``:
+    0 when satisfied, else 1 (a regex has no natural graded distance).  A motion without
+    a channel matching the glob gets 1 for that term.
+    """
+    pid, _ = lib.current_param_set()
+    ids = [int(m) for m in motion_ids]
+    total = np.zeros(len(ids))
+    pos = {m: i for i, m in enumerate(ids)}
+    for t in terms:
+        if t.op == "=":
+            expr = "levenshtein(st.string, ?) / greatest(length(st.string), length(?), 1)"
+            agg = "min" if t.quant == "any" else "max"
+            args = [t.value, t.value]
+        else:
+            expr = "CASE WHEN regexp_matches(st.string, ?) THEN 0.0 ELSE 1.0 END"
+            agg = "min" if t.quant == "any" else "max"
+            args = [t.value]
+        rows = lib.con.execute(
+            f"SELECT s.motion_id, {agg}({expr}) FROM structures s "
+            "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
+            "WHERE s.param_set_id = ? AND cn.name GLOB ? AND s.motion_id IN (SELECT unnest(?)) "
+            "GROUP BY s.motion_id", [*args, pid, t.selector.pattern, ids]).fetchall()
+        term = np.ones(len(ids))
+        for mid, d in rows:
+            term[pos[int(mid)]] = float(d)
+        total += term
+    return total / max(len(terms), 1)
+
+
+def structural_fn(lib: Any, like: str | None, where: str | None = None):
+    """``motion_ids -> structural distance`` in [0, 1], or None when there is no structural cue.
+
+    The cues: the ``--like`` reference (the structure search's ``similar`` distance: mean
+    over the reference's channels of the normalised edit distance; a motion it does not
+    rank gets 1) and the pattern terms of ``--where`` (:func:`_pattern_distances`; zero
+    for a motion satisfying all of them, so it only separates candidates admitted by an
+    ``or``).  With both, the term is their mean.
+    """
+    like_d = _like_distances(lib, like) if like else None
+    terms = pattern_terms(where)
+    if like_d is None and not terms:
+        return None
+    cache: dict[int, float] = {}
 
     def fn(motion_ids: np.ndarray) -> np.ndarray:
-        return np.asarray([dist.get(int(m), 1.0) for m in motion_ids], dtype=np.float64)
+        todo = np.asarray([m for m in motion_ids if int(m) not in cache], dtype=np.int64)
+        if todo.size:
+            parts = []
+            if like_d is not None:
+                parts.append(np.asarray([like_d.get(int(m), 1.0) for m in todo]))
+            if terms:
+                parts.append(_pattern_distances(lib, terms, todo))
+            for m, v in zip(todo, np.mean(parts, axis=0)):
+                cache[int(m)] = float(v)
+        return np.asarray([cache[int(m)] for m in motion_ids], dtype=np.float64)
 
     return fn
 
@@ -212,7 +284,7 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         index, status = open_index(lib)
     allowed = allowed_ids(lib, where)
     cands = rank(index, target, effector=effector, allowed=allowed, stature=stature,
-                 structural=structural_fn(lib, like), top=top)
+                 structural=structural_fn(lib, like, where), top=top)
     retrieval_s = time.perf_counter() - t0
     if not cands:
         what = f"matching {where!r} and " if where else ""
