@@ -1,0 +1,255 @@
+"""Ingest: idempotency, versions, bad files, metadata, the writer lock and kill -9."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from analysis import LibraryLocked, NotFound
+from store._frames import FrameReader, frames_dir
+from store._ingest import ingest, read_metadata
+from store._library import Library
+from store.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _check_consistent(lib: Library) -> int:
+    """No partial motion: every motion has all its rows and its frames; returns the count."""
+    con = lib.con
+    motions = con.execute("SELECT id, n_channels, n_frames, frames_file, frames_row_group "
+                          "FROM motions").fetchall()
+    pid = lib.current_param_set()[0]
+    per = dict(con.execute("SELECT motion_id, count(*) FROM channels GROUP BY 1").fetchall())
+    st = dict(con.execute("SELECT motion_id, count(*) FROM structures WHERE param_set_id = ? "
+                          "GROUP BY 1", [pid]).fetchall())
+    for table in ("channels", "structures", "effectors"):
+        orphans = con.execute(f"SELECT count(*) FROM {table} t WHERE NOT EXISTS "
+                              "(SELECT 1 FROM motions m WHERE m.id = t.motion_id)").fetchone()[0]
+        assert orphans == 0, f"{table} has rows of a motion that is not stored"
+    reader = FrameReader(lib.path)
+    for mid, n_channels, n_frames, name, rg in motions:
+        assert per.get(mid) == n_channels and st.get(mid) == n_channels
+        times, values = reader.read(name, rg, mid)
+        assert values.shape == (n_frames, n_channels) and times.shape == (n_frames,)
+    reader.close()
+    referenced = {m[3] for m in motions}
+    on_disk = {p.name for p in frames_dir(lib.path).iterdir()}
+    assert on_disk == referenced, "unreferenced frames files after a writer opened the library"
+    return len(motions)
+
+
+def test_idempotent_and_superseded_versions(tmp_path, samples_dir):
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(samples_dir / "02_01.bvh", src)
+    shutil.copy(samples_dir / "06_03.bvh", src)
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        first = ingest(lib, [src], jobs=1)
+        assert (first.ingested, first.skipped, first.failed) == (2, 0, [])
+        counts = lib.counts()
+        again = ingest(lib, [src, src / "02_01.bvh"], jobs=1)
+        assert (again.ingested, again.skipped) == (0, 2)
+        assert lib.counts() == counts
+        # Same content at another path: already present.
+        shutil.copy(samples_dir / "02_01.bvh", tmp_path / "copy.bvh")
+        assert ingest(lib, [tmp_path / "copy.bvh"], jobs=1).skipped == 1
+
+        # Change the file: drop its last frame (a new, valid file at the same path).
+        path = src / "02_01.bvh"
+        lines = path.read_text().splitlines()
+        i = next(k for k, line in enumerate(lines) if line.startswith("Frames:"))
+        n = int(lines[i].split()[1])
+        lines[i] = f"Frames: {n - 1}"
+        path.write_text("\n".join(lines[:-1]) + "\n")
+        old_id = lib.resolve("02_01")
+        changed = ingest(lib, [src], jobs=1)
+        assert (changed.ingested, changed.skipped) == (1, 1)
+        new_id = lib.resolve("02_01")
+        assert new_id != old_id and lib.resolve("02_01@2") == new_id
+        assert lib.resolve("02_01@1") == old_id
+        assert lib.motion_info(old_id)["superseded_by"] == new_id
+        assert lib.motion_info(new_id)["superseded_by"] is None
+        assert lib.load_motion(new_id).n_frames == lib.load_motion(old_id).n_frames - 1
+        assert [r["id"] for r in lib.list_motions()] == ["02_01", "06_03"]
+        assert {r["id"] for r in lib.list_motions(include_superseded=True)} == {
+            "02_01", "02_01@1", "06_03"}
+        assert _check_consistent(lib) == 3
+
+
+def test_same_name_from_two_folders_is_ambiguous(tmp_path, samples_dir, cmu_bvh_files):
+    other = tmp_path / "other"
+    other.mkdir()
+    lines = (samples_dir / "02_01.bvh").read_text().splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith("Frames:"))
+    lines[i] = f"Frames: {int(lines[i].split()[1]) - 2}"
+    (other / "02_01.bvh").write_text("\n".join(lines[:-2]) + "\n")
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        res = ingest(lib, [samples_dir / "02_01.bvh", other / "02_01.bvh"], jobs=1)
+        assert res.ingested == 2
+        with pytest.raises(NotFound, match="ambiguous"):
+            lib.resolve("02_01")
+        assert sorted(r["id"] for r in lib.list_motions()) == ["02_01@1", "02_01@2"]
+        assert lib.load_motion("02_01@2").n_frames == lib.load_motion("02_01@1").n_frames - 2
+
+
+def test_bad_files_fail_with_a_reason_and_leave_no_rows(tmp_path, samples_dir, shared_data):
+    src = tmp_path / "batch"
+    src.mkdir()
+    shutil.copy(samples_dir / "02_02.bvh", src / "good.bvh")
+    text = (samples_dir / "02_01.bvh").read_text()
+    (src / "truncated.bvh").write_text(text[: int(len(text) * 0.6)].rsplit(" ", 1)[0])
+    (src / "empty.bvh").write_text("")
+    shutil.copy(shared_data / "c3d" / "sample_static.c3d", src / "markers.c3d")
+    lib_dir = tmp_path / "lib"
+    CliRunner().invoke(main, ["init", "--lib", str(lib_dir)])
+    res = CliRunner().invoke(main, ["ingest", str(src), "--lib", str(lib_dir), "--json",
+                                    "--jobs", "1"])
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    assert doc["ingested"] == 1 and doc["motions"] == ["good"]
+    failed = {Path(f["path"]).name: f["error"] for f in doc["failed"]}
+    assert set(failed) == {"truncated.bvh", "empty.bvh", "markers.c3d"}
+    for name, error in failed.items():
+        assert name in error  # every reason names its file
+    assert "line" in failed["truncated.bvh"] or ":" in failed["truncated.bvh"].split(name)[-1]
+    with Library.open(lib_dir) as lib:
+        assert _check_consistent(lib) == 1
+        assert lib.counts()["channels"] == 96
+    # usage error: exit 2
+    assert CliRunner().invoke(main, ["ingest", "--lib", str(lib_dir)]).exit_code == 2
+
+
+def test_metadata_fps_override(tmp_path, samples_dir):
+    csv = tmp_path / "trials.csv"
+    csv.write_text('Subject,Trial #,Motion Description,framerate\n'
+                   '2,1,"walk - slow",60\n2,2,walk,120\n')
+    meta = read_metadata(csv)
+    assert meta["02_01"] == {"subject": "2", "trial": "1", "description": "walk - slow",
+                             "category": "walk", "fps": 60.0}
+    lib_dir = tmp_path / "lib"
+    CliRunner().invoke(main, ["init", "--lib", str(lib_dir)])
+    res = CliRunner().invoke(main, ["ingest", str(samples_dir / "02_01.bvh"),
+                                    str(samples_dir / "02_02.bvh"), "--metadata", str(csv),
+                                    "--lib", str(lib_dir), "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    assert "02_01: frame rate 60 fps from the metadata CSV replaces the file's 120 fps" in res.stderr
+    assert "02_02: frame rate" not in res.stderr
+    with Library.open(lib_dir) as lib:
+        info = lib.motion_info("02_01")
+        assert info["fps"] == 60.0 and info["file_fps"] == pytest.approx(120.0, rel=1e-5)
+        assert info["duration_s"] == pytest.approx((info["n_frames"] - 1) / 60.0)
+        assert info["category"] == "walk" and info["description"] == "walk - slow"
+        times = lib.load_motion("02_01").times
+        np.testing.assert_allclose(np.diff(times), 1 / 60.0, rtol=1e-4)
+        s = lib.structure("02_01")
+        assert s["Hips.Xrotation"].boundary_times[-1] == pytest.approx(times[-1])
+
+
+def _python() -> list[str]:
+    return [sys.executable, "-c"]
+
+
+_HOLD = """
+import sys, time
+from store._library import Library
+lib = Library.open(sys.argv[1])
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def test_second_writer_gets_library_in_use(tmp_path, samples_dir):
+    lib_dir = tmp_path / "lib"
+    with Library.open(lib_dir, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        before = lib.counts()
+    holder = subprocess.Popen([*_python(), _HOLD, str(lib_dir)], cwd=REPO, stdout=subprocess.PIPE,
+                              text=True)
+    try:
+        assert holder.stdout.readline().strip() == "ready"
+        with pytest.raises(LibraryLocked, match="in use by another motionlib process"):
+            Library.open(lib_dir)
+        second = subprocess.run(
+            [*_python(), "from store.cli import main; main()", "ingest", str(samples_dir / "02_02.bvh"),
+             "--lib", str(lib_dir)], cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert second.returncode == 1
+        err = second.stderr.strip().splitlines()
+        assert len(err) == 1 and "in use" in err[0] and "Traceback" not in second.stderr
+        res = CliRunner().invoke(main, ["ls", "--lib", str(lib_dir)])
+        assert res.exit_code == 1 and "in use" in res.output
+    finally:
+        holder.kill()
+        holder.wait()
+    with Library.open(lib_dir) as lib:
+        assert lib.counts() == before
+        _check_consistent(lib)
+
+
+_INGEST = """
+import sys, time
+from store._library import Library
+from store._ingest import ingest
+with Library.open(sys.argv[1], create=True) as lib:
+    t0 = time.monotonic()
+    print("open", flush=True)
+    # batch_motions=1: a commit per file, so kills land before, between and inside commits
+    r = ingest(lib, sys.argv[2:], jobs=1, batch_motions=1,
+               on_progress=lambda n, b: print("file", n, time.monotonic() - t0, flush=True))
+    print("done", r.ingested, r.skipped, time.monotonic() - t0, flush=True)
+"""
+
+
+def _run_until_open(lib_dir: Path, files: list[str]) -> subprocess.Popen:
+    proc = subprocess.Popen([*_python(), _INGEST, str(lib_dir), *files], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "open"
+    return proc
+
+
+def test_kill_9_leaves_no_partial_motion(tmp_path, samples_dir, cmu_bvh_files):
+    files = [str(samples_dir / f"{s}.bvh") for s in ("02_01", "02_02", "06_02", "06_03")]
+    files += [str(f) for f in cmu_bvh_files
+              if f.stem in ("02_03", "02_04", "05_03", "06_01", "06_04", "06_05")]
+    rng = random.Random(4)
+    # Calibrate: when the first file is committed (after imports and JIT warm-up) and
+    # when the run ends, counted from "open".
+    proc = _run_until_open(tmp_path / "calib", files)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0 and out.split()[-4:-1] == ["done", str(len(files)), "0"], err
+    lines = [line.split() for line in out.splitlines()]
+    first = float(lines[0][2])
+    end = float(lines[-1][3])
+    seen: dict[Path, int] = {}
+    for i in range(4):
+        lib_dir = tmp_path / f"lib{i}"
+        proc = _run_until_open(lib_dir, files)
+        time.sleep(rng.uniform(first * 0.8, end))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        with Library.open(lib_dir) as lib:  # opens, replays the WAL, drops orphan frames
+            seen[lib_dir] = _check_consistent(lib)
+    # some kill landed mid-run (motions committed, others not yet)
+    partial = [d for d, n in seen.items() if 0 < n < len(files)]
+    assert partial, seen
+    # a re-run finishes the job
+    for lib_dir in [*partial[:1], *[d for d, n in seen.items() if n == 0][:1]]:
+        done = subprocess.run([*_python(), _INGEST, str(lib_dir), *files], cwd=REPO,
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        assert done.stdout.splitlines()[-1].split()[:3] == [
+            "done", str(len(files) - seen[lib_dir]), str(seen[lib_dir])]
+        with Library.open(lib_dir) as lib:
+            assert _check_consistent(lib) == len(files)
+            assert sorted(r["name"] for r in lib.list_motions()) == sorted(Path(f).stem for f in files)

@@ -1,0 +1,175 @@
+"""The library API and CLI on a small library of real CMU motions."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from analysis import NotFound, SMSRParams
+from store import formats
+from store._analyse import analyse_motion, structure_report
+from store._ingest import analyze, ingest
+from store._library import Library
+from store.cli import main
+
+
+@pytest.fixture(scope="module")
+def lib_dir(tmp_path_factory, samples_dir, cmu_bvh_files) -> Path:
+    """Samples (with trials.csv) plus CMU 02_03 and 02_04, ingested through the CLI."""
+    path = tmp_path_factory.mktemp("lib") / "library"
+    runner = CliRunner()
+    assert runner.invoke(main, ["init", "--lib", str(path)]).exit_code == 0
+    extra = [str(f) for f in cmu_bvh_files if f.stem in ("02_03", "02_04")]
+    res = runner.invoke(main, ["ingest", str(samples_dir), *extra, "--lib", str(path),
+                               "--metadata", str(samples_dir / "trials.csv"), "--jobs", "2",
+                               "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["ingested"] == 7 and doc["skipped"] == 0 and doc["failed"] == []
+    assert sorted(doc["motions"]) == ["02_01", "02_02", "02_03", "02_04", "02_06", "06_02", "06_03"]
+    return path
+
+
+def test_ls_json_fields(lib_dir):
+    res = CliRunner().invoke(main, ["ls", "--lib", str(lib_dir), "--json"])
+    assert res.exit_code == 0, res.output
+    rows = {r["id"]: r for r in json.loads(res.stdout)}
+    assert set(rows) == {"02_01", "02_02", "02_03", "02_04", "02_06", "06_02", "06_03"}
+    r = rows["02_06"]
+    for key in ("id", "name", "source_path", "fps", "n_frames", "duration_s", "n_channels"):
+        assert key in r
+    # 02_06.bvh has 2236 frames; the converter's T-pose frame is dropped at ingest
+    assert r["n_frames"] == 2235 and r["first_frame"] == 1
+    assert r["fps"] == pytest.approx(120.0, rel=1e-5)
+    assert r["n_channels"] == 96
+    assert r["duration_s"] == pytest.approx(2234 / 120.0, rel=1e-4)
+    assert r["description"] == "bend over, scoop up, rise, lift arm"
+    assert rows["06_02"]["category"] == "basketball"
+    assert rows["02_03"]["description"] is None  # not in the samples' trials.csv
+    assert r["source_path"].endswith("samples/02_06.bvh")
+
+
+def test_show_json_matches_structure_of_the_file(lib_dir, samples_dir):
+    res = CliRunner().invoke(main, ["show", "02_06", "--lib", str(lib_dir), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    for key in ("file", "fps", "n_frames", "first_frame", "params", "channels"):
+        assert key in doc
+    assert set(doc["params"]) >= {"eps_slope", "eps_time", "eps_dx"}
+    ch = {c["name"]: c for c in doc["channels"]}
+    assert len(ch) == 96
+    for c in doc["channels"]:
+        assert set(c) >= {"name", "joint", "kind", "string", "boundary_frames", "boundary_times",
+                          "boundary_values"}
+        assert len(c["boundary_frames"]) == len(c["string"]) + 1
+    # same strings as analysing the file directly (the store reproduces the analysis)
+    motion = formats.load(samples_dir / "02_06.bvh").drop_frames(1)
+    with Library.open(lib_dir, read_only=True) as lib:
+        stored = lib.load_motion("02_06")
+    direct = structure_report(stored, analyse_motion(stored))
+    assert [c["string"] for c in doc["channels"]] == [c["string"] for c in direct["channels"]]
+    np.testing.assert_array_equal(stored.values, motion.values)
+    # boundary frames are numbered as in the file (T-pose frame = 0)
+    assert ch["Hips.Xrotation"]["boundary_frames"][0] == 1
+    assert ch["Hips.Xrotation"]["boundary_frames"][-1] == 2235
+    assert doc["description"] == "bend over, scoop up, rise, lift arm"
+    assert doc["subject"] == "2"
+
+
+def test_refs_numeric_name_and_version(lib_dir):
+    with Library.open(lib_dir, read_only=True) as lib:
+        mid = lib.resolve("02_06")
+        assert lib.resolve(str(mid)) == mid
+        assert lib.resolve("02_06@1") == mid
+        with pytest.raises(NotFound, match="no motion named"):
+            lib.resolve("99_99")
+        with pytest.raises(NotFound):
+            lib.resolve("999999")
+        info = lib.motion_info(mid)
+        assert info["id"] == "02_06" and info["motion_id"] == mid
+
+
+def test_effectors_table(lib_dir):
+    with Library.open(lib_dir, read_only=True) as lib:
+        rows = lib.con.execute(
+            "SELECT e.effector, e.joint, e.x_m, e.y_m, e.z_m FROM effectors e JOIN motions m "
+            "ON m.id = e.motion_id WHERE m.name = '02_06' ORDER BY e.effector").fetchall()
+    assert [r[0] for r in rows] == ["left_hand", "right_hand"]
+    for _, joint, x, y, z in rows:
+        assert joint
+        # a standing adult's hands at the end of a lift: within 2.5 m of the foot, above floor
+        assert np.isfinite([x, y, z]).all() and abs(x) < 2.5 and abs(y) < 2.5 and 0 < z < 2.5
+
+
+def test_export_round_trip(lib_dir, tmp_path):
+    runner = CliRunner()
+    with Library.open(lib_dir, read_only=True) as lib:
+        stored = lib.load_motion("02_01")
+    for ext in (".bvh", ".parquet", ".csv"):
+        out = tmp_path / f"02_01{ext}"
+        res = runner.invoke(main, ["export", "02_01", "--lib", str(lib_dir), "-o", str(out)])
+        assert res.exit_code == 0, res.output
+        back = formats.load(out)
+        assert back.n_frames == stored.n_frames
+        assert back.channel_names == stored.channel_names
+        # BVH and CSV are text (6 decimals); Parquet is exact
+        atol = 0 if ext == ".parquet" else 5e-6 * max(1.0, float(np.abs(stored.values).max()))
+        np.testing.assert_allclose(back.values, stored.values, rtol=0, atol=atol)
+    bvh = formats.load(tmp_path / "02_01.bvh")
+    assert bvh.skeleton is not None
+    np.testing.assert_allclose(bvh.skeleton.joints[1].offset, stored.skeleton.joints[1].offset)
+
+
+def test_analyze_makes_a_new_current_param_set(tmp_path, samples_dir):
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh", samples_dir / "06_03.bvh"], jobs=1)
+        before = lib.structure("02_01")
+        # default thresholds again: the stored frames reproduce the ingest analysis exactly
+        same = analyze(lib, SMSRParams(), jobs=1)
+        assert same["param_set"] == 2 and same["analysed"] == 2
+        assert lib.structure("02_01", 2) == before
+        report = analyze(lib, SMSRParams(eps_time=0.2), jobs=1)
+        assert report["param_set"] == 3 and report["analysed"] == 2
+        pid, params = lib.current_param_set()
+        assert pid == 3 and params.eps_time == 0.2
+        new = lib.structure("02_01")
+        assert new.params.eps_time == 0.2
+        old = lib.structure("02_01", param_set=1)
+        assert old.strings() == before.strings()
+        # a longer minimum segment never gives more segments
+        for name in new.names:
+            assert new[name].n_segments <= old[name].n_segments
+            assert np.all(np.diff(new[name].boundary_times) >= 0.2 - 1e-9)
+        assert sum(new[n].n_segments for n in new.names) < sum(old[n].n_segments for n in old.names)
+    res = CliRunner().invoke(main, ["show", "02_01", "--lib", str(tmp_path / "lib"), "--params",
+                                    "1", "--json"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["params"]["eps_time"] == pytest.approx(1 / 6)
+
+
+def test_add_variant_is_stored_like_a_motion(tmp_path, samples_dir):
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        src = lib.load_motion("02_01")
+        values = src.values.copy()
+        j = src.channel_index("RightForeArm.Zrotation")
+        values[:, j] += np.linspace(0.0, 5.0, src.n_frames)
+        variant = src.with_values(values, name="02_01~mom", meta={})
+        vid = lib.add_variant("02_01", variant, "mom", [0.4, -0.2, 1.1], {"effector": "right_hand"},
+                              {"hand_error_m": 0.0004, "strings_equal": True})
+        back = lib.load_motion(vid)
+        np.testing.assert_array_equal(back.values, values)
+        info = lib.motion_info(vid)
+        assert info["origin"] == "variant" and info["id"] == "02_01~mom"
+        assert info["variant_of"]["source_motion_id"] == lib.resolve("02_01")
+        assert info["variant_of"]["target"] == [0.4, -0.2, 1.1]
+        assert info["variant_of"]["report"]["hand_error_m"] == 0.0004
+        assert info["description"] == lib.motion_info("02_01")["description"]
+        assert len(lib.structure(vid).channels) == 96
+        assert "right_hand" in info["effectors"]
+        out = tmp_path / "v.bvh"
+        lib.export(vid, out)
+        np.testing.assert_allclose(formats.load(out).values, values, atol=5e-4)

@@ -1,0 +1,134 @@
+"""Migrations against the models, and a populated round trip through a downgrade."""
+
+from __future__ import annotations
+
+import duckdb
+import numpy as np
+import pytest
+import sqlalchemy as sa
+from duckdb_engine import ConnectionWrapper
+from sqlalchemy.pool import StaticPool
+
+from store import _migrate
+from store._ingest import ingest
+from store._library import Library
+from store._models import SEQUENCES, TABLES, metadata
+
+
+def _engine(con: duckdb.DuckDBPyConnection) -> sa.Engine:
+    return sa.create_engine("duckdb://", creator=lambda: ConnectionWrapper(con.cursor()),
+                            poolclass=StaticPool)
+
+
+def _schema(con: duckdb.DuckDBPyConnection) -> dict:
+    columns = con.execute(
+        "SELECT table_name, ordinal_position, column_name, data_type, is_nullable "
+        "FROM information_schema.columns WHERE table_name <> 'alembic_version' "
+        "ORDER BY table_name, ordinal_position").fetchall()
+    constraints = con.execute(
+        "SELECT tc.table_name, tc.constraint_type, list(k.column_name ORDER BY k.ordinal_position) "
+        "FROM information_schema.table_constraints tc JOIN information_schema.key_column_usage k "
+        "ON k.constraint_name = tc.constraint_name AND k.table_name = tc.table_name "
+        "WHERE tc.constraint_type IN ('PRIMARY KEY', 'UNIQUE', 'FOREIGN KEY') "
+        "AND tc.table_name <> 'alembic_version' "
+        "GROUP BY tc.table_name, tc.constraint_type, tc.constraint_name ORDER BY ALL").fetchall()
+    sequences = sorted(r[0] for r in con.execute(
+        "SELECT sequence_name FROM duckdb_sequences()").fetchall())
+    return {"columns": columns, "constraints": constraints, "sequences": sequences}
+
+
+def test_migrations_produce_the_models_schema(tmp_path):
+    migrated = duckdb.connect(str(tmp_path / "migrated.duckdb"))
+    applied = _migrate.upgrade(_engine(migrated))
+    assert applied == ["0001", "0002"] == _migrate.revisions()
+    assert _migrate.current(_engine(migrated)) == _migrate.head() == "0002"
+
+    modelled = duckdb.connect(str(tmp_path / "models.duckdb"))
+    metadata.create_all(_engine(modelled))
+
+    a, b = _schema(migrated), _schema(modelled)
+    assert {r[0] for r in a["columns"]} == set(TABLES)
+    assert a["columns"] == b["columns"]
+    assert a["constraints"] == b["constraints"]
+    assert a["sequences"] == b["sequences"] == sorted(s.name for s in SEQUENCES)
+    # spot checks that the comparison sees real types
+    types = {(r[0], r[2]): r[3] for r in a["columns"]}
+    assert types[("structures", "boundary_frames")] == "BIGINT[]"
+    assert types[("structures", "boundary_values")] == "DOUBLE[]"
+    assert types[("skeletons", "channel_layout")] == "VARCHAR[]"
+    assert ("motions", "PRIMARY KEY", ["id"]) in a["constraints"]
+
+
+def test_downgrade_to_base_removes_everything(tmp_path):
+    con = duckdb.connect(str(tmp_path / "c.duckdb"))
+    eng = _engine(con)
+    _migrate.upgrade(eng)
+    assert _migrate.downgrade(eng, "base") == ["0002", "0001"]
+    left = con.execute("SELECT table_name FROM information_schema.tables").fetchall()
+    assert left == [("alembic_version",)]
+    assert con.execute("SELECT count(*) FROM duckdb_sequences()").fetchone()[0] == 0
+    assert _migrate.current(eng) is None
+
+
+def _snapshot(con: duckdb.DuckDBPyConnection) -> dict[str, list]:
+    """Every row of every table, with string ids replaced by the strings themselves."""
+    snap = {}
+    for table in TABLES:
+        if table == "structures":
+            snap[table] = con.execute(
+                "SELECT s.param_set_id, s.motion_id, s.channel_idx, s.name_id, d.string, "
+                "s.boundary_frames, s.boundary_times, s.boundary_values FROM structures s "
+                "JOIN strings d ON d.id = s.string_id ORDER BY ALL").fetchall()
+        elif table == "strings":
+            snap[table] = con.execute(
+                "SELECT string, n_segments, n_u, n_d, n_s FROM strings ORDER BY ALL").fetchall()
+        else:
+            snap[table] = con.execute(f"SELECT * FROM {table} ORDER BY ALL").fetchall()
+    return snap
+
+
+def test_populated_library_survives_downgrade_and_upgrade(tmp_path, samples_dir):
+    lib_dir = tmp_path / "lib"
+    with Library.open(lib_dir, create=True) as lib:
+        files = [samples_dir / "02_01.bvh", samples_dir / "06_03.bvh"]
+        result = ingest(lib, files, metadata=samples_dir / "trials.csv", jobs=1)
+        assert result.ingested == 2 and not result.failed
+        before = _snapshot(lib.con)
+        strings_before = lib.structure("02_01").strings()
+        assert len(before["structures"]) == 2 * 96
+
+        assert _migrate.downgrade(lib.engine, "0001") == ["0002"]
+        inline = lib.con.execute(
+            "SELECT motion_id, channel_idx, string, n_segments FROM structures ORDER BY ALL").fetchall()
+        assert len(inline) == len(before["structures"])
+        assert {r[2] for r in inline} == {r[0] for r in before["strings"]}
+        assert all(len(r[2]) == r[3] for r in inline)
+
+        assert _migrate.upgrade(lib.engine) == ["0002"]
+        assert _snapshot(lib.con) == before
+
+    # The re-upgraded library works as before, including a new ingest (sequences intact).
+    with Library.open(lib_dir) as lib:
+        assert lib.structure("02_01").strings() == strings_before
+        result = ingest(lib, [samples_dir / "02_02.bvh"], jobs=1)
+        assert result.ingested == 1
+        assert lib.counts()["motions"] == 3
+        new_strings = lib.con.execute("SELECT count(*), count(DISTINCT id) FROM strings").fetchone()
+        assert new_strings[0] == new_strings[1]
+        s = lib.structure("02_02")
+        assert len(s.channels) == 96
+        assert np.all(np.diff(s["Hips.Xrotation"].boundary_frames) > 0)
+
+
+def test_open_applies_pending_migrations(tmp_path):
+    lib_dir = tmp_path / "old"
+    lib_dir.mkdir()
+    con = duckdb.connect(str(lib_dir / "catalog.duckdb"))
+    _migrate.upgrade(_engine(con), "0001")
+    con.close()
+    with pytest.raises(Exception, match="db upgrade"):
+        Library.open(lib_dir, migrate=False)
+    with Library.open(lib_dir, read_only=True) as lib:
+        assert lib.migrated == ["0002"]
+        assert lib.revision() == "0002"
+        assert lib.current_param_set()[0] == 1
