@@ -37,12 +37,13 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 SHARED = Path(os.environ.get("MOTIONLIB_SHARED_DATA", REPO.parent / "shared" / "data"))
 
-from store._retrieval import build_index, open_index, rank, rank_full_scan  # noqa: E402
+from store._retrieval import build_index, library_fingerprint, open_index, rank, rank_full_scan
 
 
 def real_positions() -> tuple[np.ndarray, list[str]]:
     """Final hand positions of the CMU trials, task frame, metres: (n, 3) and labels."""
     from retarget._taskframe import final_effector_task_m
+
     from store.formats import leading_tpose_frames, load
 
     points, labels = [], []
@@ -129,9 +130,14 @@ def bench_lifecycle(rows: dict) -> None:
                             "superseded_by": pa.nulls(ids.size, pa.int64()), "meta": np.full(ids.size, "{}")})
         eff = pa.table({k: (rows[k].astype(str) if rows[k].dtype == object else rows[k])
                         for k in ("motion_id", "effector", "joint", "x_m", "y_m", "z_m")})
-        con.execute("CREATE TABLE motions AS SELECT * FROM motions")
-        con.execute("CREATE TABLE effectors AS SELECT * FROM eff")
+        con.register("motions_in", motions)
+        con.register("effectors_in", eff)
+        con.execute("CREATE TABLE motions AS SELECT * FROM motions_in")
+        con.execute("CREATE TABLE effectors AS SELECT * FROM effectors_in")
         lib = Lib(tmp, con)
+        s = time.perf_counter()
+        library_fingerprint(con)
+        t_fp = time.perf_counter() - s
         s = time.perf_counter()
         _, how = open_index(lib)
         t_build = time.perf_counter() - s
@@ -140,7 +146,8 @@ def bench_lifecycle(rows: dict) -> None:
         t_load = time.perf_counter() - s
         size = (tmp / "index" / "effectors.pkl").stat().st_size
         print(f"index life cycle on DuckDB ({rows['motion_id'].size:,} rows): {how} in {t_build:.2f} s, "
-              f"{how2} in {t_load:.2f} s (fingerprint check included), file {size / 1e6:.0f} MB")
+              f"{how2} in {t_load:.2f} s (fingerprint check included), file {size / 1e6:.0f} MB; "
+              f"fingerprint alone {t_fp:.2f} s")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -67,7 +67,7 @@ def chain_channels(skeleton: Skeleton, effector: str, *, include_root: bool = Fa
         Include the root's rotations (default False: the root keeps its recorded pose,
         as in MoM's fixed-root mode).
     """
-    joint = effector[: -len("_EndSite")] if effector.endswith("_EndSite") else effector
+    joint = effector.removesuffix("_EndSite")
     j = skeleton.index(joint)
     chain = []
     while j >= 0:

@@ -11,9 +11,10 @@ with MoM's reason, and MoM's verification report of the chosen one.
 from __future__ import annotations
 
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 
@@ -218,8 +219,9 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
     RetargetError
         When every candidate failed; the message lists each one's reason.
     """
-    from retarget import mom
     from retarget._taskframe import task_frame
+
+    from retarget import mom
 
     attempts: list[Attempt] = []
     for c in cands:

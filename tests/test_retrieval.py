@@ -68,9 +68,9 @@ def test_score_terms() -> None:
     with_struct = rank(index, target, top=3, structural=lambda ids: np.where(ids == 1, 1.0, 0.0))
     first = {c.motion_id: c for c in with_struct}[1]
     assert first.score == pytest.approx(0.1 + STRUCT_WEIGHT)
-    assert [c.motion_id for c in plain.values()][0] == 1
+    assert next(iter(plain.values())).motion_id == 1
     # the structural penalty reorders: motion 3 (0.30 m off, structurally equal) now beats 1 (0.35)
-    assert [c.motion_id for c in with_struct][0] == 3
+    assert with_struct[0].motion_id == 3
 
 
 def test_effector_by_joint_name_and_errors() -> None:
