@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from analysis import MotionLibError, ParseError
 from store import formats
@@ -386,3 +388,29 @@ def test_save_precision_and_no_skeleton(shared_data, tmp_path):
     table = formats.load(shared_data / "opensim" / "inverse_kin.mot")
     with pytest.raises(MotionLibError, match="BVH needs a skeleton"):
         bvh.save(table, tmp_path / "x.bvh")
+
+
+# --------------------------------------------------------------------------- fast path vs construction
+
+_NUMBER_FORMS = (lambda v: repr(v), lambda v: f"{v:.6e}", lambda v: f"{v:E}",
+                 lambda v: f"{v:.5f}".replace("0.", ".", 1) if 0 <= v < 1 else f"{v:.5f}")
+_SEPARATORS = (" ", "\t", "  ", " \t ")
+
+
+@settings(max_examples=40, deadline=None)
+@given(values=st.lists(st.lists(st.floats(-1e4, 1e4, allow_nan=False), min_size=9, max_size=9),
+                       min_size=1, max_size=30),
+       form=st.sampled_from(range(len(_NUMBER_FORMS))), sep=st.sampled_from(_SEPARATORS),
+       newline=st.sampled_from(["\n", "\r\n"]), trailing=st.booleans())
+def test_motion_block_parses_whatever_the_spacing(values, form, sep, newline, trailing):
+    """The vectorised MOTION parse returns the numbers each line was printed from."""
+    fmt = _NUMBER_FORMS[form]
+    header = ["HIERARCHY", "ROOT a", "{", "OFFSET 0 0 0",
+              "CHANNELS 6 Zrotation Xposition Yrotation Yposition Zposition Xrotation",
+              "JOINT b:c", "{", "OFFSET 1 0 0", "CHANNELS 3 Xrotation Zrotation Yrotation", "}", "}",
+              "MOTION", f"Frames: {len(values)}", "Frame Time: .04"]
+    rows = [sep.join(fmt(v) for v in row) + (sep if trailing else "") for row in values]
+    m = bvh.loads(newline.join(header + rows) + newline, "gen.bvh")
+    expected = np.array([[float(fmt(v)) for v in row] for row in values])
+    np.testing.assert_array_equal(m.values, expected)
+    assert m.channel_names[1] == "a.Xposition" and m.channel_names[6] == "b:c.Xrotation"
