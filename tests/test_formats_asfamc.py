@@ -105,6 +105,8 @@ def test_amc_values_and_metadata(amc, asfamc_dir):
     assert amc.column("lfoot.Xrotation")[0] == -16.1868 and amc.column("lfoot.Zrotation")[0] == 6.57726
     assert amc.column("ltoes.Xrotation")[-1] == -4.49574
     assert amc.meta["first_frame_number"] == 1
+    assert amc.meta["limits"]["lfemur"] == {"Xrotation": (-160.0, 20.0), "Yrotation": (-70.0, 70.0),
+                                            "Zrotation": (-60.0, 70.0)}
     slow = asfamc.load(asfamc_dir / "01_01.amc", asfamc_dir / "01.asf", fps=60.0)
     assert slow.fps == 60.0 and slow.times[1] == pytest.approx(1 / 60)
 

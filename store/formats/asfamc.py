@@ -273,7 +273,10 @@ def _skeleton(path: str) -> tuple[Skeleton, dict, dict[str, list[int]]]:
         raise ParseError(path, None, str(e)) from e
     info = {"asf": path, "asf_name": header.get("name", ""), "length_scale": length_scale,
             "angle_unit": "deg" if to_deg == 1.0 else "rad", "root_position": position,
-            "unit_m": 0.0254 / length_scale if "length" in units else None}
+            "unit_m": 0.0254 / length_scale if "length" in units else None,
+            # ASF joint limits (degrees) per bone and channel, for range-of-motion checks
+            "limits": {b.name: {_DOF[d]: (lo * to_deg, hi * to_deg) for d, (lo, hi) in zip(b.dof, b.limits)}
+                       for b in bones if b.limits}}
     return skeleton, info, layout
 
 
