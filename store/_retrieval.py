@@ -160,6 +160,23 @@ class EffectorIndex:
         raise NotFound(f"no stored motion has the effector {name!r}; known: {', '.join(known) or 'none'}")
 
 
+def _codes(column: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(names, codes)`` of a string column: a numpy/list column or an Arrow array.
+
+    Arrow columns are dictionary-encoded in C++ (np.unique over millions of Python
+    strings would dominate the rebuild).
+    """
+    if hasattr(column, "dictionary_encode"):
+        import pyarrow as pa
+
+        enc = column.dictionary_encode()
+        if isinstance(enc, pa.ChunkedArray):
+            enc = enc.combine_chunks()
+        return (np.asarray(enc.dictionary.to_pylist(), dtype=object),
+                enc.indices.to_numpy(zero_copy_only=False).astype(np.int64))
+    return np.unique(np.asarray(column).astype(str), return_inverse=True)
+
+
 def build_index(rows: Mapping[str, np.ndarray], fingerprint: str = "") -> EffectorIndex:
     """Build an index from column arrays.
 
@@ -171,8 +188,8 @@ def build_index(rows: Mapping[str, np.ndarray], fingerprint: str = "") -> Effect
     """
     motion_ids = np.asarray(rows["motion_id"], dtype=np.int64)
     n = motion_ids.shape[0]
-    effectors, e_codes = np.unique(np.asarray(rows["effector"]).astype(str), return_inverse=True)
-    joints, j_codes = np.unique(np.asarray(rows["joint"]).astype(str), return_inverse=True)
+    effectors, e_codes = _codes(rows["effector"])
+    joints, j_codes = _codes(rows["joint"])
     positions = np.column_stack([np.asarray(rows[c], dtype=np.float64) for c in ("x_m", "y_m", "z_m")])
     statures = np.asarray(rows.get("stature_m", np.full(n, np.nan)), dtype=np.float64)
     order = np.lexsort((motion_ids, e_codes))
@@ -406,16 +423,19 @@ def library_fingerprint(con: Any) -> str:
                        "motions": [int(v) for v in m]})
 
 
-def read_effector_rows(con: Any) -> dict[str, np.ndarray]:
-    """The ``effectors`` rows of active motions, joined with the subject's stature."""
+def read_effector_rows(con: Any) -> dict[str, Any]:
+    """The ``effectors`` rows of retrievable motions with the subject's stature (Arrow/numpy columns)."""
     table = con.sql(
         f"SELECT e.motion_id, e.effector, e.joint, e.x_m, e.y_m, e.z_m, {_stature_sql(con)} AS stature_m "
         f"FROM effectors e JOIN motions m ON m.id = e.motion_id WHERE {_active_sql(con)} "
         "ORDER BY e.motion_id, e.effector"
     ).to_arrow_table()
-    out = {c: table.column(c).to_numpy(zero_copy_only=False) for c in table.column_names}
-    out["stature_m"] = np.asarray([np.nan if v is None else v for v in out["stature_m"]], dtype=np.float64) \
-        if out["stature_m"].dtype == object else out["stature_m"].astype(np.float64)
+    out: dict[str, Any] = {c: table.column(c).to_numpy(zero_copy_only=False)
+                           for c in ("motion_id", "x_m", "y_m", "z_m")}
+    out["effector"] = table.column("effector")
+    out["joint"] = table.column("joint")
+    # NULL statures become NaN ("unknown")
+    out["stature_m"] = table.column("stature_m").cast("double").to_numpy(zero_copy_only=False).astype(np.float64)
     return out
 
 
