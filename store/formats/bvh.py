@@ -196,7 +196,6 @@ def _slow_bad_token(data: bytes, line_starts: np.ndarray, rows: np.ndarray) -> t
 def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
     text = decode_utf8(raw, path)
     # MOTION must be a line of its own; search bytes so offsets stay byte offsets
-    lines_before = 0
     motion_at = -1
     pos = 0
     while True:
@@ -211,8 +210,7 @@ def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
         pos = found + 6
     if motion_at < 0:
         raise ParseError(path, text.count("\n") + 1, "no MOTION section (the file may be truncated)")
-    lines_before = raw.count(b"\n", 0, motion_at)
-    motion_line = lines_before + 1
+    motion_line = raw.count(b"\n", 0, motion_at) + 1
     skeleton = _parse_hierarchy(_Tokens(raw[:motion_at].decode("utf-8").lstrip("\ufeff"), path, motion_line))
 
     # "Frames:" and "Frame Time:" follow MOTION, blank lines allowed in between
