@@ -18,6 +18,7 @@ _COMMAND_MODULES = (
     "_search",
     "_retarget",
     "_simulate",
+    "_vary",
 )
 
 for _name in _COMMAND_MODULES:

@@ -1,0 +1,164 @@
+"""``motionlib vary ID|FILE``: GMP variants of a motion, verified by SMSR, written as BVH.
+
+The numerical work is :func:`analysis.vary`; this module only loads the motion (a file,
+or a library motion by ID), picks the channels to vary, turns the accepted variants
+into :class:`retarget.Motion` objects and writes them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import click
+
+from analysis import DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, MotionLibError, NotFound, SMSRParams
+
+from ._common import echo_json, echo_table, lib_option, main, note
+
+
+def _load(ref: str, lib: Path, skip_frames: str) -> tuple[Any, SMSRParams, float, str, list[str]]:
+    """The motion, the SMSR parameters, the position threshold (m), its origin and notes."""
+    from .._analyse import resolve_skip_frames
+
+    notes: list[str] = []
+    path = Path(ref)
+    if path.is_file():
+        from ..formats import load
+
+        motion = load(path)
+        n, msg = resolve_skip_frames(motion, skip_frames)
+        if msg:
+            notes.append(msg)
+        motion = motion.drop_frames(n)
+        params, pos_m, origin = DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, str(path)
+    else:
+        from .._library import CATALOG, Library
+
+        if not (lib / CATALOG).exists():
+            raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
+                           "(give a motion file, or --lib DIR with a library ID)")
+        with Library.open(lib, read_only=True) as library:
+            motion = library.load_motion(ref)
+            _, params, pos_m = library.param_set()
+            origin = f"{library.path}:{library.motion_info(ref)['id']}"
+    if motion.skeleton is not None and motion.unit_m is None:
+        try:
+            from retarget import with_units
+        except ImportError:  # the units module (issue 3) is not there yet
+            notes.append("file unit unknown: translation threshold taken as 1 cm = 0.01 unit")
+        else:
+            motion, report = with_units(motion)
+            if isinstance(report, dict) and report.get("summary"):
+                notes.append(str(report["summary"]))
+    return motion, params, pos_m, origin, notes
+
+
+def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, duration_scale: float,
+                amplitude_scale: float, jitter_time: float, jitter_angle: float, n: int,
+                seed: int) -> list[tuple[Any, bool, str]]:
+    """GMP variants of a :class:`retarget.Motion` as ``(Motion or None, ok, reason)``.
+
+    Rotation channels (of every joint, the root's included) are scaled in amplitude and
+    jittered; translation channels are only stretched in time with the duration, so the
+    root keeps its recorded path (a larger amplitude would make the feet slide).
+    """
+    from analysis import structures_from_motion, vary
+    from retarget import ROTATION
+
+    from .._analyse import channel_eps_dx
+
+    if motion.n_frames < 2:
+        raise MotionLibError(f"{motion.source or motion.name}: need at least 2 frames to vary")
+    eps = channel_eps_dx(motion, params, position_eps_m)
+    structure = structures_from_motion(motion.values, motion.times,
+                                       names=list(motion.channel_names), params=params, eps_dx=eps)
+    rotations = [c.name for c in motion.channels if c.kind == ROTATION]
+    results = vary(motion.values, motion.times, structure, duration_scale=duration_scale,
+                   amplitude_scale=amplitude_scale, jitter_time=jitter_time,
+                   jitter_angle=jitter_angle, n=n, seed=seed, params=params, channels=rotations)
+    out = []
+    for i, v in enumerate(results):
+        if v.values is None:
+            out.append((None, False, v.reason))
+            continue
+        meta = dict(motion.meta)
+        meta["gmp_variant"] = {"of": motion.name, "index": i + 1, "seed": seed,
+                               "duration_scale": duration_scale, "amplitude_scale": amplitude_scale,
+                               "jitter_time": jitter_time, "jitter_angle": jitter_angle}
+        variant = motion.with_values(v.values, times=v.times, name=f"{motion.name}_v{i + 1:03d}",
+                                     first_frame=0, source=None, meta=meta)
+        out.append((variant, v.ok, v.reason))
+    return out
+
+
+def _save(motion: Any, out_dir: Path, source_suffix: str) -> Path:
+    from ..formats import WRITABLE_EXTENSIONS, bvh, save
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if motion.skeleton is not None:
+        path = out_dir / f"{motion.name}.bvh"
+        bvh.save(motion, path)
+    else:  # no skeleton, no BVH: keep the source's table format
+        ext = source_suffix if source_suffix in WRITABLE_EXTENSIONS else ".csv"
+        path = out_dir / f"{motion.name}{ext}"
+        save(motion, path)
+    return path
+
+
+@main.command("vary")
+@click.argument("ref", metavar="ID|FILE")
+@click.option("--duration-scale", type=float, default=1.0, show_default=True,
+              help="Overall duration factor (boundary times scale; same frame rate).")
+@click.option("--amplitude-scale", type=float, default=1.0, show_default=True,
+              help="Overall magnitude factor of the rotation channels (about their start).")
+@click.option("--jitter-time", type=float, default=0.0, show_default=True,
+              help="Random shift of interior boundary times, up to this many seconds.")
+@click.option("--jitter-angle", type=float, default=0.0, show_default=True,
+              help="Random shift of boundary angles, up to this many degrees.")
+@click.option("--n", "n", type=int, default=1, show_default=True, help="Number of variants.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option("-o", "--out", "out_dir", required=True,
+              type=click.Path(file_okay=False, path_type=Path), help="Output directory.")
+@click.option("--skip-frames", default="auto", show_default=True,
+              help="Leading frames of a file to drop: a number, or 'auto' (converter T-pose).")
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@lib_option
+def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_time: float,
+             jitter_angle: float, n: int, seed: int, out_dir: Path, skip_frames: str,
+             as_json: bool, lib: Path) -> None:
+    """Write GMP variants of a motion: same structure, new duration/magnitude/jitter.
+
+    Boundary points move (SPEC section 2) and every variant is re-analysed by SMSR; a
+    variant whose strings differ from the original's on any channel is not written.
+
+    Example: motionlib vary 02_06.bvh --jitter-angle 1 --n 5 -o variants/
+    """
+    motion, params, pos_m, origin, notes = _load(ref, lib, skip_frames)
+    results = vary_motion(motion, params, pos_m, duration_scale=duration_scale,
+                          amplitude_scale=amplitude_scale, jitter_time=jitter_time,
+                          jitter_angle=jitter_angle, n=n, seed=seed)
+    suffix = Path(motion.source).suffix.lower() if motion.source else ""
+    rows = []
+    for i, (variant, ok, reason) in enumerate(results):
+        path = _save(variant, out_dir, suffix) if ok else None
+        rows.append({"index": i + 1, "ok": ok, "file": str(path) if path else None,
+                     "n_frames": variant.n_frames if variant is not None else None,
+                     "duration_s": round(variant.duration, 6) if variant is not None else None,
+                     "reason": reason})
+    written = sum(r["ok"] for r in rows)
+    doc = {"source": origin, "n": n, "written": written, "broken": n - written,
+           "out_dir": str(out_dir), "params": params.as_dict(),
+           "gmp": {"duration_scale": duration_scale, "amplitude_scale": amplitude_scale,
+                   "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed},
+           "notes": notes, "variants": rows}
+    if as_json:
+        echo_json(doc)
+        return
+    for msg in notes:
+        note(msg)
+    echo_table([{"variant": r["index"], "ok": "yes" if r["ok"] else "no",
+                 "frames": r["n_frames"] if r["n_frames"] is not None else "-",
+                 "file": r["file"] or "-", "reason": r["reason"]} for r in rows])
+    click.echo(f"{written} of {n} variant(s) written to {out_dir}; "
+               f"{n - written} broke the structure and were not written")
