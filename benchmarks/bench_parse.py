@@ -22,7 +22,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from store.formats import bvh  # noqa: E402
+from store.formats import bvh
 
 
 def _best(fn, files: list[Path], repeats: int) -> float:
