@@ -1,0 +1,691 @@
+"""Body model: naming schemes, segment masses, whole-body COM, base of support.
+
+Naming schemes
+--------------
+The model works on anatomical *landmarks* (``left_hip`` = hip joint centre,
+``left_toe`` = ball of the foot, ``head_top`` = vertex, ...).  Each scheme lists,
+per landmark, candidate node names of a :class:`~retarget.Pose` (joints, or End
+Sites named ``"<joint>_EndSite"``); the first candidate the skeleton has wins and
+right-side names mirror the left ones.  Names match after dropping a namespace
+prefix (``mixamorig:Hips`` -> ``Hips``).  Which point each landmark is:
+
+* CMU cgspeed BVH (MotionBuilder-friendly): hip = ``LeftUpLeg`` (``LHipJoint`` sits
+  at the pelvis centre), knee ``LeftLeg``, ankle ``LeftFoot``, ball ``LeftToeBase``,
+  toe tip its End Site; shoulder = ``LeftArm`` (``LeftShoulder`` is the clavicle),
+  elbow ``LeftForeArm``, wrist ``LeftHand``, knuckles ``LeftHandIndex1``; neck base
+  ``Neck``, skull base ``Head``, vertex ``Head_EndSite``.
+* ASF (CMU Acclaim): a joint sits at the *start* of its bone, so hip = ``lfemur``,
+  knee ``ltibia``, ankle ``lfoot``, ball ``ltoes``; shoulder ``lhumerus``, elbow
+  ``lradius``, wrist ``lwrist``, knuckles ``lhand`` (the end of the metacarpal
+  ``lwrist`` bone); neck base ``lowerneck``, skull base ``head``.
+* CMU 3dsMax-friendly / Character Studio Biped BVH: ``LeftHip|LeftUpLeg``,
+  ``LeftKnee|LeftLowLeg``, ``LeftAnkle|LeftFoot``, ``LeftToe``; here
+  ``LeftShoulder|LeftUpArm`` *is* the glenohumeral joint (``LeftCollar`` is the clavicle).
+* Mixamo / MotionBuilder HumanIK: ``LeftUpLeg``, ``LeftLeg``, ``LeftFoot``,
+  ``LeftToeBase``, ``LeftToe_End``; ``LeftArm``, ``LeftForeArm``, ``LeftHand``,
+  ``LeftHandMiddle1``; ``Neck``, ``Head``, ``HeadTop_End``.
+* Xsens MVN: ``LeftUpperLeg``, ``LeftLowerLeg``, ``LeftFoot``, ``LeftToe``;
+  ``LeftUpperArm``, ``LeftForeArm``, ``LeftHand``; ``Neck``, ``Head``
+  (``LeftShoulder`` is the clavicle, as in CMU).
+
+Any other skeleton: pass ``mapping`` (a dict or a JSON file ``{"landmark": "node"}``).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+
+from analysis import MotionLibError
+
+from ._fk import END_SITE_SUFFIX, Pose
+from ._model import AXES, Skeleton
+
+#: every landmark the body model knows; REQUIRED ones must be found
+LANDMARKS = (
+    "pelvis", "neck", "head", "head_top",
+    "left_hip", "left_knee", "left_ankle", "left_heel", "left_toe", "left_toe_tip",
+    "right_hip", "right_knee", "right_ankle", "right_heel", "right_toe", "right_toe_tip",
+    "left_shoulder", "left_elbow", "left_wrist", "left_hand_tip",
+    "right_shoulder", "right_elbow", "right_wrist", "right_hand_tip",
+)
+REQUIRED = (
+    "head", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle",
+    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist",
+)
+
+#: landmark -> the body segment(s) that need it, for error messages
+NEEDED_BY = {
+    "head": "head+neck", "left_hip": "left thigh and trunk", "right_hip": "right thigh and trunk",
+    "left_knee": "left thigh/shank", "right_knee": "right thigh/shank",
+    "left_ankle": "left shank/foot", "right_ankle": "right shank/foot",
+    "left_shoulder": "left upper arm and trunk", "right_shoulder": "right upper arm and trunk",
+    "left_elbow": "left upper arm/forearm", "right_elbow": "right upper arm/forearm",
+    "left_wrist": "left forearm/hand", "right_wrist": "right forearm/hand",
+}
+
+# Left-side and central candidates per scheme; right side is mirrored by _MIRROR.
+_LEFT: dict[str, dict[str, tuple[str, ...]]] = {
+    "cmu": {
+        "pelvis": ("Hips",), "neck": ("Neck",), "head": ("Head",), "head_top": ("Head_EndSite",),
+        "left_hip": ("LeftUpLeg",), "left_knee": ("LeftLeg",), "left_ankle": ("LeftFoot",),
+        "left_toe": ("LeftToeBase",), "left_toe_tip": ("LeftToeBase_EndSite",), "left_heel": (),
+        "left_shoulder": ("LeftArm",), "left_elbow": ("LeftForeArm",), "left_wrist": ("LeftHand",),
+        "left_hand_tip": ("LeftHandIndex1", "LeftFingerBase"),
+    },
+    "asf": {
+        "pelvis": ("root",), "neck": ("lowerneck",), "head": ("head",), "head_top": ("head_EndSite",),
+        "left_hip": ("lfemur",), "left_knee": ("ltibia",), "left_ankle": ("lfoot",),
+        "left_toe": ("ltoes",), "left_toe_tip": ("ltoes_EndSite",), "left_heel": (),
+        "left_shoulder": ("lhumerus",), "left_elbow": ("lradius",), "left_wrist": ("lwrist",),
+        "left_hand_tip": ("lhand", "lfingers"),
+    },
+    "cmu_3dsmax": {
+        "pelvis": ("Hips",), "neck": ("Neck",), "head": ("Head",), "head_top": ("Head_EndSite",),
+        "left_hip": ("LeftHip", "LeftUpLeg"), "left_knee": ("LeftKnee", "LeftLowLeg"),
+        "left_ankle": ("LeftAnkle", "LeftFoot"), "left_toe": ("LeftToe",),
+        "left_toe_tip": ("LeftToe_EndSite", "LeftAnkle_EndSite", "LeftFoot_EndSite"), "left_heel": (),
+        "left_shoulder": ("LeftShoulder", "LeftUpArm"), "left_elbow": ("LeftElbow", "LeftLowArm"),
+        "left_wrist": ("LeftWrist", "LeftHand"),
+        "left_hand_tip": ("LeftFinger1", "LeftFinger2", "LeftWrist_EndSite", "LeftHand_EndSite"),
+    },
+    "mixamo": {
+        "pelvis": ("Hips",), "neck": ("Neck",), "head": ("Head",),
+        "head_top": ("HeadTop_End", "Head_EndSite", "HeadTop_End_EndSite"),
+        "left_hip": ("LeftUpLeg",), "left_knee": ("LeftLeg",), "left_ankle": ("LeftFoot",),
+        "left_toe": ("LeftToeBase",),
+        "left_toe_tip": ("LeftToe_End", "LeftToeBase_EndSite", "LeftToe_End_EndSite"), "left_heel": (),
+        "left_shoulder": ("LeftArm",), "left_elbow": ("LeftForeArm",), "left_wrist": ("LeftHand",),
+        "left_hand_tip": ("LeftHandMiddle1", "LeftHandIndex1", "LeftHand_End", "LeftHand_EndSite"),
+    },
+    "xsens": {
+        "pelvis": ("Pelvis",), "neck": ("Neck",), "head": ("Head",), "head_top": ("Head_EndSite",),
+        "left_hip": ("LeftUpperLeg",), "left_knee": ("LeftLowerLeg",), "left_ankle": ("LeftFoot",),
+        "left_toe": ("LeftToe",), "left_toe_tip": ("LeftToe_EndSite",), "left_heel": (),
+        "left_shoulder": ("LeftUpperArm",), "left_elbow": ("LeftForeArm",), "left_wrist": ("LeftHand",),
+        "left_hand_tip": ("LeftHand_EndSite",),
+    },
+}
+
+#: a scheme is tried only when all names of one of its signatures are present;
+#: order matters: CMU names are a superset of HumanIK's, so CMU is tried first
+SIGNATURES: dict[str, tuple[tuple[str, ...], ...]] = {
+    "cmu": (("LHipJoint", "LowerBack", "LeftUpLeg"),),
+    "asf": (("lfemur", "ltibia"),),
+    "xsens": (("Pelvis", "T8"), ("RightUpperLeg", "RightLowerLeg")),
+    "cmu_3dsmax": (("LeftKnee",), ("LeftLowLeg",), ("LeftElbow",), ("LeftLowArm",)),
+    "mixamo": (("LeftUpLeg", "LeftForeArm"),),
+}
+SCHEME_NAMES = tuple(SIGNATURES)
+
+
+def _mirror(scheme: str, name: str) -> str:
+    if scheme == "asf":
+        return re.sub(r"^l", "r", name)
+    return name.replace("Left", "Right")
+
+
+def candidates(scheme: str) -> dict[str, tuple[str, ...]]:
+    """Landmark -> candidate node names for one scheme (both sides)."""
+    left = _LEFT[scheme]
+    out = dict(left)
+    for key, names in left.items():
+        if key.startswith("left_"):
+            out["right_" + key[5:]] = tuple(_mirror(scheme, n) for n in names)
+    return out
+
+
+def strip_namespace(name: str) -> str:
+    """``"mixamorig:LeftArm"`` -> ``"LeftArm"`` (also ``..._EndSite`` names)."""
+    return name.rsplit(":", 1)[-1]
+
+
+def name_lookup(node_names: tuple[str, ...] | list[str]) -> dict[str, str]:
+    """Plain name -> actual node name; namespaced names are reachable without prefix."""
+    lookup = {n: n for n in node_names}
+    stripped: dict[str, list[str]] = {}
+    for n in node_names:
+        stripped.setdefault(strip_namespace(n), []).append(n)
+    for plain, actual in stripped.items():
+        if plain not in lookup and len(actual) == 1:
+            lookup[plain] = actual[0]
+    return lookup
+
+
+def resolve(scheme: str, lookup: dict[str, str]) -> tuple[dict[str, str], list[str]]:
+    """Landmarks found for ``scheme`` and the required landmarks that are missing."""
+    found: dict[str, str] = {}
+    for key, names in candidates(scheme).items():
+        for n in names:
+            if n in lookup:
+                found[key] = lookup[n]
+                break
+    missing = [k for k in REQUIRED if k not in found]
+    return found, missing
+
+
+def matches_signature(scheme: str, lookup: dict[str, str]) -> bool:
+    return any(all(n in lookup for n in sig) for sig in SIGNATURES[scheme])
+
+
+def describe_missing(scheme: str, missing: list[str]) -> str:
+    cands = candidates(scheme)
+    parts = [f"{NEEDED_BY.get(k, k)} needs {k} ({'|'.join(cands.get(k, ())) or 'no candidate'})"
+             for k in missing]
+    return "; ".join(parts)
+
+
+# --------------------------------------------------------------------------- fractions
+# (segment, mass fraction, proximal end options, distal end options, COM fraction from
+# the proximal end).  An end is the mean of its landmarks; the first option whose
+# landmarks all exist is used (a later option is a documented approximation).
+# "{s}" is "left" / "right".
+_MID_HIP = ("left_hip", "right_hip")
+_MID_SHOULDER = ("left_shoulder", "right_shoulder")
+
+#: Dempster (1955) as tabulated by Winter (2009, Table 4.1).  Head+neck: C7-T1 to
+#: ear canal, COM 1.0 from the proximal end = at the distal point, which we take as
+#: the skull-base joint (CMU ``Head``, ASF ``head``), level with the ear canal.
+#: Trunk: greater trochanter to glenohumeral joint = mid-hip to mid-shoulder joints.
+DEMPSTER = (
+    ("head_neck", 0.081, [("neck",), _MID_SHOULDER], [("head",)], 1.0),
+    ("trunk", 0.497, [_MID_HIP], [_MID_SHOULDER], 0.5),
+    ("{s}_upper_arm", 0.028, [("{s}_shoulder",)], [("{s}_elbow",)], 0.436),
+    ("{s}_forearm", 0.016, [("{s}_elbow",)], [("{s}_wrist",)], 0.430),
+    ("{s}_hand", 0.006, [("{s}_wrist",)], [("{s}_hand_tip",), ("{s}_wrist",)], 0.506),
+    ("{s}_thigh", 0.100, [("{s}_hip",)], [("{s}_knee",)], 0.433),
+    ("{s}_shank", 0.0465, [("{s}_knee",)], [("{s}_ankle",)], 0.433),
+    ("{s}_foot", 0.0145, [("{s}_ankle",)], [("{s}_toe",), ("{s}_toe_tip",), ("{s}_ankle",)], 0.5),
+)
+
+
+def _de_leva(head, trunk, upper_arm, forearm, hand, thigh, shank, foot):
+    """de Leva (1996) Table 4 rows as (mass, COM) pairs.  Head and trunk use the
+    table's C7-based endpoints (vertex-CERV, CERV-mid-hip) because skeletons have
+    a neck-base joint but no gonion or suprasternale."""
+    return (
+        ("head_neck", head[0], [("head_top",), ("head",)], [("neck",), _MID_SHOULDER], head[1]),
+        ("trunk", trunk[0], [("neck",), _MID_SHOULDER], [_MID_HIP], trunk[1]),
+        ("{s}_upper_arm", upper_arm[0], [("{s}_shoulder",)], [("{s}_elbow",)], upper_arm[1]),
+        ("{s}_forearm", forearm[0], [("{s}_elbow",)], [("{s}_wrist",)], forearm[1]),
+        ("{s}_hand", hand[0], [("{s}_wrist",)], [("{s}_hand_tip",), ("{s}_wrist",)], hand[1]),
+        ("{s}_thigh", thigh[0], [("{s}_hip",)], [("{s}_knee",)], thigh[1]),
+        ("{s}_shank", shank[0], [("{s}_knee",)], [("{s}_ankle",)], shank[1]),
+        # heel to toe tip; without a heel point, ankle to toe tip
+        ("{s}_foot", foot[0], [("{s}_heel",), ("{s}_ankle",)], [("{s}_toe_tip",), ("{s}_toe",)], foot[1]),
+    )
+
+
+DE_LEVA_MALE = _de_leva((0.0694, 0.5002), (0.4346, 0.5138), (0.0271, 0.5772), (0.0162, 0.4574),
+                        (0.0061, 0.7900), (0.1416, 0.4095), (0.0433, 0.4459), (0.0137, 0.4415))
+DE_LEVA_FEMALE = _de_leva((0.0668, 0.4841), (0.4257, 0.4964), (0.0255, 0.5754), (0.0138, 0.4559),
+                          (0.0056, 0.7474), (0.1478, 0.3612), (0.0481, 0.4416), (0.0129, 0.4014))
+FRACTIONS = {"dempster": DEMPSTER, "deleva": DE_LEVA_MALE, "deleva_female": DE_LEVA_FEMALE}
+
+
+# --------------------------------------------------------------------------- model
+@dataclass(frozen=True)
+class Segment:
+    """One body segment: its COM is ``P + com_fraction * (D - P)``.
+
+    ``proximal`` / ``distal`` are node names whose mean is the end point.
+    """
+
+    name: str
+    mass_fraction: float
+    proximal: tuple[str, ...]
+    distal: tuple[str, ...]
+    com_fraction: float
+
+
+@dataclass(frozen=True)
+class Foot:
+    """A foot's contact points (node names; ``None`` when the skeleton lacks one)."""
+
+    side: str
+    ankle: str
+    toe: str | None = None
+    toe_tip: str | None = None
+    heel: str | None = None
+
+    @property
+    def points(self) -> tuple[str, ...]:
+        return tuple(p for p in (self.heel, self.ankle, self.toe, self.toe_tip) if p is not None)
+
+
+@dataclass(frozen=True, eq=False)
+class BodyModel:
+    """Segments of a skeleton with their mass and COM fractions.
+
+    Attributes
+    ----------
+    scheme : str
+        ``cmu``, ``asf``, ``cmu_3dsmax``, ``mixamo``, ``xsens`` or ``mapping``.
+    fractions : str
+        ``dempster``, ``deleva`` or ``deleva_female``.
+    landmarks : dict
+        Landmark -> node name.
+    segments : tuple of Segment
+        Mass fractions sum to 1.
+    notes : tuple of str
+        Approximations used for this skeleton (missing optional points).
+    """
+
+    scheme: str
+    fractions: str
+    landmarks: dict[str, str]
+    segments: tuple[Segment, ...]
+    notes: tuple[str, ...] = ()
+    _weights: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def feet(self) -> dict[str, Foot]:
+        return {s: _foot(self.landmarks, s) for s in ("left", "right")}
+
+    def segment_masses_kg(self, body_mass_kg: float) -> dict[str, float]:
+        """Segment masses for a subject of known mass."""
+        return {s.name: s.mass_fraction * float(body_mass_kg) for s in self.segments}
+
+    def com_weights(self, names: tuple[str, ...]) -> np.ndarray:
+        """Weights ``w`` (N,) with ``COM = sum_n w_n * position_n`` for a pose's nodes."""
+        w = self._weights.get(names)
+        if w is None:
+            index = {n: i for i, n in enumerate(names)}
+            w = np.zeros(len(names))
+            try:
+                for s in self.segments:
+                    for n in s.proximal:
+                        w[index[n]] += s.mass_fraction * (1.0 - s.com_fraction) / len(s.proximal)
+                    for n in s.distal:
+                        w[index[n]] += s.mass_fraction * s.com_fraction / len(s.distal)
+            except KeyError as e:
+                raise MotionLibError(f"body model: pose has no node {e.args[0]!r}") from None
+            w /= w.sum()
+            self._weights[names] = w
+        return w
+
+
+def node_names(skeleton: Skeleton) -> tuple[str, ...]:
+    """Names of the nodes of ``forward_kinematics(skeleton, ...)``: joints, then End Sites."""
+    return skeleton.names + tuple(j.name + END_SITE_SUFFIX for j in skeleton.joints if j.end_site is not None)
+
+
+def _foot(landmarks: dict[str, str], side: str) -> Foot:
+    return Foot(side=side, ankle=landmarks[f"{side}_ankle"], toe=landmarks.get(f"{side}_toe"),
+                toe_tip=landmarks.get(f"{side}_toe_tip"), heel=landmarks.get(f"{side}_heel"))
+
+
+def _read_mapping(mapping: dict | str | Path, lookup: dict[str, str]) -> tuple[dict[str, str], str]:
+    where = "mapping"
+    if not isinstance(mapping, dict):
+        where = str(mapping)
+        try:
+            mapping = json.loads(Path(mapping).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as e:
+            raise MotionLibError(f"{where}: cannot read the joint mapping JSON: {e}") from e
+        if not isinstance(mapping, dict):
+            raise MotionLibError(f"{where}: the joint mapping must be a JSON object {{landmark: joint}}")
+    found = {}
+    for key, node in mapping.items():
+        if key not in LANDMARKS:
+            raise MotionLibError(f"{where}: unknown landmark {key!r}; known: {', '.join(LANDMARKS)}")
+        if not isinstance(node, str) or node not in lookup:
+            raise MotionLibError(f"{where}: landmark {key!r} names {node!r}, which is not a joint or "
+                                 "End Site of this skeleton")
+        found[key] = lookup[node]
+    return found, where
+
+
+def landmarks(skeleton: Skeleton, *, scheme: str = "auto", mapping: dict | str | Path | None = None,
+              required: tuple[str, ...] = REQUIRED) -> tuple[str, dict[str, str]]:
+    """Resolve anatomical landmarks to node names: ``(scheme, {landmark: node})``.
+
+    Raises
+    ------
+    MotionLibError
+        Naming the scheme(s) tried and the segments whose joints are missing.
+    """
+    lookup = name_lookup(node_names(skeleton))
+    if mapping is not None:
+        found, where = _read_mapping(mapping, lookup)
+        missing = [k for k in required if k not in found]
+        if missing:
+            raise MotionLibError(f"{where}: the joint mapping lacks {', '.join(missing)} "
+                                 f"(needed for {', '.join(NEEDED_BY.get(k, k) for k in missing)})")
+        return "mapping", found
+    if scheme != "auto":
+        if scheme not in SIGNATURES:
+            raise MotionLibError(f"unknown naming scheme {scheme!r}; known: {', '.join(SCHEME_NAMES)}")
+        tried = [scheme]
+    else:
+        tried = [s for s in SCHEME_NAMES if matches_signature(s, lookup)]
+    problems = []
+    for s in tried:
+        found, missing_all = resolve(s, lookup)
+        missing = [k for k in required if k not in found]
+        if not missing:
+            return s, found
+        problems.append(f"scheme {s}: {describe_missing(s, missing)}")
+    if problems:
+        raise MotionLibError("skeleton joints do not cover the body model: " + " / ".join(problems)
+                             + "; give a joint mapping JSON {landmark: joint}")
+    raise MotionLibError(
+        f"skeleton (root {skeleton.root.name!r}, {len(skeleton.joints)} joints) matches no known naming "
+        f"scheme ({', '.join(SCHEME_NAMES)}); give a joint mapping JSON {{landmark: joint}} with "
+        f"landmarks {', '.join(REQUIRED)}")
+
+
+def body_model(skeleton: Skeleton, scheme: str = "auto", mapping: dict | str | Path | None = None,
+               fractions: str = "dempster") -> BodyModel:
+    """Map a skeleton's joints to body segments.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+    scheme : str
+        ``"auto"`` (detect) or one of ``cmu``, ``asf``, ``cmu_3dsmax``, ``mixamo``, ``xsens``.
+    mapping : dict or path, optional
+        ``{landmark: node}`` (or a JSON file of it) for other skeletons; see ``LANDMARKS``.
+    fractions : str
+        ``"dempster"`` (Winter's table, default), ``"deleva"`` (male) or ``"deleva_female"``.
+    """
+    if fractions not in FRACTIONS:
+        raise MotionLibError(f"unknown segment fractions {fractions!r}; known: {', '.join(FRACTIONS)}")
+    used, marks = landmarks(skeleton, scheme=scheme, mapping=mapping)
+    segments, notes = [], []
+    for name, mass, prox_opts, dist_opts, com in FRACTIONS[fractions]:
+        for side in (("left", "right") if "{s}" in name else ("",)):
+            seg = name.format(s=side)
+            ends = []
+            for opts in (prox_opts, dist_opts):
+                options = [tuple(k.format(s=side) for k in opt) for opt in opts]
+                chosen = next((o for o in options if all(k in marks for k in o)), None)
+                if chosen is None:
+                    raise MotionLibError(f"body model: segment {seg} needs {' or '.join('+'.join(o) for o in options)}")
+                if chosen != options[0]:
+                    notes.append(f"{seg}: {'+'.join(options[0])} not found, used {'+'.join(chosen)}")
+                ends.append(tuple(marks[k] for k in chosen))
+            segments.append(Segment(seg, mass, ends[0], ends[1], com))
+    return BodyModel(scheme=used, fractions=fractions, landmarks=marks, segments=tuple(segments),
+                     notes=tuple(notes))
+
+
+def center_of_mass(body: BodyModel, pose: Pose) -> np.ndarray:
+    """Whole-body centre of mass per frame, shape (F, 3), file units.
+
+    Every segment COM is a fixed linear combination of node positions, so the
+    whole-body COM is one weighted sum over nodes (no per-segment loop per call).
+    """
+    w = body.com_weights(pose.names)
+    nz = np.flatnonzero(w)
+    return np.einsum("fnk,n->fk", pose.positions[:, nz], w[nz])
+
+
+def find_effector(skeleton: Skeleton, effector: str = "right_hand") -> str:
+    """Node name of an end effector.
+
+    ``"right_hand"`` / ``"left_hand"`` are the wrist joints (CMU ``RightHand``, ASF
+    ``rwrist``, Mixamo ``mixamorig:RightHand``, Xsens ``RightHand``); any landmark
+    name (``"head_top"``) or joint / End Site name is accepted too.
+    """
+    lookup = name_lookup(node_names(skeleton))
+    if effector in lookup:
+        return lookup[effector]
+    key = {"right_hand": "right_wrist", "left_hand": "left_wrist",
+           "right_foot": "right_ankle", "left_foot": "left_ankle"}.get(effector, effector)
+    if key not in LANDMARKS:
+        raise MotionLibError(f"no joint or End Site {effector!r} in the skeleton, and it is not one of "
+                             "right_hand, left_hand or a landmark name")
+    _, marks = landmarks(skeleton, required=(key,))
+    return marks[key]
+
+
+def find_feet(skeleton: Skeleton, *, scheme: str = "auto",
+              mapping: dict | str | Path | None = None) -> dict[str, Foot]:
+    """Left and right foot contact points (ankle, toe, toe tip, heel) of a skeleton."""
+    _, marks = landmarks(skeleton, scheme=scheme, mapping=mapping, required=("left_ankle", "right_ankle"))
+    return {s: _foot(marks, s) for s in ("left", "right")}
+
+
+def floor_axes(up_axis: str) -> tuple[int, int, int]:
+    """(up, a, b): index of the up axis and the two floor axes in right-handed cyclic
+    order, so that polygons keep their orientation (counter-clockwise seen from above)."""
+    if up_axis not in AXES:
+        raise MotionLibError(f"up axis must be X, Y or Z, got {up_axis!r}")
+    u = AXES.index(up_axis)
+    return u, (u + 1) % 3, (u + 2) % 3
+
+
+# --------------------------------------------------------------------------- support
+def _running_min(x: np.ndarray, half: int) -> np.ndarray:
+    """Minimum of ``x`` (F,) over the window ``[f - half, f + half]`` for every frame."""
+    if half <= 0:
+        return x.copy()
+    from numpy.lib.stride_tricks import sliding_window_view
+
+    padded = np.pad(x, half, mode="edge")
+    return sliding_window_view(padded, 2 * half + 1).min(axis=1)
+
+
+def _fill_gaps(contact: np.ndarray, max_gap: int) -> np.ndarray:
+    """Close breaks of at most ``max_gap`` frames inside a point's contact (heel-strike
+    flicker of the speed test), per column of ``contact`` (F, P)."""
+    if max_gap <= 0 or len(contact) < 3:
+        return contact
+    out = contact.copy()
+    for col in range(contact.shape[1]):
+        c = contact[:, col].astype(np.int8)
+        edges = np.diff(np.r_[1, c, 1])
+        starts, ends = np.flatnonzero(edges == -1), np.flatnonzero(edges == 1)
+        for s, e in zip(starts, ends):
+            if 0 < s and e < len(c) and e - s <= max_gap:
+                out[s:e, col] = True
+    return out
+
+
+def _hull_edges(pts: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Counter-clockwise convex-hull edges of up to P points per frame, vectorised.
+
+    A directed edge i -> j (both points in contact, i != j) is a hull edge when no
+    contact point lies strictly to its right.  Collinear points give overlapping
+    edges, which is harmless for the inside test and the distances.  Returns edge
+    starts and ends (F, K, 2) and a validity mask (F, K), K = most edges of a frame.
+    """
+    f, p, _ = pts.shape
+    ii, jj = np.array([(i, j) for i in range(p) for j in range(p) if i != j]).T.reshape(2, -1)
+    a, b = pts[:, ii], pts[:, jj]                      # (F, E, 2)
+    d = b - a
+    rel = pts[:, None, :, :] - a[:, :, None, :]        # (F, E, P, 2)
+    cross = d[:, :, None, 0] * rel[..., 1] - d[:, :, None, 1] * rel[..., 0]
+    scale = np.maximum(np.abs(pts).max(), 1.0)
+    right = (cross < -1e-9 * scale * scale) & ok[:, None, :]
+    length2 = (d * d).sum(-1)
+    valid = ok[:, ii] & ok[:, jj] & ~right.any(-1) & (length2 > 1e-18 * scale * scale)
+    k = max(int(valid.sum(1).max()), 1)
+    order = np.argsort(~valid, axis=1, kind="stable")[:, :k]
+    take = lambda arr: np.take_along_axis(arr, order[..., None], axis=1)  # noqa: E731
+    return take(a), take(b), np.take_along_axis(valid, order, axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class BaseOfSupport:
+    """Per-frame base of support: the convex hull of the feet's contact points on the floor.
+
+    Attributes
+    ----------
+    up_axis : str
+    axes : tuple of int
+        World axes (a, b) of the floor plane, right-handed with the up axis.
+    point_names : tuple of str
+        Foot points considered (heel, ankle, toe, toe tip of each foot that has them).
+    point_side : tuple of str
+        ``"left"`` / ``"right"`` for each point.
+    points : ndarray, shape (F, P, 2)
+        Floor projections of the points (file units).
+    height : ndarray, shape (F, P)
+        Height of each point above the floor (file units).
+    contact : ndarray, shape (F, P), bool
+    floor : ndarray, shape (F,)
+        Floor height (up coordinate) used at each frame.
+    threshold : float
+        Contact height threshold in file units.
+    """
+
+    up_axis: str
+    axes: tuple[int, int]
+    point_names: tuple[str, ...]
+    point_side: tuple[str, ...]
+    points: np.ndarray
+    height: np.ndarray
+    contact: np.ndarray
+    floor: np.ndarray
+    threshold: float
+    edge_a: np.ndarray = field(repr=False)
+    edge_b: np.ndarray = field(repr=False)
+    edge_ok: np.ndarray = field(repr=False)
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.points.shape[0])
+
+    def foot_contact(self, side: str) -> np.ndarray:
+        """(F,) bool: any point of that foot is in contact."""
+        cols = [i for i, s in enumerate(self.point_side) if s == side]
+        return self.contact[:, cols].any(axis=1)
+
+    @cached_property
+    def polygons(self) -> list[np.ndarray]:
+        """Counter-clockwise hull vertices (k, 2) of each frame (k = 0 in flight)."""
+        out = []
+        for f in range(self.n_frames):
+            a, b = self.edge_a[f][self.edge_ok[f]], self.edge_b[f][self.edge_ok[f]]
+            if len(a) == 0:
+                out.append(self.points[f][self.contact[f]][:1].copy())
+                continue
+            # angular sort around the centroid orders the hull vertices CCW
+            v = np.unique(np.round(np.concatenate([a, b]), 12), axis=0)
+            c = v.mean(0)
+            out.append(v[np.argsort(np.arctan2(v[:, 1] - c[1], v[:, 0] - c[0]))])
+        return out
+
+    def margin(self, points: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
+        """Signed distance of points' floor projections to the hull boundary.
+
+        Parameters
+        ----------
+        points : array_like, shape (F, 3) or (n, 3) with ``frames``
+            World points (usually the COM), file units.
+        frames : array_like of int, shape (n,), optional
+            Frame of each point; default: point ``f`` belongs to frame ``f``.
+
+        Returns
+        -------
+        ndarray, shape (F,) or (n,)
+            Positive inside, negative outside (file units); ``-inf`` in frames with
+            no foot in contact.  A hull of one or two points (or collinear points)
+            has no inside: the margin is minus the distance to it.
+        """
+        p = np.asarray(points, dtype=np.float64)
+        if frames is None:
+            if p.ndim != 2 or p.shape != (self.n_frames, 3):
+                raise MotionLibError(f"margin: expected points of shape ({self.n_frames}, 3), got {p.shape}")
+            a, b, ok, pts, con = self.edge_a, self.edge_b, self.edge_ok, self.points, self.contact
+        else:
+            fr = np.asarray(frames, dtype=np.int64)
+            if p.ndim != 2 or p.shape[1] != 3 or fr.shape != (p.shape[0],):
+                raise MotionLibError("margin: points (n, 3) need frames (n,)")
+            a, b, ok, pts, con = self.edge_a[fr], self.edge_b[fr], self.edge_ok[fr], self.points[fr], self.contact[fr]
+        q = p[:, list(self.axes)][:, None, :]
+        d = b - a
+        rel = q - a
+        length2 = np.where(ok, (d * d).sum(-1), 1.0)
+        t = np.clip((rel * d).sum(-1) / length2, 0.0, 1.0)
+        closest = rel - t[..., None] * d
+        dist = np.where(ok, np.sqrt((closest * closest).sum(-1)), np.inf).min(axis=1)
+        cross = d[..., 0] * rel[..., 1] - d[..., 1] * rel[..., 0]
+        inside = ok.any(axis=1) & ~((cross < 0) & ok).any(axis=1)
+        vertex = np.where(con, np.sqrt(((pts - q) ** 2).sum(-1)), np.inf).min(axis=1)
+        return np.where(inside, dist, -np.minimum(dist, vertex))
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(F,) bool: the point's floor projection is inside (or on) the hull."""
+        return self.margin(points) >= 0.0
+
+
+def base_of_support(body: BodyModel, pose: Pose, up_axis: str, *, unit_m: float | None = None,
+                    contact_height_m: float = 0.05, floor: str | float = "local",
+                    floor_window_s: float = 1.0, fps: float = 120.0,
+                    max_speed_m_s: float | None = 0.5, max_rest_height_m: float = 0.10,
+                    min_gap_s: float = 0.05) -> BaseOfSupport:
+    """Base of support per frame from the feet's contact points.
+
+    Contact rule: a foot point (heel, ankle, toe, toe tip, whichever the skeleton
+    has) is in contact when
+
+    * it is at most ``contact_height_m`` above its own lowest height over the motion
+      (1st percentile, capped at ``max_rest_height_m``): the ankle joint is 6-10 cm
+      above the floor even with the foot flat, so a plain height test never counts it;
+    * and it moves slower than ``max_speed_m_s`` along the floor (None: no speed
+      test).  In walking the swing toe clears the floor by only 1-2 cm, so height
+      alone cannot tell swing from stance; 0.5 m/s separates them cleanly on CMU 02_01;
+    * breaks of at most ``min_gap_s`` in a point's contact are closed (the speed test
+      flickers at heel strike).
+
+    Floor: ``"motion"`` puts it at the lowest foot point over the whole motion;
+    ``"local"`` (default) at the lowest foot point within ``floor_window_s``
+    seconds either side of the frame, which is the same on a level floor but
+    follows the slight floor tilt of long captures (CMU walks drift 3-7 cm over a
+    few metres, more than the contact threshold); a number fixes the height.
+
+    Parameters
+    ----------
+    body : BodyModel
+    pose : Pose
+    up_axis : str
+    unit_m : float, optional
+        Metres per file unit; guessed from the standing height when None.
+    """
+    u, ax_a, ax_b = floor_axes(up_axis)
+    if unit_m is None:
+        from ._units import _standing_height_units, pick_unit
+
+        unit_m = pick_unit(_standing_height_units(body, pose, up_axis)[0])[0] or 1.0
+    names, sides = [], []
+    for side, foot in body.feet.items():
+        for n in foot.points:
+            names.append(n)
+            sides.append(side)
+    idx = [pose.index(n) for n in names]
+    pos = pose.positions[:, idx]                        # (F, P, 3)
+    up = pos[..., u]
+    lowest = up.min(axis=1)
+    if isinstance(floor, str):
+        if floor == "motion":
+            ground = np.full(len(lowest), lowest.min())
+        elif floor == "local":
+            ground = _running_min(lowest, int(round(floor_window_s * fps)))
+        else:
+            raise MotionLibError(f"floor must be 'motion', 'local' or a number, got {floor!r}")
+    else:
+        ground = np.full(len(lowest), float(floor))
+    height = up - ground[:, None]
+    # The ankle joint is 6-10 cm above the floor even with the foot flat, so each
+    # point's lift is measured from its own lowest height over the motion (capped,
+    # so that a foot that never lands is not "in contact" at its lowest).
+    baseline = np.minimum(np.percentile(height, 1.0, axis=0), max_rest_height_m / unit_m)
+    threshold = contact_height_m / unit_m
+    contact = height - baseline[None, :] <= threshold
+    pts = pos[..., [ax_a, ax_b]]
+    if max_speed_m_s is not None and len(pts) > 1:
+        vel = np.gradient(pts, axis=0) * fps
+        contact &= np.sqrt((vel ** 2).sum(-1)) * unit_m <= max_speed_m_s
+    contact = _fill_gaps(contact, int(round(min_gap_s * fps)))
+    a, b, ok = _hull_edges(pts, contact)
+    return BaseOfSupport(up_axis=up_axis, axes=(ax_a, ax_b), point_names=tuple(names),
+                         point_side=tuple(sides), points=pts, height=height, contact=contact,
+                         floor=ground, threshold=threshold, edge_a=a, edge_b=b, edge_ok=ok)
