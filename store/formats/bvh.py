@@ -290,7 +290,7 @@ def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
         name=Path(path).stem,
         channels=skeleton.channels(),
         values=values.reshape(n_frames, n_channels),
-        times=np.arange(n_frames, dtype=np.float64) * frame_time,
+        times=np.arange(n_frames, dtype=np.float64) / (1.0 / frame_time),
         fps=1.0 / frame_time,
         skeleton=skeleton,
         source=str(path),
