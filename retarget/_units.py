@@ -8,7 +8,7 @@
   exactly one of ``UNITS``.  The ratios between the units (10, 2.54, 2.22, 5.64,
   100) all exceed 2.1/1.4 = 1.5, so at most one unit fits.  Skeleton joints sit
   inside the body (the toe joints above the sole, CMU's BVH even lacks the 12 cm
-  thorax bone of its ASF source: 1.43-1.61 m against 1.67 m for the ASF of 01_01),
+  thorax bone of its ASF source: 1.43-1.61 m, and 1.58 m against 1.70 m for 01_01),
   so a height up to 15 % outside the range still selects the nearest unit, and the
   reason says so.
 """
