@@ -219,9 +219,12 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
     RetargetError
         When every candidate failed; the message lists each one's reason.
     """
+    import retarget
     from retarget._taskframe import task_frame
 
-    from retarget import mom
+    mom = getattr(retarget, "mom", None)
+    if mom is None:  # before retarget's __init__ re-exports it
+        from retarget._mom import mom
 
     attempts: list[Attempt] = []
     for c in cands:

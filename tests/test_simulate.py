@@ -87,32 +87,38 @@ def test_where_filter_and_top(lib_dir) -> None:
 
 
 def test_next_candidate_when_mom_fails(lib_dir, monkeypatch) -> None:
+    """The orchestration: a candidate MoM rejects is skipped, the next one is adapted."""
     import retarget
+    from retarget._fk import forward_kinematics
+    from retarget._mom import mom as real_mom
 
-    real_mom = retarget.mom
     calls = []
 
     def picky(motion, target_world, **kw):
         calls.append(motion.name)
         if len(calls) == 1:
             raise RetargetError(f"{motion.name}: target out of reach (test)")
-        return real_mom(motion, target_world, **kw)
+        # the other samples are metres away from this target: let MoM keep their own
+        # final hand position, which is always feasible, to see that its result is used
+        own = forward_kinematics(motion.skeleton, motion.values[-1]).position(kw["effector"])[0]
+        return real_mom(motion, own, **kw)
 
-    monkeypatch.setattr(retarget, "mom", picky)
+    monkeypatch.setattr(retarget, "mom", picky, raising=False)
     with Library.open(lib_dir, read_only=True) as lib:
         target = _final(lib, "02_06") + np.array([0.05, 0.0, 0.0])
         sim = simulate(lib, target, top=3, store=False)
         doc = sim.as_dict()
         assert len(calls) == 2 and doc["attempts"][0]["ok"] is False
         assert "out of reach (test)" in doc["attempts"][0]["reason"]
+        assert doc["ranking"][0]["id"].startswith("02_06")
         assert doc["chosen"] == doc["ranking"][1]["id"] == doc["attempts"][1]["id"]
+        assert sim.chosen_motion_id == doc["ranking"][1]["motion_id"]
 
-        def never(motion, target_world, **kw):
-            raise RetargetError(f"{motion.name}: nope")
-
-        monkeypatch.setattr(retarget, "mom", never)
-        with pytest.raises(RetargetError, match=r"2 tried"):
-            simulate(lib, target, top=2, store=False)
+    monkeypatch.undo()
+    with Library.open(lib_dir, read_only=True) as lib:
+        # a target 1.5 m above the floor 2 m to the left: no sample can reach it
+        with pytest.raises(RetargetError, match=r"no candidate .* \(2 tried\).*closest reachable"):
+            simulate(lib, [0.0, 2.0, 1.5], top=2, store=False)
 
 
 def test_like_adds_structural_term(lib_dir) -> None:

@@ -12,7 +12,7 @@ from ._common import echo_csv, echo_json, echo_table, lib_option, main, note, ou
 
 def _open(lib: Path, *, write: bool):
     """Open the library for writing when asked and possible, else read-only."""
-    from store import Library
+    from store._library import Library
 
     if write and os.access(lib, os.W_OK):
         return Library.open(lib)
