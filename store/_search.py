@@ -233,27 +233,152 @@ class _Resolver:
         return out
 
 
-def _hits_sql(c: _Compiler, res: _Resolver, term: Node) -> tuple[str, list]:
-    """Rows (motion_id, name_id, string_id, cov) of the channels a positive term matched."""
-    names_sql, names_p = c.names(term.selector)  # type: ignore[union-attr]
-    base = (f"SELECT s.motion_id, s.name_id, s.string_id, {{cov}} AS cov FROM {c.src} s {{join}} "
-            f"WHERE s.param_set_id = ? AND s.name_id IN ({names_sql}) "
-            f"AND s.motion_id IN (SELECT id FROM sel)")
-    params: list = []
-    total_count = isinstance(term, Count) and term.quant is None
-    if total_count:
-        sql = base.format(cov="CAST(NULL AS DOUBLE)", join="")
-        params = [c.ps, *names_p]
-    else:
-        ids, cov = res.strings(term)
-        sql = base.format(cov="r.cov", join="JOIN (SELECT unnest(?::BIGINT[]) AS id, "
-                                             "unnest(?::DOUBLE[]) AS cov) r ON r.id = s.string_id")
-        params = [ids, cov, c.ps, *names_p]
-    if total_count or term.quant == "all":  # type: ignore[union-attr]
-        sub, sub_p = c.motion_set(term)
-        sql += f" AND s.motion_id IN ({sub})"
-        params += sub_p
-    return sql, params
+class _MaskPlan:
+    """Evaluates an AST to a boolean mask over motion ids (numpy set algebra).
+
+    Each structure term reads only the rows of the channels it names from the sorted
+    index (``motion_id, string_id``, zonemap-pruned by ``name_id``), filtered in SQL by
+    the integer ids the dictionaries gave; ``and``/``or``/``not`` are numpy ``&``/``|``/``~``
+    over a mask of ``max(motion id) + 1`` booleans.  Aggregates (``segments(...)``,
+    ``count(...)``) are ``bincount``s over those rows with the dictionary's counts as
+    weights, which avoids a hash GROUP BY with one group per motion.  So a query costs
+    a scan of the named channels plus O(motions) bit operations.
+    """
+
+    def __init__(self, con: Any, ps: int, source: str, res: _Resolver) -> None:
+        self.con = con
+        self.ps = ps
+        self.src = source
+        self.res = res
+        ids = con.sql("SELECT id FROM motions").to_arrow_table().column(0).to_numpy()
+        self.size = int(ids.max()) + 1 if len(ids) else 1
+        self.universe = np.zeros(self.size, dtype=bool)
+        self.universe[ids] = True
+        #: AND evaluates its children in turn; once the candidates are few, later terms
+        #: read only the rows of those candidates (a semi-join on a small id list).
+        self.restrict: np.ndarray | None = None
+        #: rows that rank and are listed: (motion_id, name_id, string_id, cov)
+        self.ranked: list[tuple[np.ndarray, ...]] = []
+        #: count terms: listed (their channels) but not scored
+        self.listed: list[Selector] = []
+
+    def mask(self, motion_ids: np.ndarray) -> np.ndarray:
+        m = np.zeros(self.size, dtype=bool)
+        m[motion_ids[motion_ids < self.size]] = True
+        return m
+
+    def fetch(self, sel: Selector, string_ids: list[int] | None) -> dict[str, np.ndarray]:
+        names = self.res.names(sel)
+        if not names:
+            return {"motion_id": np.zeros(0, np.int64), "name_id": np.zeros(0, np.int64),
+                    "string_id": np.zeros(0, np.int64)}
+        sql = (f"SELECT motion_id, name_id, string_id FROM {self.src} WHERE param_set_id = ? "
+               f"AND name_id IN ({', '.join('?' * len(names))})")
+        params: list = [self.ps, *names]
+        if string_ids is not None:
+            if not string_ids:
+                sql += " AND false"
+            elif len(string_ids) <= 64:
+                sql += f" AND string_id IN ({', '.join('?' * len(string_ids))})"
+                params += string_ids
+            else:
+                sql += " AND string_id IN (SELECT unnest(?::BIGINT[]))"
+                params.append(string_ids)
+        if self.restrict is not None:
+            sql += " AND motion_id IN (SELECT unnest(?::BIGINT[]))"
+            params.append(self.restrict.tolist())
+        t = self.con.sql(sql, params=params).to_arrow_table()
+        return {k: t.column(k).to_numpy().astype(np.int64, copy=False) for k in t.column_names}
+
+    def lookup(self, ids: list[int], values: list) -> tuple[np.ndarray, np.ndarray]:
+        """Dense arrays string_id -> value (and a presence flag)."""
+        n = (max(ids) + 1) if ids else 1
+        val = np.zeros(n, dtype=np.float64)
+        has = np.zeros(n, dtype=bool)
+        if ids:
+            val[ids] = [0.0 if v is None else v for v in values]
+            has[ids] = True
+        return val, has
+
+    def node(self, n: Node, positive: bool) -> np.ndarray:
+        from .query import And, Meta, Not, Or  # noqa: PLC0415
+
+        if isinstance(n, And):
+            saved = self.restrict
+            out = self.node(n.items[0], positive)
+            for x in n.items[1:]:
+                cand = np.flatnonzero(out)
+                if len(cand) <= _RESTRICT_MAX and (saved is None or len(cand) < len(saved)):
+                    self.restrict = cand
+                out &= self.node(x, positive)
+            self.restrict = saved
+            return out
+        if isinstance(n, Or):
+            out = self.node(n.items[0], positive)
+            for x in n.items[1:]:
+                out |= self.node(x, positive)
+            return out
+        if isinstance(n, Not):
+            saved, self.restrict = self.restrict, None  # the complement needs every row
+            out = self.universe & ~self.node(n.item, not positive)
+            self.restrict = saved
+            return out
+        if isinstance(n, Meta):
+            pred, params = _Compiler(self.ps, "m", self.src, None).meta(n)
+            ids = self.con.sql(f"SELECT m.id FROM motions m WHERE {pred}", params=params) \
+                .to_arrow_table().column(0).to_numpy()
+            return self.mask(ids)
+        if isinstance(n, Count) and n.quant is None:
+            rows = self.fetch(n.selector, None)
+            all_ids = self.res.strings(Count("any", n.symbol, n.selector, ">=", 0.0))[0]
+            weights = self.con.execute(
+                f"SELECT id, {_count_col(n.symbol)} FROM strings WHERE id IN "
+                f"(SELECT unnest(?::BIGINT[]))", [all_ids]).fetchall()
+            w, _ = self.lookup([r[0] for r in weights], [float(r[1]) for r in weights])
+            sid = rows["string_id"]
+            total = np.bincount(rows["motion_id"], weights=w[np.minimum(sid, len(w) - 1)],
+                                minlength=self.size)[: self.size]
+            has = np.bincount(rows["motion_id"], minlength=self.size)[: self.size] > 0
+            from .query import _PY_CMP  # noqa: PLC0415
+
+            out = has & _np_cmp(n.op, total, n.value)
+            if positive:
+                self.listed.append(n.selector)
+            return out
+        ids, cov = self.res.strings(n)
+        pattern = isinstance(n, Match)
+        if n.quant == "all":  # type: ignore[union-attr]
+            rows = self.fetch(n.selector, None)
+            _, ok = self.lookup(ids, cov)
+            sid = rows["string_id"]
+            good = (sid < len(ok)) & ok[np.minimum(sid, len(ok) - 1)]
+            holds = self.mask(rows["motion_id"][good]) & ~self.mask(rows["motion_id"][~good])
+            keep = good & holds[rows["motion_id"]]
+            rows = {k: v[keep] for k, v in rows.items()}
+        else:
+            rows = self.fetch(n.selector, ids)
+            holds = self.mask(rows["motion_id"])
+        if positive:
+            if pattern:
+                val, _ = self.lookup(ids, cov)
+                c = val[np.minimum(rows["string_id"], len(val) - 1)]
+                self.ranked.append((rows["motion_id"], rows["name_id"], rows["string_id"], c))
+            else:
+                self.listed.append(n.selector)  # type: ignore[union-attr]
+        return holds
+
+
+_RESTRICT_MAX = 50_000
+
+
+def _count_col(symbol: str | None) -> str:
+    from .query import _COUNT_COL  # noqa: PLC0415
+
+    return _COUNT_COL[symbol]
+
+
+def _np_cmp(op: str, a: np.ndarray, b: float) -> np.ndarray:
+    return {"=": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op]
 
 
 def search(lib: Any, query: str | Node, *, limit: int | None = None,
@@ -277,75 +402,122 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     pyarrow.Table
         One row per motion, best first: ``id, name, version, ref, category, description,
         duration_s, score, n_matched, matches`` (``matches``: list of
-        ``{channel, string, coverage}``).  Schema metadata ``total_matches`` holds the number
-        of motions that matched before ``limit``.
+        ``{channel, string, coverage}``, coverage null for count terms).  Schema metadata
+        ``total_matches`` holds the number of motions that matched before ``limit``.
     """
-    if limit is not None and (int(limit) != limit or limit < 0):
+    if limit is not None and (isinstance(limit, bool) or int(limit) != limit or limit < 0):
         raise QueryError(f"limit must be a non-negative integer, got {limit!r}")
     ast = parse(query) if isinstance(query, str) else query
     con = _con(lib)
     ps = _param_set(lib, param_set)
     source = ensure_search_index(lib)
-    ensure_views(lib)
     res = _Resolver(con)
-    compiled = compile_query(ast, ps, alias="m", source=source, resolve=res)
-    c = _Compiler(ps, "m", source, res)
-
-    where = compiled.where
-    params = list(compiled.params)
-    if current_only:
-        where = f"m.superseded_by IS NULL AND {where}"
-    hit_parts = [_hits_sql(c, res, t) for t, positive in compiled.terms if positive]
-    if hit_parts:
-        hits = " UNION ALL ".join(p for p, _ in hit_parts)
-        hit_params = [v for _, ps_ in hit_parts for v in ps_]
-    else:
-        hits = ("SELECT CAST(NULL AS BIGINT) AS motion_id, CAST(NULL AS INTEGER) AS name_id, "
-                "CAST(NULL AS BIGINT) AS string_id, CAST(NULL AS DOUBLE) AS cov WHERE false")
-        hit_params = []
-    limit_sql = "" if limit is None else "LIMIT ?"
-    sql = f"""
-    WITH sel AS MATERIALIZED (
-        SELECT m.id, m.name, m.version, m.category, m.description, m.duration_s
-        FROM motions m WHERE {where}),
-    hits AS MATERIALIZED ({hits}),
-    ch AS (SELECT motion_id, name_id, min(string_id) AS string_id, max(cov) AS cov
-           FROM hits GROUP BY motion_id, name_id),
-    sc AS (SELECT motion_id, coalesce(sum(cov), 0.0) AS score, count(*) AS n_matched
-           FROM ch GROUP BY motion_id),
-    top AS (SELECT sel.*, coalesce(sc.score, 0.0) AS score, coalesce(sc.n_matched, 0) AS n_matched,
-                   count(*) OVER () AS total
-            FROM sel LEFT JOIN sc ON sc.motion_id = sel.id
-            ORDER BY score DESC, n_matched DESC, sel.id {limit_sql})
-    SELECT top.id, top.name, top.version, top.name || '@' || top.version AS ref, top.category,
-           top.description, top.duration_s, round(top.score, 6) AS score, top.n_matched, top.total,
-           list({{'channel': cn.name, 'string': st.string, 'coverage': ch.cov}} ORDER BY cn.name)
-               FILTER (WHERE cn.name IS NOT NULL) AS matches
-    FROM top
-    LEFT JOIN ch ON ch.motion_id = top.id
-    LEFT JOIN channel_names cn ON cn.id = ch.name_id
-    LEFT JOIN strings st ON st.id = ch.string_id
-    GROUP BY top.id, top.name, top.version, top.category, top.description, top.duration_s,
-             top.score, top.n_matched, top.total
-    ORDER BY top.score DESC, top.n_matched DESC, top.id
-    """
-    all_params = params + hit_params + ([] if limit is None else [int(limit)])
+    plan = _MaskPlan(con, ps, source, res)
     try:
-        table = _fetch(con, sql, all_params)
+        sel = plan.node(ast, True) & plan.universe
     except Exception as e:  # noqa: BLE001 - RE2 errors on metadata regexes surface here
-        msg = str(e)
-        if "regex" in msg.lower():
-            raise QueryError(f"bad regex in query: {msg.splitlines()[0]}") from e
+        if "regex" in str(e).lower() and not isinstance(e, QueryError):
+            raise QueryError(f"bad regex in query: {str(e).splitlines()[0]}") from e
         raise
-    total = int(table.column("total")[0].as_py()) if table.num_rows else 0
-    table = table.drop_columns(["total"])
-    matches = table.column("matches")
-    if matches.null_count:  # motions matched by metadata only: an empty list, not null
-        fixed = [m if m is not None else [] for m in matches.to_pylist()]
-        table = table.set_column(table.column_names.index("matches"), "matches",
-                                 pa.array(fixed, type=matches.type))
-    return table.replace_schema_metadata({"total_matches": str(total), "param_set_id": str(ps),
-                                          "index": source})
+    if current_only:
+        old = con.sql("SELECT id FROM motions WHERE superseded_by IS NOT NULL") \
+            .to_arrow_table().column(0).to_numpy()
+        sel &= ~plan.mask(old)
+    cand = np.flatnonzero(sel)
+    total = int(len(cand))
+
+    # score: per (motion, channel) the best coverage, summed over channels
+    score = np.zeros(plan.size)
+    nmatch = np.zeros(plan.size, dtype=np.int64)
+    rk = [r for r in plan.ranked if len(r[0])]
+    if rk:
+        mid = np.concatenate([r[0] for r in rk])
+        nid = np.concatenate([r[1] for r in rk])
+        sid = np.concatenate([r[2] for r in rk])
+        cov = np.concatenate([r[3] for r in rk])
+        keep = sel[mid]
+        mid, nid, sid, cov = mid[keep], nid[keep], sid[keep], cov[keep]
+        key = mid * (int(nid.max(initial=0)) + 1) + nid
+        order = np.lexsort((-cov, key))
+        key, mid, nid, sid, cov = key[order], mid[order], nid[order], sid[order], cov[order]
+        first = np.ones(len(key), dtype=bool)
+        first[1:] = key[1:] != key[:-1]
+        mid, nid, sid, cov = mid[first], nid[first], sid[first], cov[first]
+        score = np.bincount(mid, weights=cov, minlength=plan.size)
+        nmatch = np.bincount(mid, minlength=plan.size)
+        ranked_rows = (mid, nid, sid, cov)
+        if limit is not None and 0 < int(limit) < len(cand):
+            # only motions scoring at least the limit-th best score can make the top
+            thr = np.partition(score[cand], len(cand) - int(limit))[len(cand) - int(limit)]
+            cand = cand[score[cand] >= thr]
+        order = np.lexsort((cand, -nmatch[cand], -score[cand]))
+        top = cand[order]
+    else:
+        ranked_rows = None
+        top = cand
+    if limit is not None:
+        top = top[: int(limit)]
+    ids = [int(i) for i in top]
+
+    matches: dict[int, dict[str, tuple[str, float | None]]] = {i: {} for i in ids}
+    pairs: list[tuple[int, int, int, float | None]] = []
+    if ranked_rows is not None and ids:
+        m, nn, ss, cc = ranked_rows
+        pick = np.isin(m, top)
+        pairs += list(zip(m[pick].tolist(), nn[pick].tolist(), ss[pick].tolist(), cc[pick].tolist()))
+    for sel_ in plan.listed:
+        names = res.names(sel_)
+        if names and ids:
+            for r in con.execute(
+                    f"SELECT motion_id, name_id, string_id FROM {source} WHERE param_set_id = ? "
+                    f"AND name_id IN ({', '.join('?' * len(names))}) "
+                    f"AND motion_id IN (SELECT unnest(?::BIGINT[]))", [ps, *names, ids]).fetchall():
+                pairs.append((r[0], r[1], r[2], None))
+    return _result_table(con, ids, score, pairs, total, ps, source)
+
+
+def _result_table(con: Any, ids: list[int], score: np.ndarray, pairs: list[tuple],
+                  total: int, ps: int, source: str) -> pa.Table:
+    """Names, metadata and matched channels of the ranked motions (a handful of rows)."""
+    names = dict(con.execute("SELECT id, name FROM channel_names").fetchall())
+    sids = sorted({p[2] for p in pairs})
+    strings = dict(con.execute("SELECT id, string FROM strings WHERE id IN (SELECT unnest(?::BIGINT[]))",
+                               [sids]).fetchall()) if sids else {}
+    matches: dict[int, dict[str, tuple[str, float | None]]] = {i: {} for i in ids}
+    for mid, nid, sid, cov in pairs:
+        ch = names[nid]
+        prev = matches[int(mid)].get(ch)
+        if prev is None or (prev[1] is None and cov is not None):
+            matches[int(mid)][ch] = (strings[sid], cov)
+    meta = {int(r[0]): r[1:] for r in con.execute(
+        "SELECT id, name, version, category, description, duration_s FROM motions "
+        "WHERE id IN (SELECT unnest(?::BIGINT[]))", [ids]).fetchall()} if ids else {}
+    cols: dict[str, list] = {k: [] for k in ("id", "name", "version", "ref", "category",
+                                             "description", "duration_s", "score", "n_matched",
+                                             "matches")}
+    for i in ids:
+        name, version, cat, desc, dur = meta[i]
+        cols["id"].append(i)
+        cols["name"].append(name)
+        cols["version"].append(version)
+        cols["ref"].append(f"{name}@{version}")
+        cols["category"].append(cat)
+        cols["description"].append(desc)
+        cols["duration_s"].append(dur)
+        cols["score"].append(round(float(score[i]), 6) if i < len(score) else 0.0)
+        cols["n_matched"].append(len(matches[i]))
+        cols["matches"].append([{"channel": ch, "string": s, "coverage": cov}
+                                for ch, (s, cov) in sorted(matches[i].items())])
+    schema = pa.schema([("id", pa.int64()), ("name", pa.string()), ("version", pa.int64()),
+                        ("ref", pa.string()), ("category", pa.string()),
+                        ("description", pa.string()), ("duration_s", pa.float64()),
+                        ("score", pa.float64()), ("n_matched", pa.int64()),
+                        ("matches", pa.list_(pa.struct([("channel", pa.string()),
+                                                        ("string", pa.string()),
+                                                        ("coverage", pa.float64())])))],
+                       metadata={"total_matches": str(total), "param_set_id": str(ps),
+                                 "index": source})
+    return pa.table(cols, schema=schema)
 
 
 def search_rows(table: pa.Table) -> list[dict]:
