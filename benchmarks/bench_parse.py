@@ -4,7 +4,8 @@ Usage: ``python benchmarks/bench_parse.py [--repeats N] [DATA_DIR]``
 
 Every BVH file under ``DATA_DIR`` (default ``../shared/data``) is parsed by both
 readers; the figure is total bytes / total time of the best of ``N`` repeats of the
-whole set (best-of filters out the other workers on the shared cores).  pybvh is
+whole set, the readers taking turns within each repeat (best-of and turns filter out
+the other workers on the shared cores).  pybvh is
 timed through its public ``read_bvh_file`` and through its bare text parser
 ``io._extract_bvh_file_info`` (no ``Bvh`` object, no up-axis guess), so the ratio is
 shown against both.  Files pybvh cannot read are listed and left out of both sums.
@@ -25,13 +26,16 @@ sys.path.insert(0, str(REPO))
 from store.formats import bvh
 
 
-def _best(fn, files: list[Path], repeats: int) -> float:
-    best = float("inf")
+def _best(readers: dict, files: list[Path], repeats: int) -> dict[str, float]:
+    """Best total time of each reader; the readers take turns within every repeat so
+    that load from other processes on the shared cores hits all of them alike."""
+    best = dict.fromkeys(readers, float("inf"))
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        for f in files:
-            fn(f)
-        best = min(best, time.perf_counter() - t0)
+        for name, fn in readers.items():
+            t0 = time.perf_counter()
+            for f in files:
+                fn(f)
+            best[name] = min(best[name], time.perf_counter() - t0)
     return best
 
 
@@ -56,9 +60,9 @@ def main() -> None:
         bvh.load(f)  # ours must read every file; also warms the caches
     size_mb = sum(f.stat().st_size for f in usable) / 1e6
 
-    ours = _best(bvh.load, usable, args.repeats)
-    theirs = _best(pybvh.read_bvh_file, usable, args.repeats)
-    bare = _best(pybvh_io._extract_bvh_file_info, usable, args.repeats)
+    times = _best({"ours": bvh.load, "theirs": pybvh.read_bvh_file,
+                   "bare": pybvh_io._extract_bvh_file_info}, usable, args.repeats)
+    ours, theirs, bare = times["ours"], times["theirs"], times["bare"]
     print(f"files: {len(usable)} of {len(files)} BVH ({size_mb:.2f} MB), best of {args.repeats}")
     for name, reason in skipped:
         print(f"  pybvh cannot read {name}: {reason}")

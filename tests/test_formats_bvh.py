@@ -414,3 +414,21 @@ def test_motion_block_parses_whatever_the_spacing(values, form, sep, newline, tr
     expected = np.array([[float(fmt(v)) for v in row] for row in values])
     np.testing.assert_array_equal(m.values, expected)
     assert m.channel_names[1] == "a.Xposition" and m.channel_names[6] == "b:c.Xrotation"
+
+
+def test_fast_and_general_paths_agree(all_bvh_files):
+    """CMU's single-space blocks take the CSV fast path; it must equal the general parse."""
+    from store.formats.bvh import _fast_values, _general_values
+
+    fast_files = 0
+    for path in all_bvh_files:
+        raw = path.read_bytes()
+        m = bvh.load(path)
+        start = raw.index(b"\n", raw.index(b"Frame Time")) + 1
+        general = _general_values(raw[start:], m.n_channels, m.n_frames, str(path), 0, 0, 0)
+        np.testing.assert_array_equal(general, m.values)
+        fast = _fast_values(raw[start:], m.n_channels, m.n_frames)
+        if fast is not None:
+            fast_files += 1
+            np.testing.assert_array_equal(fast, general)
+    assert fast_files >= 23  # every CMU file

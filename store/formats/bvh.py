@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.csv as pcsv
 
 from analysis import MotionLibError, ParseError
 from retarget import BVH_CHANNELS, POSITION, ROTATION, Joint, Motion, Skeleton
@@ -193,6 +194,79 @@ def _slow_bad_token(data: bytes, line_starts: np.ndarray, rows: np.ndarray) -> t
     return None
 
 
+def _fast_values(data: bytes, n_channels: int, n_frames: int) -> np.ndarray | None:
+    """The frame values of a single-space separated block (CMU's layout), or None.
+
+    pyarrow's CSV reader parses such a block in one pass (multi-threaded), about twice
+    as fast as splitting and casting.  Anything unusual (tabs, CR, runs of spaces,
+    a wrong count, a bad or non-finite number) returns None and the
+    general path below parses the block and names the offending line.
+    """
+    if b"\t" in data or b"\r" in data or b"  " in data or b"\n " in data or data[:1] == b" " or b'"' in data:
+        return None
+    try:
+        table = pcsv.read_csv(
+            pa.py_buffer(data),
+            read_options=pcsv.ReadOptions(autogenerate_column_names=True, block_size=1 << 22),
+            parse_options=pcsv.ParseOptions(delimiter=" ", quote_char=False),
+            convert_options=pcsv.ConvertOptions(column_types={f"f{i}": pa.float64() for i in range(n_channels + 1)}),
+        )
+    except pa.ArrowException:
+        return None
+    columns = table.columns
+    if len(columns) == n_channels + 1 and columns[-1].null_count == table.num_rows:
+        columns = columns[:-1]  # a space at the end of every line
+    if len(columns) != n_channels or table.num_rows != n_frames or any(c.null_count for c in columns) \
+            or any(c.type != pa.float64() for c in columns):
+        return None
+    values = np.column_stack([c.to_numpy() for c in columns])
+    return values if np.isfinite(values).all() else None
+
+
+def _general_values(data: bytes, n_channels: int, n_frames: int, path: str, first_data_line: int,
+                    frames_line: int, time_line: int) -> np.ndarray:
+    """Frame values of any whitespace layout, checking every line's value count."""
+    per_line, line_starts = _data_line_counts(data)
+    rows = np.flatnonzero(per_line)  # blank lines (e.g. a trailing one) hold no frame
+    wrong = rows[per_line[rows] != n_channels]
+    if wrong.size:
+        row = int(wrong[0])
+        got = int(per_line[row])
+        hint = " (the file is truncated mid-frame)" if row == rows[-1] and got < n_channels else ""
+        raise ParseError(path, first_data_line + row,
+                         f"expected {n_channels} values per frame (the hierarchy declares {n_channels} "
+                         f"channels), found {got}{hint}")
+    if rows.size < n_frames:
+        last = first_data_line + int(rows[-1]) if rows.size else time_line
+        raise ParseError(path, frames_line,
+                         f"Frames: declares {n_frames} frames but only {rows.size} frame lines follow "
+                         f"(last at line {last}; the file is truncated)")
+    if rows.size > n_frames:
+        raise ParseError(path, first_data_line + int(rows[n_frames]),
+                         f"more frame lines than 'Frames: {n_frames}' (line {frames_line}) declares")
+
+    body = data.strip()
+    offsets = pa.py_buffer(np.array([0, len(body)], dtype=np.int64))
+    tokens = pc.ascii_split_whitespace(pa.LargeStringArray.from_buffers(1, offsets, pa.py_buffer(body)))
+    try:
+        values = pc.cast(tokens.flatten(), pa.float64()).to_numpy(zero_copy_only=False)
+        bad_row = None
+        if not np.isfinite(values).all():
+            bad_row = int(rows[np.flatnonzero(~np.isfinite(values))[0] // n_channels])
+    except pa.ArrowInvalid:
+        values = None
+        bad_row = -1
+    if bad_row is not None:
+        found = _slow_bad_token(data, line_starts, rows if bad_row < 0 else np.array([bad_row]))
+        if found is not None:
+            row, tok = found
+            raise ParseError(path, first_data_line + row,
+                             f"expected a finite number in the frame data, found '{tok}'")
+        if values is None:  # pyarrow refused a token that Python reads: take Python's reading
+            values = np.array(body.split(), dtype=np.float64)
+    return values.reshape(n_frames, n_channels)
+
+
 def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
     text = decode_utf8(raw, path)
     # MOTION must be a line of its own; search bytes so offsets stay byte offsets
@@ -248,48 +322,13 @@ def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
         raise ParseError(path, motion_line, "the hierarchy declares no CHANNELS")
     data = raw[cursor + 1:] if cursor >= 0 else b""
     first_data_line = time_line + 1
-    per_line, line_starts = _data_line_counts(data)
-    rows = np.flatnonzero(per_line)  # blank lines (e.g. a trailing one) hold no frame
-    wrong = rows[per_line[rows] != n_channels]
-    if wrong.size:
-        row = int(wrong[0])
-        got = int(per_line[row])
-        hint = " (the file is truncated mid-frame)" if row == rows[-1] and got < n_channels else ""
-        raise ParseError(path, first_data_line + row,
-                         f"expected {n_channels} values per frame (the hierarchy declares {n_channels} "
-                         f"channels), found {got}{hint}")
-    if rows.size < n_frames:
-        last = first_data_line + int(rows[-1]) if rows.size else time_line
-        raise ParseError(path, frames_line,
-                         f"Frames: declares {n_frames} frames but only {rows.size} frame lines follow "
-                         f"(last at line {last}; the file is truncated)")
-    if rows.size > n_frames:
-        raise ParseError(path, first_data_line + int(rows[n_frames]),
-                         f"more frame lines than 'Frames: {n_frames}' (line {frames_line}) declares")
-
-    body = data.strip()
-    offsets = pa.py_buffer(np.array([0, len(body)], dtype=np.int64))
-    tokens = pc.ascii_split_whitespace(pa.LargeStringArray.from_buffers(1, offsets, pa.py_buffer(body)))
-    try:
-        values = pc.cast(tokens.flatten(), pa.float64()).to_numpy(zero_copy_only=False)
-        bad_row = None
-        if not np.isfinite(values).all():
-            bad_row = int(rows[np.flatnonzero(~np.isfinite(values))[0] // n_channels])
-    except pa.ArrowInvalid:
-        values = None
-        bad_row = -1
-    if bad_row is not None:
-        found = _slow_bad_token(data, line_starts, rows if bad_row < 0 else np.array([bad_row]))
-        if found is not None:
-            row, tok = found
-            raise ParseError(path, first_data_line + row,
-                             f"expected a finite number in the frame data, found '{tok}'")
-        if values is None:  # pyarrow refused a token that Python reads: take Python's reading
-            values = np.array(body.split(), dtype=np.float64)
+    values = _fast_values(data, n_channels, n_frames)
+    if values is None:
+        values = _general_values(data, n_channels, n_frames, path, first_data_line, frames_line, time_line)
     motion = Motion(
         name=Path(path).stem,
         channels=skeleton.channels(),
-        values=values.reshape(n_frames, n_channels),
+        values=values,
         times=np.arange(n_frames, dtype=np.float64) / (1.0 / frame_time),
         fps=1.0 / frame_time,
         skeleton=skeleton,
