@@ -8,8 +8,11 @@ as parameters.  :func:`vary` moves every channel's boundary points accordingly:
   variant is sampled at the original frame rate, so it has ``round(S K) + 1`` frames.
   Boundary times are snapped to that frame grid, so the variant passes exactly through
   its boundary points and re-analysis sees them at sample positions.
-- ``amplitude_scale`` A: ``beta_i = B_0 + A (B_i - B_0)``, i.e. every segment's
-  displacement is scaled by A about the start value (relative magnitudes kept).
+- ``amplitude_scale`` A: the displacement of every U and D segment is multiplied by A
+  and the boundary values are re-chained from the fixed start value, so relative
+  magnitudes are kept; S segments keep their own (sub-threshold) displacement, because
+  "stationary" is not a magnitude: scaling an S step of 0.9 deg by 1.2 would make it a
+  U (a structure change the scale did not ask for).
 - ``jitter_time`` DT / ``jitter_angle`` DA: each interior boundary time moves by up to
   DT (whole frames) and each boundary value after the first by up to DA, drawn
   uniformly among the positions that keep every segment inside its
@@ -134,7 +137,8 @@ def vary(values: object, times: object, structure: MotionStructure, *,
     duration_scale : float
         Overall duration factor S (> 0).
     amplitude_scale : float
-        Overall magnitude factor A (> 0), applied to the channels in ``channels``.
+        Overall magnitude factor A (> 0) of the U/D segments of the channels in
+        ``channels`` (S segments keep their displacement).
     jitter_time : float
         Maximum random shift of interior boundary times, s (``channels`` only).
     jitter_angle : float
@@ -220,8 +224,11 @@ def vary(values: object, times: object, structure: MotionStructure, *,
         for c, ch in enumerate(structure.channels):
             base_beta = np.array(ch.boundary_values, dtype=np.float64)
             random = ch.name in selected and (reach_t > 0 or jit_a > 0)
-            if ch.name in selected:
-                base_beta = base_beta[0] + scale_a * (base_beta - base_beta[0])
+            if ch.name in selected and scale_a != 1.0:
+                steps = np.diff(base_beta)
+                moving = np.frombuffer(ch.string.encode("ascii"), dtype=np.uint8) != ord("S")
+                steps[moving] *= scale_a
+                base_beta = base_beta[0] + np.concatenate([[0.0], np.cumsum(steps)])
             for _attempt in range(tries if random else 1):
                 f, beta = base_frames[c], base_beta
                 if ch.name in selected:

@@ -47,7 +47,10 @@ def test_amplitude_scales_displacements_about_the_start(clean):
         ch = ms[name]
         c = ms.names.index(name)
         B = ch.boundary_values
-        np.testing.assert_allclose(v.values[ch.boundary_frames, c], B[0] + 1.5 * (B - B[0]))
+        got = np.diff(v.values[ch.boundary_frames, c])
+        factor = np.array([1.0 if sym == "S" else 1.5 for sym in ch.string])
+        np.testing.assert_allclose(got, factor * np.diff(B), atol=1e-12)
+        assert v.values[0, c] == B[0]
     np.testing.assert_array_equal(v.values[:, 0], values[:, 0])  # not selected: untouched
 
 
@@ -164,6 +167,26 @@ def test_cli_vary_writes_only_valid_variants(tmp_path, samples_dir):
     assert "0 of 1 variant(s) written" in res.output
     assert "changed structure" in res.output
     assert not list((tmp_path / "none").glob("*.bvh"))
+
+
+def test_cli_vary_channel_subset(tmp_path, samples_dir):
+    from click.testing import CliRunner
+
+    from store.cli import main
+    from store.formats import bvh
+
+    src = samples_dir / "02_06.bvh"
+    res = CliRunner().invoke(main, ["vary", str(src), "--amplitude-scale", "1.2", "--channels",
+                                    "RightForeArm", "-o", str(tmp_path), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["written"] == 1, doc["variants"]
+    orig = bvh.load(src, skip_frames="auto")
+    var = bvh.load(tmp_path / "02_06_v001.bvh")
+    changed = {orig.channel_names[c] for c in np.flatnonzero(np.abs(var.values - orig.values).max(0) > 1e-4)}
+    assert changed and all(name.startswith("RightForeArm.") for name in changed)
+    res = CliRunner().invoke(main, ["vary", str(src), "--channels", "Tail*", "-o", str(tmp_path)])
+    assert res.exit_code == 1 and "matches no rotation channel" in res.output
 
 
 def test_cli_vary_errors(tmp_path):

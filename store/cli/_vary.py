@@ -56,13 +56,17 @@ def _load(ref: str, lib: Path, skip_frames: str) -> tuple[Any, SMSRParams, float
 
 def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, duration_scale: float,
                 amplitude_scale: float, jitter_time: float, jitter_angle: float, n: int,
-                seed: int) -> list[tuple[Any, bool, str]]:
+                seed: int, patterns: tuple[str, ...] = ()) -> list[tuple[Any, bool, str]]:
     """GMP variants of a :class:`retarget.Motion` as ``(Motion or None, ok, reason)``.
 
     Rotation channels (of every joint, the root's included) are scaled in amplitude and
     jittered; translation channels are only stretched in time with the duration, so the
     root keeps its recorded path (a larger amplitude would make the feet slide).
+    ``patterns`` (shell globs on channel or joint names) restricts the varied rotation
+    channels; the others then stay as recorded (apart from the duration).
     """
+    from fnmatch import fnmatchcase
+
     from analysis import structures_from_motion, vary
     from retarget import ROTATION
 
@@ -74,6 +78,12 @@ def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, durat
     structure = structures_from_motion(motion.values, motion.times,
                                        names=list(motion.channel_names), params=params, eps_dx=eps)
     rotations = [c.name for c in motion.channels if c.kind == ROTATION]
+    if patterns:
+        rotations = [c.name for c in motion.channels if c.kind == ROTATION and any(
+            fnmatchcase(c.name, p) or fnmatchcase(c.joint, p) for p in patterns)]
+        if not rotations:
+            raise MotionLibError(f"--channels {' '.join(patterns)} matches no rotation channel of "
+                                 f"{motion.name} (e.g. {motion.channels[-1].name})")
     results = vary(motion.values, motion.times, structure, duration_scale=duration_scale,
                    amplitude_scale=amplitude_scale, jitter_time=jitter_time,
                    jitter_angle=jitter_angle, n=n, seed=seed, params=params, channels=rotations)
@@ -120,13 +130,15 @@ def _save(motion: Any, out_dir: Path, source_suffix: str) -> Path:
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
 @click.option("-o", "--out", "out_dir", required=True,
               type=click.Path(file_okay=False, path_type=Path), help="Output directory.")
+@click.option("--channels", "patterns", multiple=True, metavar="GLOB",
+              help="Vary only these rotation channels/joints (repeatable, e.g. 'Right*').")
 @click.option("--skip-frames", default="auto", show_default=True,
               help="Leading frames of a file to drop: a number, or 'auto' (converter T-pose).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @lib_option
 def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_time: float,
-             jitter_angle: float, n: int, seed: int, out_dir: Path, skip_frames: str,
-             as_json: bool, lib: Path) -> None:
+             jitter_angle: float, n: int, seed: int, out_dir: Path, patterns: tuple[str, ...],
+             skip_frames: str, as_json: bool, lib: Path) -> None:
     """Write GMP variants of a motion: same structure, new duration/magnitude/jitter.
 
     Boundary points move (SPEC section 2) and every variant is re-analysed by SMSR; a
@@ -137,7 +149,7 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
     motion, params, pos_m, origin, notes = _load(ref, lib, skip_frames)
     results = vary_motion(motion, params, pos_m, duration_scale=duration_scale,
                           amplitude_scale=amplitude_scale, jitter_time=jitter_time,
-                          jitter_angle=jitter_angle, n=n, seed=seed)
+                          jitter_angle=jitter_angle, n=n, seed=seed, patterns=patterns)
     suffix = Path(motion.source).suffix.lower() if motion.source else ""
     rows = []
     for i, (variant, ok, reason) in enumerate(results):
@@ -150,7 +162,8 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
     doc = {"source": origin, "n": n, "written": written, "broken": n - written,
            "out_dir": str(out_dir), "params": params.as_dict(),
            "gmp": {"duration_scale": duration_scale, "amplitude_scale": amplitude_scale,
-                   "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed},
+                   "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed,
+                   "channels": list(patterns) or ["all rotation channels"]},
            "notes": notes, "variants": rows}
     if as_json:
         echo_json(doc)
