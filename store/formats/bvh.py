@@ -197,7 +197,7 @@ def _slow_bad_token(data: bytes, line_starts: np.ndarray, rows: np.ndarray) -> t
 def _fast_values(data: bytes, n_channels: int, n_frames: int) -> np.ndarray | None:
     """The frame values of a single-space separated block (CMU's layout), or None.
 
-    pyarrow's CSV reader parses such a block in one pass (multi-threaded), about twice
+    pyarrow's CSV reader parses such a block in one pass, about twice
     as fast as splitting and casting.  Anything unusual (tabs, CR, runs of spaces,
     a wrong count, a bad or non-finite number) returns None and the
     general path below parses the block and names the offending line.
@@ -207,7 +207,8 @@ def _fast_values(data: bytes, n_channels: int, n_frames: int) -> np.ndarray | No
     try:
         table = pcsv.read_csv(
             pa.py_buffer(data),
-            read_options=pcsv.ReadOptions(autogenerate_column_names=True, block_size=1 << 22),
+            # one thread: on 2 shared cores a thread pool only adds contention
+            read_options=pcsv.ReadOptions(autogenerate_column_names=True, block_size=1 << 22, use_threads=False),
             parse_options=pcsv.ParseOptions(delimiter=" ", quote_char=False),
             convert_options=pcsv.ConvertOptions(column_types={f"f{i}": pa.float64() for i in range(n_channels + 1)}),
         )
