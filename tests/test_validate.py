@@ -74,11 +74,14 @@ def dribble_lib(shared_data, tmp_path_factory):
     from store._ingest import ingest
     from store._library import Library
 
-    files = [shared_data / "cmu" / "bvh" / "06" / f"06_0{i}.bvh" for i in (2, 3, 4)]
+    # two takes of one task whose final hand positions are 42 cm apart: MoM (fixed-root,
+    # the feet move) adapts 06_03 to 06_05's target but not the other way round, so both
+    # branches of a row (simulated / MoM's reason) are exercised in a few seconds
+    files = [shared_data / "cmu" / "bvh" / "06" / f"06_0{i}.bvh" for i in (3, 5)]
     path = tmp_path_factory.mktemp("vallib") / "lib"
     with Library.open(path, create=True) as lib:
         res = ingest(lib, files, metadata=shared_data / "cmu" / "trials.csv", jobs=1)
-        assert res.ingested == 3 and not res.failed
+        assert res.ingested == 2 and not res.failed
     return path
 
 
@@ -89,9 +92,12 @@ def test_validate_leave_one_out(dribble_lib) -> None:
     from store._validate import effector_path_task_m, validate
 
     with Library.open(dribble_lib, read_only=True) as lib:
-        doc = validate(lib, 'description ~ "forward dribble"')
+        doc = validate(lib, 'description ~ "forward dribble"', top=1)
         rows = doc["rows"]
-        assert sorted(r["id"].split("@")[0] for r in rows) == ["06_02", "06_03", "06_04"]
+        assert sorted(r["id"] for r in rows) == ["06_03", "06_05"]
+        assert {r["id"]: r["nearest"] for r in rows} == {"06_03": "06_05", "06_05": "06_03"}
+        assert rows[0]["nearest_distance_m"] == pytest.approx(rows[1]["nearest_distance_m"])
+        assert 0.3 < rows[0]["nearest_distance_m"] < 0.6
         for r in rows:
             assert r["nearest"] != r["id"]                  # the hidden motion is never its own sample
             for k in ("baseline_nearest_rms_deg", "baseline_ik_rms_deg"):
@@ -108,7 +114,8 @@ def test_validate_leave_one_out(dribble_lib) -> None:
             else:
                 assert r["mom_error"]
         s = doc["summary"]
-        assert s["n"] == 3 and s["n_simulated"] + s["n_failed"] == 3
+        assert s["n"] == 2 and s["n_simulated"] + s["n_failed"] == 2
+        assert s["n_simulated"] >= 1
         assert s["mean_baseline_nearest_rms_deg"] == pytest.approx(
             np.mean([r["baseline_nearest_rms_deg"] for r in rows]))
 
@@ -116,7 +123,7 @@ def test_validate_leave_one_out(dribble_lib) -> None:
 def test_cli_validate_json_and_errors(dribble_lib) -> None:
     from store.cli import main
 
-    res = CliRunner().invoke(main, ["validate", "--where", 'description ~ "06_0[23]|forward"',
+    res = CliRunner().invoke(main, ["validate", "--where", 'description ~ "forward dribble"',
                                     "--lib", str(dribble_lib), "--top", "1", "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
