@@ -10,16 +10,6 @@ from ._errors import (
     RetargetError,
     SchemaError,
 )
-from ._params import ANALYSIS_VERSION, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, TOL, SMSRParams
-from ._smsr import (
-    ChannelStructure,
-    MotionStructure,
-    SMSRSteps,
-    smsr_steps,
-    structure_from_trajectory,
-    structures_from_motion,
-    validate_trajectory,
-)
 from ._generalize import (
     SAFETY_MARGIN,
     boundary_time_bounds,
@@ -30,18 +20,47 @@ from ._generalize import (
     reachable_final_interval,
     variant_times,
 )
+from ._params import ANALYSIS_VERSION, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, TOL, SMSRParams
+from ._smsr import (
+    ChannelStructure,
+    MotionStructure,
+    SMSRSteps,
+    smsr_steps,
+    structure_from_trajectory,
+    structures_from_motion,
+    validate_trajectory,
+)
 from ._vary import Variant, vary
 
 __all__ = [
-    "ANALYSIS_VERSION", "DEFAULT_PARAMS", "DEFAULT_POSITION_EPS_M", "TOL",
-    "AnalysisError", "LibraryLocked", "MotionLibError", "NotFound", "ParseError",
-    "QueryError", "RetargetError", "SMSRParams", "SchemaError",
-    # SMSR (SPEC section 1)
-    "ChannelStructure", "MotionStructure", "SMSRSteps", "smsr_steps",
-    "structure_from_trajectory", "structures_from_motion", "validate_trajectory",
-    # generalization (SPEC section 2)
-    "SAFETY_MARGIN", "boundary_time_bounds", "boundary_value_bounds", "check_boundary_points",
-    "generalize_motion", "generalize_trajectory", "reachable_final_interval", "variant_times",
-    # GMP variants (issue 6)
-    "Variant", "vary",
+    "ANALYSIS_VERSION",
+    "DEFAULT_PARAMS",
+    "DEFAULT_POSITION_EPS_M",
+    "SAFETY_MARGIN",
+    "TOL",
+    "AnalysisError",
+    "ChannelStructure",
+    "LibraryLocked",
+    "MotionLibError",
+    "MotionStructure",
+    "NotFound",
+    "ParseError",
+    "QueryError",
+    "RetargetError",
+    "SMSRParams",
+    "SMSRSteps",
+    "SchemaError",
+    "Variant",
+    "boundary_time_bounds",
+    "boundary_value_bounds",
+    "check_boundary_points",
+    "generalize_motion",
+    "generalize_trajectory",
+    "reachable_final_interval",
+    "smsr_steps",
+    "structure_from_trajectory",
+    "structures_from_motion",
+    "validate_trajectory",
+    "variant_times",
+    "vary",
 ]

@@ -10,13 +10,13 @@ by :func:`reachable_final_interval` and :func:`boundary_value_bounds` (used by M
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from ._errors import AnalysisError
 from ._params import DEFAULT_PARAMS, TOL, SMSRParams
-from ._smsr import ChannelStructure, MotionStructure, SYMBOLS, validate_trajectory
+from ._smsr import SYMBOLS, ChannelStructure, MotionStructure, validate_trajectory
 
 #: Safety margin of the bounds handed to optimisers, as a fraction of ``eps_dx``: a U/D
 #: step must be at least ``eps_dx * (1 + SAFETY_MARGIN)`` and an S step at most
@@ -358,7 +358,7 @@ def variant_times(times: object, new_start: float, new_end: float) -> np.ndarray
     if t[0] == new_start and t[-1] == new_end:
         return t.copy()
     dt = (t[-1] - t[0]) / (t.shape[0] - 1)
-    count = int(round((new_end - new_start) / dt))
+    count = round((new_end - new_start) / dt)
     return new_start + np.arange(count + 1, dtype=np.float64) * dt
 
 

@@ -9,8 +9,8 @@ the channel and what is wrong) and hand clean float64 arrays to the numba kernel
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
-from typing import Iterator, Sequence
 
 import numpy as np
 
@@ -91,7 +91,7 @@ class ChannelStructure:
 
     @classmethod
     def _trusted(cls, name: str, string: str, frames: np.ndarray, times: np.ndarray,
-                 values: np.ndarray, eps_dx: float | None) -> "ChannelStructure":
+                 values: np.ndarray, eps_dx: float | None) -> ChannelStructure:
         """Build from kernel output without re-validating (hot path of whole-motion SMSR:
         ``__post_init__`` costs more than the kernel itself for a typical channel)."""
         obj = object.__new__(cls)

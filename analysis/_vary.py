@@ -25,7 +25,8 @@ original's on any channel is returned with ``ok=False`` and the reason.
 from __future__ import annotations
 
 import math
-from typing import NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 
@@ -200,13 +201,13 @@ def vary(values: object, times: object, structure: MotionStructure, *,
     if scale_t == 1.0:
         tout = t.copy()
     else:
-        tout = t[0] + np.arange(int(round(scale_t * (n_frames - 1))) + 1, dtype=np.float64) * dt
+        tout = t[0] + np.arange(round(scale_t * (n_frames - 1)) + 1, dtype=np.float64) * dt
     last = tout.shape[0] - 1
     # Smallest frame gap that SMSR accepts as a segment (>= eps_time - TOL).
     gap = max(1, math.ceil((params.eps_time - TOL) / dt))
     while gap > 1 and (gap - 1) * dt >= params.eps_time - TOL:
         gap -= 1
-    reach_t = int(math.floor(jit_t / dt + 1e-9))
+    reach_t = math.floor(jit_t / dt + 1e-9)
 
     base_frames = []
     for ch in structure.channels:

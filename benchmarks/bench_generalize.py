@@ -26,16 +26,16 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
-import numpy as np  # noqa: E402
+import numpy as np
+from naive import read_bvh_motion
 
-from analysis import (  # noqa: E402
+from analysis import (
     SAFETY_MARGIN,
     generalize_trajectory,
     structure_from_trajectory,
     structures_from_motion,
     vary,
 )
-from naive import read_bvh_motion  # noqa: E402
 
 DATA = Path(os.environ.get("MOTIONLIB_SHARED_DATA", REPO.parent / "shared" / "data"))
 FPS = 120.0
@@ -127,14 +127,14 @@ def main() -> None:
         f, n = synthetic(rigid, noise)
         print(f"  {label:28s} string changed: {f:4d}/{n} = {f / n:6.1%}")
     real_channels({
-        "jitter angle 1 deg": dict(jitter_angle=1.0),
-        "jitter angle 3 deg": dict(jitter_angle=3.0),
-        "jitter time 1 frame": dict(jitter_time=1 / 120),
-        "jitter time 0.05 s": dict(jitter_time=0.05),
-        "amplitude x1.1": dict(amplitude_scale=1.1),
-        "amplitude x0.9": dict(amplitude_scale=0.9),
-        "duration x1.1": dict(duration_scale=1.1),
-        "duration x0.9": dict(duration_scale=0.9),
+        "jitter angle 1 deg": {"jitter_angle": 1.0},
+        "jitter angle 3 deg": {"jitter_angle": 3.0},
+        "jitter time 1 frame": {"jitter_time": 1 / 120},
+        "jitter time 0.05 s": {"jitter_time": 0.05},
+        "amplitude x1.1": {"amplitude_scale": 1.1},
+        "amplitude x0.9": {"amplitude_scale": 0.9},
+        "duration x1.1": {"duration_scale": 1.1},
+        "duration x0.9": {"duration_scale": 0.9},
     })
     print(f"\n({time.perf_counter() - start:.1f} s)")
 

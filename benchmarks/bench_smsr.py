@@ -28,11 +28,16 @@ os.environ.setdefault("NUMBA_NUM_THREADS", "1")
 REPO = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(REPO), str(REPO / "tests")]
 
-import numpy as np  # noqa: E402
+import numpy as np
+from naive import naive_smsr, read_bvh_motion
 
-from analysis import DEFAULT_PARAMS, TOL, structure_from_trajectory, structures_from_motion  # noqa: E402
-from analysis import _kernels  # noqa: E402
-from naive import naive_smsr, read_bvh_motion  # noqa: E402
+from analysis import (
+    DEFAULT_PARAMS,
+    TOL,
+    _kernels,
+    structure_from_trajectory,
+    structures_from_motion,
+)
 
 DATA = Path(os.environ.get("MOTIONLIB_SHARED_DATA", REPO.parent / "shared" / "data"))
 

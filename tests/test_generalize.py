@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -220,7 +221,7 @@ def test_boundary_value_bounds_by_hand():
 
 
 @settings(max_examples=150, deadline=None)
-@given(st.text("UDS", min_size=1, max_size=6).filter(lambda s: all(a != b for a, b in zip(s, s[1:]))),
+@given(st.text("UDS", min_size=1, max_size=6).filter(lambda s: all(a != b for a, b in itertools.pairwise(s))),
        st.floats(-5, 5), st.integers(0, 2**32 - 1))
 def test_boundary_value_bounds_contain_every_valid_chain(string, start, seed):
     """Any valid chain from ``start`` lies inside the bounds for its own final value, and

@@ -24,7 +24,7 @@ from analysis import (
 )
 
 sys.path.insert(0, str(Path(__file__).parent))
-from naive import naive_smsr, naive_steps, read_bvh_motion  # noqa: E402
+from naive import naive_smsr, naive_steps, read_bvh_motion
 
 FPS = 120.0
 REPO = Path(__file__).resolve().parents[1]

@@ -12,8 +12,8 @@ import pytest
 from analysis import AnalysisError, SMSRParams, structures_from_motion, vary
 
 sys.path.insert(0, str(Path(__file__).parent))
-from naive import read_bvh_motion  # noqa: E402
-from test_generalize import smooth_motion  # noqa: E402
+from naive import read_bvh_motion
+from test_generalize import smooth_motion
 
 FPS = 120.0
 
@@ -58,7 +58,7 @@ def test_duration_scales_boundary_times_at_the_same_frame_rate(clean):
     values, t, ms = clean
     (v,) = vary(values, t, ms, duration_scale=1.5, channels=["Knee.Xrotation"])
     assert v.ok, v.reason
-    n = int(round(1.5 * (values.shape[0] - 1))) + 1
+    n = round(1.5 * (values.shape[0] - 1)) + 1
     assert v.values.shape == (n, 3)
     np.testing.assert_allclose(np.diff(v.times), 1 / FPS)
     again = structures_from_motion(v.values, v.times, names=list(ms.names), eps_dx=[0.5, 1, 1])
@@ -70,7 +70,7 @@ def test_duration_scales_boundary_times_at_the_same_frame_rate(clean):
 
 def test_jitter_stays_in_bounds_and_is_reproducible(clean):
     values, t, ms = clean
-    kw = dict(jitter_time=0.05, jitter_angle=2.0, n=6, seed=11)
+    kw = {"jitter_time": 0.05, "jitter_angle": 2.0, "n": 6, "seed": 11}
     runs = vary(values, t, ms, **kw)
     assert [v.ok for v in runs] == [True] * 6, [v.reason for v in runs]
     again = vary(values, t, ms, **kw)
