@@ -15,6 +15,9 @@ Definitions
   reservoir sample of that many rows (seeded; the JSON says so in ``sampled``).
 * Long-string outliers: channel rows whose segments per second exceed ``Q3 + 3 IQR`` of
   the same channel name over the library (at least 3 segments), highest ratio first.
+* Typical structures of a category: per channel the most common string among the
+  category's motions and its share; the ``top`` channels with the highest share are
+  listed, leaving out one-symbol strings (a still channel, ``S``, says little).
 * Short segments: the shortest segments; by SPEC every segment lasts at least
   ``eps_time`` unless the whole trajectory is shorter, so ``n_below_eps_time`` counts
   anomalies (very short motions).
@@ -159,7 +162,8 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
                            sum(count(*)) OVER (PARTITION BY cn.name) AS total,
                            row_number() OVER (PARTITION BY cn.name ORDER BY count(*) DESC, st.string) AS r
                     {base} AND m.category = ? GROUP BY cn.name, st.string)
-                WHERE r = 1 ORDER BY n / total DESC, length(string) DESC, channel LIMIT ?""",
+                WHERE r = 1 AND length(string) >= 2
+                ORDER BY n / total DESC, length(string) DESC, channel LIMIT ?""",
                                              [ps, cat, top])]
         categories.append({"category": cat, "motions": int(n_mot), "typical": typical})
 

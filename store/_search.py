@@ -33,6 +33,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+import duckdb
 import numpy as np
 import pyarrow as pa
 
@@ -84,6 +85,11 @@ def _param_set(lib: Any, param_set: int | None) -> int:
     return int(row)
 
 
+def _lib_read_only(lib: Any) -> bool:
+    ro = getattr(lib, "read_only", None)
+    return bool(ro) if ro is not None else _read_only(_con(lib))
+
+
 def _read_only(con: Any) -> bool:
     try:
         row = con.execute("SELECT readonly FROM duckdb_databases() "
@@ -104,7 +110,7 @@ def ensure_views(lib: Any) -> bool:
                        "AND database_name = current_database()").fetchall()[0][0]
     if have:
         return True
-    if _read_only(con):
+    if _lib_read_only(lib):
         return False
     con.execute(MOTION_STRINGS_SQL)
     return True
@@ -138,7 +144,7 @@ def rebuild_search_index(lib: Any) -> str:
     """(Re)build ``<lib>/index/search.duckdb``; returns the table name to search."""
     con = _con(lib)
     d = _lib_dir(lib)
-    if d is None or _read_only(con):
+    if d is None or _lib_read_only(lib):
         return "structures"
     path = d / "index" / "search.duckdb"
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -164,7 +170,7 @@ def ensure_search_index(lib: Any) -> str:
     if d is None:
         return "structures"
     path = d / "index" / "search.duckdb"
-    read_only = _read_only(con)
+    read_only = _lib_read_only(lib)
     if path.exists() and not _attached(con):
         try:
             con.execute(f"ATTACH ? AS {INDEX_DB}" + (" (READ_ONLY)" if read_only else ""),
@@ -224,10 +230,9 @@ class _Resolver:
                 pred, params = string_predicate(term)
                 rows = self.con.execute(f"SELECT id, NULL FROM strings WHERE {pred} ORDER BY id",
                                         params).fetchall()
-        except Exception as e:  # noqa: BLE001 - RE2 rejects what Python's re accepted
-            if "regex" in str(e).lower() or "pattern" in str(e).lower():
-                raise QueryError(f"bad regex {term.value!r}: {str(e).splitlines()[0]}") from e
-            raise
+        except duckdb.InvalidInputException as e:  # RE2 rejects what Python's re accepted
+            raise QueryError(f"bad regex {term.value!r} (RE2 syntax): "
+                             f"{str(e).splitlines()[0]}") from e
         out = ([r[0] for r in rows], [None if r[1] is None else float(r[1]) for r in rows])
         self.strings_cache[key] = out
         return out
@@ -325,8 +330,12 @@ class _MaskPlan:
             return out
         if isinstance(n, Meta):
             pred, params = _Compiler(self.ps, "m", self.src, None).meta(n)
-            ids = self.con.sql(f"SELECT m.id FROM motions m WHERE {pred}", params=params) \
-                .to_arrow_table().column(0).to_numpy()
+            try:
+                ids = self.con.sql(f"SELECT m.id FROM motions m WHERE {pred}", params=params) \
+                    .to_arrow_table().column(0).to_numpy()
+            except duckdb.InvalidInputException as e:
+                raise QueryError(f"bad regex {n.value!r} for {n.field} (RE2 syntax): "
+                                 f"{str(e).splitlines()[0]}") from e
             return self.mask(ids)
         if isinstance(n, Count) and n.quant is None:
             rows = self.fetch(n.selector, None)
@@ -411,14 +420,10 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     con = _con(lib)
     ps = _param_set(lib, param_set)
     source = ensure_search_index(lib)
+    ensure_views(lib)
     res = _Resolver(con)
     plan = _MaskPlan(con, ps, source, res)
-    try:
-        sel = plan.node(ast, True) & plan.universe
-    except Exception as e:  # noqa: BLE001 - RE2 errors on metadata regexes surface here
-        if "regex" in str(e).lower() and not isinstance(e, QueryError):
-            raise QueryError(f"bad regex in query: {str(e).splitlines()[0]}") from e
-        raise
+    sel = plan.node(ast, True) & plan.universe
     if current_only:
         old = con.sql("SELECT id FROM motions WHERE superseded_by IS NOT NULL") \
             .to_arrow_table().column(0).to_numpy()

@@ -438,6 +438,10 @@ class Compiled:
     params: list = field(default_factory=list)
     terms: list = field(default_factory=list)
 
+    def __iter__(self):
+        # the contract's shape: ``sql, params = compile_query(ast, param_set_id)``
+        return iter((self.where, self.params))
+
 
 class _Compiler:
     def __init__(self, param_set_id: int, alias: str, source: str,

@@ -1,0 +1,316 @@
+"""Structure search and similarity on a library ingested from the real CMU BVH files.
+
+The library fixture (shared with test_query, test_report and test_plots) ingests the 23
+CMU trials of ../shared/data/cmu/bvh with the CMU trial index as metadata.  Results are
+checked against a plain Python evaluation of the query over every (motion, channel,
+string) row (``reference_eval``), never against hard-coded answers.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import json
+import re
+import shutil
+
+import duckdb
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from analysis import NotFound, QueryError
+from store._library import Library
+from store._search import (MOTION_STRINGS_SQL, ensure_search_index, search, search_rows, similar,
+                           structure_groups)
+from store.cli import main
+from store.query import And, Count, Match, Meta, Not, Or, parse
+
+
+@pytest.fixture(scope="session")
+def cmu_lib_dir(tmp_path_factory, shared_data):
+    from store._ingest import ingest
+
+    d = tmp_path_factory.mktemp("cmu_search") / "lib"
+    with Library.open(d, create=True) as lib:
+        result = ingest(lib, [shared_data / "cmu" / "bvh"],
+                        metadata=shared_data / "cmu" / "trials.csv", jobs=1)
+        assert result.ingested == 23 and not result.failed
+    return d
+
+
+@pytest.fixture()
+def cmu_lib(cmu_lib_dir):
+    with Library.open(cmu_lib_dir) as lib:
+        yield lib
+
+
+# --------------------------------------------------------------------------- reference
+
+def library_rows(lib) -> tuple[dict[int, dict[str, str]], dict[int, dict]]:
+    ps = lib.current_param_set()[0]
+    strings: dict[int, dict[str, str]] = {}
+    for mid, ch, s in lib.con.execute(
+            "SELECT s.motion_id, cn.name, st.string FROM structures s "
+            "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
+            "WHERE s.param_set_id = ?", [ps]).fetchall():
+        strings.setdefault(mid, {})[ch] = s
+    cur = lib.con.execute("SELECT id, name, category, description, subject, trial, duration_s, fps, "
+                          "n_frames, origin, superseded_by FROM motions")
+    cols = [d[0] for d in cur.description]
+    meta = {r[0]: dict(zip(cols, r)) for r in cur.fetchall()}
+    return strings, meta
+
+
+_META_COL = {"duration": "duration_s", "frames": "n_frames"}
+
+
+def reference_eval(node, strings: dict[str, str], meta: dict) -> bool:
+    """Plain-Python truth of a query for one motion (the slow reference)."""
+    if isinstance(node, And):
+        return all(reference_eval(x, strings, meta) for x in node.items)
+    if isinstance(node, Or):
+        return any(reference_eval(x, strings, meta) for x in node.items)
+    if isinstance(node, Not):
+        return not reference_eval(node.item, strings, meta)
+    if isinstance(node, Meta):
+        v = meta.get(_META_COL.get(node.field, node.field))
+        if node.op == "~":
+            return re.search(node.value, v or "") is not None
+        if isinstance(node.value, float):
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                return False
+        elif node.op == "!=":
+            return v != node.value
+        ops = {"=": v == node.value, "!=": v != node.value}
+        if node.op in ops:
+            return ops[node.op]
+        return {"<": v < node.value, "<=": v <= node.value, ">": v > node.value,
+                ">=": v >= node.value}[node.op]
+    chans = {c: s for c, s in strings.items() if fnmatch.fnmatchcase(c, node.selector.pattern)}
+    if not chans:
+        return False
+    if isinstance(node, Count):
+        def value(s):
+            return len(s) if node.symbol is None else s.count(node.symbol)
+        cmp = {"=": np.equal, "!=": np.not_equal, "<": np.less, "<=": np.less_equal,
+               ">": np.greater, ">=": np.greater_equal}[node.op]
+        if node.quant is None:
+            return bool(cmp(sum(value(s) for s in chans.values()), node.value))
+        hits = [bool(cmp(value(s), node.value)) for s in chans.values()]
+        return all(hits) if node.quant == "all" else any(hits)
+    ok = [(re.search(node.value, s) is not None) if node.op == "~" else s == node.value
+          for s in chans.values()]
+    return all(ok) if node.quant == "all" else any(ok)
+
+
+QUERIES = [
+    'LeftUpLeg.Xrotation ~ "UDU"',
+    'all *UpLeg.Xrotation ~ "^D"',
+    'Right*.Zrotation ~ "^SU" or LeftArm.Zrotation = U',
+    'category = "walk" and not RightForeArm.Xrotation ~ "S"',
+    'count(U in RightArm.*) > 10',
+    'segments(Hips.Yrotation) >= 5 and subject = 2',
+    'any count(S in *Leg*) >= 2',
+    'all count(D in *Hand.*) <= 1',
+    'description ~ "dribble" or (duration > 15 and not category = "swordplay")',
+    'Spine.Xrotation = "D" or Spine.Xrotation = "U"',
+    'not (*Foot.Xrotation ~ "UD")',
+    'trial >= 8 and LeftForeArm.Xrotation ~ "DUD$"',
+]
+
+
+@pytest.mark.parametrize("q", QUERIES)
+def test_search_agrees_with_reference(cmu_lib, q):
+    strings, meta = library_rows(cmu_lib)
+    ast = parse(q)
+    want = {m for m in meta if meta[m]["superseded_by"] is None
+            and reference_eval(ast, strings.get(m, {}), meta[m])}
+    table = search(cmu_lib, q)
+    got = set(table.column("id").to_pylist())
+    assert got == want
+    assert int(table.schema.metadata[b"total_matches"]) == len(want)
+
+
+def test_matches_are_the_channels_that_satisfied_the_terms(cmu_lib):
+    q = 'Right*.Xrotation ~ "^UD" and category = "walk"'
+    strings, _ = library_rows(cmu_lib)
+    rows = search_rows(search(cmu_lib, q))
+    assert rows
+    for r in rows:
+        want = {c: s for c, s in strings[r["id"]].items()
+                if fnmatch.fnmatchcase(c, "Right*.Xrotation") and re.search("^UD", s)}
+        assert r["matches"] == want
+        assert r["n_matched"] == len(want)
+
+
+def test_ranking_is_the_documented_coverage_score(cmu_lib):
+    table = search(cmu_lib, '*.Xrotation ~ "UDU"')
+    rows = table.to_pylist()
+    assert len(rows) > 3
+    for r in rows:
+        cov = [len(re.search("UDU", m["string"]).group()) / len(m["string"]) for m in r["matches"]]
+        assert r["score"] == pytest.approx(sum(cov), abs=1e-6)
+        assert [m["coverage"] for m in r["matches"]] == pytest.approx(cov)
+    keys = [(-r["score"], -r["n_matched"], r["id"]) for r in rows]
+    assert keys == sorted(keys)
+
+
+def test_limit_keeps_the_best(cmu_lib):
+    full = search(cmu_lib, 'LeftUpLeg.Xrotation ~ "UD"')
+    top = search(cmu_lib, 'LeftUpLeg.Xrotation ~ "UD"', limit=3)
+    assert top.num_rows == 3
+    assert top.column("id").to_pylist() == full.column("id").to_pylist()[:3]
+    assert top.schema.metadata[b"total_matches"] == full.schema.metadata[b"total_matches"]
+    assert search(cmu_lib, 'LeftUpLeg.Xrotation ~ "UD"', limit=0).num_rows == 0
+
+
+def test_index_and_plain_structures_give_the_same_answer(cmu_lib):
+    assert ensure_search_index(cmu_lib).endswith("search_index")
+    for q in QUERIES[:6]:
+        a = search(cmu_lib, q).column("id").to_pylist()
+        b = search(cmu_lib.con, q, param_set=cmu_lib.current_param_set()[0]).column("id").to_pylist()
+        assert a == b, q
+
+
+def test_index_is_rebuilt_when_the_library_changes(tmp_path, samples_dir):
+    from store._ingest import ingest
+
+    d = tmp_path / "lib"
+    with Library.open(d, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        before = search(lib, "Hips.Xrotation ~ \"\"").column("name").to_pylist()
+        assert before == ["02_01"]
+        ingest(lib, [samples_dir / "06_02.bvh"], jobs=1)
+        after = search(lib, "Hips.Xrotation ~ \"\"").column("name").to_pylist()
+        assert sorted(after) == ["02_01", "06_02"]
+    with Library.open(d, read_only=True) as lib:  # fresh index: used read-only
+        assert search(lib, "Hips.Xrotation ~ \"\"").schema.metadata[b"index"].endswith(b"search_index")
+
+
+def test_motion_strings_view_from_plain_duckdb(cmu_lib_dir):
+    with Library.open(cmu_lib_dir) as lib:
+        search(lib, 'Hips.Xrotation ~ "U"', limit=1)  # creates the view
+        n_struct = lib.con.execute("SELECT count(*) FROM structures").fetchall()[0][0]
+    con = duckdb.connect(str(cmu_lib_dir / "catalog.duckdb"), read_only=True)
+    try:
+        n, = con.execute("SELECT count(*) FROM motion_strings").fetchall()[0]
+        assert n == n_struct
+        row = con.execute("SELECT motion, channel, joint, kind, string, n_segments FROM motion_strings "
+                          "WHERE motion = '02_06' AND channel = 'LeftForeArm.Xrotation'").fetchall()
+        assert len(row) == 1 and row[0][2] == "LeftForeArm" and row[0][3] == "rotation"
+        assert row[0][5] == len(row[0][4]) and set(row[0][4]) <= set("UDS")
+    finally:
+        con.close()
+    assert "CREATE OR REPLACE VIEW motion_strings" in MOTION_STRINGS_SQL
+
+
+def test_bad_queries_are_query_errors(cmu_lib):
+    with pytest.raises(QueryError, match=r"column 22: expected a quoted regex"):
+        search(cmu_lib, "RightArm.Xrotation ~ UDU")
+    with pytest.raises(QueryError, match="bad regex"):
+        search(cmu_lib, 'RightArm.Xrotation ~ "(?P<x>U)(?P=x)"')  # backreference: not RE2
+    with pytest.raises(QueryError, match="limit"):
+        search(cmu_lib, 'RightArm.Xrotation ~ "U"', limit=-1)
+
+
+# --------------------------------------------------------------------------- similar
+
+def _nlev(a: str, b: str) -> float:
+    d = np.arange(len(b) + 1)
+    for i, ca in enumerate(a, 1):
+        prev, d[0] = d.copy(), i
+        for j, cb in enumerate(b, 1):
+            d[j] = min(prev[j] + 1, d[j - 1] + 1, prev[j - 1] + (ca != cb))
+    return d[-1] / max(len(a), len(b))
+
+
+def test_similar_distance_is_mean_normalised_edit_distance(cmu_lib):
+    strings, _ = library_rows(cmu_lib)
+    ref = cmu_lib.resolve("02_01")
+    table = similar(cmu_lib, "02_01", channels="*UpLeg.*", limit=None)
+    rows = table.to_pylist()
+    assert ref not in [r["id"] for r in rows]
+    assert len(rows) == 22
+    ref_ch = {c: s for c, s in strings[ref].items() if fnmatch.fnmatchcase(c, "*UpLeg.*")}
+    assert len(ref_ch) == 6
+    for r in rows:
+        other = strings[r["id"]]
+        want = np.mean([_nlev(s, other[c]) if c in other else 1.0 for c, s in ref_ch.items()])
+        assert r["distance"] == pytest.approx(want, abs=1e-6)
+        assert r["n_compared"] == 6 and r["n_missing"] == 0
+    d = [r["distance"] for r in rows]
+    assert d == sorted(d)
+
+
+def test_similar_ranks_the_other_walk_first(cmu_lib):
+    # 02_01 and 02_02 are two walks of one subject: the nearest structure overall
+    rows = similar(cmu_lib, "02_01", limit=3).to_pylist()
+    assert rows[0]["name"] == "02_02"
+    with pytest.raises(NotFound):
+        similar(cmu_lib, "02_01", channels="NoSuchJoint.*")
+
+
+def test_structure_groups_partition_and_keep_identical_together(cmu_lib):
+    refs = ["02_01", "02_02", "05_01", "06_01", "06_02", "06_03", "06_04", "06_05"]
+    groups = structure_groups(cmu_lib, refs, channels="*UpLeg.Xrotation", threshold=0.35)
+    members = [m for g in groups for m in g["members"]]
+    assert sorted(members) == sorted(f"{r}@1" for r in refs)
+    strings, _ = library_rows(cmu_lib)
+    # motions whose two UpLeg.Xrotation strings are identical are at distance 0
+    sig = {r: (strings[cmu_lib.resolve(r)]["LeftUpLeg.Xrotation"],
+               strings[cmu_lib.resolve(r)]["RightUpLeg.Xrotation"]) for r in refs}
+    where = {m: g["group"] for g in groups for m in g["members"]}
+    for a in refs:
+        for b in refs:
+            if sig[a] == sig[b]:
+                assert where[f"{a}@1"] == where[f"{b}@1"]
+
+
+# --------------------------------------------------------------------------- CLI
+
+def test_cli_search_json_and_csv(cmu_lib_dir):
+    q = 'LeftUpLeg.Xrotation ~ "UDU" and category = "walk"'
+    res = CliRunner().invoke(main, ["search", q, "--json", "--lib", str(cmu_lib_dir)])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc and all({"id", "name", "matches"} <= set(r) for r in doc)
+    assert all(list(r["matches"]) == ["LeftUpLeg.Xrotation"] for r in doc)
+    res = CliRunner().invoke(main, ["search", q, "--csv", "--limit", "2", "--lib", str(cmu_lib_dir)])
+    assert res.exit_code == 0
+    lines = res.stdout.strip().splitlines()
+    assert lines[0].startswith("id,name,ref,score") and len(lines) == 1 + min(2, len(doc))
+
+
+def test_cli_search_error_points_at_the_column(cmu_lib_dir):
+    res = CliRunner().invoke(main, ["search", 'category = "walk" and (', "--lib", str(cmu_lib_dir)])
+    assert res.exit_code == 1
+    assert "column 24: expected a term" in res.output
+    assert res.output.rstrip().endswith(" " * 23 + "^")
+
+
+def test_cli_similar_json_with_groups(cmu_lib_dir):
+    res = CliRunner().invoke(main, ["similar", "02_06", "--channels", "Right*", "--limit", "4",
+                                    "--json", "--groups", "--lib", str(cmu_lib_dir)])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert len(doc["results"]) == 4
+    assert sorted(m for g in doc["groups"] for m in g["members"]) == \
+        sorted(["02_06@1"] + [r["ref"] for r in doc["results"]])
+
+
+def test_library_where_uses_compile_query(cmu_lib):
+    rows = cmu_lib.list_motions(where='category = "walk" and LeftUpLeg.Xrotation ~ "UD"')
+    want = set(search(cmu_lib, 'category = "walk" and LeftUpLeg.Xrotation ~ "UD"').column("name").to_pylist())
+    assert {r["name"] for r in rows} == want and want
+
+
+def test_copy_of_library_without_index_dir_still_searches(cmu_lib_dir, tmp_path):
+    d = tmp_path / "copy"
+    shutil.copytree(cmu_lib_dir, d, ignore=shutil.ignore_patterns("index"))
+    with Library.open(d, read_only=True) as lib:
+        t = search(lib, 'LeftUpLeg.Xrotation ~ "UDU"')
+        assert t.schema.metadata[b"index"] == b"structures"
+    with Library.open(cmu_lib_dir) as lib:
+        assert t.column("id").to_pylist() == search(lib, 'LeftUpLeg.Xrotation ~ "UDU"').column("id").to_pylist()
