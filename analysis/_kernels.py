@@ -39,6 +39,28 @@ def _symbol(dx, eps_dx, tol):
     return SYM_S
 
 
+@njit(cache=True, inline="always")
+def _is_boundary(t, lm_prev, lm_cur, lm_next, b_prev, time_thr):
+    """Step 2 for landmark ``lm_cur``: far from a neighbouring landmark and from the
+    latest boundary point and the last sample (``t[-1]`` is the last landmark)."""
+    tl = t[lm_cur]
+    near_ok = (tl - t[lm_prev] >= time_thr) or (t[lm_next] - tl >= time_thr)
+    return near_ok and min(tl - t[b_prev], t[t.shape[0] - 1] - tl) >= time_thr
+
+
+@njit(cache=True, inline="always")
+def _append(x, b, b_prev, nb, last_sym, eps_dx, tol, out_frames, out_symbols):
+    """Steps 3-4 for a new boundary point ``b``: its segment's symbol, merged into the
+    previous segment when equal (the previous end point is then overwritten)."""
+    sym = _symbol(x[b] - x[b_prev], eps_dx, tol)
+    if sym == last_sym:
+        out_frames[nb - 1] = b
+        return nb, last_sym
+    out_symbols[nb - 1] = sym
+    out_frames[nb] = b
+    return nb + 1, sym
+
+
 @njit(cache=True)
 def smsr_channel(x, t, eps_slope, eps_time, eps_dx, tol, out_frames, out_symbols):
     """SMSR of one channel (all four steps), written into caller-provided buffers.
@@ -65,7 +87,6 @@ def smsr_channel(x, t, eps_slope, eps_time, eps_dx, tol, out_frames, out_symbols
     last = n - 1
     slope_thr = eps_slope + tol
     time_thr = eps_time - tol
-    t_last = t[last]
 
     out_frames[0] = 0
     nb = 1
@@ -82,45 +103,21 @@ def smsr_channel(x, t, eps_slope, eps_time, eps_dx, tol, out_frames, out_symbols
         flat_next = abs(d_next) / (t[k + 1] - t[k]) <= slope_thr
         if d_prev * d_next < 0.0 or flat_prev or flat_next:
             # k is landmark L_{i+1}: judge L_i = lm_cur (interior unless it is index 0).
-            if lm_cur != 0:
-                tl = t[lm_cur]
-                near_ok = (tl - t[lm_prev] >= time_thr) or (t[k] - tl >= time_thr)
-                if near_ok and min(tl - t[b_prev], t_last - tl) >= time_thr:
-                    sym = _symbol(x[lm_cur] - x[b_prev], eps_dx, tol)
-                    if sym == last_sym:
-                        out_frames[nb - 1] = lm_cur
-                    else:
-                        out_symbols[nb - 1] = sym
-                        out_frames[nb] = lm_cur
-                        nb += 1
-                        last_sym = sym
-                    b_prev = lm_cur
+            if lm_cur != 0 and _is_boundary(t, lm_prev, lm_cur, k, b_prev, time_thr):
+                nb, last_sym = _append(x, lm_cur, b_prev, nb, last_sym, eps_dx, tol,
+                                       out_frames, out_symbols)
+                b_prev = lm_cur
             lm_prev = lm_cur
             lm_cur = k
         d_prev = d_next
         flat_prev = flat_next
 
     # The last sample is the last landmark L_m: judge the pending one, then close.
-    if lm_cur != 0:
-        tl = t[lm_cur]
-        near_ok = (tl - t[lm_prev] >= time_thr) or (t_last - tl >= time_thr)
-        if near_ok and min(tl - t[b_prev], t_last - tl) >= time_thr:
-            sym = _symbol(x[lm_cur] - x[b_prev], eps_dx, tol)
-            if sym == last_sym:
-                out_frames[nb - 1] = lm_cur
-            else:
-                out_symbols[nb - 1] = sym
-                out_frames[nb] = lm_cur
-                nb += 1
-                last_sym = sym
-            b_prev = lm_cur
-    sym = _symbol(x[last] - x[b_prev], eps_dx, tol)
-    if sym == last_sym:
-        out_frames[nb - 1] = last
-    else:
-        out_symbols[nb - 1] = sym
-        out_frames[nb] = last
-        nb += 1
+    if lm_cur != 0 and _is_boundary(t, lm_prev, lm_cur, last, b_prev, time_thr):
+        nb, last_sym = _append(x, lm_cur, b_prev, nb, last_sym, eps_dx, tol,
+                               out_frames, out_symbols)
+        b_prev = lm_cur
+    nb, last_sym = _append(x, last, b_prev, nb, last_sym, eps_dx, tol, out_frames, out_symbols)
     return nb
 
 
