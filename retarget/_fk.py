@@ -104,6 +104,7 @@ class _Plan:
     levels: tuple[tuple[np.ndarray, np.ndarray], ...]  # (joints at depth d, their parents), d >= 1
     rot_cols: tuple[tuple[tuple[int, str], ...], ...]  # per joint: (column, axis) of rotations
     n_channels: int
+    kernel_args: tuple  # the same plan as flat arrays, for the few-frame numba kernel
 
 
 _PLANS: "weakref.WeakKeyDictionary[Skeleton, _Plan]" = weakref.WeakKeyDictionary()
@@ -148,6 +149,24 @@ def _plan(skeleton: Skeleton) -> _Plan:
     if len(set(names)) != len(names):
         raise MotionLibError("skeleton: a joint is named like another joint's End Site "
                              f"('<joint>{END_SITE_SUFFIX}')")
+    width = max(1, max(len(rc) for rc in rot_cols))
+    k_rot_cols = np.full((n, width), -1, dtype=np.int64)
+    k_rot_axes = np.zeros((n, width), dtype=np.int64)
+    for j, rc in enumerate(rot_cols):
+        for m, (c, a) in enumerate(rc):
+            k_rot_cols[j, m], k_rot_axes[j, m] = c, _AXIS[a]
+    k_trans = np.full((n, 3), -1, dtype=np.int64)
+    for j, a, c in zip(trans_joint, trans_axis, trans_col):
+        k_trans[j, a] = c  # the last channel of an axis wins, as in the numpy path
+    k_axis = np.array([jt.axis if jt.axis is not None else np.eye(3) for jt in joints])
+    end_joint_arr = end_joint.copy()
+    kernel_args = (
+        np.array([jt.parent for jt in joints], dtype=np.int64),
+        np.array([jt.offset for jt in joints]),
+        k_rot_cols, k_rot_axes, np.array([len(rc) for rc in rot_cols], dtype=np.int64), k_trans,
+        np.array([jt.axis is not None for jt in joints]), k_axis,
+        end_joint_arr, np.array([joints[j].end_site for j in end_joint], dtype=np.float64).reshape(-1, 3),
+    )
     plan = _Plan(
         n_joints=n,
         names=names,
@@ -163,6 +182,7 @@ def _plan(skeleton: Skeleton) -> _Plan:
         levels=levels,
         rot_cols=tuple(rot_cols),
         n_channels=col,
+        kernel_args=kernel_args,
     )
     _PLANS[skeleton] = plan
     return plan
@@ -314,13 +334,10 @@ def _local(plan: _Plan, v: np.ndarray) -> tuple[Soa, list[np.ndarray]]:
     return rot, trans
 
 
-def _world(plan: _Plan, rot: Soa, trans: list[np.ndarray]) -> tuple[Soa, np.ndarray]:
-    """World rotations (SoA of (N, F)) and positions (F, N, 3), joints then End Sites."""
+def _world(plan: _Plan, rot: Soa, trans: list[np.ndarray], wr: Soa, wp: list[np.ndarray]) -> None:
+    """World rotations and positions of joints then End Sites, written into ``wr``
+    (3x3 nested (N, f) arrays) and ``wp`` (3 (N, f) arrays) for f frames."""
     n_end = len(plan.end_joint)
-    n = plan.n_joints + n_end
-    f = rot[0][0].shape[1]
-    wr = [[np.empty((n, f)) for _ in range(3)] for _ in range(3)]
-    wp = [np.empty((n, f)) for _ in range(3)]
     for r in range(3):
         wp[r][0] = trans[r][0]
         for q in range(3):
@@ -344,7 +361,36 @@ def _world(plan: _Plan, rot: Soa, trans: list[np.ndarray]) -> tuple[Soa, np.ndar
                 pos += wr[r][k][pj] * plan.end_offsets[:, k, None]
                 wr[r][k][ends] = wr[r][k][pj]
             wp[r][ends] = pos
-    return wr, np.stack(wp, axis=-1).transpose(1, 0, 2)
+
+
+_SMALL_FRAMES = 16
+_KERNEL: list = []
+
+
+def _small_kernel():
+    """The compiled few-frame kernel, or None where numba is unavailable."""
+    if not _KERNEL:
+        try:
+            from ._fk_small import fk_small
+        except ImportError:  # numba missing: the numpy path serves every size
+            fk_small = None
+        _KERNEL.append(fk_small)
+    return _KERNEL[0]
+
+
+def _numpy_fk(skeleton: Skeleton, values: np.ndarray) -> Pose:
+    """The vectorised numpy path for any number of frames (tests compare both)."""
+    global _SMALL_FRAMES
+    saved, _SMALL_FRAMES = _SMALL_FRAMES, 0
+    try:
+        return forward_kinematics(skeleton, values)
+    finally:
+        _SMALL_FRAMES = saved
+
+
+#: frames per block: the working set of a block (about 40 arrays of N x 2048
+#: doubles) stays in cache; one block for all 10,000 frames is 2x slower
+_BLOCK = 2048
 
 
 def forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> Pose:
@@ -365,11 +411,23 @@ def forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> Pose:
     """
     plan = _plan(skeleton)
     v = _as_values(plan, values)
-    rot, trans = _local(plan, v)
-    wr, wp = _world(plan, rot, trans)
-    # positions: a frame-major view of the joint-major array (no copy)
+    f, n = v.shape[0], len(plan.names)
+    kernel = _small_kernel() if f <= _SMALL_FRAMES else None
+    if kernel is not None:
+        k_rot, k_pos = kernel(np.ascontiguousarray(v), *plan.kernel_args)
+        return Pose(names=plan.names, parents=plan.parents, n_joints=plan.n_joints,
+                    positions=np.stack(list(k_pos), axis=-1).transpose(1, 0, 2),
+                    rotation_entries=tuple(tuple(k_rot[r, q] for q in range(3)) for r in range(3)))
+    wr = [[np.empty((n, f)) for _ in range(3)] for _ in range(3)]
+    wp = [np.empty((n, f)) for _ in range(3)]
+    for start in range(0, f, _BLOCK):
+        block = slice(start, min(start + _BLOCK, f))
+        rot, trans = _local(plan, v[block])
+        _world(plan, rot, trans, [[e[:, block] for e in row] for row in wr], [e[:, block] for e in wp])
+    # positions: a frame-major view of one joint-major array
     return Pose(names=plan.names, parents=plan.parents, n_joints=plan.n_joints,
-                positions=wp, rotation_entries=tuple(tuple(row) for row in wr))
+                positions=np.stack(wp, axis=-1).transpose(1, 0, 2),
+                rotation_entries=tuple(tuple(row) for row in wr))
 
 
 # --------------------------------------------------------------------------- Jacobian

@@ -257,3 +257,20 @@ def test_effector_jacobian_zero_off_chain_and_batched(samples_dir):
     np.testing.assert_allclose(single, batch[2], atol=1e-12)
     with pytest.raises(MotionLibError, match="channel indices"):
         effector_jacobian(sk, motion.values[0], "RightHand", [500])
+
+
+@pytest.mark.parametrize("source", ["cmu/bvh/02/02_06.bvh", "cmu/asfamc/01_01.amc",
+                                    "bvh-quirks/pybvh_rotation_first_root.bvh",
+                                    "bvh-quirks/pybvh_mixed_orders.bvh", "bvh-quirks/pymo_walk_xyz.bvh"])
+def test_few_frame_kernel_equals_the_numpy_path(shared_data, source):
+    """Calls of up to 16 frames go through a compiled kernel; same numbers as numpy."""
+    from retarget._fk import _numpy_fk
+
+    path = shared_data / source
+    motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
+    for frames in (slice(0, 1), slice(1, 4), slice(0, 16)):
+        values = motion.values[frames]
+        fast, ref = forward_kinematics(motion.skeleton, values), _numpy_fk(motion.skeleton, values)
+        np.testing.assert_allclose(fast.positions, ref.positions, atol=1e-12)
+        np.testing.assert_allclose(fast.rotations, ref.rotations, atol=1e-14)
+        assert fast.names == ref.names
