@@ -28,15 +28,15 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from retarget import (  # noqa: E402
+from retarget import (
     base_of_support,
     body_model,
     center_of_mass,
     forward_kinematics,
     with_units,
 )
-from retarget._model import BVH_CHANNELS, POSITION  # noqa: E402
-from store.formats import bvh  # noqa: E402
+from retarget._model import BVH_CHANNELS, POSITION
+from store.formats import bvh
 
 
 def _elementary(axis: str, deg: float) -> np.ndarray:

@@ -1,7 +1,5 @@
 """Skeleton kinematics, body model and the motion modification (MoM) algorithm."""
 
-from ._model import AXES, BVH_CHANNELS, KINDS, POSITION, ROTATION, Channel, Joint, Motion, Skeleton
-from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, euler_to_matrix, forward_kinematics
 from ._body import (
     LANDMARKS,
     SCHEME_NAMES,
@@ -15,15 +13,46 @@ from ._body import (
     find_effector,
     find_feet,
 )
-from ._units import UNITS, guess_unit_m, guess_up_axis, with_units
+from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, euler_to_matrix, forward_kinematics
+from ._model import AXES, BVH_CHANNELS, KINDS, POSITION, ROTATION, Channel, Joint, Motion, Skeleton
+from ._mom import DEFAULT_SETTINGS, MoMResult, MoMSettings, mom
+from ._rom import ROM_TABLE, RomLimits, read_rom_file, rom_limits
 from ._taskframe import TaskFrame, final_effector_task_m, task_frame
+from ._units import UNITS, guess_unit_m, guess_up_axis, with_units
 
 __all__ = [
-    "AXES", "BVH_CHANNELS", "KINDS", "POSITION", "ROTATION",
-    "Channel", "Joint", "Motion", "Skeleton",
-    "END_SITE_SUFFIX", "Pose", "effector_jacobian", "euler_to_matrix", "forward_kinematics",
-    "LANDMARKS", "SCHEME_NAMES", "BaseOfSupport", "BodyModel", "Foot", "Segment",
-    "base_of_support", "body_model", "center_of_mass", "find_effector", "find_feet",
-    "UNITS", "guess_unit_m", "guess_up_axis", "with_units",
-    "TaskFrame", "final_effector_task_m", "task_frame",
+    "DEFAULT_SETTINGS", "MoMResult", "MoMSettings", "ROM_TABLE", "RomLimits", "mom",
+    "read_rom_file", "rom_limits",
+    "AXES",
+    "BVH_CHANNELS",
+    "END_SITE_SUFFIX",
+    "KINDS",
+    "LANDMARKS",
+    "POSITION",
+    "ROTATION",
+    "SCHEME_NAMES",
+    "UNITS",
+    "BaseOfSupport",
+    "BodyModel",
+    "Channel",
+    "Foot",
+    "Joint",
+    "Motion",
+    "Pose",
+    "Segment",
+    "Skeleton",
+    "TaskFrame",
+    "base_of_support",
+    "body_model",
+    "center_of_mass",
+    "effector_jacobian",
+    "euler_to_matrix",
+    "final_effector_task_m",
+    "find_effector",
+    "find_feet",
+    "forward_kinematics",
+    "guess_unit_m",
+    "guess_up_axis",
+    "task_frame",
+    "with_units",
 ]

@@ -366,7 +366,7 @@ def landmarks(skeleton: Skeleton, *, scheme: str = "auto", mapping: dict | str |
         tried = [s for s in SCHEME_NAMES if matches_signature(s, lookup)]
     problems = []
     for s in tried:
-        found, missing_all = resolve(s, lookup)
+        found, _missing_all = resolve(s, lookup)
         missing = [k for k in required if k not in found]
         if not missing:
             return s, found
@@ -496,7 +496,7 @@ def _hull_edges(pts: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray
     edges, which is harmless for the inside test and the distances.  Returns edge
     starts and ends (F, K, 2) and a validity mask (F, K), K = most edges of a frame.
     """
-    f, p, _ = pts.shape
+    _f, p, _ = pts.shape
     ii, jj = np.array([(i, j) for i in range(p) for j in range(p) if i != j]).T.reshape(2, -1)
     a, b = pts[:, ii], pts[:, jj]                      # (F, E, 2)
     d = b - a
@@ -508,7 +508,7 @@ def _hull_edges(pts: np.ndarray, ok: np.ndarray) -> tuple[np.ndarray, np.ndarray
     valid = ok[:, ii] & ok[:, jj] & ~right.any(-1) & (length2 > 1e-18 * scale * scale)
     k = max(int(valid.sum(1).max()), 1)
     order = np.argsort(~valid, axis=1, kind="stable")[:, :k]
-    take = lambda arr: np.take_along_axis(arr, order[..., None], axis=1)  # noqa: E731
+    take = lambda arr: np.take_along_axis(arr, order[..., None], axis=1)
     return take(a), take(b), np.take_along_axis(valid, order, axis=1)
 
 
@@ -668,7 +668,7 @@ def base_of_support(body: BodyModel, pose: Pose, up_axis: str, *, unit_m: float 
         if floor == "motion":
             ground = np.full(len(lowest), lowest.min())
         elif floor == "local":
-            ground = _running_min(lowest, int(round(floor_window_s * fps)))
+            ground = _running_min(lowest, round(floor_window_s * fps))
         else:
             raise MotionLibError(f"floor must be 'motion', 'local' or a number, got {floor!r}")
     else:
@@ -684,7 +684,7 @@ def base_of_support(body: BodyModel, pose: Pose, up_axis: str, *, unit_m: float 
     if max_speed_m_s is not None and len(pts) > 1:
         vel = np.gradient(pts, axis=0) * fps
         contact &= np.sqrt((vel ** 2).sum(-1)) * unit_m <= max_speed_m_s
-    contact = _fill_gaps(contact, int(round(min_gap_s * fps)))
+    contact = _fill_gaps(contact, round(min_gap_s * fps))
     a, b, ok = _hull_edges(pts, contact)
     return BaseOfSupport(up_axis=up_axis, axes=(ax_a, ax_b), point_names=tuple(names),
                          point_side=tuple(sides), points=pts, height=height, contact=contact,

@@ -107,7 +107,7 @@ class _Plan:
     kernel_args: tuple  # the same plan as flat arrays, for the few-frame numba kernel
 
 
-_PLANS: "weakref.WeakKeyDictionary[Skeleton, _Plan]" = weakref.WeakKeyDictionary()
+_PLANS: weakref.WeakKeyDictionary[Skeleton, _Plan] = weakref.WeakKeyDictionary()
 
 
 def _plan(skeleton: Skeleton) -> _Plan:

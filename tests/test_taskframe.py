@@ -22,7 +22,7 @@ def reach(shared_data):
 
 
 def test_frame_is_orthonormal_right_handed_on_the_support_toe(reach):
-    motion, pose, frame = reach
+    _motion, pose, frame = reach
     # the left toe moves 6 cm over the motion, the right one 24 cm (a step near the end)
     assert frame.support == "LeftToeBase" and frame.support_side == "left"
     assert frame.toe_motion_m["left"] < 0.1 < frame.toe_motion_m["right"]
@@ -36,7 +36,7 @@ def test_frame_is_orthonormal_right_handed_on_the_support_toe(reach):
 
 
 def test_axes_point_forward_left_and_up(reach):
-    motion, pose, frame = reach
+    _motion, pose, frame = reach
     head = frame.to_task(pose.position("Head_EndSite"))
     hips_l, hips_r = frame.to_task(pose.position("LeftUpLeg")[0]), frame.to_task(pose.position("RightUpLeg")[0])
     assert hips_l[1] - hips_r[1] > 0.12 and abs(hips_l[0] - hips_r[0]) < 1e-9   # Y left, hips on Y
