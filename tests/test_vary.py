@@ -189,6 +189,32 @@ def test_cli_vary_channel_subset(tmp_path, samples_dir):
     assert res.exit_code == 1 and "matches no rotation channel" in res.output
 
 
+def test_cli_vary_library_id_and_add(tmp_path, samples_dir):
+    from click.testing import CliRunner
+
+    from store._library import Library
+    from store.cli import main
+
+    lib = tmp_path / "lib"
+    runner = CliRunner()
+    for args in (["init"], ["ingest", "-j", "1", str(samples_dir / "02_06.bvh")]):
+        res = runner.invoke(main, [*args, "--lib", str(lib)])
+        assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["vary", "02_06", "--lib", str(lib), "--jitter-angle", "1", "--n", "2",
+                               "-o", str(tmp_path / "out"), "--add", "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    assert doc["written"] == 2
+    ids = [v["library_motion_id"] for v in doc["variants"]]
+    with Library.open(lib, read_only=True) as library:
+        source = library.structure("02_06").strings()
+        for mid in ids:
+            assert library.structure(mid).strings() == source  # re-analysed by the store
+            assert library.load_motion(mid).n_frames == 2235
+    res = runner.invoke(main, ["vary", str(samples_dir / "02_06.bvh"), "--add", "-o", str(tmp_path)])
+    assert res.exit_code == 1 and "give a library ID" in res.output
+
+
 def test_cli_vary_errors(tmp_path):
     from click.testing import CliRunner
 

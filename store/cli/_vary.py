@@ -17,8 +17,9 @@ from analysis import DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, MotionLibError, Not
 from ._common import echo_json, echo_table, lib_option, main, note
 
 
-def _load(ref: str, lib: Path, skip_frames: str) -> tuple[Any, SMSRParams, float, str, list[str]]:
-    """The motion, the SMSR parameters, the position threshold (m), its origin and notes."""
+def _load(ref: str, lib: Path, skip_frames: str,
+          ) -> tuple[Any, SMSRParams, float, str, int | None, list[str]]:
+    """The motion, SMSR parameters, position threshold (m), origin, library id, notes."""
     from .._analyse import resolve_skip_frames
 
     notes: list[str] = []
@@ -31,7 +32,7 @@ def _load(ref: str, lib: Path, skip_frames: str) -> tuple[Any, SMSRParams, float
         if msg:
             notes.append(msg)
         motion = motion.drop_frames(n)
-        params, pos_m, origin = DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, str(path)
+        params, pos_m, origin, motion_id = DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, str(path), None
     else:
         from .._library import CATALOG, Library
 
@@ -39,9 +40,10 @@ def _load(ref: str, lib: Path, skip_frames: str) -> tuple[Any, SMSRParams, float
             raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
                            "(give a motion file, or --lib DIR with a library ID)")
         with Library.open(lib, read_only=True) as library:
-            motion = library.load_motion(ref)
+            motion_id = library.resolve(ref)
+            motion = library.load_motion(motion_id)
             _, params, pos_m = library.param_set()
-            origin = f"{library.path}:{library.motion_info(ref)['id']}"
+            origin = f"{library.path}:{library.motion_info(motion_id)['id']}"
     if motion.skeleton is not None and motion.unit_m is None:
         try:
             from retarget import with_units
@@ -51,7 +53,7 @@ def _load(ref: str, lib: Path, skip_frames: str) -> tuple[Any, SMSRParams, float
             motion, report = with_units(motion)
             if isinstance(report, dict) and report.get("summary"):
                 notes.append(str(report["summary"]))
-    return motion, params, pos_m, origin, notes
+    return motion, params, pos_m, origin, motion_id, notes
 
 
 def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, duration_scale: float,
@@ -134,11 +136,14 @@ def _save(motion: Any, out_dir: Path, source_suffix: str) -> Path:
               help="Vary only these rotation channels/joints (repeatable, e.g. 'Right*').")
 @click.option("--skip-frames", default="auto", show_default=True,
               help="Leading frames of a file to drop: a number, or 'auto' (converter T-pose).")
+@click.option("--add", "add", is_flag=True,
+              help="Also store the written variants in the library (ID only), as variants "
+                   "of their source.")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 @lib_option
 def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_time: float,
              jitter_angle: float, n: int, seed: int, out_dir: Path, patterns: tuple[str, ...],
-             skip_frames: str, as_json: bool, lib: Path) -> None:
+             skip_frames: str, add: bool, as_json: bool, lib: Path) -> None:
     """Write GMP variants of a motion: same structure, new duration/magnitude/jitter.
 
     Boundary points move (SPEC section 2) and every variant is re-analysed by SMSR; a
@@ -146,7 +151,9 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
 
     Example: motionlib vary 02_06.bvh --jitter-angle 1 --n 5 -o variants/
     """
-    motion, params, pos_m, origin, notes = _load(ref, lib, skip_frames)
+    motion, params, pos_m, origin, motion_id, notes = _load(ref, lib, skip_frames)
+    if add and motion_id is None:
+        raise MotionLibError("--add stores variants in a library: give a library ID, not a file")
     results = vary_motion(motion, params, pos_m, duration_scale=duration_scale,
                           amplitude_scale=amplitude_scale, jitter_time=jitter_time,
                           jitter_angle=jitter_angle, n=n, seed=seed, patterns=patterns)
@@ -159,11 +166,21 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
                      "duration_s": round(variant.duration, 6) if variant is not None else None,
                      "reason": reason})
     written = sum(r["ok"] for r in rows)
+    gmp = {"duration_scale": duration_scale, "amplitude_scale": amplitude_scale,
+           "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed,
+           "channels": list(patterns) or ["all rotation channels"]}
+    if add and written:
+        from .._library import Library
+
+        with Library.open(lib) as library:
+            for row, (variant, ok, _) in zip(rows, results):
+                if ok:
+                    row["library_motion_id"] = library.add_variant(
+                        motion_id, variant, "gmp", None, dict(gmp, index=row["index"]),
+                        {"strings_equal": True, "file": row["file"]})
     doc = {"source": origin, "n": n, "written": written, "broken": n - written,
            "out_dir": str(out_dir), "params": params.as_dict(),
-           "gmp": {"duration_scale": duration_scale, "amplitude_scale": amplitude_scale,
-                   "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed,
-                   "channels": list(patterns) or ["all rotation channels"]},
+           "gmp": gmp,
            "notes": notes, "variants": rows}
     if as_json:
         echo_json(doc)
@@ -175,3 +192,5 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
                  "file": r["file"] or "-", "reason": r["reason"]} for r in rows])
     click.echo(f"{written} of {n} variant(s) written to {out_dir}; "
                f"{n - written} broke the structure and were not written")
+    if add and written:
+        click.echo(f"stored {written} variant(s) in {lib} as variants of {origin.rsplit(':', 1)[-1]}")
