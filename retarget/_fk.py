@@ -312,13 +312,20 @@ def _local(plan: _Plan, v: np.ndarray) -> tuple[Soa, list[np.ndarray]]:
     f = v.shape[0]
     nj = plan.n_joints
     rot: Soa = [[np.full((nj, f), 1.0 if r == q else 0.0) for q in range(3)] for r in range(3)]
+    # columns that do not change over the block (CMU's BVH carries ASF bones without
+    # a dof as constant zero channels: 22 of its 93 rotations) are computed once
+    still = (v == v[:1]).all(axis=0)
     for order, js, cols in plan.rot_groups:
-        # (k, g, F): one vectorised Euler build for every joint sharing an order
-        rad = np.deg2rad(np.ascontiguousarray(v[:, cols].transpose(2, 1, 0)))
-        m = _euler_soa(np.cos(rad), np.sin(rad), order)
-        for r in range(3):
-            for q in range(3):
-                rot[r][q][js] = m[r][q]
+        fixed = still[cols].all(axis=1)
+        for sel, frames in ((~fixed, slice(None)), (fixed, slice(0, 1))):
+            if not sel.any():
+                continue
+            # (k, g, F): one vectorised Euler build for every joint sharing an order
+            rad = np.deg2rad(np.ascontiguousarray(v[frames][:, cols[sel]].transpose(2, 1, 0)))
+            m = _euler_soa(np.cos(rad), np.sin(rad), order)
+            for r in range(3):
+                for q in range(3):
+                    rot[r][q][js[sel]] = m[r][q]
     for j, a in plan.axis_joints:
         dense = np.stack([np.stack([rot[r][q][j] for q in range(3)], -1) for r in range(3)], -2)
         dense = a @ dense @ a.T
