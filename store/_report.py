@@ -226,7 +226,7 @@ def _figures(doc: dict) -> dict[str, str]:
         fig, ax = plt.subplots(figsize=(7, 0.28 * len(joints) + 1.2))
         data = [np.repeat(list(map(int, j["histogram"])), list(j["histogram"].values()))
                 for j in joints]
-        ax.boxplot(data, vert=False, showfliers=True, flierprops={"markersize": 2})
+        ax.boxplot(data, orientation="horizontal", showfliers=True, flierprops={"markersize": 2})
         ax.set_yticks(range(1, len(joints) + 1), [j["joint"] for j in joints], fontsize=7)
         ax.invert_yaxis()
         ax.set_xlabel("string length (segments)")
