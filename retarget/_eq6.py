@@ -205,6 +205,7 @@ class PostureSolution:
     closure_error: float       # file units, largest
     com_slack: float           # file units, smallest (>= 0: balance constraint met)
     hand: np.ndarray
+    frame_slack: tuple[float, ...] = ()   # per FrameBalance, file units
 
 
 def _finish(prob: PostureProblem, ev: _Evaluator, res, objective: float) -> PostureSolution:
@@ -213,10 +214,14 @@ def _finish(prob: PostureProblem, ev: _Evaluator, res, objective: float) -> Post
     closure = float(np.abs(ev.foot - prob.closure_targets).max()) if len(prob.closure_points) else 0.0
     slack = float(np.min(prob.edges[:, 2] - prob.edges[:, :2] @ ev.com[prob.floor_axes] - prob.com_margin)) \
         if len(prob.edges) else np.inf
+    frame_slack = tuple(
+        float(np.min(fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][0][prob.floor_axes] - fb.margin))
+        if len(fb.edges) else np.inf for k, fb in enumerate(prob.frames))
     return PostureSolution(x=x, success=bool(res.success), status=int(res.status), message=str(res.message),
                            iterations=int(res.nit), objective=objective,
                            hand_error=float(np.linalg.norm(ev.hand - prob.target)),
-                           closure_error=closure, com_slack=slack, hand=ev.hand.copy())
+                           closure_error=closure, com_slack=slack, hand=ev.hand.copy(),
+                           frame_slack=frame_slack)
 
 
 def _bounds(prob: PostureProblem) -> list[tuple[float | None, float | None]]:

@@ -29,7 +29,7 @@ boundary value (SLSQP, analytic gradients).
 from __future__ import annotations
 
 import numpy as np
-from scipy.optimize import minimize
+from scipy.optimize import linprog, minimize
 
 from analysis import SAFETY_MARGIN, TOL, ChannelStructure, SMSRParams, smsr_steps
 
@@ -248,6 +248,46 @@ def _qp_with_rom(w: np.ndarray, lo: np.ndarray, hi: np.ndarray, total: float,
     if np.min(g_all @ y + h_all) < -1e-7:
         return None
     return d_mat @ y + d_fix
+
+
+def reachable_interval(x: np.ndarray, times: np.ndarray, structure: ChannelStructure, eps: float,
+                       lower: float, upper: float, *, safe: bool = False,
+                       params: SMSRParams | None = None) -> tuple[float, float] | None:
+    """Exact interval of final values Eq. 7 can realise with the ROM on *every* sample.
+
+    Two linear programmes over the boundary offsets ``c_1..c_n`` (``c_0 = 0``): the
+    step bounds of every segment and the whole-trajectory ROM rows of
+    :func:`_rom_rows`, minimising and maximising ``c_n``.  ``None`` when even the
+    recorded final value is not inside (a ROM the input itself leaves).
+    """
+    n = len(structure.string)
+    if safe:
+        lo, hi = landmark_safe_bounds(x, times, structure, eps, params)
+    else:
+        lo, hi = segment_step_bounds(structure, eps)
+    vals, r, seg = _rom_rows(x, structure)
+    e = np.zeros((n + 1, n))
+    e[1:] = np.eye(n)
+    d_mat = e[1:] - e[:-1]
+    a_rom = (1 - r)[:, None] * e[seg] + r[:, None] * e[seg + 1]
+    rows = [a_rom, -a_rom]
+    rhs = [upper - vals, vals - lower]
+    fin_lo, fin_hi = np.isfinite(lo), np.isfinite(hi)
+    rows += [-d_mat[fin_lo], d_mat[fin_hi]]
+    rhs += [-lo[fin_lo], hi[fin_hi]]
+    a_ub = np.vstack(rows)
+    b_ub = np.concatenate(rhs)
+    keep = np.isfinite(b_ub)
+    out = []
+    for sign in (1.0, -1.0):
+        cost = np.zeros(n)
+        cost[-1] = sign
+        res = linprog(cost, A_ub=a_ub[keep], b_ub=b_ub[keep], bounds=[(None, None)] * n, method="highs")
+        if res.status != 0:
+            return None
+        out.append(float(res.x[-1]))
+    b_n = float(structure.boundary_values[-1])
+    return b_n + out[0], b_n + out[1]
 
 
 def locked_segments(structure: ChannelStructure, t_lock: float | None) -> np.ndarray:

@@ -36,7 +36,7 @@ from analysis import (DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, AnalysisError, Mot
 
 from ._balance import BalanceModel, out_of_balance, polygon_half_planes
 from ._eq6 import FrameBalance, PostureProblem, PostureSolution, closest_reachable, solve_final_posture
-from ._eq7 import final_capacity, plan_boundary_values
+from ._eq7 import final_capacity, plan_boundary_values, reachable_interval
 from ._fk import END_SITE_SUFFIX as END_SITE
 from ._fk import forward_kinematics
 from ._kinbase import KinematicBase, can_derive_root, derive_root, support_path
@@ -341,11 +341,10 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
                 eq6_iters += near.iterations + sol.iterations
                 feasible = _feasible(sol, unit, settings)
         if not feasible:
-            if best is None and round_ == 0:
-                _raise_infeasible(motion, prob, x_ref, sol, columns, rom, effector)
-            repairs.append(f"round {round_ + 1}: Eq. 6 has no solution with the repaired bounds "
-                           f"({sol.message}); repair stopped")
-            break
+            # no final posture meets the target under the constraints the repairs have
+            # uncovered (ROM on every frame, kept strings, balance of the lost frames):
+            # the target is infeasible, and the diagnosis names the closest reachable point
+            _raise_infeasible(motion, prob, x_ref, sol, columns, rom, effector, repairs)
         values, points, failed = _trajectories(motion, structure, columns, sol.x, eps, rom, s_mode, safe, params)
         if failed:
             if round_ == settings.max_repairs:
@@ -353,9 +352,18 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
                                f"{', '.join(motion.channels[columns[i]].name for i in failed)}; repair stopped")
                 break
             for i in failed:
-                _shrink(lo, hi, i, sol.x[i], x_ref[i])
-                repairs.append(f"round {round_ + 1}: {motion.channels[columns[i]].name} cannot reach "
-                               f"{sol.x[i]:.3f} inside its ROM on every frame; final interval shrunk to "
+                c = columns[i]
+                exact = reachable_interval(motion.values[:, c], motion.times, structure[c], float(eps[c]),
+                                           float(rom.lower[c]), float(rom.upper[c]), safe=bool(safe[i]),
+                                           params=params)
+                if exact is not None and exact[0] - 1e-9 <= x_ref[i] <= exact[1] + 1e-9:
+                    # shrink a hair inside the LP's optimum so that the QP is strictly feasible
+                    pad = 1e-6 * max(1.0, exact[1] - exact[0])
+                    lo[i], hi[i] = max(lo[i], min(exact[0] + pad, x_ref[i])), min(hi[i], max(exact[1] - pad, x_ref[i]))
+                else:
+                    _shrink(lo, hi, i, sol.x[i], x_ref[i])
+                repairs.append(f"round {round_ + 1}: {motion.channels[c].name} cannot reach "
+                               f"{sol.x[i]:.3f} inside its ROM on every frame; final interval now "
                                f"[{lo[i]:.3f}, {hi[i]:.3f}]")
             continue
         if support_idx is not None:
@@ -387,7 +395,8 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
             new = _watch_frames(check, watched, margins_in, settings, unit, last)
             if last in new:
                 com_margin = com_margin + max(check["balance_deficit"], 0.002 / unit)
-            frames = _frame_constraints(motion, values, columns, sol.x, x_ref, watched, pose_in,
+            probe = _probe_values(motion, structure, columns, sol.x, x_ref, eps, rom, s_mode, safe, params)
+            frames = _frame_constraints(motion, values, probe, columns, sol.x, x_ref, watched, pose_in,
                                         support_idx, balance, last, com_in, com_out, near)
             repairs.append(f"round {round_ + 1}: {check['frames_out_of_balance']} frames out of balance "
                            f"(worst at frame {check['balance_worst_frame']}); Eq. 6 now also keeps the COM "
@@ -481,8 +490,28 @@ def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: 
     return new
 
 
-def _frame_constraints(motion: Motion, values: np.ndarray, columns: list[int], x_sol: np.ndarray,
-                       x_ref: np.ndarray, watched: dict[int, float], pose_in, support_idx: int | None,
+PROBE_DEG = 0.5
+
+
+def _probe_values(motion: Motion, structure: MotionStructure, columns: list[int], x_sol: np.ndarray,
+                  x_ref: np.ndarray, eps: np.ndarray, rom: RomLimits, s_mode: str, safe: np.ndarray,
+                  params: SMSRParams) -> np.ndarray:
+    """Output of Eq. 7 when every channel that did not move changes by ``PROBE_DEG``.
+
+    The balance constraints of intermediate frames need each channel's response to a
+    change of its final value, also for channels the last solution left alone."""
+    finals = x_sol.copy()
+    still = np.abs(x_sol - x_ref) <= 1e-9
+    lo, hi = rom.lower[columns], rom.upper[columns]
+    up = x_ref + PROBE_DEG <= hi
+    finals[still] = np.where(up, x_ref + PROBE_DEG, x_ref - PROBE_DEG)[still]
+    values, _, _ = _trajectories(motion, structure, columns, finals, eps, rom, s_mode, safe, params)
+    return values
+
+
+def _frame_constraints(motion: Motion, values: np.ndarray, probe: np.ndarray, columns: list[int],
+                       x_sol: np.ndarray, x_ref: np.ndarray, watched: dict[int, float], pose_in,
+                       support_idx: int | None,
                        balance: BalanceModel, last: int, com_in: np.ndarray, com_out: np.ndarray,
                        near: float) -> tuple[FrameBalance, ...]:
     """Balance constraints of the watched frames, linearised around the latest output."""
@@ -495,6 +524,10 @@ def _frame_constraints(motion: Motion, values: np.ndarray, columns: list[int], x
             continue
         gain = np.zeros(len(columns))
         gain[moved] = (values[f, columns] - motion.values[f, columns])[moved] / change[moved]
+        still = ~moved
+        probe_change = probe[-1, columns] - x_ref
+        ok = still & (np.abs(probe_change) > 1e-12)
+        gain[ok] = (probe[f, columns] - motion.values[f, columns])[ok] / probe_change[ok]
         sp = ((pose_in.rotation(support_idx)[f], pose_in.positions[f, support_idx])
               if support_idx is not None else None)
         out.append(FrameBalance(frame=f, base_values=motion.values[f].copy(), gain=gain, support_pose=sp,
@@ -592,7 +625,7 @@ def _verify(motion: Motion, values: np.ndarray, pose_in, columns: list[int], str
 
 
 def _raise_infeasible(motion: Motion, prob: PostureProblem, x_ref: np.ndarray, sol: PostureSolution,
-                      columns: list[int], rom: RomLimits, effector: str) -> None:
+                      columns: list[int], rom: RomLimits, effector: str, repairs: list[str]) -> None:
     """Diagnose why Eq. 6 has no solution and raise with the closest reachable point."""
     unit = float(motion.unit_m)
     near = closest_reachable(prob, x_ref)
@@ -612,10 +645,31 @@ def _raise_infeasible(motion: Motion, prob: PostureProblem, x_ref: np.ndarray, s
     else:
         reason = "out of reach under the range of motion, balance and kinematic-base constraints"
         kind = "reach"
+    limits = []
+    tight = 1e-4 / unit
+    for i, c in enumerate(columns):
+        for bound, side in ((prob.lower[i], "lower"), (prob.upper[i], "upper")):
+            if abs(near.x[i] - bound) < 1e-4:
+                at_rom = abs(bound - (rom.lower[c] if side == "lower" else rom.upper[c])) < 1e-6
+                limits.append(f"{motion.channels[c].name} at its {side} "
+                              f"{'ROM limit' if at_rom else 'structure/ROM-on-every-frame limit'} {bound:.2f} deg")
+    if len(prob.edges) and near.com_slack < tight:
+        limits.append("COM at the edge of the base of support in the final frame")
+    for fb, slack in zip(prob.frames, near.frame_slack):
+        if slack < tight:
+            limits.append(f"COM at the edge of the base of support in frame {fb.frame}")
+    if len(prob.closure_points):
+        limits.append("free foot held on its recorded position")
+    if limits:
+        reason += "; limited by " + ", ".join(limits[:8]) + (" ..." if len(limits) > 8 else "")
+    if repairs:
+        reason += (f" (bounds tightened by {len(repairs)} repairs, so that every frame stays in "
+                   "its range of motion and balance and every string is kept)")
     err = RetargetError(f"{motion.source or motion.name}: target {', '.join(f'{v:.4f}' for v in prob.target * unit)} m "
                         f"(world) for {effector} is infeasible: {reason}; the closest reachable point is "
                         f"({where}) m (world), {dist * 100:.1f} cm away")
     err.reason = kind  # type: ignore[attr-defined]
     err.closest_world = near.hand.copy()  # type: ignore[attr-defined]
     err.closest_distance_m = dist  # type: ignore[attr-defined]
+    err.limits = limits  # type: ignore[attr-defined]
     raise err
