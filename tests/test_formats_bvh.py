@@ -417,18 +417,36 @@ def test_motion_block_parses_whatever_the_spacing(values, form, sep, newline, tr
 
 
 def test_fast_and_general_paths_agree(all_bvh_files):
-    """CMU's single-space blocks take the CSV fast path; it must equal the general parse."""
+    """Every real file takes the compiled fast path, and it equals the general parse."""
     from store.formats.bvh import _fast_values, _general_values
 
-    fast_files = 0
     for path in all_bvh_files:
         raw = path.read_bytes()
         m = bvh.load(path)
         start = raw.index(b"\n", raw.index(b"Frame Time")) + 1
         general = _general_values(raw[start:], m.n_channels, m.n_frames, str(path), 0, 0, 0)
-        np.testing.assert_array_equal(general, m.values)
         fast = _fast_values(raw[start:], m.n_channels, m.n_frames)
+        assert fast is not None, path.name
+        np.testing.assert_array_equal(fast, general)
+        np.testing.assert_array_equal(m.values, general)
+
+
+def test_fast_path_is_exact_or_declines():
+    """Random numbers in the forms BVH writers use parse bit-for-bit as float() does."""
+    from store.formats.bvh import _fast_values
+
+    rng = np.random.default_rng(7)
+    x = rng.normal(scale=10.0 ** rng.integers(-8, 6, 6000), size=6000)
+    forms = ["%.4f", "%.6f", "%.9f", "%.5e", "%.8E", "%.3g", "%.15g", "%r"]
+    tokens = [(f % v) if f != "%r" else repr(float(v)) for f, v in zip(forms * 750, x)]
+    accepted = dict.fromkeys(forms, 0)
+    for k, tok in enumerate(tokens):
+        fast = _fast_values(tok.encode(), 1, 1)
         if fast is not None:
-            fast_files += 1
-            np.testing.assert_array_equal(fast, general)
-    assert fast_files >= 23  # every CMU file
+            accepted[forms[k % 8]] += 1
+            assert fast[0, 0] == float(tok), tok  # bit for bit
+    # up to 15 significant digits within 1e±22 the fast path never declines
+    assert all(accepted[f] == 750 for f in forms[:6])
+    assert accepted["%.15g"] > 600 and accepted["%r"] > 200  # the rest go to the general path
+    assert _fast_values(b"1 2\n3 nan\n", 2, 2) is None and _fast_values(b"1 2\n3\n", 2, 2) is None
+    assert _fast_values(b"1 2\n3 4\n", 2, 3) is None and _fast_values(b"1 1e-30\n", 2, 1) is None

@@ -2,10 +2,13 @@
 
 The HIERARCHY part is small and parsed token by token (so a brace on the same line
 as its ``JOINT`` and any mix of tabs and spaces are fine).  The MOTION block is most
-of the file and is parsed without a Python loop per value: pyarrow splits the block
-on ASCII whitespace and casts the tokens to float64 in C++, and numpy counts the
-values on every line from the raw bytes, so a line with a wrong value count is
-caught and named even when the total happens to add up.
+of the file and is never parsed with a Python loop per value: a numba-compiled pass
+over the bytes reads plain decimal numbers exactly (Clinger's fast path) and checks
+every line's value count; whatever it does not vouch for (a bad token, a wrong count,
+an extreme exponent) goes to the general path, where pyarrow splits the block on
+ASCII whitespace and casts the tokens to float64 in C++ and numpy counts the values
+on every line from the raw bytes, so a line with a wrong value count is caught and
+named even when the total happens to add up.
 
 Every malformed file raises one :class:`analysis.ParseError` naming the file, the
 1-based line and what was expected.
@@ -19,7 +22,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.csv as pcsv
+from numba import njit
 
 from analysis import MotionLibError, ParseError
 from retarget import BVH_CHANNELS, POSITION, ROTATION, Joint, Motion, Skeleton
@@ -194,34 +197,109 @@ def _slow_bad_token(data: bytes, line_starts: np.ndarray, rows: np.ndarray) -> t
     return None
 
 
-def _fast_values(data: bytes, n_channels: int, n_frames: int) -> np.ndarray | None:
-    """The frame values of a single-space separated block (CMU's layout), or None.
+_POW10 = np.array([10.0**k for k in range(23)])
 
-    pyarrow's CSV reader parses such a block in one pass, about twice
-    as fast as splitting and casting.  Anything unusual (tabs, CR, runs of spaces,
-    a wrong count, a bad or non-finite number) returns None and the
-    general path below parses the block and names the offending line.
+
+@njit(cache=True)
+def _parse_block(buf: np.ndarray, n_channels: int, n_frames: int, pow10: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Parse a MOTION block in one compiled pass: (values, ok).
+
+    ``ok`` is False for anything this fast path does not vouch for: a token that is not
+    a plain decimal number, a line whose value count is not ``n_channels``, a frame
+    count other than ``n_frames``, or a number outside Clinger's exact fast path
+    (mantissa above 2**53 or a power of ten beyond 1e±22, where one multiplication or
+    division would not be correctly rounded).  The caller then parses the block the
+    general way, which reads those numbers exactly or names the bad line.  Within the
+    fast path every value equals what ``float()`` returns.
     """
-    if b"\t" in data or b"\r" in data or b"  " in data or b"\n " in data or data[:1] == b" " or b'"' in data:
-        return None
-    try:
-        table = pcsv.read_csv(
-            pa.py_buffer(data),
-            # one thread: on 2 shared cores a thread pool only adds contention
-            read_options=pcsv.ReadOptions(autogenerate_column_names=True, block_size=1 << 22, use_threads=False),
-            parse_options=pcsv.ParseOptions(delimiter=" ", quote_char=False),
-            convert_options=pcsv.ConvertOptions(column_types={f"f{i}": pa.float64() for i in range(n_channels + 1)}),
-        )
-    except pa.ArrowException:
-        return None
-    columns = table.columns
-    if len(columns) == n_channels + 1 and columns[-1].null_count == table.num_rows:
-        columns = columns[:-1]  # a space at the end of every line
-    if len(columns) != n_channels or table.num_rows != n_frames or any(c.null_count for c in columns) \
-            or any(c.type != pa.float64() for c in columns):
-        return None
-    values = np.column_stack([c.to_numpy() for c in columns])
-    return values if np.isfinite(values).all() else None
+    out = np.empty(n_frames * n_channels)
+    n = buf.size
+    i = 0
+    row = 0
+    col = 0
+    two53 = 9007199254740992
+    while i < n:
+        c = buf[i]
+        if c == 10:
+            if col:
+                if col != n_channels:
+                    return out, False
+                row += 1
+                col = 0
+            i += 1
+            continue
+        if c <= 32:
+            i += 1
+            continue
+        # a token
+        if row >= n_frames or col >= n_channels:
+            return out, False
+        neg = False
+        if c == 45 or c == 43:
+            neg = c == 45
+            i += 1
+        m = 0
+        digits = 0
+        frac = 0
+        while i < n and 48 <= buf[i] <= 57:
+            m = m * 10 + (buf[i] - 48)
+            digits += 1
+            if m > two53:
+                return out, False
+            i += 1
+        if i < n and buf[i] == 46:
+            i += 1
+            while i < n and 48 <= buf[i] <= 57:
+                m = m * 10 + (buf[i] - 48)
+                digits += 1
+                frac += 1
+                if m > two53:
+                    return out, False
+                i += 1
+        if digits == 0:
+            return out, False
+        e = 0
+        if i < n and (buf[i] == 101 or buf[i] == 69):
+            i += 1
+            eneg = False
+            if i < n and (buf[i] == 45 or buf[i] == 43):
+                eneg = buf[i] == 45
+                i += 1
+            ed = 0
+            while i < n and 48 <= buf[i] <= 57:
+                e = e * 10 + (buf[i] - 48)
+                ed += 1
+                if e > 400:
+                    return out, False
+                i += 1
+            if ed == 0:
+                return out, False
+            if eneg:
+                e = -e
+        if i < n and buf[i] > 32:
+            return out, False
+        e -= frac
+        v = float(m)
+        if m != 0:
+            if 0 <= e <= 22:
+                v = v * pow10[e]
+            elif -22 <= e < 0:
+                v = v / pow10[-e]
+            else:
+                return out, False
+        out[row * n_channels + col] = -v if neg else v
+        col += 1
+    if col:
+        if col != n_channels:
+            return out, False
+        row += 1
+    return out, row == n_frames
+
+
+def _fast_values(data: bytes, n_channels: int, n_frames: int) -> np.ndarray | None:
+    """Values from the compiled parser, or None when the general path must decide."""
+    values, ok = _parse_block(np.frombuffer(data, dtype=np.uint8), n_channels, n_frames, _POW10)
+    return values.reshape(n_frames, n_channels) if ok else None
 
 
 def _general_values(data: bytes, n_channels: int, n_frames: int, path: str, first_data_line: int,
