@@ -10,6 +10,7 @@ with MoM's reason, and MoM's verification report of the chosen one.
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -32,6 +33,25 @@ class Attempt:
     ok: bool
     reason: str = ""
     time_s: float = 0.0
+
+
+class NoFeasibleCandidate(RetargetError):
+    """MoM rejected every candidate; ``attempts`` holds each one's reason."""
+
+    def __init__(self, message: str, attempts: list[Attempt]) -> None:
+        super().__init__(message)
+        self.attempts = attempts
+
+
+def failure_kind(reason: str) -> str:
+    """A short class of a MoM failure message, for tables."""
+    text = reason.lower()
+    for pattern, kind in ((r"structure change|strings changed", "structure change"),
+                          (r"out of reach", "out of reach"), (r"out of balance", "balance"),
+                          (r"\brom\b", "ROM")):
+        if re.search(pattern, text):
+            return kind
+    return "other"
 
 
 @dataclass(frozen=True, eq=False)
@@ -242,7 +262,8 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
         attempts.append(Attempt(c, label, True, "", time.perf_counter() - t0))
         return c, motion, result, target_world, attempts
     reasons = "; ".join(f"{a.id}: {a.reason}" for a in attempts)
-    raise RetargetError(f"no candidate could be adapted to the target ({len(attempts)} tried): {reasons}")
+    raise NoFeasibleCandidate(f"no candidate could be adapted to the target ({len(attempts)} tried): {reasons}",
+                              attempts)
 
 
 def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None = None,

@@ -32,7 +32,7 @@ import numpy as np
 from analysis import NotFound, QueryError, RetargetError
 
 from ._retrieval import allowed_ids, open_index, rank
-from ._simulate import adapt_first_feasible, human_id
+from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind, human_id
 
 #: Points of the common normalised time base.
 N_SAMPLES = 101
@@ -150,6 +150,17 @@ def _summary(rows: list[dict]) -> dict[str, Any]:
         vals = np.asarray([r[k] for r in rows if r.get(k) is not None], dtype=np.float64)
         out[f"mean_{k}"] = float(vals.mean()) if vals.size else None
         out[f"median_{k}"] = float(np.median(vals)) if vals.size else None
+    # the same statistics over the rows MoM could simulate, so the three methods are
+    # compared on the same motions
+    for k in ("rms_deg", "final_posture_deg", "path_cm", "baseline_nearest_rms_deg",
+              "baseline_nearest_path_cm", "baseline_ik_rms_deg", "baseline_ik_path_cm"):
+        vals = np.asarray([r[k] for r in ok if r.get(k) is not None], dtype=np.float64)
+        out[f"paired_mean_{k}"] = float(vals.mean()) if vals.size else None
+    kinds: dict[str, int] = {}
+    for r in rows:
+        for f in r.get("mom_failures", ()):
+            kinds[f["kind"]] = kinds.get(f["kind"], 0) + 1
+    out["mom_failure_kinds"] = kinds
     out["mom_beats_nearest"] = sum(r["rms_deg"] < r["baseline_nearest_rms_deg"] for r in ok)
     out["mom_beats_ik"] = sum(r["rms_deg"] < r["baseline_ik_rms_deg"] for r in ok
                               if r.get("baseline_ik_rms_deg") is not None)
@@ -229,9 +240,11 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
                        mom_mode=result.report.get("mode"),
                        hand_error_m=result.report.get("hand_error_m"),
                        mom_attempts=len(attempts))
-        except RetargetError as e:
+        except NoFeasibleCandidate as e:
             row.update(predicted_from=None, rms_deg=None, final_posture_deg=None, path_cm=None,
-                       mom_mode=None, mom_error=str(e))
+                       mom_mode=None, mom_error=str(e),
+                       mom_failures=[{"id": a.id, "kind": failure_kind(a.reason), "reason": a.reason}
+                                     for a in e.attempts])
         row.update(baseline_nearest_rms_deg=base_a.rms_deg,
                    baseline_nearest_final_posture_deg=base_a.final_posture_deg,
                    baseline_nearest_path_cm=base_a.path_cm,

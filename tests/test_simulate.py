@@ -12,7 +12,7 @@ from click.testing import CliRunner
 from analysis import NotFound, RetargetError
 from store._library import Library
 from store._retrieval import open_index
-from store._simulate import simulate
+from store._simulate import NoFeasibleCandidate, simulate
 
 
 @pytest.fixture(scope="module")
@@ -117,8 +117,10 @@ def test_next_candidate_when_mom_fails(lib_dir, monkeypatch) -> None:
     monkeypatch.undo()
     with Library.open(lib_dir, read_only=True) as lib:
         # a target 1.5 m above the floor 2 m to the left: no sample can reach it
-        with pytest.raises(RetargetError, match=r"no candidate .* \(2 tried\).*closest reachable"):
+        with pytest.raises(NoFeasibleCandidate, match=r"no candidate .* \(2 tried\).*closest reachable") as err:
             simulate(lib, [0.0, 2.0, 1.5], top=2, store=False)
+        assert [a.ok for a in err.value.attempts] == [False, False]
+        assert isinstance(err.value, RetargetError)
 
 
 def test_like_adds_structural_term(lib_dir) -> None:
@@ -150,3 +152,13 @@ def test_cli_simulate_json(lib_dir, tmp_path) -> None:
     bad = CliRunner().invoke(main, ["simulate", "--target", "0", "0", "1", "--effector", "Tail",
                                     "--lib", str(lib_dir), "-o", str(out)])
     assert bad.exit_code == 1 and "Tail" in bad.output and "Traceback" not in bad.output
+
+
+def test_failure_kinds() -> None:
+    from store._simulate import failure_kind
+
+    assert failure_kind("target ... is infeasible: needs a structure change: ...") == "structure change"
+    assert failure_kind("infeasible: out of reach under the range of motion, balance ...") == "out of reach"
+    assert failure_kind("could not satisfy every constraint: 140 frames out of balance") == "balance"
+    assert failure_kind("Spine1.Zrotation cannot reach -34 inside its ROM on every frame") == "ROM"
+    assert failure_kind("read from the file") == "other"      # "from" is not ROM

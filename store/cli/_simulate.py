@@ -102,14 +102,29 @@ def validate_cmd(where, effector, top, lib, fmt) -> None:
         return
     echo_table(validation_table(doc["rows"]))
     s = doc["summary"]
-    click.echo(f"mean RMS joint angle: MoM {_fmt(s['mean_rms_deg'], 2)} deg, nearest "
-               f"{_fmt(s['mean_baseline_nearest_rms_deg'], 2)} deg, IK {_fmt(s['mean_baseline_ik_rms_deg'], 2)} deg "
-               f"({s['n_simulated']}/{s['n']} simulated; MoM modes {s['mom_modes']})")
+    click.echo(f"{s['n_simulated']}/{s['n']} simulated by MoM (modes {s['mom_modes']}; "
+               f"failures by kind {s['mom_failure_kinds']})")
+    click.echo(f"mean RMS joint angle over all rows: nearest {_fmt(s['mean_baseline_nearest_rms_deg'], 2)} deg, "
+               f"IK {_fmt(s['mean_baseline_ik_rms_deg'], 2)} deg")
+    if s["n_simulated"]:
+        click.echo(f"over the {s['n_simulated']} simulated rows: MoM {_fmt(s['paired_mean_rms_deg'], 2)} deg / "
+                   f"{_fmt(s['paired_mean_path_cm'], 1)} cm, nearest "
+                   f"{_fmt(s['paired_mean_baseline_nearest_rms_deg'], 2)} deg / "
+                   f"{_fmt(s['paired_mean_baseline_nearest_path_cm'], 1)} cm, IK "
+                   f"{_fmt(s['paired_mean_baseline_ik_rms_deg'], 2)} deg / "
+                   f"{_fmt(s['paired_mean_baseline_ik_path_cm'], 1)} cm")
 
 
 def validation_table(rows: list[dict]) -> list[dict]:
     """The rows of ``validate``'s text table (also used for the README tables)."""
-    return [{"id": r["id"], "from": r.get("predicted_from") or "-", "mode": r.get("mom_mode") or "-",
+    def mom(r: dict) -> str:
+        if r.get("mom_mode"):
+            return r["mom_mode"]
+        kinds = sorted({f["kind"] for f in r.get("mom_failures", ())})
+        return f"failed ({', '.join(kinds)})" if kinds else "failed"
+
+    return [{"id": r["id"], "nearest": r.get("nearest") or "-", "mom": mom(r),
+             "from": r.get("predicted_from") or "-",
              "rms_deg": _fmt(r.get("rms_deg"), 2), "final_deg": _fmt(r.get("final_posture_deg"), 2),
              "path_cm": _fmt(r.get("path_cm"), 1),
              "nearest_rms": _fmt(r.get("baseline_nearest_rms_deg"), 2),
