@@ -34,9 +34,8 @@ def _final(lib, name: str) -> np.ndarray:
 
 
 def _hand_task_m(motion, joint="RightHand") -> np.ndarray:
-    from retarget._taskframe import task_frame
-
     from retarget._fk import forward_kinematics
+    from retarget._taskframe import task_frame
 
     pos = forward_kinematics(motion.skeleton, motion.values).position(joint)[-1]
     return np.asarray(task_frame(motion).to_task(pos[None, :]), dtype=np.float64).reshape(3)

@@ -87,7 +87,6 @@ def dribble_lib(shared_data, tmp_path_factory):
 
 def test_validate_leave_one_out(dribble_lib) -> None:
     from retarget._taskframe import task_frame
-
     from store._library import Library
     from store._validate import effector_path_task_m, validate
 
