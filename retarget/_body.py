@@ -558,20 +558,22 @@ class BaseOfSupport:
         cols = [i for i, s in enumerate(self.point_side) if s == side]
         return self.contact[:, cols].any(axis=1)
 
+    def polygon(self, frame: int) -> np.ndarray:
+        """Counter-clockwise hull vertices (k, 2) of one frame (k = 0 in flight, 1 on a point)."""
+        ok = self.edge_ok[frame]
+        a, b = self.edge_a[frame][ok], self.edge_b[frame][ok]
+        if len(a) == 0:
+            return self.points[frame][self.contact[frame]][:1].copy()
+        # angular order around the centroid is the hull order (nearly collinear
+        # points on an edge may stay in; harmless)
+        v = np.unique(np.round(np.concatenate([a, b]), 12), axis=0)
+        c = v.mean(0)
+        return v[np.argsort(np.arctan2(v[:, 1] - c[1], v[:, 0] - c[0]))]
+
     @cached_property
     def polygons(self) -> list[np.ndarray]:
-        """Counter-clockwise hull vertices (k, 2) of each frame (k = 0 in flight)."""
-        out = []
-        for f in range(self.n_frames):
-            a, b = self.edge_a[f][self.edge_ok[f]], self.edge_b[f][self.edge_ok[f]]
-            if len(a) == 0:
-                out.append(self.points[f][self.contact[f]][:1].copy())
-                continue
-            # angular sort around the centroid orders the hull vertices CCW
-            v = np.unique(np.round(np.concatenate([a, b]), 12), axis=0)
-            c = v.mean(0)
-            out.append(v[np.argsort(np.arctan2(v[:, 1] - c[1], v[:, 0] - c[0]))])
-        return out
+        """:meth:`polygon` of every frame (a Python loop: for plots, not inner loops)."""
+        return [self.polygon(f) for f in range(self.n_frames)]
 
     def margin(self, points: np.ndarray, frames: np.ndarray | None = None) -> np.ndarray:
         """Signed distance of points' floor projections to the hull boundary.
