@@ -206,7 +206,16 @@ def test_margin_matches_a_naive_hull(shared_data, trial):
         np.testing.assert_allclose(bos.margin(points), ref, atol=1e-9)
     frames = np.array([3, 3, 10])
     np.testing.assert_allclose(bos.margin(com[frames], frames=frames), bos.margin(com)[frames])
-    assert len(bos.polygons) == pose.n_frames and bos.polygons[0].shape[1] == 2
+    assert len(bos.polygons) == pose.n_frames
+    for f in range(0, pose.n_frames, 7):
+        poly = bos.polygon(f)
+        if len(poly) >= 3:  # convex and counter-clockwise: every turn is a left turn
+            e = np.roll(poly, -1, axis=0) - poly
+            turn = e[:, 0] * np.roll(e, -1, axis=0)[:, 1] - e[:, 1] * np.roll(e, -1, axis=0)[:, 0]
+            assert np.all(turn >= -1e-9)
+            hull = ConvexHull(bos.points[f][bos.contact[f]])
+            assert np.isclose(0.5 * np.abs(np.sum(poly[:, 0] * np.roll(poly[:, 1], -1)
+                                                  - poly[:, 1] * np.roll(poly[:, 0], -1))), hull.volume)
 
 
 def test_standing_com_is_inside_the_base_of_support(shared_data):
