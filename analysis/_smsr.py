@@ -333,7 +333,7 @@ def structure_from_trajectory(x: object, times: object = None, *, fps: object = 
     frames = np.empty(n, dtype=np.int64)
     symbols = np.empty(n, dtype=np.uint8)
     nb = k.smsr_channel(xa, t, float(params.eps_slope), float(params.eps_time), eps, TOL,
-                        frames, symbols)
+                        frames, symbols, np.empty(n, dtype=np.int64))
     return _structure(name, xa, t, frames[:nb], symbols[: nb - 1],
                       None if eps_dx is None else eps)
 
@@ -428,7 +428,8 @@ def smsr_steps(x: object, times: object = None, *, fps: object = None,
     eps = _check_eps(params.eps_dx if eps_dx is None else eps_dx, name)
     xa, t = validate_trajectory(x, times, fps=fps, name=name)
     k = _kernels()
-    lm = np.flatnonzero(k.landmarks(xa, t, float(params.eps_slope), TOL)).astype(np.int64)
+    scratch = np.empty(xa.shape[0], dtype=np.int64)
+    lm = scratch[: k.landmark_indices(xa, t, float(params.eps_slope), TOL, scratch)].copy()
     pre = k.select_boundaries(lm, t, float(params.eps_time), TOL)
     dx = np.diff(xa[pre])
     # Same expressions as the kernel's symbol rule, so smsr_steps never disagrees with it.
