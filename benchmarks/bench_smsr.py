@@ -38,6 +38,7 @@ from analysis import (
     structure_from_trajectory,
     structures_from_motion,
 )
+from analysis._smsr import _max_boundaries
 
 DATA = Path(os.environ.get("MOTIONLIB_SHARED_DATA", REPO.parent / "shared" / "data"))
 
@@ -54,18 +55,21 @@ def load_cmu() -> list[tuple[list[str], np.ndarray, np.ndarray]]:
     return out
 
 
-def best_rate(fn, n_samples: int, repeat: int) -> float:
-    best = float("inf")
+def best_rates(fns: dict, n_samples: int, repeat: int) -> dict[str, float]:
+    """Best of ``repeat`` rounds; the rounds interleave the functions so that a burst of
+    load from other processes on the machine hits them alike."""
+    best = dict.fromkeys(fns, float("inf"))
     for _ in range(repeat):
-        start = time.perf_counter()
-        fn()
-        best = min(best, time.perf_counter() - start)
-    return n_samples / best
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            best[name] = min(best[name], time.perf_counter() - start)
+    return {name: n_samples / b for name, b in best.items()}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--repeat", type=int, default=5, help="passes of the fast path (best is kept)")
+    ap.add_argument("--repeat", type=int, default=7, help="passes of the fast path (best is kept)")
     args = ap.parse_args()
 
     motions = load_cmu()
@@ -83,7 +87,7 @@ def main() -> None:
 
     p = DEFAULT_PARAMS
     eps = [np.full(v.shape[1], p.eps_dx) for _, v, _ in motions]
-    bounds = [v.shape[0] for _, v, _ in motions]
+    bounds = [_max_boundaries(t, p.eps_time) for _, _, t in motions]  # as the public call
 
     def kernel() -> None:
         for (_, values, t), e, nb in zip(motions, eps, bounds):
@@ -96,9 +100,9 @@ def main() -> None:
         for x, t in columns:
             structure_from_trajectory(x, t)
 
-    rate_public = best_rate(public, n_samples, args.repeat)
-    rate_kernel = best_rate(kernel, n_samples, args.repeat)
-    rate_channel = best_rate(per_channel, n_samples, args.repeat)
+    rates = best_rates({"public": public, "kernel": kernel, "channel": per_channel}, n_samples,
+                       args.repeat)
+    rate_public, rate_kernel, rate_channel = rates["public"], rates["kernel"], rates["channel"]
 
     start = time.perf_counter()
     naive = [naive_smsr(values[:, c], t) for _, values, t in motions for c in range(values.shape[1])]
@@ -114,7 +118,8 @@ def main() -> None:
     print(f"naive reference (tests/naive.py):              {rate_naive / 1e6:8.3f} M samples/s")
     print(f"speed-up public / naive: {rate_public / rate_naive:,.0f}x   "
           f"kernel / naive: {rate_kernel / rate_naive:,.0f}x")
-    print(f"all {len(fast)} channels equal between fast path and naive reference")
+    print(f"all {len(fast)} channels equal between fast path and naive reference; "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
 
 
 if __name__ == "__main__":
