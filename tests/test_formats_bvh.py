@@ -54,7 +54,9 @@ def test_every_bvh_loads(all_bvh_files):
         assert m.values.shape == (frames, channels), path.name
         assert m.name == path.stem and m.format == "bvh" and m.source == str(path)
         assert m.meta["frame_time"] == frame_time
-        assert m.fps == pytest.approx(1.0 / frame_time)
+        # a printed frame time that rounds 1/n (CMU .0083333) means n fps exactly
+        assert m.fps == pytest.approx(1.0 / frame_time, rel=1e-4)
+        assert m.fps == round(m.fps), path.name
         np.testing.assert_allclose(m.times, np.arange(frames) / m.fps)
         assert m.skeleton is not None and m.channels == m.skeleton.channels()
 
@@ -197,9 +199,12 @@ def test_one_frame_and_frame_time_forms(shared_data, tmp_path):
     at = _line_of(lines, r"^Frames:")
     one = lines[:at] + ["Frames: 1", "Frame Time: 0.0083333", lines[at + 2]]
     m = bvh.load(_write(tmp_path, one, "one.bvh"))
-    assert m.n_frames == 1 and m.fps == pytest.approx(1 / 0.0083333)
+    assert m.n_frames == 1 and m.fps == 120.0
     long_time = lines[:at] + ["Frames:\t1", "Frame Time:\t8.333333333333333e-03", lines[at + 2]]
     assert bvh.load(_write(tmp_path, long_time, "sci.bvh")).fps == pytest.approx(120.0)
+    # a frame time that is not a rounded 1/n keeps its own rate
+    odd = lines[:at] + ["Frames: 1", "Frame Time: 0.0123", lines[at + 2]]
+    assert bvh.load(_write(tmp_path, odd, "odd.bvh")).fps == pytest.approx(1 / 0.0123)
 
 
 def test_six_channel_joint_below_root(shared_data, tmp_path):

@@ -163,6 +163,25 @@ def _parse_hierarchy(tokens: _Tokens) -> Skeleton:
         raise ParseError(path, None, str(e)) from e
 
 
+def fps_from_frame_time(frame_time: float, text: str) -> float:
+    """Frame rate of a ``Frame Time`` as printed.
+
+    Converters print the frame time rounded (CMU: ``.0083333`` for 1/120 s), so
+    ``1 / frame_time`` is 120.0005.  When a whole rate ``n`` rounds to exactly the
+    printed text (``|1/n - frame_time|`` within half a unit of its last digit), ``n`` is
+    the rate the file means; otherwise ``1 / frame_time`` is kept.
+    """
+    rate = round(1.0 / frame_time)
+    mantissa = text.strip().lower().split("e")[0]
+    decimals = len(mantissa.split(".")[1]) if "." in mantissa else 0
+    exponent = int(text.strip().lower().split("e")[1]) if "e" in text.lower() else 0
+    half_unit = 0.5 * 10.0 ** (exponent - decimals)
+    close = abs(1.0 / rate - frame_time) <= half_unit * (1 + 1e-9) if rate >= 1 else False
+    if close and abs(rate * frame_time - 1.0) < 1e-4:
+        return float(rate)
+    return 1.0 / frame_time
+
+
 def _header_value(line: bytes, key: str, path: str, number: int) -> str:
     text = line.decode("utf-8").strip()
     head, colon, value = text.partition(":")
@@ -404,12 +423,13 @@ def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
     values = _fast_values(data, n_channels, n_frames)
     if values is None:
         values = _general_values(data, n_channels, n_frames, path, first_data_line, frames_line, time_line)
+    fps = fps_from_frame_time(frame_time, time_text)
     motion = Motion(
         name=Path(path).stem,
         channels=skeleton.channels(),
         values=values,
-        times=np.arange(n_frames, dtype=np.float64) / (1.0 / frame_time),
-        fps=1.0 / frame_time,
+        times=np.arange(n_frames, dtype=np.float64) / fps,
+        fps=fps,
         skeleton=skeleton,
         source=str(path),
         format="bvh",
@@ -523,7 +543,7 @@ def dumps(motion: Motion, precision: int = 6) -> str:
 
     write(0, 0)
     frame_time = motion.meta.get("frame_time")
-    if not isinstance(frame_time, float) or not math.isclose(frame_time * motion.fps, 1.0, rel_tol=1e-9):
+    if not isinstance(frame_time, float) or not math.isclose(frame_time * motion.fps, 1.0, rel_tol=1e-4):
         frame_time = 1.0 / motion.fps
     out += ["MOTION", f"Frames: {motion.n_frames}", f"Frame Time: {frame_time!r}"]
     # %-formatting of whole rows is C code per row; '-0' becomes '0' so files diff cleanly
