@@ -19,6 +19,7 @@ _COMMAND_MODULES = (
     "_retarget",
     "_simulate",
     "_vary",
+    "_demo",
 )
 
 for _name in _COMMAND_MODULES:
