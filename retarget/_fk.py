@@ -494,13 +494,14 @@ def effector_jacobian(skeleton: Skeleton, values: np.ndarray, effector: str,
     chain = _node_chain(plan, node)
     owners = _channel_owner(skeleton, plan)
     p_eff = pose.positions[:, node]
+    rotations = pose.rotations
     out = np.zeros((v.shape[0], 3, len(idx)))
     for col_out, c in enumerate(idx):
         j, kind, r = owners[c]
         if j not in chain:
             continue
         parent = skeleton.joints[j].parent
-        r_parent = pose.rotation(parent) if parent >= 0 else np.broadcast_to(np.eye(3), (v.shape[0], 3, 3))
+        r_parent = rotations[:, parent] if parent >= 0 else np.broadcast_to(np.eye(3), (v.shape[0], 3, 3))
         if kind == POSITION:
             out[:, :, col_out] = r_parent[:, :, r]
             continue
