@@ -23,8 +23,8 @@ from __future__ import annotations
 import os
 import uuid
 from collections import OrderedDict
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Iterable, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -41,13 +41,13 @@ SCHEMA = pa.schema([
     pa.field("values", pa.list_(pa.field("item", pa.float64(), nullable=False)), nullable=False),
 ])
 
-_WRITE_OPTIONS = dict(
-    compression="zstd",
-    compression_level=3,
-    use_dictionary=False,
-    column_encoding={"values": "BYTE_STREAM_SPLIT"},
-    write_statistics=["motion_id", "channel_idx"],
-)
+_WRITE_OPTIONS = {
+    "compression": "zstd",
+    "compression_level": 3,
+    "use_dictionary": False,
+    "column_encoding": {"values": "BYTE_STREAM_SPLIT"},
+    "write_statistics": ["motion_id", "channel_idx"],
+}
 
 
 def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Table:

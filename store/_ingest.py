@@ -18,10 +18,13 @@ import csv
 import hashlib
 import multiprocessing as mp
 import os
+import signal
+import sys
 import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -42,7 +45,7 @@ from ._library import Library
 _WALK_SKIP = {".asf"}
 #: Commit a batch when it holds this many motions, or after this many seconds.
 BATCH_MOTIONS = 64
-BATCH_SECONDS = 2.0
+BATCH_SECONDS = 0.5
 HAND_ROLES = ("right_hand", "left_hand")
 #: Relative difference from which a metadata frame rate replaces the file's.
 FPS_TOLERANCE = 1e-3
@@ -110,21 +113,55 @@ def hand_effectors(motion: Motion) -> tuple[tuple, dict[str, str], list[str]]:
     """
     if motion.skeleton is None:
         return (), {}, ["no effector positions: the motion has no skeleton"]
-    from retarget import final_effector_task_m, find_effector
+    from retarget import final_effector_task_m, find_effector, forward_kinematics, task_frame
 
+    try:
+        # One forward kinematics and one task frame for both hands (FK is the costliest
+        # step of ingest).
+        pose = forward_kinematics(motion.skeleton, motion.values)
+        frame = task_frame(motion, pose=pose)
+    except MotionLibError as e:
+        return (), {}, [f"no effector positions: {e}"]
     rows, roles, notes = [], {}, []
     for role in HAND_ROLES:
         try:
             joint = find_effector(motion.skeleton, role)
-            if not isinstance(joint, str):
-                joint = motion.skeleton.joints[int(joint)].name
-            pos = np.asarray(final_effector_task_m(motion, joint), dtype=np.float64).reshape(3)
+            pos = final_effector_task_m(motion, role, frame=frame, pose=pose)
+            pos = np.asarray(pos, dtype=np.float64).reshape(3)
         except MotionLibError as e:
             notes.append(f"no {role.replace('_', ' ')} position: {e}")
             continue
         rows.append((role, joint, float(pos[0]), float(pos[1]), float(pos[2])))
         roles[role] = joint
+    support = getattr(frame, "support", None)
+    if support:
+        roles["support"] = str(support)
     return tuple(rows), roles, notes
+
+
+#: Unit and up-axis guesses look at every UNITS_STRIDE-th frame (at most).
+UNITS_STRIDE = 8
+
+
+def resolve_units(motion: Motion, units: str | None, up: str | None) -> tuple[Motion, str]:
+    """``retarget.with_units`` on a frame subsample, applied to the whole motion.
+
+    The guesses are robust statistics of the pose (99th-percentile standing height,
+    the dominant head direction) snapped to a few discrete answers, so every 8th frame
+    gives the same answer as all of them (checked on the 31 BVH files of shared/data)
+    at an eighth of the forward kinematics, the costliest step of ingest.
+    """
+    from retarget import with_units
+
+    stride = max(1, min(UNITS_STRIDE, motion.n_frames // 60))
+    sub = motion if stride == 1 else replace(motion, values=motion.values[::stride],
+                                             times=motion.times[::stride])
+    guessed, report = with_units(sub, units=units, up=up)
+    motion = replace(motion, unit_m=guessed.unit_m, up_axis=guessed.up_axis)
+    unit = "unknown" if motion.unit_m is None else f"{motion.unit_m:.6g} m per file unit"
+    note = (f"units: {unit} ({report.get('unit_source')}: {report.get('unit_reason')}); "
+            f"up axis {motion.up_axis} ({report.get('up_source')})")
+    return motion, note
 
 
 def prepare_motion(motion: Motion, *, params: SMSRParams, param_set_id: int | None,
@@ -188,7 +225,7 @@ def read_metadata(path: str | Path) -> dict[str, dict[str, Any]]:
         if not any(cell.strip() for cell in row):
             continue
 
-        def cell(i: int | None) -> str | None:
+        def cell(i: int | None, row: list[str] = row) -> str | None:
             return row[i].strip() if i is not None and i < len(row) and row[i].strip() else None
 
         subject, trial = cell(i_subj), cell(i_trial)
@@ -257,8 +294,6 @@ def file_hash(path: Path) -> tuple[str, int]:
 def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = frozenset()
                  ) -> tuple[str, Any]:
     """Parse and analyse one file: ``("ok", PreparedMotion)`` or ``("skip", hash)``."""
-    from retarget import with_units
-
     from .formats import load
 
     content_hash, size = file_hash(path)
@@ -281,10 +316,8 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
         notes.append(f"frame rate {true_fps:g} fps from the metadata CSV replaces the file's "
                      f"{file_fps:g} fps")
     if motion.skeleton is not None:
-        motion, report = with_units(motion, units=options.units, up=options.up)
-        summary = report.get("summary") if isinstance(report, dict) else None
-        if summary:
-            notes.append(str(summary))
+        motion, note = resolve_units(motion, options.units, options.up)
+        notes.append(note)
     if motion.n_frames < 2:
         raise MotionLibError(f"{path}: SMSR needs at least 2 frames, the file has {motion.n_frames}")
     prepared = prepare_motion(
@@ -320,23 +353,50 @@ def _size(path: Path) -> int:
         return 0
 
 
+def _die_with_parent() -> None:
+    """Ask Linux to kill this worker when the writer dies (kill -9 leaves no orphans)."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+
+def _worker_init(initializer: Callable, initargs: tuple) -> None:
+    _die_with_parent()
+    initializer(*initargs)
+
+
 def _pool(jobs: int, initializer: Callable, initargs: tuple) -> Any:
-    # forkserver: workers start from a clean server process rather than forking the
-    # writer, which holds DuckDB threads and locks that a fork would copy mid-state.
-    ctx = mp.get_context("forkserver")
-    ctx.set_forkserver_preload(["store._ingest"])
-    return ctx.Pool(jobs, initializer=initializer, initargs=initargs)
+    # fork where available: the workers inherit the writer's imported and JIT-warmed
+    # code (a fresh interpreter needs ~2 s to import numba, scipy and the readers).  The
+    # children never touch the writer's DuckDB connection (POSIX record locks are not
+    # inherited, and Pool workers leave through os._exit without closing it).
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    ctx = mp.get_context(method)
+    return ctx.Pool(jobs, initializer=_worker_init, initargs=(initializer, initargs))
 
 
 def _results(func: Callable, items: Sequence, jobs: int, initializer: Callable,
              initargs: tuple) -> Iterator:
-    if jobs <= 1 or len(items) <= 1:
-        initializer(*initargs)
-        for item in items:
+    """``func`` over ``items``, in worker processes when ``jobs > 1``.
+
+    The first item is always done in this process: it warms the code paths (imports,
+    numba caches) that forked workers then inherit.
+    """
+    if not items:
+        return
+    initializer(*initargs)
+    yield func(items[0])
+    rest = items[1:]
+    if jobs <= 1 or len(rest) <= 1:
+        for item in rest:
             yield func(item)
         return
-    with _pool(min(jobs, len(items)), initializer, initargs) as pool:
-        yield from pool.imap_unordered(func, items, chunksize=1)
+    with _pool(min(jobs, len(rest)), initializer, initargs) as pool:
+        yield from pool.imap_unordered(func, rest, chunksize=1)
 
 
 def default_jobs() -> int:

@@ -13,10 +13,11 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from collections.abc import Sequence
 from dataclasses import replace
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Sequence
+from typing import TYPE_CHECKING, Any
 
 import duckdb
 import numpy as np
@@ -92,7 +93,7 @@ def to_json(value: Any) -> str:
 
 
 def _utcnow() -> datetime:
-    return datetime.now(timezone.utc).replace(tzinfo=None)
+    return datetime.now(UTC).replace(tzinfo=None)
 
 
 def skeleton_to_json(skeleton: Skeleton) -> list[dict[str, Any]]:
@@ -160,7 +161,7 @@ class Library:
     # ---------------------------------------------------------------- opening
     @classmethod
     def open(cls, path: str | Path, *, create: bool = False, read_only: bool = False,
-             migrate: bool = True) -> "Library":
+             migrate: bool = True) -> Library:
         """Open (or with ``create`` make) the library at ``path``.
 
         Raises
@@ -215,7 +216,7 @@ class Library:
         except duckdb.Error:
             pass
 
-    def __enter__(self) -> "Library":
+    def __enter__(self) -> Library:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -408,7 +409,7 @@ class Library:
             format=r["format"], first_frame=r["first_frame"], unit_m=r["unit_m"],
             up_axis=r["up_axis"], meta=meta)
 
-    def structure(self, ref: str | int, param_set: int | None = None) -> "MotionStructure":
+    def structure(self, ref: str | int, param_set: int | None = None) -> MotionStructure:
         """SMSR of every channel of a stored motion under a parameter set (default current)."""
         from analysis import ChannelStructure, MotionStructure
 
@@ -464,7 +465,7 @@ class Library:
         return [rows[int(m)] for m in mids]
 
     # ---------------------------------------------------------------- writes
-    def add_motion(self, motion: Motion, *, structure: "MotionStructure | None" = None,
+    def add_motion(self, motion: Motion, *, structure: MotionStructure | None = None,
                    metadata: dict[str, Any] | None = None, origin: str = "file",
                    content_hash: str | None = None, file_size: int | None = None,
                    notes: Sequence[str] = ()) -> int:
@@ -518,12 +519,12 @@ class Library:
         return [int(r[0]) for r in self.con.execute(
             f"SELECT nextval('{sequence}') FROM range(?)", [n]).fetchall()]
 
-    def commit_batch(self, batch: Sequence["PreparedMotion"]) -> list[int]:
+    def commit_batch(self, batch: Sequence[PreparedMotion]) -> list[int]:
         """Store prepared motions atomically (all or none); returns their motion ids."""
         self._require_writer()
         return _commit_batch(self, batch)
 
-    def add_structures(self, param_set_id: int, items: Sequence[tuple[int, "MotionStructure"]]) -> None:
+    def add_structures(self, param_set_id: int, items: Sequence[tuple[int, MotionStructure]]) -> None:
         """Store re-analysed structures of existing motions, atomically (``analyze``)."""
         self._require_writer()
         if not items:
@@ -614,7 +615,7 @@ def _insert(con: duckdb.DuckDBPyConnection, table: str, data: dict[str, Any]) ->
         con.unregister(view)
 
 
-def _commit_batch(lib: Library, batch: Sequence["PreparedMotion"]) -> list[int]:
+def _commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
     """Frames file, then one transaction with all rows of all motions of ``batch``."""
     if not batch:
         return []

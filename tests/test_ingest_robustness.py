@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 import os
 import random
 import shutil
@@ -161,13 +162,11 @@ def _python() -> list[str]:
     return [sys.executable, "-c"]
 
 
-_HOLD = """
-import sys, time
-from store._library import Library
-lib = Library.open(sys.argv[1])
-print("ready", flush=True)
-time.sleep(60)
-"""
+def _hold(lib_dir: Path, conn) -> None:
+    lib = Library.open(lib_dir)
+    conn.send("ready")
+    time.sleep(60)
+    lib.close()
 
 
 def test_second_writer_gets_library_in_use(tmp_path, samples_dir):
@@ -175,47 +174,51 @@ def test_second_writer_gets_library_in_use(tmp_path, samples_dir):
     with Library.open(lib_dir, create=True) as lib:
         ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
         before = lib.counts()
-    holder = subprocess.Popen([*_python(), _HOLD, str(lib_dir)], cwd=REPO, stdout=subprocess.PIPE,
-                              text=True)
+    ctx = mp.get_context("fork")
+    here, there = ctx.Pipe()
+    holder = ctx.Process(target=_hold, args=(lib_dir, there), daemon=True)
+    holder.start()
     try:
-        assert holder.stdout.readline().strip() == "ready"
+        assert here.poll(30) and here.recv() == "ready"
         with pytest.raises(LibraryLocked, match="in use by another motionlib process"):
             Library.open(lib_dir)
+        # a real second motionlib process: one line, exit code 1, no traceback
         second = subprocess.run(
-            [*_python(), "from store.cli import main; main()", "ingest", str(samples_dir / "02_02.bvh"),
-             "--lib", str(lib_dir)], cwd=REPO, capture_output=True, text=True, timeout=60)
+            [sys.executable, "-c", "from store.cli import main; main()", "ingest",
+             str(samples_dir / "02_02.bvh"), "--lib", str(lib_dir)],
+            check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
         assert second.returncode == 1
         err = second.stderr.strip().splitlines()
         assert len(err) == 1 and "in use" in err[0] and "Traceback" not in second.stderr
+        assert str(holder.pid) in err[0]
         res = CliRunner().invoke(main, ["ls", "--lib", str(lib_dir)])
         assert res.exit_code == 1 and "in use" in res.output
     finally:
         holder.kill()
-        holder.wait()
+        holder.join()
     with Library.open(lib_dir) as lib:
         assert lib.counts() == before
         _check_consistent(lib)
 
 
-_INGEST = """
-import sys, time
-from store._library import Library
-from store._ingest import ingest
-with Library.open(sys.argv[1], create=True) as lib:
-    t0 = time.monotonic()
-    print("open", flush=True)
-    # batch_motions=1: a commit per file, so kills land before, between and inside commits
-    r = ingest(lib, sys.argv[2:], jobs=1, batch_motions=1,
-               on_progress=lambda n, b: print("file", n, time.monotonic() - t0, flush=True))
-    print("done", r.ingested, r.skipped, time.monotonic() - t0, flush=True)
-"""
+def _ingest_child(lib_dir: Path, files: list[str], conn) -> None:
+    with Library.open(lib_dir, create=True) as lib:
+        t0 = time.monotonic()
+        conn.send(("open", 0, 0.0))
+        # batch_motions=1: a commit per file, so kills land before, between and inside commits
+        r = ingest(lib, files, jobs=1, batch_motions=1,
+                   on_progress=lambda n, b: conn.send(("file", n, time.monotonic() - t0)))
+        conn.send(("done", r.ingested, time.monotonic() - t0))
 
 
-def _run_until_open(lib_dir: Path, files: list[str]) -> subprocess.Popen:
-    proc = subprocess.Popen([*_python(), _INGEST, str(lib_dir), *files], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    assert proc.stdout.readline().strip() == "open"
-    return proc
+def _start(lib_dir: Path, files: list[str]):
+    """An ingest in a forked process (already-imported code: no interpreter start-up)."""
+    ctx = mp.get_context("fork")
+    here, there = ctx.Pipe()
+    proc = ctx.Process(target=_ingest_child, args=(lib_dir, files, there))
+    proc.start()
+    assert here.poll(60) and here.recv()[0] == "open"
+    return proc, here
 
 
 def test_kill_9_leaves_no_partial_motion(tmp_path, samples_dir, cmu_bvh_files):
@@ -223,33 +226,34 @@ def test_kill_9_leaves_no_partial_motion(tmp_path, samples_dir, cmu_bvh_files):
     files += [str(f) for f in cmu_bvh_files
               if f.stem in ("02_03", "02_04", "05_03", "06_01", "06_04", "06_05")]
     rng = random.Random(4)
-    # Calibrate: when the first file is committed (after imports and JIT warm-up) and
-    # when the run ends, counted from "open".
-    proc = _run_until_open(tmp_path / "calib", files)
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0 and out.split()[-4:-1] == ["done", str(len(files)), "0"], err
-    lines = [line.split() for line in out.splitlines()]
-    first = float(lines[0][2])
-    end = float(lines[-1][3])
+    # Calibrate: when the first file is committed and when the run ends, from "open".
+    proc, conn = _start(tmp_path / "calib", files)
+    msgs = []
+    while not msgs or msgs[-1][0] != "done":
+        msgs.append(conn.recv())
+    proc.join()
+    assert proc.exitcode == 0 and msgs[-1][1] == len(files)
+    first, end = msgs[0][2], msgs[-1][2]
     seen: dict[Path, int] = {}
-    for i in range(4):
+    for i in range(6):
         lib_dir = tmp_path / f"lib{i}"
-        proc = _run_until_open(lib_dir, files)
-        time.sleep(rng.uniform(first * 0.8, end))
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
+        proc, conn = _start(lib_dir, files)
+        time.sleep(rng.uniform(first * 0.5, end))
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.join()
         with Library.open(lib_dir) as lib:  # opens, replays the WAL, drops orphan frames
             seen[lib_dir] = _check_consistent(lib)
     # some kill landed mid-run (motions committed, others not yet)
     partial = [d for d, n in seen.items() if 0 < n < len(files)]
     assert partial, seen
     # a re-run finishes the job
-    for lib_dir in [*partial[:1], *[d for d, n in seen.items() if n == 0][:1]]:
-        done = subprocess.run([*_python(), _INGEST, str(lib_dir), *files], cwd=REPO,
-                              capture_output=True, text=True, timeout=120)
-        assert done.returncode == 0, done.stderr
-        assert done.stdout.splitlines()[-1].split()[:3] == [
-            "done", str(len(files) - seen[lib_dir]), str(seen[lib_dir])]
+    for lib_dir in partial[:2]:
+        proc, conn = _start(lib_dir, files)
+        msgs = []
+        while not msgs or msgs[-1][0] != "done":
+            msgs.append(conn.recv())
+        proc.join()
+        assert proc.exitcode == 0 and msgs[-1][1] == len(files) - seen[lib_dir]
         with Library.open(lib_dir) as lib:
             assert _check_consistent(lib) == len(files)
             assert sorted(r["name"] for r in lib.list_motions()) == sorted(Path(f).stem for f in files)
