@@ -95,12 +95,13 @@ def real_structures() -> list[dict]:
     return out
 
 
-def make_windows(real: list[dict], n: int, rng: np.random.Generator, eps_time: float = 1 / 6):
-    """``n`` random windows of real trials -> per channel strings and boundary lists."""
+def make_windows(real: list[dict], n: int, rng: np.random.Generator, eps_time: float = 1 / 6,
+                 with_bounds: bool = False):
+    """``n`` random windows of real trials -> per channel strings (and boundary lists)."""
     src = rng.integers(0, len(real), n)
     strings = np.empty((n, len(CHANNELS)), dtype=object)
-    times = np.empty((n, len(CHANNELS)), dtype=object)
-    values = np.empty((n, len(CHANNELS)), dtype=object)
+    times = np.empty((n, len(CHANNELS)), dtype=object) if with_bounds else None
+    values = np.empty((n, len(CHANNELS)), dtype=object) if with_bounds else None
     meta = np.zeros((n, 3))  # source trial, duration, fps
     for r, trial in enumerate(real):
         w = np.flatnonzero(src == r)
@@ -111,19 +112,18 @@ def make_windows(real: list[dict], n: int, rng: np.random.Generator, eps_time: f
         b = a + dur
         meta[w] = np.column_stack([np.full(len(w), r), dur, np.full(len(w), trial["fps"])])
         for c, (s, bt, bv) in enumerate(trial["channels"]):
+            # the window keeps the boundary points at least eps_time inside it; the
+            # segments around them are the run of symbols s[k0-1 : k1+1]
             k0 = np.searchsorted(bt, a + eps_time, "left")
             k1 = np.searchsorted(bt, b - eps_time, "right") - 1
-            mid = np.searchsorted(bt, (a + b) / 2, "right") - 1
-            va = np.interp(a, bt, bv)
-            vb = np.interp(b, bt, bv)
-            for j, wi in enumerate(w.tolist()):
-                if k1[j] < k0[j]:
-                    seg = min(int(mid[j]), len(s) - 1)
-                    strings[wi, c] = s[seg]
-                    times[wi, c] = [0.0, float(dur[j])]
-                    values[wi, c] = [float(va[j]), float(vb[j])]
-                else:
-                    strings[wi, c] = s[k0[j] - 1:k1[j] + 1]
+            mid = np.minimum(np.searchsorted(bt, (a + b) / 2, "right") - 1, len(s) - 1)
+            lo = np.where(k1 < k0, mid, k0 - 1)
+            hi = np.where(k1 < k0, mid + 1, k1 + 1)
+            strings[w, c] = [s[i:j] for i, j in zip(lo.tolist(), hi.tolist())]
+            if with_bounds:
+                va = np.interp(a, bt, bv)
+                vb = np.interp(b, bt, bv)
+                for j, wi in enumerate(w.tolist()):
                     inner = slice(k0[j], k1[j] + 1)
                     times[wi, c] = [0.0, *(bt[inner] - a[j]).tolist(), float(dur[j])]
                     values[wi, c] = [float(va[j]), *bv[inner].tolist(), float(vb[j])]
@@ -142,7 +142,8 @@ def read_trials() -> list[dict]:
     return out
 
 
-def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_windows: int) -> dict:
+def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_windows: int,
+                  boundaries: bool = False) -> dict:
     """Write ``root/catalog.duckdb`` in the store schema; returns timings and sizes."""
     import duckdb  # noqa: PLC0415
     import sqlalchemy as sa  # noqa: PLC0415
@@ -152,7 +153,7 @@ def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_window
     t0 = time.perf_counter()
     real = real_structures()
     t_analyse = time.perf_counter() - t0
-    strings, btimes, bvalues, wmeta = make_windows(real, n_windows, rng)
+    strings, btimes, bvalues, wmeta = make_windows(real, n_windows, rng, with_bounds=boundaries)
     n_ch = len(CHANNELS)
 
     # dictionary of strings (ids in first-seen order, like an ingest would assign)
@@ -161,7 +162,7 @@ def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_window
     wsid = (inverse.reshape(strings.shape) + 1).astype(np.int64)
 
     # motions -> windows; 30% variants copy the window (and so the strings) of an earlier motion
-    win = rng.integers(0, n_windows, n_motions)
+    win = rng.integers(0, n_windows, n_motions).astype(np.int32)
     is_var = rng.random(n_motions) < 0.3
     is_var[0] = False
     src = np.where(is_var, (rng.random(n_motions) * np.arange(n_motions)).astype(np.int64), -1)
@@ -169,7 +170,7 @@ def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_window
     # 15% of the channels of recorded motions come from another window (same channel)
     key = win[:, None] * n_ch + np.arange(n_ch)[None, :]
     mutate = (rng.random((n_motions, n_ch)) < 0.15) & ~is_var[:, None]
-    other = rng.integers(0, n_windows, (n_motions, n_ch)) * n_ch + np.arange(n_ch)[None, :]
+    other = rng.integers(0, n_windows, (n_motions, n_ch), dtype=np.int32) * n_ch + np.arange(n_ch, dtype=np.int32)[None, :]
     key = np.where(mutate, other, key)
     # a variant repeats its source motion's (possibly mutated) strings
     for _ in range(3):  # chains of variants: follow sources a few levels
@@ -184,7 +185,7 @@ def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_window
             seq.create(conn, checkfirst=True)
         metadata.create_all(conn)
     engine.dispose()
-    con = duckdb.connect(str(db))
+    con = duckdb.connect(str(db), config={"memory_limit": "6GB"})
 
     trials = read_trials()
     tri = rng.integers(0, len(trials), n_motions)
@@ -230,28 +231,37 @@ def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_window
         "n_s": counts["S"]}))
     con.execute("INSERT INTO strings SELECT * FROM strings_in")
     con.execute("""INSERT INTO param_sets VALUES (1, 1/60, 1/6, 1.0, 0.01, 1, true, now(), 'bench')""")
-    # boundary lists live once per window-channel; rows reference them by key
-    wkeys = np.arange(n_windows * n_ch, dtype=np.int64)
-    bt = btimes.ravel()
-    bv = bvalues.ravel()
-    fr = [np.round(np.asarray(t) * wmeta[k // n_ch, 2]).astype(np.int64).tolist()
-          for k, t in zip(wkeys.tolist(), bt)]
-    con.register("bounds_in", pa.table({
-        "key": wkeys, "sid": wsid.ravel(), "bf": pa.array(fr, pa.list_(pa.int64())),
-        "bt": pa.array(list(bt), pa.list_(pa.float64())),
-        "bv": pa.array(list(bv), pa.list_(pa.float64()))}))
-    con.execute("CREATE TEMP TABLE bounds AS SELECT * FROM bounds_in")
     n_rows = n_motions * n_ch
-    rows = pa.table({
-        "motion_id": np.repeat(ids, n_ch),
-        "idx": np.tile(np.arange(n_ch, dtype=np.int32), n_motions),
-        "key": key.ravel(),
-    })
-    con.register("rows_in", rows)
+    flat_key = key.ravel().astype(np.int32)
+    del key, mutate, other
+    sid_all = wsid.ravel()[flat_key]
+    con.execute("SET preserve_insertion_order = false")
+    if boundaries:
+        # boundary lists exist once per window-channel; rows copy them by key
+        wkeys = np.arange(n_windows * n_ch, dtype=np.int32)
+        fr = [np.round(np.asarray(t) * wmeta[k // n_ch, 2]).astype(np.int64).tolist()
+              for k, t in zip(wkeys.tolist(), btimes.ravel())]
+        con.register("bounds_in", pa.table({
+            "key": wkeys, "bf": pa.array(fr, pa.list_(pa.int64())),
+            "bt": pa.array(list(btimes.ravel()), pa.list_(pa.float64())),
+            "bv": pa.array(list(bvalues.ravel()), pa.list_(pa.float64()))}))
+        con.execute("CREATE TEMP TABLE bounds AS SELECT * FROM bounds_in")
     t_load0 = time.perf_counter()
-    con.execute("INSERT INTO channels SELECT motion_id, idx, idx + 1 FROM rows_in")
-    con.execute("""INSERT INTO structures SELECT 1, r.motion_id, r.idx, r.idx + 1, b.sid, b.bf, b.bt, b.bv
-                   FROM rows_in r JOIN bounds b USING (key) ORDER BY r.motion_id, r.idx""")
+    chunk = 100_000 * n_ch  # rows per insert: bounded memory
+    for lo in range(0, n_rows, chunk):
+        hi = min(n_rows, lo + chunk)
+        r = np.arange(lo, hi, dtype=np.int64)
+        rows = pa.table({"motion_id": r // n_ch + 1, "idx": (r % n_ch).astype(np.int32),
+                         "sid": sid_all[lo:hi], "key": flat_key[lo:hi]})
+        con.register("rows_in", rows)
+        con.execute("INSERT INTO channels SELECT motion_id, idx, idx + 1 FROM rows_in")
+        if boundaries:
+            con.execute("""INSERT INTO structures SELECT 1, r.motion_id, r.idx, r.idx + 1, r.sid,
+                           b.bf, b.bt, b.bv FROM rows_in r JOIN bounds b USING (key)""")
+        else:
+            con.execute("""INSERT INTO structures SELECT 1, motion_id, idx, idx + 1, sid,
+                           []::BIGINT[], []::DOUBLE[], []::DOUBLE[] FROM rows_in""")
+        con.unregister("rows_in")
     for seq, table in (("motions_id_seq", "motions"), ("strings_id_seq", "strings"),
                        ("channel_names_id_seq", "channel_names"), ("param_sets_id_seq", "param_sets"),
                        ("skeletons_id_seq", "skeletons")):
@@ -278,25 +288,30 @@ def timeit(fn, values, repeat: int) -> tuple[float, float, object]:
 
 
 QUERIES = {
-    "2-term": ['RightForeArm.Xrotation ~ "{r}" and LeftUpLeg.Xrotation ~ "^UD"',
-               ["^SU", "^DUD", "^UDU", "SUS$", "^D$"]],
-    "glob": ['Right*.Zrotation ~ "{r}"', ["^SUSD", "DSUS", "^USDU", "SDSU"]],
-    "count": ['count(U in RightArm.*) > {r}', ["5", "6", "7", "8"]],
+    "2-term": ('RightForeArm.Xrotation ~ "{r}" and LeftUpLeg.Xrotation ~ "^UD"',
+               ["^SU", "^DUD", "^UDU", "SUS$", "^D$"]),
+    "glob": ('Right*.Zrotation ~ "{r}"', ["^SUSD", "DSUS", "^USDU", "SDSU"]),
+    "count": ("count(U in RightArm.*) > {r}", ["5", "6", "7", "8"]),
 }
-NAIVE = {  # the same matching done by evaluating regexp_matches on every channel row
-    "2-term": ("SELECT count(*) FROM (SELECT s.motion_id FROM structures s JOIN strings t ON t.id = s.string_id "
-               "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND "
-               "regexp_matches(CASE WHEN s.motion_id > 0 THEN t.string END, ?) AND c.name = 'RightForeArm.Xrotation' "
-               "INTERSECT SELECT s.motion_id FROM structures s JOIN strings t ON t.id = s.string_id "
-               "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND "
-               "regexp_matches(CASE WHEN s.motion_id > 0 THEN t.string END, '^UD') AND c.name = 'LeftUpLeg.Xrotation')"),
-    "glob": ("SELECT count(DISTINCT s.motion_id) FROM structures s JOIN strings t ON t.id = s.string_id "
-             "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND "
-             "regexp_matches(CASE WHEN s.motion_id > 0 THEN t.string END, ?) AND c.name GLOB 'Right*.Zrotation'"),
-    "count": ("SELECT count(*) FROM (SELECT s.motion_id FROM structures s JOIN strings t ON t.id = s.string_id "
-              "JOIN channel_names c ON c.id = s.name_id WHERE s.param_set_id = 1 AND c.name GLOB 'RightArm.*' "
-              "GROUP BY s.motion_id HAVING sum(length(regexp_replace(CASE WHEN s.motion_id > 0 THEN t.string END, "
-              "'[^U]', '', 'g'))) > CAST(? AS INTEGER))"),
+
+# The naive baseline evaluates per channel row (60 M rows): the regex (or the symbol
+# count) is computed for every row of ``structures`` in a materialised CTE, which the
+# optimiser cannot shrink with the channel filter or the strings dictionary.
+_NAIVE_ROWS = ("WITH r AS MATERIALIZED (SELECT s.motion_id, s.name_id, {expr} AS v "
+               "FROM structures s JOIN strings t ON t.id = s.string_id WHERE s.param_set_id = 1) ")
+NAIVE = {
+    "2-term": (_NAIVE_ROWS.format(expr="regexp_matches(t.string, ?)") +
+               "SELECT count(*) FROM (SELECT r.motion_id FROM r JOIN channel_names c ON c.id = r.name_id "
+               "WHERE r.v AND c.name = 'RightForeArm.Xrotation' INTERSECT SELECT s.motion_id FROM structures s "
+               "JOIN strings t ON t.id = s.string_id JOIN channel_names c ON c.id = s.name_id "
+               "WHERE c.name = 'LeftUpLeg.Xrotation' AND regexp_matches(t.string, '^UD'))"),
+    "glob": (_NAIVE_ROWS.format(expr="regexp_matches(t.string, ?)") +
+             "SELECT count(DISTINCT r.motion_id) FROM r JOIN channel_names c ON c.id = r.name_id "
+             "WHERE r.v AND c.name GLOB 'Right*.Zrotation'"),
+    "count": ("SELECT count(*) FROM (" + _NAIVE_ROWS.format(
+        expr="length(regexp_replace(t.string, '[^U]', '', 'g'))") +
+        "SELECT r.motion_id FROM r JOIN channel_names c ON c.id = r.name_id "
+        "WHERE c.name GLOB 'RightArm.*' GROUP BY r.motion_id HAVING sum(r.v) > CAST(? AS INTEGER))"),
 }
 
 
@@ -308,13 +323,16 @@ def main() -> None:
     ap.add_argument("--dir", type=Path, default=None, help="library directory (default: a temp dir)")
     ap.add_argument("--keep", action="store_true", help="keep the library directory")
     ap.add_argument("--no-report", action="store_true", help="skip timing the report")
+    ap.add_argument("--boundaries", action="store_true",
+                    help="store the real boundary lists (default: empty lists; search never reads "
+                         "them, and 60 M rows of lists take minutes and many GB to write)")
     args = ap.parse_args()
 
     root = args.dir or Path(tempfile.mkdtemp(prefix="bench_search_"))
     if (root / "catalog.duckdb").exists():
         shutil.rmtree(root)
     rng = np.random.default_rng(20040923)
-    info = build_library(root, args.motions, rng, args.windows)
+    info = build_library(root, args.motions, rng, args.windows, args.boundaries)
     print(f"library: {info['motions']:,} motions x {info['channels']} channels = {info['rows']:,} "
           f"structure rows, {info['distinct_strings']:,} distinct strings")
     print(f"build: {info['build_s']:.1f} s (SMSR of the CMU trials {info['analyse_s']:.1f} s, "
@@ -331,27 +349,32 @@ def main() -> None:
     source = ensure_search_index(lib)
     print(f"search index ({source}): built in {time.perf_counter() - t:.1f} s")
 
-    print(f"\n{'query':8} {'search p50':>11} {'p95':>8} {'filter-only p50':>16} {'naive p50':>10} "
-          f"{'speed-up':>9}  hits (last run)")
+    print(f"\n{'query':7} {'p50':>8} {'p95':>8} {'plain SQL p50':>14} {'naive p50':>10} "
+          f"{'speed-up':>9} {'matches':>9}  example")
     ok = True
     for label, (template, values) in QUERIES.items():
         queries = [template.format(r=v) for v in values]
-        search(lib, queries[0], limit=20)  # warm-up: attach the index, compile regexes
-        p50, p95, table = timeit(lambda q: search(lib, q, limit=20), queries, args.repeat)
+        first = search(lib, queries[0], limit=20)  # warm-up (attaches the index)
 
         def plain(q: str) -> int:
             where, params = compile_filter(q, 1)
             return con.execute(f"SELECT count(*) FROM motions m WHERE {where}", params).fetchall()[0][0]
 
-        f50, _, n_plain = timeit(plain, queries, max(3, args.repeat // 4))
-        n50, _, n_naive = timeit(lambda v: con.execute(NAIVE[label], [v]).fetchall()[0][0], values,
-                                 max(3, args.repeat // 5))
+        # the three methods agree on the first query before anything is timed
+        n_search = int(first.schema.metadata[b"total_matches"])
+        n_plain = plain(queries[0])
+        n_naive = con.execute(NAIVE[label], [values[0]]).fetchall()[0][0]
+        assert n_search == n_plain == n_naive, (label, n_search, n_plain, n_naive)
+        p50, p95, _ = timeit(lambda q: search(lib, q, limit=20), queries, args.repeat)
+        f50, _, _ = timeit(plain, queries, max(3, args.repeat // 4))
+        n50, _, _ = timeit(lambda v: con.execute(NAIVE[label], [v]).fetchall()[0][0], values, 3)
         speed = n50 / p50
         ok &= p50 <= 100 and speed >= 10
-        total = table.schema.metadata.get(b"total_matches", b"?").decode() if table.schema.metadata else "?"
-        print(f"{label:8} {p50:9.1f}ms {p95:6.1f}ms {f50:14.1f}ms {n50:8.1f}ms {speed:8.1f}x  "
-              f"{total} (filter {n_plain}, naive {n_naive})  e.g. {queries[-1]}")
-    print(f"\ntarget p50 <= 100 ms and >= 10x naive: {'met' if ok else 'NOT met'}")
+        print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {f50:12.1f}ms {n50:8.1f}ms {speed:8.1f}x "
+              f"{n_search:9,}  {queries[0]}")
+    print(f"\ntarget p50 <= 100 ms and >= 10x the naive scan: {'met' if ok else 'NOT met'}")
+    print("(search = store._search.search with limit 20, dictionary-first over the sorted index; "
+          "plain SQL = compile_filter over structures; naive = regexp per channel row)")
 
     if not args.no_report:
         from store._report import report  # noqa: PLC0415
@@ -359,7 +382,8 @@ def main() -> None:
         t = time.perf_counter()
         rep = report(lib)
         print(f"report numbers: {time.perf_counter() - t:.1f} s "
-              f"({rep['motions']:,} motions, {rep['frames']:,} frames, {rep['hours']:.1f} h)")
+              f"({rep['motions']:,} motions, {rep['frames']:,} frames, {rep['hours']:.1f} h"
+              f"{'' if args.boundaries else '; boundary lists empty, so no segment durations'})")
     con.close()
     if not args.keep and args.dir is None:
         shutil.rmtree(root)

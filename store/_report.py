@@ -127,7 +127,7 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
                    unnest(list_transform(range(1, len(s.boundary_times)),
                           lambda i: s.boundary_times[i + 1] - s.boundary_times[i])) AS dur
             FROM {src} s JOIN motions m ON m.id = s.motion_id JOIN strings st ON st.id = s.string_id
-            WHERE {_CUR})"""
+            WHERE {_CUR}) WHERE dur IS NOT NULL"""
     durations: dict[str, dict] = {}
     edges = None
     all_d = _rows(con, f"SELECT max(dur) FROM ({seg_sql})", src_p)[0][0]

@@ -100,7 +100,13 @@ def _read_only(con: Any) -> bool:
 
 
 def _fetch(con: Any, sql: str, params: list) -> pa.Table:
-    return con.sql(sql, params=params).to_arrow_table()
+    # a cursor of its own: the shared connection may hold another caller's unfinished
+    # execute() result, which would make con.sql() refuse to run
+    cur = con.cursor()
+    try:
+        return cur.sql(sql, params=params).to_arrow_table()
+    finally:
+        cur.close()
 
 
 def ensure_views(lib: Any) -> bool:
@@ -118,13 +124,27 @@ def ensure_views(lib: Any) -> bool:
 
 # --------------------------------------------------------------------------- index
 
-def _fingerprint(con: Any) -> str:
+def _motions_snapshot(con: Any) -> tuple[np.ndarray, np.ndarray]:
+    """``(ids, superseded)`` of every motion, one Arrow query (shared by a search's steps)."""
+    t = con.execute("SELECT id, superseded_by IS NOT NULL AS old FROM motions").fetchnumpy()
+    return np.asarray(t["id"], dtype=np.int64), np.asarray(t["old"], dtype=bool)
+
+
+def _fingerprint(con: Any, ids: np.ndarray | None = None) -> str:
+    """What the index depends on: row counts of the dictionaries and of ``structures``,
+    and the set of motion ids (count and a multiplicative xor-hash, so that replacing a
+    motion by a new one with the same number of rows is seen)."""
+    if ids is None:
+        ids = _motions_snapshot(con)[0]
     row = con.execute(
         "SELECT (SELECT count(*) FROM structures), (SELECT count(*) FROM strings), "
         "(SELECT coalesce(max(id), 0) FROM strings), (SELECT count(*) FROM channel_names), "
-        "(SELECT coalesce(max(id), 0) FROM param_sets), (SELECT count(*) FROM motions), "
-        "(SELECT coalesce(bit_xor(hash(id)), 0) FROM motions)").fetchall()[0]
-    return json.dumps({"format": INDEX_FORMAT, "counts": [int(v) for v in row]})
+        "(SELECT coalesce(max(id), 0) FROM param_sets)").fetchall()[0]
+    with np.errstate(over="ignore"):
+        digest = int(np.bitwise_xor.reduce(ids.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15),
+                                           initial=np.uint64(0)))
+    return json.dumps({"format": INDEX_FORMAT, "counts": [int(v) for v in row],
+                       "motions": [int(len(ids)), digest]})
 
 
 def _attached(con: Any) -> bool:
@@ -157,13 +177,13 @@ def rebuild_search_index(lib: Any) -> str:
     return f"{INDEX_DB}.search_index"
 
 
-def ensure_search_index(lib: Any) -> str:
+def ensure_search_index(lib: Any, _ids: np.ndarray | None = None) -> str:
     """Name of the table to search: the fresh index, else ``structures``.
 
     Rebuilds a stale or missing index when the library is writable.
     """
     con = _con(lib)
-    fp = _fingerprint(con)
+    fp = _fingerprint(con, _ids)
     if _attached(con) and _index_fresh(con, fp):
         return f"{INDEX_DB}.search_index"
     d = _lib_dir(lib)
@@ -250,12 +270,11 @@ class _MaskPlan:
     a scan of the named channels plus O(motions) bit operations.
     """
 
-    def __init__(self, con: Any, ps: int, source: str, res: _Resolver) -> None:
+    def __init__(self, con: Any, ps: int, source: str, res: _Resolver, ids: np.ndarray) -> None:
         self.con = con
         self.ps = ps
         self.src = source
         self.res = res
-        ids = con.sql("SELECT id FROM motions").to_arrow_table().column(0).to_numpy()
         self.size = int(ids.max()) + 1 if len(ids) else 1
         self.universe = np.zeros(self.size, dtype=bool)
         self.universe[ids] = True
@@ -292,8 +311,8 @@ class _MaskPlan:
         if self.restrict is not None:
             sql += " AND motion_id IN (SELECT unnest(?::BIGINT[]))"
             params.append(self.restrict.tolist())
-        t = self.con.sql(sql, params=params).to_arrow_table()
-        return {k: t.column(k).to_numpy().astype(np.int64, copy=False) for k in t.column_names}
+        t = self.con.execute(sql, params).fetchnumpy()
+        return {k: np.asarray(v, dtype=np.int64) for k, v in t.items()}
 
     def lookup(self, ids: list[int], values: list) -> tuple[np.ndarray, np.ndarray]:
         """Dense arrays string_id -> value (and a presence flag)."""
@@ -331,8 +350,8 @@ class _MaskPlan:
         if isinstance(n, Meta):
             pred, params = _Compiler(self.ps, "m", self.src, None).meta(n)
             try:
-                ids = self.con.sql(f"SELECT m.id FROM motions m WHERE {pred}", params=params) \
-                    .to_arrow_table().column(0).to_numpy()
+                ids = np.asarray(self.con.execute(f"SELECT m.id FROM motions m WHERE {pred}",
+                                                  params).fetchnumpy()["id"], dtype=np.int64)
             except duckdb.InvalidInputException as e:
                 raise QueryError(f"bad regex {n.value!r} for {n.field} (RE2 syntax): "
                                  f"{str(e).splitlines()[0]}") from e
@@ -419,15 +438,14 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     ast = parse(query) if isinstance(query, str) else query
     con = _con(lib)
     ps = _param_set(lib, param_set)
-    source = ensure_search_index(lib)
+    ids, superseded = _motions_snapshot(con)
+    source = ensure_search_index(lib, ids)
     ensure_views(lib)
     res = _Resolver(con)
-    plan = _MaskPlan(con, ps, source, res)
+    plan = _MaskPlan(con, ps, source, res, ids)
     sel = plan.node(ast, True) & plan.universe
     if current_only:
-        old = con.sql("SELECT id FROM motions WHERE superseded_by IS NOT NULL") \
-            .to_arrow_table().column(0).to_numpy()
-        sel &= ~plan.mask(old)
+        sel &= ~plan.mask(ids[superseded])
     cand = np.flatnonzero(sel)
     total = int(len(cand))
 
@@ -462,23 +480,21 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         top = cand
     if limit is not None:
         top = top[: int(limit)]
-    ids = [int(i) for i in top]
-
-    matches: dict[int, dict[str, tuple[str, float | None]]] = {i: {} for i in ids}
+    top_ids = [int(i) for i in top]
     pairs: list[tuple[int, int, int, float | None]] = []
-    if ranked_rows is not None and ids:
+    if ranked_rows is not None and top_ids:
         m, nn, ss, cc = ranked_rows
         pick = np.isin(m, top)
         pairs += list(zip(m[pick].tolist(), nn[pick].tolist(), ss[pick].tolist(), cc[pick].tolist()))
     for sel_ in plan.listed:
         names = res.names(sel_)
-        if names and ids:
+        if names and top_ids:
             for r in con.execute(
                     f"SELECT motion_id, name_id, string_id FROM {source} WHERE param_set_id = ? "
                     f"AND name_id IN ({', '.join('?' * len(names))}) "
-                    f"AND motion_id IN (SELECT unnest(?::BIGINT[]))", [ps, *names, ids]).fetchall():
+                    f"AND motion_id IN (SELECT unnest(?::BIGINT[]))", [ps, *names, top_ids]).fetchall():
                 pairs.append((r[0], r[1], r[2], None))
-    return _result_table(con, ids, score, pairs, total, ps, source)
+    return _result_table(con, top_ids, score, pairs, total, ps, source)
 
 
 def _result_table(con: Any, ids: list[int], score: np.ndarray, pairs: list[tuple],
