@@ -124,7 +124,7 @@ def vary(values: object, times: object, structure: MotionStructure, *,
          duration_scale: float = 1.0, amplitude_scale: float = 1.0, jitter_time: float = 0.0,
          jitter_angle: float = 0.0, n: int = 1, seed: int = 0, params: SMSRParams | None = None,
          channels: Sequence[str] | None = None, s_mode: str = "additive",
-         tries: int = 20) -> list[Variant]:
+         tries: int = 20, decimals: int | None = None) -> list[Variant]:
     """GMP variants of a motion, each re-verified by SMSR.
 
     Parameters
@@ -162,6 +162,10 @@ def vary(values: object, times: object, structure: MotionStructure, *,
         necessary, not sufficient: see docs/analysis.md).  The last draw is kept, and
         flagged, when none succeeds.  Duration and amplitude scaling are deterministic
         and are never retried.
+    decimals : int, optional
+        Round every variant to this many decimals *before* it is verified, so that what
+        is verified is what a writer with that precision stores (BVH: 6).  Rounding can
+        create or remove near-flat landmarks: unrounded verification is not enough.
 
     Returns
     -------
@@ -183,6 +187,8 @@ def vary(values: object, times: object, structure: MotionStructure, *,
     scale_a = _positive(amplitude_scale, "amplitude_scale")
     jit_t = _positive(jitter_time, "jitter_time", allow_zero=True)
     jit_a = _positive(jitter_angle, "jitter_angle", allow_zero=True)
+    if decimals is not None and (isinstance(decimals, bool) or not isinstance(decimals, (int, np.integer))):
+        raise AnalysisError(f"vary: decimals must be an integer or None, got {decimals!r}")
     for label, count in (("n", n), ("tries", tries)):
         if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
             raise AnalysisError(f"vary: {label} must be a positive integer, got {count!r}")
@@ -246,6 +252,8 @@ def vary(values: object, times: object, structure: MotionStructure, *,
                     break
                 new[:, c] = generalize_trajectory(vals[:, c], t, ch, tout[f], beta,
                                                   s_mode=s_mode, out_times=tout)
+                if decimals is not None:
+                    new[:, c] = np.round(new[:, c], decimals)
                 if not random:
                     break
                 again = structure_from_trajectory(new[:, c], tout, params=params,

@@ -89,6 +89,15 @@ def test_jitter_stays_in_bounds_and_is_reproducible(clean):
             assert g.boundary_values[0] == ch.boundary_values[0]
 
 
+def test_decimals_round_before_verifying(clean):
+    values, t, ms = clean
+    (v,) = vary(values, t, ms, jitter_angle=1.0, seed=4, decimals=3)
+    assert v.ok
+    np.testing.assert_array_equal(v.values, np.round(v.values, 3))
+    with pytest.raises(AnalysisError, match="decimals"):
+        vary(values, t, ms, decimals=2.5)  # type: ignore[arg-type]
+
+
 def test_structure_breaking_variants_are_flagged(clean):
     values, t, ms = clean
     # the Elbow's U of 3 deg shrinks to 0.9 deg: an S now
@@ -159,6 +168,17 @@ def test_cli_vary_writes_only_valid_variants(tmp_path, samples_dir):
     assert var.n_frames == orig.n_frames and var.channel_names == orig.channel_names
     assert var.fps == pytest.approx(orig.fps)
     assert 0 < np.abs(var.values - orig.values).max() < 50
+    # the files as written (6 decimals) re-analyse to the source's strings
+    from store._analyse import channel_eps_dx
+
+    def strings(m):
+        m = m.with_values(m.values, unit_m=0.0564)  # CMU units: 1 cm = 0.177 unit
+        return structures_from_motion(m.values, m.times, names=list(m.channel_names),
+                                      eps_dx=channel_eps_dx(m)).strings()
+
+    source = strings(orig)
+    for f in files:
+        assert strings(bvh.load(f)) == source
 
     # a structure-breaking request writes nothing and says why
     res = runner.invoke(main, ["vary", str(src), "--amplitude-scale", "0.5", "-o",

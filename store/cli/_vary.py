@@ -58,8 +58,11 @@ def _load(ref: str, lib: Path, skip_frames: str,
 
 def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, duration_scale: float,
                 amplitude_scale: float, jitter_time: float, jitter_angle: float, n: int,
-                seed: int, patterns: tuple[str, ...] = ()) -> list[tuple[Any, bool, str]]:
-    """GMP variants of a :class:`retarget.Motion` as ``(Motion or None, ok, reason)``.
+                seed: int, patterns: tuple[str, ...] = (),
+                decimals: int | None = None,
+                ) -> tuple[list[tuple[Any, bool, str]], dict[str, str]]:
+    """GMP variants of a :class:`retarget.Motion` as ``(Motion or None, ok, reason)``,
+    and the source's strings (channel name -> string).
 
     Rotation channels (of every joint, the root's included) are scaled in amplitude and
     jittered; translation channels are only stretched in time with the duration, so the
@@ -88,7 +91,8 @@ def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, durat
                                  f"{motion.name} (e.g. {motion.channels[-1].name})")
     results = vary(motion.values, motion.times, structure, duration_scale=duration_scale,
                    amplitude_scale=amplitude_scale, jitter_time=jitter_time,
-                   jitter_angle=jitter_angle, n=n, seed=seed, params=params, channels=rotations)
+                   jitter_angle=jitter_angle, n=n, seed=seed, params=params, channels=rotations,
+                   decimals=decimals)
     out = []
     for i, v in enumerate(results):
         if v.values is None:
@@ -101,7 +105,7 @@ def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, durat
         variant = motion.with_values(v.values, times=v.times, name=f"{motion.name}_v{i + 1:03d}",
                                      first_frame=0, source=None, meta=meta)
         out.append((variant, v.ok, v.reason))
-    return out
+    return out, structure.strings()
 
 
 def _save(motion: Any, out_dir: Path, source_suffix: str) -> Path:
@@ -116,6 +120,22 @@ def _save(motion: Any, out_dir: Path, source_suffix: str) -> Path:
         path = out_dir / f"{motion.name}{ext}"
         save(motion, path)
     return path
+
+
+def _changed_when_written(path: Path, motion: Any, params: SMSRParams, position_eps_m: float,
+                           expected: dict[str, str]) -> list[str]:
+    """Channels whose string changed in the file as written (numbers printed with finite
+    precision), read back with the project's reader; empty when all are equal."""
+    from analysis import structures_from_motion
+
+    from .._analyse import channel_eps_dx
+    from ..formats import load
+
+    back = load(path)
+    back = back.with_values(back.values, unit_m=motion.unit_m)
+    got = structures_from_motion(back.values, back.times, names=list(back.channel_names),
+                                 params=params, eps_dx=channel_eps_dx(back, params, position_eps_m))
+    return [ch.name for ch in got if expected.get(ch.name) != ch.string]
 
 
 @main.command("vary")
@@ -154,13 +174,23 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
     motion, params, pos_m, origin, motion_id, notes = _load(ref, lib, skip_frames)
     if add and motion_id is None:
         raise MotionLibError("--add stores variants in a library: give a library ID, not a file")
-    results = vary_motion(motion, params, pos_m, duration_scale=duration_scale,
+    # BVH stores 6 decimals (store.formats.bvh.save): verify what will be written.
+    results, expected = vary_motion(motion, params, pos_m, duration_scale=duration_scale,
                           amplitude_scale=amplitude_scale, jitter_time=jitter_time,
-                          jitter_angle=jitter_angle, n=n, seed=seed, patterns=patterns)
+                          jitter_angle=jitter_angle, n=n, seed=seed, patterns=patterns,
+                          decimals=6 if motion.skeleton is not None else None)
     suffix = Path(motion.source).suffix.lower() if motion.source else ""
     rows = []
     for i, (variant, ok, reason) in enumerate(results):
         path = _save(variant, out_dir, suffix) if ok else None
+        if path is not None:
+            changed = _changed_when_written(path, motion, params, pos_m, expected)
+            if changed:  # the file's precision changed a string: do not leave it behind
+                path.unlink()
+                path, ok = None, False
+                reason = (f"{len(changed)} channel(s) changed structure when written to "
+                          f"{suffix or 'the file'}: {', '.join(changed[:3])}")
+                results[i] = (variant, ok, reason)
         rows.append({"index": i + 1, "ok": ok, "file": str(path) if path else None,
                      "n_frames": variant.n_frames if variant is not None else None,
                      "duration_s": round(variant.duration, 6) if variant is not None else None,
