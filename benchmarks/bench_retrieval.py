@@ -153,7 +153,7 @@ def bench_lifecycle(rows: dict) -> None:
 
 
 def bench_simulate(repeats: int) -> None:
-    from store import Library
+    from store._library import Library
     from store._simulate import simulate
 
     samples = REPO / "store" / "data" / "samples"
@@ -163,6 +163,7 @@ def bench_simulate(repeats: int) -> None:
     motionlib = [str(script)] if script.exists() else [sys.executable, "-c", "from store.cli import main; main()"]
     try:
         s = time.perf_counter()
+        subprocess.run([*motionlib, "init", "--lib", str(lib_dir)], check=True, capture_output=True, cwd=REPO)
         subprocess.run([*motionlib, "ingest", str(samples), "--metadata", str(samples / "trials.csv"),
                         "--lib", str(lib_dir), "--json"], check=True, capture_output=True, cwd=REPO)
         print(f"bundled library ingested in {time.perf_counter() - s:.1f} s")
@@ -171,15 +172,19 @@ def bench_simulate(repeats: int) -> None:
                 "SELECT x_m, y_m, z_m FROM effectors e JOIN motions m ON m.id = e.motion_id "
                 "WHERE m.name = '02_06' AND e.effector = 'right_hand'").fetchone()
         target = np.asarray(final) + np.array([0.15, 0.0, 0.1])
-        inproc, sub = [], []
+        inproc, sub, retr, mom = [], [], [], []
         for i in range(repeats):
             s = time.perf_counter()
             with Library.open(lib_dir) as lib:
                 sim = simulate(lib, target, output=tmp / f"in{i}.bvh", store=True)
             inproc.append(time.perf_counter() - s)
+            retr.append(sim.retrieval_s)
+            mom.append(sum(a.time_s for a in sim.attempts))
         print(f"simulate in process (chosen {sim.chosen}, mode {sim.report.get('mode')}, "
-              f"hand error {sim.report.get('hand_error_m')}): median {np.median(inproc):.2f} s, "
-              f"min {min(inproc):.2f} s (n={repeats})")
+              f"hand error {sim.report.get('hand_error_m'):.1e} m): median {np.median(inproc):.2f} s, "
+              f"min {min(inproc):.2f} s (n={repeats}); of which retrieval (index check + rank) "
+              f"median {1e3 * np.median(retr):.1f} ms, load + task frame + MoM {np.median(mom):.2f} s, "
+              f"the rest (open, write BVH, store variant) {np.median(np.subtract(inproc, np.add(retr, mom))):.2f} s")
         for i in range(repeats):
             s = time.perf_counter()
             subprocess.run([*motionlib, "simulate", "--target", *map(str, target), "--lib", str(lib_dir),
@@ -197,7 +202,11 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=300)
     ap.add_argument("--repeats", type=int, default=5, help="simulate runs")
     ap.add_argument("--skip-simulate", action="store_true")
+    ap.add_argument("--only-simulate", action="store_true")
     args = ap.parse_args()
+    if args.only_simulate:
+        bench_simulate(args.repeats)
+        return
     res = bench_retrieval(args.n, args.queries)
     bench_lifecycle(res["rows"])
     if not args.skip_simulate:

@@ -25,8 +25,8 @@ ranking is exact (tested against :func:`rank_full_scan`).
 
 Persistence and invalidation: the index is written to ``<lib>/index/effectors.pkl``
 with a *fingerprint* of the library: row count, largest id and an XOR of row hashes
-of the ``effectors`` table, and the same over ``motions`` (id, subject stature and
-whether the motion is retrievable: current version of an ingested file).  Opening the
+of the retrievable motions (current versions of ingested files: id, subject stature)
+and of their ``effectors`` rows.  Opening the
 index recomputes the fingerprint (one aggregate query) and rebuilds the index when it
 differs, so any ingest, re-ingest, deletion or edit of a stored position invalidates
 it; a library opened read-only uses a rebuilt index in memory without writing it.
@@ -412,13 +412,16 @@ def _active_sql(con: Any) -> str:
 
 def library_fingerprint(con: Any) -> str:
     """Fingerprint of everything the index depends on (one aggregate query per table)."""
-    e = con.execute(
-        "SELECT count(*), coalesce(max(motion_id), 0), "
-        "coalesce(bit_xor(hash(motion_id, effector, joint, x_m, y_m, z_m)), 0) FROM effectors"
-    ).fetchone()
+    # only retrievable motions count: storing a variant (every simulate does) must not
+    # invalidate the index, superseding a motion must
     m = con.execute(f"SELECT count(*), coalesce(max(m.id), 0), "
-                    f"coalesce(bit_xor(hash(m.id, {_stature_sql(con)}, {_active_sql(con)})), 0) "
-                    "FROM motions m").fetchone()
+                    f"coalesce(bit_xor(hash(m.id, {_stature_sql(con)})), 0) "
+                    f"FROM motions m WHERE {_active_sql(con)}").fetchone()
+    e = con.execute(
+        "SELECT count(*), coalesce(max(e.motion_id), 0), "
+        "coalesce(bit_xor(hash(e.motion_id, e.effector, e.joint, e.x_m, e.y_m, e.z_m)), 0) "
+        f"FROM effectors e JOIN motions m ON m.id = e.motion_id WHERE {_active_sql(con)}"
+    ).fetchone()
     return json.dumps({"format": INDEX_FORMAT, "effectors": [int(v) for v in e],
                        "motions": [int(v) for v in m]})
 

@@ -114,6 +114,14 @@ def test_index_persisted_and_invalidated(tmp_path) -> None:
     assert sorted(index.motion_ids.tolist()) == [1, 2]
     assert index.statures[index.motion_ids == 2][0] == pytest.approx(1.8)
     assert open_index(lib)[1] == "loaded"
+    # storing a variant (each simulate does) keeps the index: variants are not candidates
+    lib.con.execute("INSERT INTO motions VALUES (5, 'variant', NULL, '{}')")
+    lib.con.execute("INSERT INTO effectors VALUES (5, 'right_hand', 'RightHand', 0.3, 0, 1)")
+    assert open_index(lib)[1] == "loaded"
+    # a stature added to the metadata invalidates
+    lib.con.execute("UPDATE motions SET meta = '{\"stature_m\": 1.7}' WHERE id = 1")
+    index, how = open_index(lib)
+    assert how == "rebuilt" and index.statures[index.motion_ids == 1][0] == pytest.approx(1.7)
     # a moved position (e.g. re-analysis) invalidates
     lib.con.execute("UPDATE effectors SET x_m = 0.45 WHERE motion_id = 1")
     index, how = open_index(lib)
