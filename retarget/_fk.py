@@ -204,18 +204,30 @@ class Pose:
     positions : ndarray, shape (F, N, 3)
         World positions in file units.
     rotations : ndarray, shape (F, N, 3, 3)
-        World orientation of each node's frame (an End Site has its joint's); assembled
-        on first access, since most callers (COM, effectors) need positions only.
+        World orientation of each node's frame (an End Site has its joint's).  Most
+        callers (COM, effectors, balance) need positions only, and storing nine
+        (N, F) orientation arrays doubles the time of a long motion's FK, so the
+        orientations of a long motion are computed on first access (a second pass).
     """
 
     names: tuple[str, ...]
     parents: np.ndarray
     n_joints: int
     positions: np.ndarray
-    rotation_entries: tuple = field(repr=False, default=())  # 3x3 nested (N, F) arrays
+    rotation_entries: tuple | None = field(repr=False, default=None)  # 3x3 nested (N, F) arrays
+    _lazy: tuple | None = field(repr=False, default=None)  # (plan, values) to compute them from
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "_index", {n: i for i, n in enumerate(self.names)})
+
+    def _entries(self) -> tuple:
+        if self.rotation_entries is None:
+            if self._lazy is None:
+                raise MotionLibError("pose has no orientations")
+            _, wr = _numpy_pass(*self._lazy, keep_rotations=True)
+            object.__setattr__(self, "rotation_entries", tuple(tuple(row) for row in wr))
+            object.__setattr__(self, "_lazy", None)
+        return self.rotation_entries
 
     @property
     def n_frames(self) -> int:
@@ -236,14 +248,14 @@ class Pose:
         return self.positions[:, self.index(name)]
 
     def rotation(self, node: str | int) -> np.ndarray:
-        """World orientation of one node over all frames, shape (F, 3, 3) (cheap)."""
+        """World orientation of one node over all frames, shape (F, 3, 3)."""
         i = self.index(node) if isinstance(node, str) else int(node)
-        e = self.rotation_entries
+        e = self._entries()
         return np.stack([np.stack([e[r][q][i] for q in range(3)], -1) for r in range(3)], -2)
 
     @cached_property
     def rotations(self) -> np.ndarray:
-        e = self.rotation_entries
+        e = self._entries()
         n, f = e[0][0].shape
         out = np.empty((f, n, 3, 3))
         for r in range(3):
@@ -418,23 +430,34 @@ def forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> Pose:
     """
     plan = _plan(skeleton)
     v = _as_values(plan, values)
-    f, n = v.shape[0], len(plan.names)
-    kernel = _small_kernel() if f <= _SMALL_FRAMES else None
+    kernel = _small_kernel() if v.shape[0] <= _SMALL_FRAMES else None
     if kernel is not None:
         k_rot, k_pos = kernel(np.ascontiguousarray(v), *plan.kernel_args)
         return Pose(names=plan.names, parents=plan.parents, n_joints=plan.n_joints,
                     positions=np.stack(list(k_pos), axis=-1).transpose(1, 0, 2),
                     rotation_entries=tuple(tuple(k_rot[r, q] for q in range(3)) for r in range(3)))
-    wr = [[np.empty((n, f)) for _ in range(3)] for _ in range(3)]
+    positions, _ = _numpy_pass(plan, v, keep_rotations=False)
+    # the values are copied so that later edits of the caller's array cannot change
+    # orientations computed on demand
+    return Pose(names=plan.names, parents=plan.parents, n_joints=plan.n_joints,
+                positions=positions, _lazy=(plan, v.copy()))
+
+
+def _numpy_pass(plan: _Plan, v: np.ndarray, *, keep_rotations: bool) -> tuple[np.ndarray, Soa | None]:
+    """Positions (F, N, 3) and, if asked, world rotations (SoA of (N, F)), by blocks."""
+    f, n = v.shape[0], len(plan.names)
+    wr_all = [[np.empty((n, f)) for _ in range(3)] for _ in range(3)] if keep_rotations else None
     wp = [np.empty((n, f)) for _ in range(3)]
     for start in range(0, f, _BLOCK):
         block = slice(start, min(start + _BLOCK, f))
         rot, trans = _local(plan, v[block])
-        _world(plan, rot, trans, [[e[:, block] for e in row] for row in wr], [e[:, block] for e in wp])
+        if wr_all is not None:
+            wr = [[e[:, block] for e in row] for row in wr_all]
+        else:
+            wr = [[np.empty((n, block.stop - block.start)) for _ in range(3)] for _ in range(3)]
+        _world(plan, rot, trans, wr, [e[:, block] for e in wp])
     # positions: a frame-major view of one joint-major array
-    return Pose(names=plan.names, parents=plan.parents, n_joints=plan.n_joints,
-                positions=np.stack(wp, axis=-1).transpose(1, 0, 2),
-                rotation_entries=tuple(tuple(row) for row in wr))
+    return np.stack(wp, axis=-1).transpose(1, 0, 2), wr_all
 
 
 # --------------------------------------------------------------------------- Jacobian

@@ -274,3 +274,15 @@ def test_few_frame_kernel_equals_the_numpy_path(shared_data, source):
         np.testing.assert_allclose(fast.positions, ref.positions, atol=1e-12)
         np.testing.assert_allclose(fast.rotations, ref.rotations, atol=1e-14)
         assert fast.names == ref.names
+
+
+def test_orientations_on_demand_use_the_values_of_the_call(samples_dir):
+    """Long motions compute orientations on first access; editing the caller's array
+    in between must not change them."""
+    motion = bvh.load(samples_dir / "02_06.bvh")
+    values = motion.values[:200].copy()
+    pose = forward_kinematics(motion.skeleton, values)
+    expected = _naive_fk(motion.skeleton, values[:200:50])[1]
+    values[:] = 0.0
+    np.testing.assert_allclose(pose.rotations[::50], expected, atol=1e-12)
+    np.testing.assert_allclose(pose.rotation("RightHand")[::50], expected[:, pose.index("RightHand")], atol=1e-12)
