@@ -33,7 +33,12 @@ import numpy as np
 from ._errors import AnalysisError
 from ._generalize import _backward, _steps, generalize_trajectory
 from ._params import TOL, SMSRParams
-from ._smsr import MotionStructure, structure_from_trajectory, structures_from_motion
+from ._smsr import (
+    ChannelStructure,
+    MotionStructure,
+    structure_from_trajectory,
+    structures_from_motion,
+)
 
 #: Margin of the jitter bounds (fraction of eps_dx): jittered points stay this far inside
 #: the symbol thresholds, so a draw never lands on a threshold by rounding.
@@ -120,6 +125,41 @@ def _jitter_values(rng: np.random.Generator, base: np.ndarray, string: str, eps:
     return out
 
 
+def _channel_variant(rng: np.random.Generator, x: np.ndarray, t: np.ndarray,
+                     ch: ChannelStructure, frames: np.ndarray, tout: np.ndarray, *,
+                     selected: bool, scale_a: float, reach_t: int, jit_a: float, gap: int,
+                     eps: float, params: SMSRParams, s_mode: str, tries: int,
+                     decimals: int | None) -> tuple[np.ndarray | None, str | None]:
+    """One channel of a variant: ``(column, None)``, or ``(None, why)`` when the boundary
+    frames collapse.  Jittered channels are redrawn until re-analysis keeps the string
+    (at most ``tries`` draws; the last one is kept)."""
+    base = np.array(ch.boundary_values, dtype=np.float64)
+    if selected and scale_a != 1.0:
+        steps = np.diff(base)
+        steps[np.frombuffer(ch.string.encode("ascii"), dtype=np.uint8) != ord("S")] *= scale_a
+        base = base[0] + np.concatenate([[0.0], np.cumsum(steps)])
+    random = selected and (reach_t > 0 or jit_a > 0)
+    column = None
+    for _attempt in range(tries if random else 1):
+        f, beta = frames, base
+        if selected and reach_t > 0 and np.all(np.diff(f) >= gap):
+            f = _jitter_frames(rng, f, reach_t, gap)
+        if selected and jit_a > 0:
+            jittered = _jitter_values(rng, beta, ch.string, eps, jit_a)
+            if jittered is not None:
+                beta = jittered
+        if np.any(np.diff(f) <= 0):
+            i = int(np.flatnonzero(np.diff(f) <= 0)[0])
+            return None, f"shrinks segment {i} ({ch.string[i]}) to less than one frame"
+        column = generalize_trajectory(x, t, ch, tout[f], beta, s_mode=s_mode, out_times=tout)
+        if decimals is not None:
+            column = np.round(column, decimals)
+        if not random or structure_from_trajectory(column, tout, params=params, eps_dx=eps,
+                                                   name=ch.name).string == ch.string:
+            break
+    return column, None
+
+
 def vary(values: object, times: object, structure: MotionStructure, *,
          duration_scale: float = 1.0, amplitude_scale: float = 1.0, jitter_time: float = 0.0,
          jitter_angle: float = 0.0, n: int = 1, seed: int = 0, params: SMSRParams | None = None,
@@ -196,6 +236,10 @@ def vary(values: object, times: object, structure: MotionStructure, *,
     unknown = sorted(selected - set(structure.names))
     if unknown:
         raise AnalysisError(f"vary: no channel {unknown[0]!r} in the structure")
+    for ch in structure.channels:
+        if ch.boundary_frames[-1] != vals.shape[0] - 1:
+            raise AnalysisError(f"vary: channel {ch.name}: the structure ends at frame "
+                                f"{ch.boundary_frames[-1]}, the motion has {vals.shape[0]} frames")
 
     n_frames = t.shape[0]
     dt = (t[-1] - t[0]) / (n_frames - 1)
@@ -229,39 +273,14 @@ def vary(values: object, times: object, structure: MotionStructure, *,
         new = np.empty((tout.shape[0], vals.shape[1]))
         failed = None
         for c, ch in enumerate(structure.channels):
-            base_beta = np.array(ch.boundary_values, dtype=np.float64)
-            random = ch.name in selected and (reach_t > 0 or jit_a > 0)
-            if ch.name in selected and scale_a != 1.0:
-                steps = np.diff(base_beta)
-                moving = np.frombuffer(ch.string.encode("ascii"), dtype=np.uint8) != ord("S")
-                steps[moving] *= scale_a
-                base_beta = base_beta[0] + np.concatenate([[0.0], np.cumsum(steps)])
-            for _attempt in range(tries if random else 1):
-                f, beta = base_frames[c], base_beta
-                if ch.name in selected:
-                    if reach_t > 0 and np.all(np.diff(f) >= gap):
-                        f = _jitter_frames(rng, f, reach_t, gap)
-                    if jit_a > 0:
-                        jittered = _jitter_values(rng, beta, ch.string, float(eps[c]), jit_a)
-                        if jittered is not None:
-                            beta = jittered
-                if np.any(np.diff(f) <= 0):
-                    i = int(np.flatnonzero(np.diff(f) <= 0)[0])
-                    failed = (f"channel {ch.name}: duration scale {scale_t:g} shrinks segment "
-                              f"{i} ({ch.string[i]}) to less than one frame")
-                    break
-                new[:, c] = generalize_trajectory(vals[:, c], t, ch, tout[f], beta,
-                                                  s_mode=s_mode, out_times=tout)
-                if decimals is not None:
-                    new[:, c] = np.round(new[:, c], decimals)
-                if not random:
-                    break
-                again = structure_from_trajectory(new[:, c], tout, params=params,
-                                                  eps_dx=float(eps[c]), name=ch.name)
-                if again.string == ch.string:
-                    break
+            column, failed = _channel_variant(
+                rng, vals[:, c], t, ch, base_frames[c], tout, selected=ch.name in selected,
+                scale_a=scale_a, reach_t=reach_t, jit_a=jit_a, gap=gap, eps=float(eps[c]),
+                params=params, s_mode=s_mode, tries=tries, decimals=decimals)
             if failed is not None:
+                failed = f"channel {ch.name}: duration scale {scale_t:g} {failed}"
                 break
+            new[:, c] = column
         if failed is not None:
             out.append(Variant(None, None, False, failed))
             continue

@@ -122,6 +122,8 @@ def test_vary_validates_its_arguments(clean):
         vary(values, t, ms, channels=["Nose.Xrotation"])
     with pytest.raises(AnalysisError, match=r"shape \(n_frames, 3\)"):
         vary(values[:, :2], t, ms)
+    with pytest.raises(AnalysisError, match="the structure ends at frame"):
+        vary(values[:-5], t[:-5], ms)
     bent = t.copy()
     bent[5:] += 0.003
     with pytest.raises(AnalysisError, match="uniform time axis"):
