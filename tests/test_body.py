@@ -278,3 +278,24 @@ def test_flight_has_no_support(shared_data):
     flight = ~bos.contact.any(axis=1)
     assert flight.sum() >= 10
     assert np.all(np.isneginf(bos.margin(center_of_mass(body, pose))[flight]))
+
+
+def test_height_alone_cannot_tell_swing_from_stance(shared_data):
+    """Why the contact rule has a speed test: in 02_01 the swing toe stays within 5 cm
+    of the floor, so without it the right foot never seems to leave the ground and
+    single support shrinks from three quarters of the walk (with it) to under a fifth."""
+    motion = _load(shared_data, "02_01")
+    body = body_model(motion.skeleton)
+    pose = forward_kinematics(motion.skeleton, motion.values)
+    bos = base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, fps=motion.fps,
+                          max_speed_m_s=None)
+    left, right = bos.foot_contact("left"), bos.foot_contact("right")
+    assert not np.any(right & ~left) and np.mean(left ^ right) < 0.2
+    with_speed = base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, fps=motion.fps)
+    assert np.mean(with_speed.foot_contact("left") ^ with_speed.foot_contact("right")) > 0.7
+    with pytest.raises(MotionLibError, match="floor must be 'motion', 'local' or a number"):
+        base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, floor="ground")
+    with pytest.raises(MotionLibError, match="unknown segment fractions 'zatsiorsky'"):
+        body_model(motion.skeleton, fractions="zatsiorsky")
+    with pytest.raises(MotionLibError, match="unknown naming scheme 'vicon'"):
+        body_model(motion.skeleton, scheme="vicon")
