@@ -134,14 +134,21 @@ class _Evaluator:
         self.com = w @ pos[self.mass_points]
         self.j_com = np.einsum("k,kij->ij", w, jac[1 + m:])
         self.frame_com = []
-        for fb in p.frames:
-            qf = fb.base_values.copy()
-            x_rec = fb.base_values[p.kb.variables]
-            qf[p.kb.variables] = x_rec + fb.gain * (x - p.base_values[p.kb.variables])
-            pf, rf = p.kb.pose(qf, fb.support_pose)
-            jf = p.kb.jacobian(qf, pf, rf, self.mass_points)
-            self.frame_com.append((w @ pf[self.mass_points],
-                                   np.einsum("k,kij->ij", w, jf) * fb.gain[None, :]))
+        if p.frames:
+            # all watched frames in one batched FK + Jacobian
+            var = p.kb.variables
+            qf = np.stack([fb.base_values for fb in p.frames])
+            gains = np.stack([fb.gain for fb in p.frames])
+            qf[:, var] = qf[:, var] + gains * (x - p.base_values[var])[None, :]
+            sp = None
+            if p.frames[0].support_pose is not None:
+                sp = (np.stack([fb.support_pose[0] for fb in p.frames]),
+                      np.stack([fb.support_pose[1] for fb in p.frames]))
+            pf, rf = p.kb.pose(qf, sp)
+            jf = p.kb.jacobian(qf, pf, rf, self.mass_points)              # (K, k, 3, n)
+            coms = np.einsum("k,fkj->fj", w, pf[:, self.mass_points])
+            jcoms = np.einsum("k,fkij->fij", w, jf) * gains[:, None, :]
+            self.frame_com = [(coms[i], jcoms[i]) for i in range(len(p.frames))]
         self.key = key
 
 

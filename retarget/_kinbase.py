@@ -169,58 +169,67 @@ class KinematicBase:
 
     def pose(self, values: np.ndarray, support_pose: tuple[np.ndarray, np.ndarray] | None = None
              ) -> tuple[np.ndarray, np.ndarray]:
-        """World positions (P, 3) and rotations (P, 3, 3) of one posture.
+        """World positions (P, 3) and rotations (P, 3, 3) of one posture (or K of them).
 
         Parameters
         ----------
-        values : ndarray, shape (C,)
-            All channel values of the frame (the root's as recorded).
+        values : ndarray, shape (C,) or (K, C)
+            All channel values of the frame(s) (the root's as recorded).
         support_pose : (R (3, 3), p (3,)), optional
-            Recorded world orientation and position of the support joint; required
-            in support mode.  The posture is moved rigidly so that the support joint
-            lands on it.
+            Recorded world orientation and position of the support joint (shapes
+            (K, 3, 3) and (K, 3) for K postures); required in support mode.  The
+            posture is moved rigidly so that the support joint lands on it.
+
+        Returns
+        -------
+        pos : ndarray, shape (P, 3) or (K, P, 3)
+        rot : ndarray, shape (P, 3, 3) or (K, P, 3, 3)
         """
-        pos, rot = self._forward(np.asarray(values, dtype=np.float64))
+        v = np.asarray(values, dtype=np.float64)
+        single = v.ndim == 1
+        pos, rot = self._forward(v.reshape(-1, v.shape[-1]))
         if self.support is not None:
             if support_pose is None:
                 raise RetargetError("support mode needs the support joint's recorded pose")
-            r_rec, p_rec = support_pose
-            r_m = r_rec @ rot[self.support].T
-            t_m = p_rec - r_m @ pos[self.support]
-            pos = pos @ r_m.T + t_m
-            rot = r_m @ rot
-        return pos, rot
+            r_rec = np.asarray(support_pose[0]).reshape(-1, 3, 3)
+            p_rec = np.asarray(support_pose[1]).reshape(-1, 3)
+            r_m = r_rec @ np.swapaxes(rot[:, self.support], 1, 2)                  # (K, 3, 3)
+            t_m = p_rec - np.einsum("kij,kj->ki", r_m, pos[:, self.support])
+            pos = np.einsum("kij,kpj->kpi", r_m, pos) + t_m[:, None, :]
+            rot = r_m[:, None] @ rot
+        return (pos[0], rot[0]) if single else (pos, rot)
 
     def _forward(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """FK of one frame (positions (P, 3), rotations (P, 3, 3)).
+        """FK of K frames (positions (K, P, 3), rotations (K, P, 3, 3)).
 
         :func:`retarget.forward_kinematics` is built for many frames at once; an
-        optimiser evaluates one posture per call, where its per-call set-up dominates.
-        This is the same transform chain (``T(offset + t) A R A^T``) for a single frame;
-        the tests check it against :func:`retarget.forward_kinematics`.
+        optimiser evaluates one (or a few) postures per call, where its per-call set-up
+        dominates.  This is the same transform chain (``T(offset + t) A R A^T``) for a
+        handful of frames; the tests check it against :func:`retarget.forward_kinematics`.
         """
+        k = v.shape[0]
         nj = len(self._offsets)  # type: ignore[attr-defined]
-        local = np.broadcast_to(np.eye(3), (nj, 3, 3)).copy()
+        local = np.broadcast_to(np.eye(3), (k, nj, 3, 3)).copy()
         for order, js, cols in self._fk_groups:  # type: ignore[attr-defined]
-            local[js] = euler_to_matrix(v[cols], order)
+            local[:, js] = euler_to_matrix(v[:, cols], order)
         for j, a in self._axes_a:  # type: ignore[attr-defined]
-            local[j] = a @ local[j] @ a.T
-        trans = self._offsets.copy()  # type: ignore[attr-defined]
+            local[:, j] = a @ local[:, j] @ a.T
+        trans = np.broadcast_to(self._offsets, (k, nj, 3)).copy()  # type: ignore[attr-defined]
         for j, ax, c in self._trans:  # type: ignore[attr-defined]
-            trans[j, ax] += v[c]
+            trans[:, j, ax] += v[:, c]
         ends = self._ends  # type: ignore[attr-defined]
-        pos = np.empty((nj + len(ends), 3))
-        rot = np.empty((nj + len(ends), 3, 3))
+        pos = np.empty((k, nj + len(ends), 3))
+        rot = np.empty((k, nj + len(ends), 3, 3))
         parents = self._parents  # type: ignore[attr-defined]
-        rot[0] = local[0]
-        pos[0] = trans[0]
+        rot[:, 0] = local[:, 0]
+        pos[:, 0] = trans[:, 0]
         for j in range(1, nj):
             p = parents[j]
-            rot[j] = rot[p] @ local[j]
-            pos[j] = pos[p] + rot[p] @ trans[j]
+            rot[:, j] = rot[:, p] @ local[:, j]
+            pos[:, j] = pos[:, p] + (rot[:, p] @ trans[:, j, :, None])[..., 0]
         if len(ends):
-            rot[nj:] = rot[ends]
-            pos[nj:] = pos[ends] + np.einsum("eij,ej->ei", rot[ends], self._end_offsets)  # type: ignore[attr-defined]
+            rot[:, nj:] = rot[:, ends]
+            pos[:, nj:] = pos[:, ends] + np.einsum("keij,ej->kei", rot[:, ends], self._end_offsets)  # type: ignore[attr-defined]
         return pos, rot
 
     def jacobian(self, values: np.ndarray, pos: np.ndarray, rot: np.ndarray,
@@ -229,31 +238,38 @@ class KinematicBase:
 
         Parameters
         ----------
-        values : ndarray, shape (C,)
-        pos, rot : ndarray, shapes (P, 3) and (P, 3, 3)
+        values : ndarray, shape (C,) or (K, C)
+        pos, rot : ndarray, shapes (P, 3) and (P, 3, 3), or with a leading K
             From :meth:`pose` for the same ``values``.
         points : ndarray, shape (k,), int
             Point indices.
 
         Returns
         -------
-        ndarray, shape (k, 3, n)
+        ndarray, shape (k, 3, n) or (K, k, 3, n)
             File units per degree.
         """
+        v = np.asarray(values, dtype=np.float64)
+        single = v.ndim == 1
+        v = v.reshape(-1, v.shape[-1])
+        pos = pos.reshape(v.shape[0], -1, 3)
+        rot = rot.reshape(v.shape[0], -1, 3, 3)
         n = len(self.variables)
-        frames = np.empty((n, 3, 3))
-        r_parent = rot[self._parent] @ self._amat  # type: ignore[attr-defined]
+        frames = np.empty((v.shape[0], n, 3, 3))
+        r_parent = rot[:, self._parent] @ self._amat  # type: ignore[attr-defined]
         for order, idx, cols in self._groups:  # type: ignore[attr-defined]
             if order:
-                frames[idx] = r_parent[idx] @ euler_to_matrix(values[cols], order)
+                frames[:, idx] = r_parent[:, idx] @ euler_to_matrix(v[:, cols], order)
             else:
-                frames[idx] = r_parent[idx]
-        omega = frames[np.arange(n), :, self._axis]  # type: ignore[attr-defined]  # (n, 3)
-        origin = pos[self._joint]  # type: ignore[attr-defined]
-        lever = pos[points][None, :, :] - origin[:, None, :]            # (n, k, 3)
-        j = np.cross(omega[:, None, :], lever)                           # (n, k, 3)
-        j *= (self._sign[:, None] * self._mask[:, points])[:, :, None] * DEG  # type: ignore[attr-defined]
-        return j.transpose(1, 2, 0)
+                frames[:, idx] = r_parent[:, idx]
+        # column ``axis`` of each channel's frame: its rotation axis in world
+        omega = np.swapaxes(frames, 2, 3)[:, np.arange(n), self._axis]  # type: ignore[attr-defined]  # (K, n, 3)
+        origin = pos[:, self._joint]  # type: ignore[attr-defined]
+        lever = pos[:, points][:, None, :, :] - origin[:, :, None, :]      # (K, n, k, 3)
+        j = np.cross(omega[:, :, None, :], lever)                          # (K, n, k, 3)
+        j *= (self._sign[:, None] * self._mask[:, points])[None, :, :, None] * DEG  # type: ignore[attr-defined]
+        j = j.transpose(0, 2, 3, 1)
+        return j[0] if single else j
 
 
 # ---------------------------------------------------------------------- whole motion

@@ -68,6 +68,9 @@ class MoMSettings:
         How much further outside a frame that was already outside may go (SPEC: 1 cm).
     max_repairs : int
         Rounds of repair (re-solving Eq. 6 with shrunk intervals / more margin).
+    safe_all : bool
+        On the first changed string, give every constrained channel landmark-preserving
+        bounds (one repair round) rather than only the channels whose string changed.
     maxiter : int
         SLSQP iterations.
     """
@@ -78,6 +81,7 @@ class MoMSettings:
     balance_slack_m: float = 0.01
     max_repairs: int = 8
     maxiter: int = 300
+    safe_all: bool = True
 
     def as_dict(self) -> dict[str, float]:
         return {k: float(v) for k, v in self.__dict__.items()}
@@ -280,7 +284,8 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
         for side, foot in feet.items():
             if any(support_idx in _ancestors_of(sk, _node_joint(sk, n)) for n in foot.points):
                 continue  # the support foot itself
-            free_foot, free_points = side, list(foot.points)
+            # ankle and toe tip fix the foot on the floor (3 points would be redundant)
+            free_foot, free_points = side, [p for p in (foot.ankle, foot.toe_tip or foot.toe) if p]
             for n in free_points:
                 # a point moves with its joint's ancestors (an End Site also with its joint)
                 j = _node_joint(sk, n)
@@ -311,8 +316,8 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
     # no foot on the floor at the final frame (flight): no balance constraint to impose
     all_edges = balance.edges(pose_in, last) if np.isfinite(m_last) else np.zeros((0, 3))
     com_in = balance.com(pose_in)
-    near = EDGE_RANGE_M / unit
-    edges = _near_edges(all_edges, [com_in[last, balance.floor_axes]], near)
+    edge_range = EDGE_RANGE_M / unit
+    edges = _near_edges(all_edges, [com_in[last, balance.floor_axes]], edge_range)
     prob_kw = dict(kb=kb, base_values=motion.values[-1].copy(), support_pose=sup_pose,
                    effector=kb.index(effector), target=target, closure_points=closure,
                    closure_targets=pose_in.positions[last, closure], com_weights=balance.com_weights(kb.names),
@@ -335,10 +340,10 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
         if not feasible:
             # SLSQP may stall far from a feasible point: start again from the closest
             # reachable posture, which is feasible whenever the target is reachable
-            near = closest_reachable(prob, x_ref, maxiter=settings.maxiter)
-            if near.hand_error * unit < 0.25 * settings.hand_tolerance_m:
-                sol = solve_final_posture(prob, x_ref, start=near.x, maxiter=settings.maxiter)
-                eq6_iters += near.iterations + sol.iterations
+            closest = closest_reachable(prob, x_ref, maxiter=settings.maxiter)
+            if closest.hand_error * unit < 0.25 * settings.hand_tolerance_m:
+                sol = solve_final_posture(prob, x_ref, start=closest.x, maxiter=settings.maxiter)
+                eq6_iters += closest.iterations + sol.iterations
                 feasible = _feasible(sol, unit, settings)
         if not feasible:
             # no final posture meets the target under the constraints the repairs have
@@ -372,10 +377,24 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
                         eps, effector, target, free_points, settings)
         best = (sol, values, points, check)
         com_out = check["com"]
-        edges = _near_edges(all_edges, [com_in[last, balance.floor_axes], com_out[last, balance.floor_axes]], near)
+        edges = _near_edges(all_edges, [com_in[last, balance.floor_axes], com_out[last, balance.floor_axes]], edge_range)
         bad = check["failing_columns"]
         if (not bad and check["frames_out_of_balance"] == 0) or round_ == settings.max_repairs:
             break
+        if settings.safe_all and any(check["why"][c].startswith("string") for c in bad) and not safe.all():
+            # one changed string: every channel moves to landmark-preserving bounds at once
+            # (strings then hold by construction), instead of one repair round per channel
+            for i, c in enumerate(columns):
+                if not safe[i]:
+                    safe[i] = True
+                    a, b = final_capacity(structure[c], float(eps[c]), None,
+                                          safe=(motion.values[:, c], motion.times, params))
+                    lo[i], hi[i] = max(lo[i], min(a, x_ref[i])), min(hi[i], max(b, x_ref[i]))
+            repairs.append(f"round {round_ + 1}: strings changed ("
+                           + ", ".join(f"{motion.channels[c].name} {check['why'][c]}" for c in bad
+                                       if check["why"][c].startswith("string"))
+                           + "); landmark-preserving bounds for every channel from now on")
+            bad = [c for c in bad if not check["why"][c].startswith("string")]
         for c in bad:
             i = columns.index(c)
             if not safe[i] and check["why"][c].startswith("string"):
@@ -397,7 +416,7 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
                 com_margin = com_margin + max(check["balance_deficit"], 0.002 / unit)
             probe = _probe_values(motion, structure, columns, sol.x, x_ref, eps, rom, s_mode, safe, params)
             frames = _frame_constraints(motion, values, probe, columns, sol.x, x_ref, watched, pose_in,
-                                        support_idx, balance, last, com_in, com_out, near)
+                                        support_idx, balance, last, com_in, com_out, edge_range)
             repairs.append(f"round {round_ + 1}: {check['frames_out_of_balance']} frames out of balance "
                            f"(worst at frame {check['balance_worst_frame']}); Eq. 6 now also keeps the COM "
                            f"of frames {', '.join(str(f) for f in sorted(new))} inside their base of support")
@@ -658,8 +677,6 @@ def _raise_infeasible(motion: Motion, prob: PostureProblem, x_ref: np.ndarray, s
     for fb, slack in zip(prob.frames, near.frame_slack):
         if slack < tight:
             limits.append(f"COM at the edge of the base of support in frame {fb.frame}")
-    if len(prob.closure_points):
-        limits.append("free foot held on its recorded position")
     if limits:
         reason += "; limited by " + ", ".join(limits[:8]) + (" ..." if len(limits) > 8 else "")
     if repairs:

@@ -1,0 +1,113 @@
+"""``motionlib retarget`` (MoM) and ``motionlib plot retarget`` (the paper's Figs. 6/7)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from ._common import default_lib, echo_json, main, note
+from ._search import plot
+
+_TRIPLE = click.Tuple([float, float, float])
+
+
+def _lib_given(ctx: click.Context) -> bool:
+    src = ctx.get_parameter_source("lib")
+    return src is not None and src.name not in ("DEFAULT", "DEFAULT_MAP")
+
+
+@main.command("retarget")
+@click.argument("ref")
+@click.option("--target", type=_TRIPLE, default=None, metavar="X Y Z",
+              help="New effector target, metres (task frame unless --frame world).")
+@click.option("--offset", type=_TRIPLE, default=None, metavar="DX DY DZ",
+              help="Target relative to the recorded final effector position, metres.")
+@click.option("--frame", type=click.Choice(["task", "world"]), default="task", show_default=True,
+              help="task: X forward, Y left, Z up from the support toe; world: the file's own axes.")
+@click.option("--effector", default=None, help="Joint or End Site (default: the right hand).")
+@click.option("--support", default="auto", show_default=True,
+              help="Support joint, or auto (the foot joint that moves least).")
+@click.option("--mode", type=click.Choice(["support", "fixed-root"]), default="support", show_default=True)
+@click.option("--rom", "rom_file", type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              default=None, help="CSV channel,lower_deg,upper_deg overriding the ROM table.")
+@click.option("--rom-margin", type=float, default=20.0, show_default=True,
+              help="Widening (deg) of the percentile range of channels without an anatomical limit.")
+@click.option("--skip-frames", default="auto", show_default=True,
+              help="Leading frames to drop from a file (auto: the converter's T-pose).")
+@click.option("--lib", "lib", type=click.Path(file_okay=False, path_type=Path), default=default_lib,
+              show_default="$MOTIONLIB_LIB or ./library",
+              help="Library (for IDs; given explicitly, the result is stored as a variant).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="Output BVH.")
+@click.option("--json", "as_json", is_flag=True, help="Print the verification report as JSON.")
+@click.pass_context
+def retarget_cmd(ctx: click.Context, ref: str, target, offset, frame: str, effector: str | None,
+                 support: str, mode: str, rom_file: Path | None, rom_margin: float, skip_frames: str,
+                 lib: Path, output: Path, as_json: bool) -> None:
+    """Adapt a motion (file or library ID) so that the hand reaches a new target (MoM).
+
+    Keeps every constrained channel's structure string, the joints' normal range of
+    motion and static balance; prints the verification report.  An infeasible target
+    is an error with the reason and the closest reachable point.
+
+    Example: motionlib retarget 02_06.bvh --offset 0 0 0.3 -o up.bvh --json
+    """
+    from .._retarget import retarget_motion
+
+    report = retarget_motion(ref, target=target, offset=offset, frame=frame, effector=effector,
+                             support=support, mode=mode, rom_file=rom_file, lib=lib,
+                             store=_lib_given(ctx), output=output, skip_frames=skip_frames,
+                             margin_deg=rom_margin)
+    if as_json:
+        echo_json(report)
+        return
+    for n in report["notes"]:
+        note(n)
+    ok = all(report["strings_equal"].values())
+    click.echo(f"{report['source']} -> {report['output']}  ({report['mode']} mode"
+               f"{', support ' + report['support'] if report['support'] else ''})")
+    click.echo(f"  target (task frame, m): {', '.join(f'{v:.3f}' for v in report['target_task_m'])}")
+    click.echo(f"  hand error: {report['hand_error_m'] * 1000:.4f} mm")
+    click.echo(f"  ROM: max excess {report['rom_max_excess_deg']:.4f} deg ({report['rom_worst_channel']})")
+    click.echo(f"  balance: {report['frames_out_of_balance']} frames out of balance, worst COM margin "
+               f"{report['com_margin_min_m'] * 100:.1f} cm (frame {report['com_margin_min_frame']})")
+    click.echo(f"  structure: {sum(report['strings_equal'].values())}/{len(report['strings_equal'])} "
+               f"constrained channels keep their string{'' if ok else ' (NOT ALL)'}")
+    s = report["solver"]
+    click.echo(f"  solver: {s['message']} ({s['iterations']} iterations, {len(s['repairs'])} repairs), "
+               f"Eq. 6 = {s['eq6_objective']:.4g} deg^2, Eq. 7 = {s['eq7_objective']:.4g} deg^2/s, "
+               f"{report['time_s']:.2f} s")
+    if report["mode_reason"]:
+        note(f"  kinematic base: {report['mode_reason']}")
+    if report.get("variant_id") is not None:
+        click.echo(f"  stored as variant {report['variant_id']}")
+
+
+@plot.command("retarget")
+@click.argument("ref")
+@click.option("--distance", type=float, default=0.3, show_default=True,
+              help="Distance of the six new targets from the original, metres (task frame).")
+@click.option("--slices", type=int, default=4, show_default=True, help="Time slices per variant.")
+@click.option("--effector", default=None, help="Joint or End Site (default: the right hand).")
+@click.option("--mode", type=click.Choice(["support", "fixed-root"]), default="support", show_default=True)
+@click.option("--skip-frames", default="auto", show_default=True)
+@click.option("--lib", "lib", type=click.Path(file_okay=False, path_type=Path), default=default_lib,
+              show_default="$MOTIONLIB_LIB or ./library", help="Library (for IDs).")
+@click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="PNG, SVG or PDF.")
+def plot_retarget_cmd(ref: str, distance: float, slices: int, effector: str | None, mode: str,
+                      skip_frames: str, lib: Path, output: Path) -> None:
+    """Figs. 6/7: the original motion and its six MoM variants (up, down, forward,
+    backward, left, right), stick figures at several time slices, targets marked.
+
+    Example: motionlib plot retarget 02_06.bvh -o fig6.png
+    """
+    from ..plots_retarget import retarget_figure
+
+    info = retarget_figure(ref, output, lib=lib, distance_m=distance, slices=slices,
+                           effector=effector, mode=mode, skip_frames=skip_frames)
+    for row in info["variants"]:
+        state = "ok" if row["ok"] else f"infeasible ({row['reason']})"
+        note(f"  {row['label']:8s} {state}")
+    note(f"wrote {output}")
