@@ -334,11 +334,11 @@ class Library:
         return [dict(zip(keys, r)) for r in cur.fetchall()]
 
     def _where_sql(self, where: str, param_set: int | None, args: list[Any]) -> str:
-        """SQL condition on ``motions m`` for a ``--where`` query (hook for ``store.query``).
+        """SQL condition on ``motions m`` for a ``--where`` query (``store.query``'s filter).
 
-        ``store.query.compile_query(ast, param_set_id)`` returns ``(sql, params)``: either a
-        condition on the alias ``m`` or a ``SELECT`` whose first column is ``motions.id``;
-        its positional parameters are appended to ``args``.
+        ``store.query.compile_filter(text, param_set_id, alias="m")`` returns a
+        parameterised WHERE expression over ``motions``; its parameters are appended to
+        ``args``.
         """
         try:
             from store import query
@@ -346,12 +346,8 @@ class Library:
             raise MotionLibError("--where needs the structure query module store.query, "
                                  "which is not installed") from e
         pid = self.param_set(param_set)[0]
-        sql, params = query.compile_query(query.parse(where), pid)
-        if isinstance(params, dict):
-            raise MotionLibError("store.query returned named parameters; ls expects positional")
+        sql, params = query.compile_filter(where, pid, alias="m")
         args.extend(params or [])
-        if sql.lstrip().upper().startswith(("SELECT", "WITH")):
-            return f"m.id IN (SELECT #1 FROM ({sql}))"
         return f"({sql})"
 
     def motion_info(self, ref: str | int) -> dict[str, Any]:
@@ -492,6 +488,12 @@ class Library:
         src_row = self.con.execute("SELECT subject, trial, description, category FROM motions "
                                    "WHERE id = ?", [src]).fetchone()
         metadata = dict(zip(("subject", "trial", "description", "category"), src_row))
+        # A variant gets its own human-usable name (``02_06+retarget1``) so that the
+        # source's stem stays unambiguous as an ID.
+        src_name = self.con.execute("SELECT name FROM motions WHERE id = ?", [src]).fetchone()[0]
+        n_prev = self.con.execute("SELECT count(*) FROM variants WHERE source_motion_id = ?",
+                                  [src]).fetchone()[0]
+        motion = replace(motion, name=f"{src_name}+{kind}{int(n_prev) + 1}")
         prepared = prepare_motion(motion, params=sparams, param_set_id=pid, eps_dx_position_m=pos_m,
                                   metadata=metadata, origin="variant")
         prepared = replace(prepared, variant={"source_motion_id": src, "kind": str(kind),
