@@ -33,6 +33,8 @@ class Attempt:
     ok: bool
     reason: str = ""
     time_s: float = 0.0
+    #: Distance from the target to the closest point MoM could reach (m), when it said.
+    shortfall_m: float | None = None
 
 
 class NoFeasibleCandidate(RetargetError):
@@ -95,7 +97,8 @@ class Simulation:
             "chosen": self.chosen,
             "chosen_motion_id": self.chosen_motion_id,
             "ranking": self.ranking,
-            "attempts": [{"id": a.id, "ok": a.ok, "reason": a.reason, "time_s": a.time_s}
+            "attempts": [{"id": a.id, "ok": a.ok, "reason": a.reason, "time_s": a.time_s,
+                          "shortfall_m": a.shortfall_m}
                          for a in self.attempts],
             "target_task_m": [float(v) for v in self.target_task_m],
             "target_world": [float(v) for v in self.target_world],
@@ -257,7 +260,12 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
                                       dtype=np.float64).reshape(3)
             result = mom(motion, target_world, effector=c.joint, **(mom_options or {}))
         except RetargetError as e:
-            attempts.append(Attempt(c, label, False, str(e), time.perf_counter() - t0))
+            closest = getattr(e, "closest_world", None)
+            shortfall = None
+            if closest is not None and motion.unit_m:
+                shortfall = float(np.linalg.norm(np.asarray(closest, dtype=np.float64).reshape(3)
+                                                 - target_world) * motion.unit_m)
+            attempts.append(Attempt(c, label, False, str(e), time.perf_counter() - t0, shortfall))
             continue
         attempts.append(Attempt(c, label, True, "", time.perf_counter() - t0))
         return c, motion, result, target_world, attempts

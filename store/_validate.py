@@ -243,8 +243,10 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         except NoFeasibleCandidate as e:
             row.update(predicted_from=None, rms_deg=None, final_posture_deg=None, path_cm=None,
                        mom_mode=None, mom_error=str(e),
-                       mom_failures=[{"id": a.id, "kind": failure_kind(a.reason), "reason": a.reason}
-                                     for a in e.attempts])
+                       mom_failures=[{"id": a.id, "kind": failure_kind(a.reason), "reason": a.reason,
+                                      "shortfall_m": a.shortfall_m} for a in e.attempts])
+            short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
+            row["mom_shortfall_cm"] = 100.0 * min(short) if short else None
         row.update(baseline_nearest_rms_deg=base_a.rms_deg,
                    baseline_nearest_final_posture_deg=base_a.final_posture_deg,
                    baseline_nearest_path_cm=base_a.path_cm,

@@ -70,63 +70,76 @@ def test_wrap() -> None:
 
 
 @pytest.fixture(scope="module")
-def dribble_lib(shared_data, tmp_path_factory):
+def val_lib(shared_data, tmp_path_factory):
+    """The reach/lift 02_06 and a copy cut 0.5 s short (final hands 6 mm apart: MoM's
+    easy case), and two forward-dribble takes 42 cm apart (MoM, fixed-root because the
+    feet move, may or may not reach: the row then carries MoM's reason)."""
     from store._ingest import ingest
     from store._library import Library
 
-    # two takes of one task whose final hand positions are 42 cm apart: MoM (fixed-root,
-    # the feet move) adapts 06_03 to 06_05's target but not the other way round, so both
-    # branches of a row (simulated / MoM's reason) are exercised in a few seconds
-    files = [shared_data / "cmu" / "bvh" / "06" / f"06_0{i}.bvh" for i in (3, 5)]
+    cmu = shared_data / "cmu" / "bvh"
+    files = [cmu / "02" / "02_06.bvh", cmu / "06" / "06_03.bvh", cmu / "06" / "06_05.bvh"]
     path = tmp_path_factory.mktemp("vallib") / "lib"
     with Library.open(path, create=True) as lib:
         res = ingest(lib, files, metadata=shared_data / "cmu" / "trials.csv", jobs=1)
-        assert res.ingested == 2 and not res.failed
+        assert res.ingested == 3 and not res.failed
+        m = lib.load_motion("02_06")
+        cut = replace(m, name="02_06_cut", source=None, values=m.values[:-60], times=m.times[:-60])
+        lib.add_motion(cut, metadata={"description": "bend over, scoop up, rise (cut)", "subject": "2"})
     return path
 
 
-def test_validate_leave_one_out(dribble_lib) -> None:
+def test_validate_leave_one_out(val_lib) -> None:
     from retarget._taskframe import task_frame
     from store._library import Library
     from store._validate import effector_path_task_m, validate
 
-    with Library.open(dribble_lib, read_only=True) as lib:
-        doc = validate(lib, 'description ~ "forward dribble"', top=1)
+    with Library.open(val_lib, read_only=True) as lib:
+        doc = validate(lib, 'description ~ "scoop"', top=1)
         rows = doc["rows"]
-        assert sorted(r["id"] for r in rows) == ["06_03", "06_05"]
-        assert {r["id"]: r["nearest"] for r in rows} == {"06_03": "06_05", "06_05": "06_03"}
-        assert rows[0]["nearest_distance_m"] == pytest.approx(rows[1]["nearest_distance_m"])
-        assert 0.3 < rows[0]["nearest_distance_m"] < 0.6
+        assert sorted(r["id"] for r in rows) == ["02_06", "02_06_cut"]
+        assert {r["id"]: r["nearest"] for r in rows} == {"02_06": "02_06_cut", "02_06_cut": "02_06"}
         for r in rows:
-            assert r["nearest"] != r["id"]                  # the hidden motion is never its own sample
-            for k in ("baseline_nearest_rms_deg", "baseline_ik_rms_deg"):
-                assert np.isfinite(r[k]) and r[k] > 0
+            assert r["nearest_distance_m"] < 0.01
+            # a 6 mm change of the final hand position: MoM adapts it
+            assert r["predicted_from"] == r["nearest"] and r["hand_error_m"] < 1e-3
+            assert r["mom_mode"] in ("support", "fixed-root")
+            for k in ("rms_deg", "final_posture_deg", "path_cm", "baseline_nearest_rms_deg",
+                      "baseline_ik_rms_deg"):
+                assert np.isfinite(r[k]) and r[k] >= 0
             # baseline (a) recomputed here from the two stored motions
             real, sample = lib.load_motion(r["motion_id"]), lib.load_motion(r["nearest"])
             again = compare(sample, effector_path_task_m(sample, "RightHand", task_frame(sample)),
                             real, effector_path_task_m(real, "RightHand", task_frame(real)))
             assert r["baseline_nearest_rms_deg"] == pytest.approx(again.rms_deg)
             assert r["baseline_nearest_path_cm"] == pytest.approx(again.path_cm)
-            if r["rms_deg"] is not None:
-                assert r["predicted_from"] != r["id"] and r["hand_error_m"] < 1e-3
-                assert r["mom_mode"] in ("support", "fixed-root")
-            else:
-                assert r["mom_error"]
+            # MoM moved the final hand by millimetres: the prediction stays near the sample
+            assert abs(r["rms_deg"] - r["baseline_nearest_rms_deg"]) < 1.0
         s = doc["summary"]
-        assert s["n"] == 2 and s["n_simulated"] + s["n_failed"] == 2
-        assert s["n_simulated"] >= 1
+        assert s["n"] == 2 and s["n_simulated"] == 2 and s["n_failed"] == 0
         assert s["mean_baseline_nearest_rms_deg"] == pytest.approx(
             np.mean([r["baseline_nearest_rms_deg"] for r in rows]))
+        assert s["paired_mean_rms_deg"] == pytest.approx(np.mean([r["rms_deg"] for r in rows]))
 
 
-def test_cli_validate_json_and_errors(dribble_lib) -> None:
+def test_cli_validate_json_and_errors(val_lib) -> None:
     from store.cli import main
 
     res = CliRunner().invoke(main, ["validate", "--where", 'description ~ "forward dribble"',
-                                    "--lib", str(dribble_lib), "--top", "1", "--json"])
+                                    "--lib", str(val_lib), "--top", "1", "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
+    rows = doc["rows"]
+    assert sorted(r["id"] for r in rows) == ["06_03", "06_05"]
     assert {"id", "predicted_from", "rms_deg", "final_posture_deg", "path_cm",
-            "baseline_nearest_rms_deg", "baseline_ik_rms_deg"} <= set(doc["rows"][0])
-    bad = CliRunner().invoke(main, ["validate", "--where", 'description ~ "walk"', "--lib", str(dribble_lib)])
+            "baseline_nearest_rms_deg", "baseline_ik_rms_deg"} <= set(rows[0])
+    for r in rows:
+        assert 0.3 < r["nearest_distance_m"] < 0.6
+        if r["rms_deg"] is None:           # MoM said why, per candidate
+            assert r["mom_failures"] and r["mom_failures"][0]["id"] == r["nearest"]
+            assert r["mom_failures"][0]["kind"] in ("structure change", "out of reach", "balance", "ROM", "other")
+    table = CliRunner().invoke(main, ["validate", "--where", 'description ~ "scoop"', "--lib", str(val_lib),
+                                      "--top", "1"])
+    assert table.exit_code == 0 and "02_06_cut" in table.output and "simulated by MoM" in table.output
+    bad = CliRunner().invoke(main, ["validate", "--where", 'description ~ "walk"', "--lib", str(val_lib)])
     assert bad.exit_code == 1 and "at least 2 motions" in bad.output

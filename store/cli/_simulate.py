@@ -121,7 +121,9 @@ def validation_table(rows: list[dict]) -> list[dict]:
         if r.get("mom_mode"):
             return r["mom_mode"]
         kinds = sorted({f["kind"] for f in r.get("mom_failures", ())})
-        return f"failed ({', '.join(kinds)})" if kinds else "failed"
+        short = r.get("mom_shortfall_cm")
+        miss = f"; {short:.0f} cm short" if short is not None else ""
+        return f"failed ({', '.join(kinds)}{miss})" if kinds else "failed"
 
     return [{"id": r["id"], "nearest": r.get("nearest") or "-", "mom": mom(r),
              "from": r.get("predicted_from") or "-",
