@@ -53,6 +53,13 @@ def test_ls_json_fields(lib_dir):
     assert r["source_path"].endswith("samples/02_06.bvh")
 
 
+def test_ls_where_uses_the_structure_query(lib_dir):
+    res = CliRunner().invoke(main, ["ls", "--lib", str(lib_dir), "--json", "--where",
+                                    'category = "walk"'])
+    assert res.exit_code == 0, res.output
+    assert sorted(r["id"] for r in json.loads(res.stdout)) == ["02_01", "02_02"]
+
+
 def test_show_json_matches_structure_of_the_file(lib_dir, samples_dir):
     res = CliRunner().invoke(main, ["show", "02_06", "--lib", str(lib_dir), "--json"])
     assert res.exit_code == 0, res.output
@@ -163,7 +170,8 @@ def test_add_variant_is_stored_like_a_motion(tmp_path, samples_dir):
         back = lib.load_motion(vid)
         np.testing.assert_array_equal(back.values, values)
         info = lib.motion_info(vid)
-        assert info["origin"] == "variant" and info["id"] == "02_01~mom"
+        assert info["origin"] == "variant" and info["id"] == "02_01+mom1"
+        assert lib.resolve("02_01") != vid  # the source stem stays unambiguous
         assert info["variant_of"]["source_motion_id"] == lib.resolve("02_01")
         assert info["variant_of"]["target"] == [0.4, -0.2, 1.1]
         assert info["variant_of"]["report"]["hand_error_m"] == 0.0004
