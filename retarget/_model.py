@@ -76,7 +76,9 @@ class Joint:
         Position relative to the parent joint, in the parent's frame, file units.
     channels : tuple of str
         BVH keywords in file order (``("Zrotation", "Yrotation", "Xrotation")``).  The
-        local transform is ``T(offset + translation) @ A @ R(rotations, file order) @ A.T``.
+        local transform is ``T(p) @ A @ R(rotations, file order) @ A.T`` where ``p`` is the
+        offset with each position channel replacing its coordinate (as pybvh and Blender do:
+        real files repeat the root height in both OFFSET and Yposition).
     end_site : ndarray, shape (3,) or None
         Offset of the joint's End Site, if it has one.
     axis : ndarray, shape (3, 3) or None
