@@ -60,12 +60,15 @@ def _draw(ax: Any, motion: Any, frame: Any, effector: str, slices: int, title: s
     pts = frame.to_task(pose.positions)                       # (F, N, 3) metres
     parents = pose.parents
     frames = np.linspace(0, motion.n_frames - 1, max(slices, 1)).round().astype(int)
+    from mpl_toolkits.mplot3d.art3d import Line3DCollection
+
+    bones = np.arange(1, len(parents))
     for k, f in enumerate(frames):
         shade = 0.25 + 0.75 * (k + 1) / len(frames)
-        for n in range(1, len(parents)):
-            a, b = pts[f, n], pts[f, parents[n]]
-            ax.plot(*zip(a, b), color=(0.1, 0.2, 0.6, shade), lw=1.2)
-    hand = pts[:, pose.index(effector)]
+        # one collection per slice: a line object per bone makes 3-D drawing slow
+        segs = np.stack([pts[f, bones], pts[f, parents[bones]]], axis=1)
+        ax.add_collection3d(Line3DCollection(segs, colors=[(0.1, 0.2, 0.6, shade)], linewidths=1.2))
+    hand = pts[::4, pose.index(effector)]
     ax.plot(hand[:, 0], hand[:, 1], hand[:, 2], color="tab:orange", lw=0.8)
     _crosshair(ax, original, 0.08, 2.5, "black")
     for p, lw in targets:

@@ -209,3 +209,20 @@ def test_cli_retarget_json_and_infeasible(shared_data, tmp_path):
     assert "closest reachable point" in res.output and "task frame" in res.output
     res = CliRunner().invoke(main, ["retarget", src, "-o", str(tmp_path / "y.bvh")])
     assert res.exit_code == 1 and "exactly one of --target" in res.output
+
+
+def test_figure_6_of_the_six_variants(six, m0206, frame, final_task, tmp_path):
+    from store.plots_retarget import draw_retarget_figure, six_targets
+
+    goals = six_targets(final_task, 0.3)
+    rows = []
+    for label, (_, r) in six.items():
+        np.testing.assert_allclose(frame.to_world(goals[label]), six[label][0])
+        ok = not isinstance(r, RetargetError)
+        rows.append({"label": label, "target_task_m": goals[label], "result": r if ok else None,
+                     "error": None if ok else r})
+    for suffix in ("png", "svg"):
+        out = draw_retarget_figure(m0206, frame, "RightHand", rows, tmp_path / f"fig6.{suffix}", slices=3)
+        assert out.stat().st_size > 20_000
+    assert (tmp_path / "fig6.png").read_bytes()[:4] == b"\x89PNG"
+    assert "(c) down" in (tmp_path / "fig6.svg").read_text() or "down" in (tmp_path / "fig6.svg").read_text()
