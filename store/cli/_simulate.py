@@ -19,6 +19,17 @@ def _open(lib: Path, *, write: bool):
     return Library.open(lib, read_only=True)
 
 
+def _machine_output(doc: dict, fmt: str, rows: list[dict]) -> bool:
+    """Print ``doc`` as JSON or ``rows`` as CSV when asked; False for the text table."""
+    if fmt == "json":
+        echo_json(doc)
+    elif fmt == "csv":
+        echo_csv(rows)
+    else:
+        return False
+    return True
+
+
 def _fmt(v, digits: int = 3) -> str:
     return "-" if v is None else f"{v:.{digits}f}"
 
@@ -52,11 +63,7 @@ def simulate_cmd(target, effector, where, like, stature, top, no_store, output, 
         sim = simulate(library, target, effector=effector, where=where, like=like, stature=stature,
                        top=top, output=output, store=None if not no_store else False)
     doc = sim.as_dict()
-    if fmt == "json":
-        echo_json(doc)
-        return
-    if fmt == "csv":
-        echo_csv(doc["ranking"])
+    if _machine_output(doc, fmt, doc["ranking"]):
         return
     echo_table([{"rank": i + 1, "id": r["id"], "distance_m": _fmt(r["distance_m"]),
                  "normalised_by": r["normalised_by"], "distance_term": _fmt(r["distance_term"]),
@@ -94,11 +101,7 @@ def validate_cmd(where, effector, top, lib, fmt) -> None:
 
     with _open(lib, write=False) as library:
         doc = validate(library, where, effector=effector, top=top)
-    if fmt == "json":
-        echo_json(doc)
-        return
-    if fmt == "csv":
-        echo_csv(doc["rows"])
+    if _machine_output(doc, fmt, doc["rows"]):
         return
     echo_table(validation_table(doc["rows"]))
     s = doc["summary"]
