@@ -117,9 +117,11 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
         if doc.get("variant_id"):
             variant_figure(lib, doc["variant_id"], DEMO_CHANNEL, out / "fig2_variant.png")
             res.files["Fig. 2 original vs simulated variant"] = str(out / "fig2_variant.png")
-        retarget_figure(lib.load_motion(DEMO_SOURCE), out / "fig6_retarget.png")
+        fig6 = retarget_figure(str(SAMPLES / f"{DEMO_SOURCE}.bvh"), out / "fig6_retarget.png")
+        ok = sum(v["ok"] for v in fig6["variants"])
         res.files["Figs. 6/7 six retargeted variants of 02_06"] = str(out / "fig6_retarget.png")
         res.steps.append({"step": "report+figures", "seconds": time.perf_counter() - t})
-        say(f"4. wrote the report and figures ({time.perf_counter() - t:.1f} s)")
+        say(f"4. wrote the report and figures; the paper's experiment on {DEMO_SOURCE}: {ok} of "
+            f"{len(fig6['variants'])} targets 30 cm away reached ({time.perf_counter() - t:.1f} s)")
     res.seconds = time.perf_counter() - t0
     return res
