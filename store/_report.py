@@ -11,10 +11,12 @@ Definitions
 * ``hours``: sum of ``motions.duration_s`` / 3600.
 * ``channels``: rows of ``channels`` of the current motions.
 * Segment durations: ``boundary_times[i+1] - boundary_times[i]`` with the symbol
-  ``string[i]``.  Libraries with more than ``SAMPLE_ROWS`` structure rows use a
-  reservoir sample of that many rows (seeded; the JSON says so in ``sampled``).
+  ``string[i]``.  Libraries with more than ``SAMPLE_ROWS`` structure rows use a block
+  sample of about that many rows (DuckDB system sampling, seed 42; the JSON says so in
+  ``sampled`` and ``sample_rows``).
 * Long-string outliers: channel rows whose segments per second exceed ``Q3 + 3 IQR`` of
-  the same channel name over the library (at least 3 segments), highest ratio first.
+  the same channel name over the library (at least 3 segments), highest ratio first
+  (over the same sample as the durations when the library is big).
 * Typical structures of a category: per channel the most common string among the
   category's motions and its share; the ``top`` channels with the highest share are
   listed, leaving out one-symbol strings (a still channel, ``S``, says little).
@@ -35,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from ._search import _con, _param_set, ensure_views
+from ._search import _con, _fetch, _param_set, ensure_views
 
 __all__ = ["SAMPLE_ROWS", "report", "render_report_html", "write_report_html"]
 
@@ -50,17 +52,35 @@ def _rows(con: Any, sql: str, params: list | None = None) -> list[tuple]:
     return con.execute(sql, params or []).fetchall()
 
 
-def _struct_source(con: Any, ps: int) -> tuple[str, list, bool]:
-    """FROM-clause of the structure rows used for segment statistics (sampled when huge)."""
-    n = _rows(con, "SELECT count(*) FROM structures WHERE param_set_id = ?", [ps])[0][0]
-    if n > SAMPLE_ROWS:
-        return (f"(SELECT * FROM structures WHERE param_set_id = ? "
-                f"USING SAMPLE reservoir({SAMPLE_ROWS} ROWS) REPEATABLE (42))", [ps], True)
-    return "(SELECT * FROM structures WHERE param_set_id = ?)", [ps], False
+def _wquantile(values: np.ndarray, weights: np.ndarray, q: float) -> float:
+    """Quantile of ``values`` repeated ``weights`` times (linear, like quantile_cont)."""
+    order = np.argsort(values, kind="stable")
+    v, w = values[order], weights[order]
+    n = int(w.sum())
+    pos = q * (n - 1)
+    cum = np.cumsum(w)
+    lo = v[np.searchsorted(cum, np.floor(pos) + 1)]
+    hi = v[np.searchsorted(cum, np.ceil(pos) + 1)]
+    return float(lo + (hi - lo) * (pos - np.floor(pos)))
+
+
+def _top_strings(chan: np.ndarray, sid: np.ndarray, n: np.ndarray, top: int) -> dict[int, list]:
+    """Per channel id, the ``top`` (string id, count) pairs by count desc, string asc."""
+    out: dict[int, list] = {}
+    order = np.lexsort((sid, -n, chan))
+    for c, s_, k in zip(chan[order].tolist(), sid[order].tolist(), n[order].tolist()):
+        lst = out.setdefault(c, [])
+        if len(lst) < top:
+            lst.append((s_, k))
+    return out
 
 
 def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
     """Numbers describing a library (the ``report --json`` document).
+
+    Most numbers depend only on how often each (channel, string) pair occurs, so one
+    aggregate over the structure rows (grouped by the two dictionary ids) feeds the
+    per-joint, per-channel and symbol statistics; the rest is numpy on that small table.
 
     Returns
     -------
@@ -84,123 +104,181 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
     pvals = prow.fetchall()
     params = {k: (v.isoformat() if isinstance(v, datetime) else v)
               for k, v in zip(cols, pvals[0])} if pvals else {"id": ps}
+    eps_time = float(params.get("eps_time") or 1 / 6)
 
-    base = (f"FROM structures s JOIN motions m ON m.id = s.motion_id "
-            f"JOIN strings st ON st.id = s.string_id JOIN channel_names cn ON cn.id = s.name_id "
-            f"WHERE s.param_set_id = ? AND {_CUR}")
-    n_struct, n_distinct, n_u, n_d, n_s = _rows(
-        con, f"SELECT count(*), count(DISTINCT s.string_id), coalesce(sum(st.n_u), 0), "
-             f"coalesce(sum(st.n_d), 0), coalesce(sum(st.n_s), 0) {base}", [ps])[0]
-    total_sym = n_u + n_d + n_s
-    symbols = {"U": int(n_u), "D": int(n_d), "S": int(n_s),
-               "fraction": {k: (v / total_sym if total_sym else 0.0)
-                            for k, v in (("U", n_u), ("D", n_d), ("S", n_s))}}
+    # (channel, string) pair counts of current motions = all rows minus the rows of the
+    # (few) superseded motions: a plain GROUP BY is 3x faster than one filtered by a join
+    counts: dict[tuple[int, int], int] = {}
+    for sign, cond in ((1, ""), (-1, "AND motion_id IN (SELECT id FROM motions "
+                                     "WHERE superseded_by IS NOT NULL)")):
+        for nid, sid, n in con.execute(f"SELECT name_id, string_id, count(*) FROM structures "
+                                       f"WHERE param_set_id = ? {cond} GROUP BY 1, 2", [ps]).fetchall():
+            counts[(nid, sid)] = counts.get((nid, sid), 0) + sign * n
+    counts = {k: v for k, v in counts.items() if v > 0}
+    p_name = np.asarray([k[0] for k in counts], dtype=np.int64)
+    p_sid = np.asarray([k[1] for k in counts], dtype=np.int64)
+    p_n = np.asarray(list(counts.values()), dtype=np.int64)
+    names = {int(i): (n, j) for i, n, j in _rows(con, "SELECT id, name, joint FROM channel_names")}
+    strs = {int(r[0]): r[1:] for r in con.execute(
+        "SELECT id, string, n_segments, n_u, n_d, n_s FROM strings WHERE id IN "
+        "(SELECT unnest(?::BIGINT[]))", [sorted(set(p_sid.tolist()))]).fetchall()} if len(p_sid) else {}
+    p_len = np.asarray([strs[i][1] for i in p_sid.tolist()], dtype=np.int64)
+    sym_tot = {k: int(sum(strs[i][c] * n for i, n in zip(p_sid.tolist(), p_n.tolist())))
+               for k, c in (("U", 2), ("D", 3), ("S", 4))}
+    total_sym = sum(sym_tot.values())
+    symbols = {**sym_tot, "fraction": {k: (v / total_sym if total_sym else 0.0)
+                                       for k, v in sym_tot.items()}}
 
-    # per joint: string lengths and the most common strings of each of its channels
+    # per joint (in channel-id order): string lengths and the most common strings per channel
     joints: dict[str, dict] = {}
-    for joint, n, mn, q1, med, mean, q3, mx in _rows(con, f"""
-            SELECT cn.joint, count(*), min(st.n_segments), quantile_cont(st.n_segments, 0.25),
-                   median(st.n_segments), avg(st.n_segments), quantile_cont(st.n_segments, 0.75),
-                   max(st.n_segments) {base} GROUP BY cn.joint ORDER BY min(s.name_id)""", [ps]):
-        joints[joint] = {"joint": joint, "rows": int(n),
-                         "length": {"min": int(mn), "p25": float(q1), "median": float(med),
-                                    "mean": float(mean), "p75": float(q3), "max": int(mx)},
-                         "histogram": {}, "channels": {}}
-    for joint, length, n in _rows(con, f"SELECT cn.joint, st.n_segments, count(*) {base} "
-                                       f"GROUP BY ALL ORDER BY 1, 2", [ps]):
-        joints[joint]["histogram"][int(length)] = int(n)
-    for joint, channel, string, n, total in _rows(con, f"""
-            SELECT joint, channel, string, n, total FROM (
-                SELECT cn.joint, cn.name AS channel, st.string, count(*) AS n,
-                       sum(count(*)) OVER (PARTITION BY cn.name) AS total,
-                       row_number() OVER (PARTITION BY cn.name ORDER BY count(*) DESC, st.string) AS r
-                {base} GROUP BY cn.joint, cn.name, st.string)
-            WHERE r <= ? ORDER BY joint, channel, n DESC, string""", [ps, top]):
-        joints[joint]["channels"].setdefault(channel, []).append(
-            {"string": string, "count": int(n), "share": float(n / total)})
-
-    # segment durations per symbol
-    src, src_p, sampled = _struct_source(con, ps)
-    seg_sql = f"""
-        SELECT sym, dur, motion_id, name_id FROM (
-            SELECT s.motion_id, s.name_id, unnest(string_split(st.string, '')) AS sym,
-                   unnest(list_transform(range(1, len(s.boundary_times)),
-                          lambda i: s.boundary_times[i + 1] - s.boundary_times[i])) AS dur
-            FROM {src} s JOIN motions m ON m.id = s.motion_id JOIN strings st ON st.id = s.string_id
-            WHERE {_CUR}) WHERE dur IS NOT NULL"""
-    durations: dict[str, dict] = {}
-    edges = None
-    all_d = _rows(con, f"SELECT max(dur) FROM ({seg_sql})", src_p)[0][0]
-    if all_d is not None:
-        edges = np.linspace(0.0, float(np.ceil(max(all_d, 1e-9) * 10) / 10), 41)
-    for sym in "UDS":
-        row = _rows(con, f"SELECT count(*), median(dur), avg(dur), min(dur), max(dur) "
-                         f"FROM ({seg_sql}) WHERE sym = ?", [*src_p, sym])
-        n, med, mean, mn, mx = row[0]
-        counts: list[int] = []
-        if n and edges is not None:
-            nb = len(edges) - 1
-            width = float(edges[-1]) / nb
-            counts = [0] * nb
-            for b, c in _rows(con, f"SELECT least(CAST(floor(dur / ?) AS INTEGER), ?), count(*) "
-                                   f"FROM ({seg_sql}) WHERE sym = ? GROUP BY 1",
-                              [width, nb - 1, *src_p, sym]):
-                counts[int(b)] = int(c)
-        durations[sym] = {"count": int(n or 0), "median_s": med, "mean_s": mean, "min_s": mn,
-                          "max_s": mx, "counts": counts}
-    seg_doc = {"sampled": sampled, "sample_rows": SAMPLE_ROWS if sampled else None,
-               "bin_edges_s": [] if edges is None else edges.tolist(), "by_symbol": durations}
+    p_joint = np.asarray([names[i][1] for i in p_name.tolist()], dtype=object)
+    tops = _top_strings(p_name, p_sid, p_n, top)
+    chan_total = {int(c): int(p_n[p_name == c].sum()) for c in np.unique(p_name)}
+    for cid in sorted(chan_total):
+        joint = names[cid][1]
+        if joint not in joints:
+            sel = p_joint == joint
+            v, w = p_len[sel], p_n[sel]
+            hist = {int(k): int(w[v == k].sum()) for k in np.unique(v)}
+            joints[joint] = {"joint": joint, "rows": int(w.sum()),
+                             "length": {"min": int(v.min()), "p25": _wquantile(v, w, 0.25),
+                                        "median": _wquantile(v, w, 0.5),
+                                        "mean": float((v * w).sum() / w.sum()),
+                                        "p75": _wquantile(v, w, 0.75), "max": int(v.max())},
+                             "histogram": hist, "channels": {}}
+        joints[joint]["channels"][names[cid][0]] = [
+            {"string": strs[s_][0], "count": k, "share": k / chan_total[cid]} for s_, k in tops[cid]]
 
     # per category: the channels whose most common string is most shared
     categories = []
-    for cat, n_mot in _rows(con, f"SELECT m.category, count(*) FROM motions m WHERE {_CUR} "
-                                 f"AND m.category IS NOT NULL GROUP BY 1 ORDER BY 2 DESC, 1 LIMIT 15"):
-        typical = [{"channel": ch, "string": s, "share": float(sh), "motions": int(c)}
-                   for ch, s, c, sh in _rows(con, f"""
-                SELECT channel, string, n, n / total FROM (
-                    SELECT cn.name AS channel, st.string, count(*) AS n,
-                           sum(count(*)) OVER (PARTITION BY cn.name) AS total,
-                           row_number() OVER (PARTITION BY cn.name ORDER BY count(*) DESC, st.string) AS r
-                    {base} AND m.category = ? GROUP BY cn.name, st.string)
-                WHERE r = 1 AND length(string) >= 2
-                ORDER BY n / total DESC, length(string) DESC, channel LIMIT ?""",
-                                             [ps, cat, top])]
-        categories.append({"category": cat, "motions": int(n_mot), "typical": typical})
+    cats = _rows(con, f"SELECT m.category, count(*) FROM motions m WHERE {_CUR} "
+                      f"AND m.category IS NOT NULL GROUP BY 1 ORDER BY 2 DESC, 1 LIMIT 15")
+    if cats:
+        cat_rows = con.execute(
+            f"SELECT m.category, s.name_id, s.string_id, count(*) AS n FROM structures s "
+            f"JOIN motions m ON m.id = s.motion_id WHERE s.param_set_id = ? AND {_CUR} "
+            f"AND m.category IN (SELECT unnest(?::VARCHAR[])) GROUP BY 1, 2, 3",
+            [ps, [c for c, _ in cats]]).fetchall()
+    for cat, n_mot in cats:
+        per: dict[int, dict[int, int]] = {}
+        for c_, nid, sid, n in cat_rows:
+            if c_ == cat:
+                per.setdefault(int(nid), {})[int(sid)] = int(n)
+        cands = []
+        for nid, counts in per.items():
+            total = sum(counts.values())
+            sid, n = min(counts.items(), key=lambda kv: (-kv[1], strs_get(con, strs, kv[0])))
+            string = strs_get(con, strs, sid)
+            if len(string) >= 2:
+                cands.append((-(n / total), -len(string), names[nid][0], string, n, n / total))
+        cands.sort()
+        categories.append({"category": cat, "motions": int(n_mot),
+                           "typical": [{"channel": ch, "string": st, "share": float(sh), "motions": n}
+                                       for _, _, ch, st, n, sh in cands[:top]]})
 
-    # outliers
-    long_rows = _rows(con, f"""
-        WITH r AS (SELECT m.id, m.name || '@' || m.version AS ref, cn.name AS channel,
-                          st.n_segments, st.n_segments / greatest(m.duration_s, 1e-9) AS rate
-                   {base}),
-             q AS (SELECT channel, quantile_cont(rate, 0.25) AS q1, quantile_cont(rate, 0.75) AS q3
-                   FROM r GROUP BY channel)
-        SELECT r.id, r.ref, r.channel, r.n_segments, r.rate, q.q3 + 3 * (q.q3 - q.q1) AS thr
-        FROM r JOIN q USING (channel)
-        WHERE r.rate > q.q3 + 3 * (q.q3 - q.q1) AND r.n_segments >= 3
-        ORDER BY r.rate / nullif(q.q3 + 3 * (q.q3 - q.q1), 0) DESC, r.id, r.channel LIMIT ?""",
-                      [ps, _OUTLIERS])
-    long_strings = [{"id": int(i), "ref": ref, "channel": ch, "n_segments": int(n),
-                     "segments_per_s": float(rate), "threshold_per_s": float(thr)}
-                    for i, ref, ch, n, rate, thr in long_rows]
-    eps_time = float(params.get("eps_time", 1 / 6) or 1 / 6)
-    short = _rows(con, f"""
-        SELECT x.motion_id, m.name || '@' || m.version, cn.name, x.sym, x.dur
-        FROM ({seg_sql}) x JOIN motions m ON m.id = x.motion_id JOIN channel_names cn ON cn.id = x.name_id
-        ORDER BY x.dur, x.motion_id, cn.name LIMIT ?""", [*src_p, _OUTLIERS])
-    n_below = _rows(con, f"SELECT count(*) FROM ({seg_sql}) WHERE dur < ? - 1e-9",
-                    [*src_p, eps_time])[0][0]
-    outliers = {"long_strings": long_strings,
-                "short_segments": [{"id": int(i), "ref": r, "channel": c, "symbol": s,
-                                    "duration_s": float(d)} for i, r, c, s, d in short],
-                "n_below_eps_time": int(n_below)}
-
+    seg_doc, short, n_below, sampled = _segments(con, ps, eps_time)
+    long_strings = _long_strings(con, ps, seg_doc.pop("_sample_clause"))
+    outliers = {"long_strings": long_strings, "short_segments": short,
+                "n_below_eps_time": n_below}
     return {"motions": int(size[0]), "variants": int(size[1]), "subjects": int(size[2]),
             "skeletons": int(size[3]), "frames": int(size[4]), "hours": float(size[5]),
             "channels": int(channels), "params": params, "param_set_id": ps,
-            "structures": int(n_struct), "distinct_strings": int(n_distinct),
+            "structures": int(p_n.sum()), "distinct_strings": int(len(set(p_sid.tolist()))),
             "symbols": symbols, "joints": list(joints.values()),
             "segment_durations": seg_doc, "categories": categories, "outliers": outliers,
             "generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+
+
+def strs_get(con: Any, strs: dict, sid: int) -> str:
+    if sid not in strs:
+        row = con.execute("SELECT string, n_segments, n_u, n_d, n_s FROM strings WHERE id = ?",
+                          [sid]).fetchall()[0]
+        strs[sid] = row
+    return strs[sid][0]
+
+
+def _segments(con: Any, ps: int, eps_time: float) -> tuple[dict, list, int, bool]:
+    """Segment-duration statistics from the boundary times (sampled when the library is big)."""
+    n_rows = _rows(con, "SELECT count(*) FROM structures WHERE param_set_id = ?", [ps])[0][0]
+    sampled = n_rows > SAMPLE_ROWS
+    # DuckDB system sampling takes whole vectors (rows arrive in motion order, so whole
+    # motions): instant, where a row reservoir would read all of the big table
+    pct = 100.0 * SAMPLE_ROWS / max(n_rows, 1)
+    sample = f"USING SAMPLE {pct:.6f}% (system, 42)" if sampled else ""
+    t = _fetch(con, f"""
+        SELECT s.motion_id, s.name_id, st.string, s.boundary_times FROM (
+            SELECT * FROM structures WHERE param_set_id = ? {sample}) s
+        JOIN motions m ON m.id = s.motion_id JOIN strings st ON st.id = s.string_id
+        WHERE {_CUR} AND len(s.boundary_times) = length(st.string) + 1
+        ORDER BY s.motion_id, s.name_id""", [ps]) if n_rows else None
+    by_symbol: dict[str, dict] = {}
+    edges: list[float] = []
+    short: list[dict] = []
+    n_below = 0
+    if t is not None and t.num_rows:
+        bt = t.column("boundary_times").combine_chunks()
+        flat = bt.flatten().to_numpy()
+        offs = bt.offsets.to_numpy()
+        dur = np.diff(flat)
+        keep = np.ones(len(dur), dtype=bool)
+        keep[offs[1:-1] - 1] = False  # differences across two rows
+        dur = dur[keep]
+        syms = np.frombuffer("".join(t.column("string").to_pylist()).encode("ascii"), dtype="S1")
+        row_of = np.repeat(np.arange(t.num_rows), np.diff(offs) - 1)
+        hi = float(np.ceil(max(dur.max(), 1e-9) * 10) / 10) if len(dur) else 1.0
+        edges_a = np.linspace(0.0, hi, 41)
+        edges = edges_a.tolist()
+        width = hi / 40
+        for sym in "UDS":
+            d = dur[syms == sym.encode()]
+            counts = np.bincount(np.minimum((d / width).astype(np.int64), 39), minlength=40)
+            by_symbol[sym] = {"count": int(len(d)),
+                              "median_s": float(np.median(d)) if len(d) else None,
+                              "mean_s": float(d.mean()) if len(d) else None,
+                              "min_s": float(d.min()) if len(d) else None,
+                              "max_s": float(d.max()) if len(d) else None,
+                              "counts": counts.astype(int).tolist() if len(d) else []}
+        n_below = int((dur < eps_time - 1e-9).sum())
+        mids = t.column("motion_id").to_numpy()
+        nids = t.column("name_id").to_numpy()
+        order = np.lexsort((nids[row_of], mids[row_of], dur))[:_OUTLIERS]
+        refs = dict(con.execute("SELECT id, name || '@' || version FROM motions WHERE id IN "
+                                "(SELECT unnest(?::BIGINT[]))",
+                                [sorted({int(mids[row_of[i]]) for i in order})]).fetchall())
+        cname = dict(con.execute("SELECT id, name FROM channel_names").fetchall())
+        short = [{"id": int(mids[row_of[i]]), "ref": refs[int(mids[row_of[i]])],
+                  "channel": cname[int(nids[row_of[i]])], "symbol": syms[i].decode(),
+                  "duration_s": float(dur[i])} for i in order]
+    for sym in "UDS":
+        by_symbol.setdefault(sym, {"count": 0, "median_s": None, "mean_s": None, "min_s": None,
+                                   "max_s": None, "counts": []})
+    doc = {"sampled": sampled, "sample_rows": (t.num_rows if t is not None else 0) if sampled else None,
+           "bin_edges_s": edges, "by_symbol": by_symbol, "_sample_clause": sample}
+    return doc, short, n_below, sampled
+
+
+def _long_strings(con: Any, ps: int, sample: str) -> list[dict]:
+    """Channel rows with unusually many segments per second (Q3 + 3 IQR of the channel),
+    over the same sample as the segment durations when the library is big."""
+    rows = _rows(con, f"""
+        WITH r AS (SELECT s.motion_id, s.name_id, st.n_segments,
+                          st.n_segments / greatest(m.duration_s, 1e-9) AS rate
+                   FROM (SELECT * FROM structures WHERE param_set_id = ? {sample}) s
+                   JOIN motions m ON m.id = s.motion_id
+                   JOIN strings st ON st.id = s.string_id
+                   WHERE {_CUR}),
+             q AS (SELECT name_id, quantile_cont(rate, 0.25) AS q1, quantile_cont(rate, 0.75) AS q3
+                   FROM r GROUP BY name_id),
+             o AS (SELECT r.*, q.q3 + 3 * (q.q3 - q.q1) AS thr FROM r JOIN q USING (name_id)
+                   WHERE r.rate > q.q3 + 3 * (q.q3 - q.q1) AND r.n_segments >= 3
+                   ORDER BY r.rate / nullif(q.q3 + 3 * (q.q3 - q.q1), 0) DESC, r.motion_id, r.name_id
+                   LIMIT ?)
+        SELECT o.motion_id, m.name || '@' || m.version, cn.name, o.n_segments, o.rate, o.thr
+        FROM o JOIN motions m ON m.id = o.motion_id JOIN channel_names cn ON cn.id = o.name_id
+        ORDER BY o.rate / nullif(o.thr, 0) DESC, o.motion_id, cn.name""", [ps, _OUTLIERS])
+    return [{"id": int(i), "ref": ref, "channel": ch, "n_segments": int(n),
+             "segments_per_s": float(rate), "threshold_per_s": float(thr)}
+            for i, ref, ch, n, rate, thr in rows]
 
 
 # --------------------------------------------------------------------------- HTML
@@ -292,7 +370,8 @@ def render_report_html(doc: dict, *, title: str = "motionlib library report") ->
     durs = _table(["symbol", "segments", "median (s)", "mean (s)", "min (s)", "max (s)"],
                   [[s, d["count"], d["median_s"], d["mean_s"], d["min_s"], d["max_s"]]
                    for s, d in seg["by_symbol"].items()])
-    sampled = (f"<p>Sampled: {seg['sample_rows']:,} structure rows (reservoir, seed 42).</p>"
+    sampled = (f"<p>Sampled: {seg['sample_rows']:,} structure rows (block sample, seed 42); "
+               f"the long-string outliers use the same sample.</p>"
                if seg["sampled"] else "")
     cats = _table(["category", "motions", "typical structures (channel: string, share)"],
                   [[c["category"], c["motions"],

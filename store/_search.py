@@ -124,27 +124,24 @@ def ensure_views(lib: Any) -> bool:
 
 # --------------------------------------------------------------------------- index
 
-def _motions_snapshot(con: Any) -> tuple[np.ndarray, np.ndarray]:
-    """``(ids, superseded)`` of every motion, one Arrow query (shared by a search's steps)."""
-    t = con.execute("SELECT id, superseded_by IS NOT NULL AS old FROM motions").fetchnumpy()
-    return np.asarray(t["id"], dtype=np.int64), np.asarray(t["old"], dtype=bool)
+def _motion_stats(con: Any) -> tuple[int, int, int]:
+    """``(count, max id, hash of the id set)`` of the motions, one aggregate."""
+    n, mx, h = con.execute("SELECT count(*), coalesce(max(id), 0), coalesce(bit_xor(hash(id)), 0) "
+                           "FROM motions").fetchall()[0]
+    return int(n), int(mx), int(h)
 
 
-def _fingerprint(con: Any, ids: np.ndarray | None = None) -> str:
+def _fingerprint(con: Any, stats: tuple[int, int, int] | None = None) -> str:
     """What the index depends on: row counts of the dictionaries and of ``structures``,
-    and the set of motion ids (count and a multiplicative xor-hash, so that replacing a
-    motion by a new one with the same number of rows is seen)."""
-    if ids is None:
-        ids = _motions_snapshot(con)[0]
+    and the set of motion ids (count and an xor of hashes, so that replacing a motion by
+    a new one with the same number of rows is seen)."""
+    stats = stats or _motion_stats(con)
     row = con.execute(
         "SELECT (SELECT count(*) FROM structures), (SELECT count(*) FROM strings), "
         "(SELECT coalesce(max(id), 0) FROM strings), (SELECT count(*) FROM channel_names), "
         "(SELECT coalesce(max(id), 0) FROM param_sets)").fetchall()[0]
-    with np.errstate(over="ignore"):
-        digest = int(np.bitwise_xor.reduce(ids.astype(np.uint64) * np.uint64(0x9E3779B97F4A7C15),
-                                           initial=np.uint64(0)))
     return json.dumps({"format": INDEX_FORMAT, "counts": [int(v) for v in row],
-                       "motions": [int(len(ids)), digest]})
+                       "motions": [stats[0], stats[2]]})
 
 
 def _attached(con: Any) -> bool:
@@ -177,13 +174,13 @@ def rebuild_search_index(lib: Any) -> str:
     return f"{INDEX_DB}.search_index"
 
 
-def ensure_search_index(lib: Any, _ids: np.ndarray | None = None) -> str:
+def ensure_search_index(lib: Any, _stats: tuple[int, int, int] | None = None) -> str:
     """Name of the table to search: the fresh index, else ``structures``.
 
     Rebuilds a stale or missing index when the library is writable.
     """
     con = _con(lib)
-    fp = _fingerprint(con, _ids)
+    fp = _fingerprint(con, _stats)
     if _attached(con) and _index_fresh(con, fp):
         return f"{INDEX_DB}.search_index"
     d = _lib_dir(lib)
@@ -270,14 +267,13 @@ class _MaskPlan:
     a scan of the named channels plus O(motions) bit operations.
     """
 
-    def __init__(self, con: Any, ps: int, source: str, res: _Resolver, ids: np.ndarray) -> None:
+    def __init__(self, con: Any, ps: int, source: str, res: _Resolver, max_id: int) -> None:
         self.con = con
         self.ps = ps
         self.src = source
         self.res = res
-        self.size = int(ids.max()) + 1 if len(ids) else 1
-        self.universe = np.zeros(self.size, dtype=bool)
-        self.universe[ids] = True
+        self.size = max_id + 1
+        self._universe: np.ndarray | None = None
         #: AND evaluates its children in turn; once the candidates are few, later terms
         #: read only the rows of those candidates (a semi-join on a small id list).
         self.restrict: np.ndarray | None = None
@@ -285,6 +281,14 @@ class _MaskPlan:
         self.ranked: list[tuple[np.ndarray, ...]] = []
         #: count terms: listed (their channels) but not scored
         self.listed: list[Selector] = []
+
+    @property
+    def universe(self) -> np.ndarray:
+        """Every motion id (read only when a ``not`` needs a complement)."""
+        if self._universe is None:
+            ids = self.con.execute("SELECT id FROM motions").fetchnumpy()["id"]
+            self._universe = self.mask(np.asarray(ids, dtype=np.int64))
+        return self._universe
 
     def mask(self, motion_ids: np.ndarray) -> np.ndarray:
         m = np.zeros(self.size, dtype=bool)
@@ -296,7 +300,10 @@ class _MaskPlan:
         if not names:
             return {"motion_id": np.zeros(0, np.int64), "name_id": np.zeros(0, np.int64),
                     "string_id": np.zeros(0, np.int64)}
-        sql = (f"SELECT motion_id, name_id, string_id FROM {self.src} WHERE param_set_id = ? "
+        # 32-bit columns halve what crosses into numpy (ids stay far below 2**31)
+        t32 = "INTEGER" if self.size < 2**31 else "BIGINT"
+        sql = (f"SELECT motion_id::{t32} AS motion_id, name_id::INTEGER AS name_id, "
+               f"string_id::BIGINT AS string_id FROM {self.src} WHERE param_set_id = ? "
                f"AND name_id IN ({', '.join('?' * len(names))})")
         params: list = [self.ps, *names]
         if string_ids is not None:
@@ -308,11 +315,18 @@ class _MaskPlan:
             else:
                 sql += " AND string_id IN (SELECT unnest(?::BIGINT[]))"
                 params.append(string_ids)
-        if self.restrict is not None:
-            sql += " AND motion_id IN (SELECT unnest(?::BIGINT[]))"
-            params.append(self.restrict.tolist())
-        t = self.con.execute(sql, params).fetchnumpy()
-        return {k: np.asarray(v, dtype=np.int64) for k, v in t.items()}
+        # Arrow through a cursor of its own is ~10x faster than fetchnumpy() here, and the
+        # cursor keeps the registered candidate table private to this query
+        cur = self.con.cursor()
+        try:
+            if self.restrict is not None:
+                # the candidates travel as a registered Arrow table (zero copy), not a list
+                sql += " AND motion_id IN (SELECT id FROM motionlib_candidates)"
+                cur.register("motionlib_candidates", pa.table({"id": self.restrict}))
+            t = cur.sql(sql, params=params).to_arrow_table()
+        finally:
+            cur.close()
+        return {k: t.column(k).to_numpy() for k in t.column_names}
 
     def lookup(self, ids: list[int], values: list) -> tuple[np.ndarray, np.ndarray]:
         """Dense arrays string_id -> value (and a presence flag)."""
@@ -396,7 +410,7 @@ class _MaskPlan:
         return holds
 
 
-_RESTRICT_MAX = 50_000
+_RESTRICT_MAX = 200_000
 
 
 def _count_col(symbol: str | None) -> str:
@@ -438,14 +452,15 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     ast = parse(query) if isinstance(query, str) else query
     con = _con(lib)
     ps = _param_set(lib, param_set)
-    ids, superseded = _motions_snapshot(con)
-    source = ensure_search_index(lib, ids)
+    stats = _motion_stats(con)
+    source = ensure_search_index(lib, stats)
     ensure_views(lib)
     res = _Resolver(con)
-    plan = _MaskPlan(con, ps, source, res, ids)
-    sel = plan.node(ast, True) & plan.universe
+    plan = _MaskPlan(con, ps, source, res, stats[1])
+    sel = plan.node(ast, True)  # every mask is a subset of the motion ids
     if current_only:
-        sel &= ~plan.mask(ids[superseded])
+        old = con.execute("SELECT id FROM motions WHERE superseded_by IS NOT NULL").fetchnumpy()["id"]
+        sel &= ~plan.mask(np.asarray(old, dtype=np.int64))
     cand = np.flatnonzero(sel)
     total = int(len(cand))
 
@@ -460,7 +475,7 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         cov = np.concatenate([r[3] for r in rk])
         keep = sel[mid]
         mid, nid, sid, cov = mid[keep], nid[keep], sid[keep], cov[keep]
-        key = mid * (int(nid.max(initial=0)) + 1) + nid
+        key = mid.astype(np.int64) * (int(nid.max(initial=0)) + 1) + nid
         order = np.lexsort((-cov, key))
         key, mid, nid, sid, cov = key[order], mid[order], nid[order], sid[order], cov[order]
         first = np.ones(len(key), dtype=bool)
@@ -510,9 +525,12 @@ def _result_table(con: Any, ids: list[int], score: np.ndarray, pairs: list[tuple
         prev = matches[int(mid)].get(ch)
         if prev is None or (prev[1] is None and cov is not None):
             matches[int(mid)][ch] = (strings[sid], cov)
-    meta = {int(r[0]): r[1:] for r in con.execute(
-        "SELECT id, name, version, category, description, duration_s FROM motions "
-        "WHERE id IN (SELECT unnest(?::BIGINT[]))", [ids]).fetchall()} if ids else {}
+    meta: dict[int, tuple] = {}
+    for lo in range(0, len(ids), 500):  # literal id lists let zonemaps skip row groups
+        chunk = ids[lo:lo + 500]
+        meta.update({int(r[0]): r[1:] for r in con.execute(
+            "SELECT id, name, version, category, description, duration_s FROM motions "
+            f"WHERE id IN ({', '.join('?' * len(chunk))})", chunk).fetchall()})
     cols: dict[str, list] = {k: [] for k in ("id", "name", "version", "ref", "category",
                                              "description", "duration_s", "score", "n_matched",
                                              "matches")}
