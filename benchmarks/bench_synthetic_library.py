@@ -15,7 +15,8 @@ writer, committing in batches exactly as ``motionlib ingest`` does):
    interior boundary time moved by up to 40 % of its slack over eps_time (so
    ``check_boundary_points`` passes; a channel whose proposal fails keeps its points);
 3. stored like an ingested motion: SMSR of the variant (the real check), final hand
-   positions in the task frame, frames to Parquet, rows to the catalog, and a
+   positions in the task frame, frames to Parquet (written by the worker, 32 motions
+   per file), rows to the catalog by the one writer (256 motions per commit), and a
    ``variants`` row pointing at the source trial (origin ``synthetic``).
 
 Reported: the build rate (wall clock, generation included), the ingest rate (the
@@ -40,8 +41,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from analysis import DEFAULT_PARAMS, check_boundary_points, generalize_motion  # noqa: E402
-from store._ingest import (  # noqa: E402
+from analysis import DEFAULT_PARAMS, check_boundary_points, generalize_motion
+from store._ingest import (
     _STATE,
     _results,
     analyse,
@@ -49,9 +50,10 @@ from store._ingest import (  # noqa: E402
     ingest,
     prepare_motion,
 )
-from store._library import Library  # noqa: E402
+from store._library import Library
 
 BATCH = 256
+CHUNK = 32
 MOVED_CHANNELS = 12
 
 
@@ -75,7 +77,8 @@ def _moved_points(cs, eps_dx: float, eps_time: float, rng: np.random.Generator):
     return tau, beta
 
 
-def _init(bases, base_ids, param_set_id, seed) -> None:
+def _init(bases, base_ids, param_set_id, seed, lib_path) -> None:
+    _STATE["lib_path"] = lib_path
     _STATE["bases"] = bases
     _STATE["base_ids"] = base_ids
     _STATE["pid"] = param_set_id
@@ -114,6 +117,20 @@ def _make(i: int):
                                    "moved_channels": len(points)}, "report": {}})
 
 
+def _make_chunk(chunk: list[tuple[int, int]]):
+    """Generate and prepare a chunk; its frames go to one Parquet file written here, in
+    the worker, as ``ingest`` does (the writer then only commits catalog rows)."""
+    from store._frames import motion_table, write_batch
+
+    made = [_make(i) for i, _ in chunk]
+    t0 = time.perf_counter()
+    name = write_batch(_STATE["lib_path"], [
+        motion_table(mid, p.motion.times, p.motion.values) for (_, mid), (_, _, p) in zip(chunk, made)])
+    share = (time.perf_counter() - t0) / len(chunk)
+    return [(g, a + share, replace(p, motion_id=mid, frames=(name, rg)))
+            for rg, ((_, mid), (g, a, p)) in enumerate(zip(chunk, made))]
+
+
 def _du(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
@@ -146,8 +163,12 @@ def main() -> None:
             gen_s = prep_s = commit_s = 0.0
             pending = []
             last = start
-            for g, p, prepared in _results(_make, list(range(args.n)), args.jobs, _init,
-                                           (bases, base_ids, pid, args.seed)):
+            ids = lib._next_ids("motions_id_seq", args.n)
+            tasks = [list(zip(range(i, min(i + CHUNK, args.n)), ids[i:i + CHUNK]))
+                     for i in range(0, args.n, CHUNK)]
+            results = _results(_make_chunk, tasks, args.jobs, _init,
+                               (bases, base_ids, pid, args.seed, lib.path))
+            for g, p, prepared in (item for chunk in results for item in chunk):
                 gen_s += g
                 prep_s += p
                 pending.append(prepared)
@@ -177,11 +198,11 @@ def main() -> None:
         print(f"build rate (wall, generation included): {args.n / seconds:.1f} motions/s, "
               f"{frames / seconds:,.0f} frames/s ({seconds:.1f} s)")
         per = {k: v / args.n * 1e3 for k, v in
-               (("generate", gen_s), ("analyse+effectors", prep_s), ("commit", commit_s))}
+               (("generate", gen_s), ("analyse+effectors+frames", prep_s), ("commit", commit_s))}
         print("per motion: " + ", ".join(f"{k} {v:.1f} ms" for k, v in per.items())
-              + f" (workers: generate, analyse; writer: commit)")
+              + " (workers: generate, analyse, write frames; writer: commit)")
         # The store's share: workers analyse in parallel, the writer commits meanwhile.
-        ingest_rate = 1e3 / max(per["analyse+effectors"] / args.jobs, per["commit"])
+        ingest_rate = 1e3 / max(per["analyse+effectors+frames"] / args.jobs, per["commit"])
         print(f"ingest rate (store only, {args.jobs} workers + writer): {ingest_rate:.1f} motions/s, "
               f"{ingest_rate * frames / args.n:,.0f} frames/s")
         print(f"size on disk: {(catalog + frames_bytes) / 1e6:,.1f} MB "

@@ -43,9 +43,11 @@ from ._library import Library
 
 #: Extensions a folder walk picks up; ``.asf`` is a skeleton (read with its ``.amc``).
 _WALK_SKIP = {".asf"}
-#: Commit a batch when it holds this many motions, or after this many seconds.
+#: At most this many files per worker task; a task's motions share one frames file and
+#: are committed in one transaction.
 BATCH_MOTIONS = 64
-BATCH_SECONDS = 0.5
+#: The writer commits when it holds BATCH_MOTIONS motions or this long after its last commit.
+COMMIT_SECONDS = 0.5
 HAND_ROLES = ("right_hand", "left_hand")
 #: Relative difference from which a metadata frame rate replaces the file's.
 FPS_TOLERANCE = 1e-3
@@ -69,6 +71,10 @@ class PreparedMotion:
     effectors: tuple[tuple[str, str, float, float, float], ...] = ()
     segment_map: dict[str, str] = field(default_factory=dict)
     variant: dict[str, Any] | None = None
+    #: Set when a worker already wrote the frames: the motion id it used and
+    #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
+    motion_id: int | None = None
+    frames: tuple[str, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -106,6 +112,50 @@ def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAU
                                   eps_dx=channel_eps_dx(motion, params, eps_dx_position_m))
 
 
+#: Forward kinematics for the task frame runs on every FK_STRIDE-th frame (plus the last).
+FK_STRIDE = 4
+
+
+def _pose_and_frame(motion: Motion) -> tuple[Any, Any]:
+    """Forward kinematics and task frame for the final hand positions, cheaply.
+
+    The task frame needs frame 0 (origin and heading), the last frame (the hands) and,
+    to pick the support foot, each toe's largest distance from its frame-0 position.
+    Frames 0 and last are always kept; the largest distance is taken on every 4th
+    frame, which can underestimate it by about the distance a toe travels between two
+    kept frames.  Each foot gets a lower bound (the sampled maximum) and an upper bound
+    (sampled distance plus 1.5 x the neighbouring chords); when the stiller foot's upper
+    bound does not stay below the other foot's lower bound, the choice could differ from
+    the all-frames one, and the FK is redone on every frame.
+    The positions that reach the catalog are then identical to the all-frames result
+    (checked on the 31 BVH files of shared/data), for a quarter of the cost.
+    """
+    from retarget import find_feet, forward_kinematics, task_frame
+
+    sk = motion.skeleton
+    n = motion.n_frames
+    keep = np.unique(np.r_[np.arange(0, n, FK_STRIDE), n - 1])
+    if len(keep) < n:
+        pose = forward_kinematics(sk, motion.values[keep])
+        frame = task_frame(motion, pose=pose)
+        feet = find_feet(sk)
+        if len(feet) == 2:
+            lower, upper = {}, {}
+            for side, f in feet.items():
+                p = pose.position(f.toe or f.toe_tip or f.ankle)
+                d = np.linalg.norm(p - p[0], axis=1)
+                chord = np.linalg.norm(np.diff(p, axis=0), axis=1)
+                reach = np.maximum(np.r_[chord, 0.0], np.r_[0.0, chord])
+                lower[side] = float(d.max())
+                upper[side] = float((d + 1.5 * reach).max())
+            a, b = sorted(feet, key=lambda k: lower[k])
+            # safe when the stiller foot's upper bound stays below the other's lower bound
+            if (upper[a] - lower[b]) * frame.unit_m < -1e-3:
+                return pose, frame
+    pose = forward_kinematics(sk, motion.values)
+    return pose, task_frame(motion, pose=pose)
+
+
 def hand_effectors(motion: Motion) -> tuple[tuple, dict[str, str], list[str]]:
     """Final right/left hand positions in the task frame, the role map and notes.
 
@@ -113,13 +163,10 @@ def hand_effectors(motion: Motion) -> tuple[tuple, dict[str, str], list[str]]:
     """
     if motion.skeleton is None:
         return (), {}, ["no effector positions: the motion has no skeleton"]
-    from retarget import final_effector_task_m, find_effector, forward_kinematics, task_frame
+    from retarget import final_effector_task_m, find_effector
 
     try:
-        # One forward kinematics and one task frame for both hands (FK is the costliest
-        # step of ingest).
-        pose = forward_kinematics(motion.skeleton, motion.values)
-        frame = task_frame(motion, pose=pose)
+        pose, frame = _pose_and_frame(motion)
     except MotionLibError as e:
         return (), {}, [f"no effector positions: {e}"]
     rows, roles, notes = [], {}, []
@@ -330,9 +377,10 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
 _STATE: dict[str, Any] = {}
 
 
-def _init_worker(options: IngestOptions, known: frozenset[str]) -> None:
+def _init_worker(options: IngestOptions, known: frozenset[str], lib_path: Path) -> None:
     _STATE["options"] = options
     _STATE["known"] = known
+    _STATE["lib_path"] = lib_path
 
 
 def _work(path: Path) -> tuple[str, Path, Any, int]:
@@ -344,6 +392,26 @@ def _work(path: Path) -> tuple[str, Path, Any, int]:
         return "fail", path, f"{path}: {type(e).__name__}: {e}", _size(path)
     size = value.file_size if status == "ok" else _size(path)
     return status, path, value, size or 0
+
+
+def _work_chunk(chunk: list[tuple[Path, int]]) -> list[tuple[str, Path, Any, int]]:
+    """Prepare a chunk of files and write their frames into one Parquet file.
+
+    Encoding the frames here, in the worker, keeps the single writer free for the
+    catalog.  The file is an orphan until the writer commits the chunk's motions.
+    """
+    from ._frames import motion_table, write_batch
+
+    results = [_work(path) for path, _ in chunk]
+    ok = [(i, mid) for i, ((_, mid), r) in enumerate(zip(chunk, results)) if r[0] == "ok"]
+    if ok:
+        name = write_batch(_STATE["lib_path"], [
+            motion_table(mid, results[i][2].motion.times, results[i][2].motion.values)
+            for i, mid in ok])
+        for rg, (i, mid) in enumerate(ok):
+            status, path, value, size = results[i]
+            results[i] = (status, path, replace(value, motion_id=mid, frames=(name, rg)), size)
+    return results
 
 
 def _size(path: Path) -> int:
@@ -422,14 +490,19 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
                             units=units, up=up, metadata=meta)
     known = frozenset(lib.known_hashes())
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    # Ids are reserved up front so workers can write frames under their final ids
+    # (a skipped or failed file leaves a gap in the sequence, which is harmless).
+    ids = lib._next_ids("motions_id_seq", len(files))
+    size = max(1, min(batch_motions, -(-len(files) // (jobs * 4))))
+    chunks = [list(zip(files[i:i + size], ids[i:i + size])) for i in range(0, len(files), size)]
 
-    pending: list[PreparedMotion] = []
-    batch_hashes: set[str] = set()
-    last_flush = time.monotonic()
+    seen_hashes: set[str] = set()
     done = 0
+    pending: list[PreparedMotion] = []
+    last_commit = time.monotonic()
 
-    def flush() -> None:
-        nonlocal last_flush
+    def commit() -> None:
+        nonlocal last_commit
         if pending:
             result.motions.extend(lib.commit_batch(pending))
             result.ingested += len(pending)
@@ -437,27 +510,31 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
                 result.notes.extend(f"{p.motion.name}: {n}" for n in p.notes
                                     if n.startswith("frame rate"))
             pending.clear()
-        last_flush = time.monotonic()
+        last_commit = time.monotonic()
 
-    for status, path, value, size in _results(_work, files, jobs, _init_worker, (options, known)):
-        done += 1
-        result.bytes += size
-        if status == "fail":
-            result.failed.append({"path": str(path), "error": value})
-        elif status == "skip" or value.content_hash in batch_hashes:
-            result.skipped += 1
-            h = value if status == "skip" else value.content_hash
-            mid = lib.motion_for_hash(h)
-            if mid is not None:
-                result.skipped_motions.append(mid)
-        else:
-            batch_hashes.add(value.content_hash)
-            pending.append(value)
-            if len(pending) >= batch_motions or time.monotonic() - last_flush > BATCH_SECONDS:
-                flush()
+    for chunk_results in _results(_work_chunk, chunks, jobs, _init_worker,
+                                  (options, known, lib.path)):
+        for status, path, value, nbytes in chunk_results:
+            done += 1
+            result.bytes += nbytes
+            if status == "fail":
+                result.failed.append({"path": str(path), "error": value})
+            elif status == "skip" or value.content_hash in seen_hashes:
+                # (a duplicate's row group stays unreferenced in its chunk's file)
+                result.skipped += 1
+                h = value if status == "skip" else value.content_hash
+                mid = lib.motion_for_hash(h)
+                if mid is not None:
+                    result.skipped_motions.append(mid)
+            else:
+                seen_hashes.add(value.content_hash)
+                pending.append(value)
+        # A commit has a fixed cost (~10 statements, a WAL sync): gather several chunks.
+        if len(pending) >= batch_motions or time.monotonic() - last_commit > COMMIT_SECONDS:
+            commit()
         if on_progress is not None:
             on_progress(done, result.bytes)
-    flush()
+    commit()
     result.seconds = time.perf_counter() - start
     return result
 

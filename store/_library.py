@@ -651,10 +651,14 @@ def _commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
                 if cs.string not in seen_str:
                     seen_str.add(cs.string)
                     new_str.append(cs.string)
+    preassigned = all(p.frames is not None and p.motion_id is not None for p in batch)
+    if not preassigned and any(p.frames is not None for p in batch):
+        raise MotionLibError("a batch mixes motions with and without written frames")
     skel_ids = dict(zip(new_skel, lib._next_ids("skeletons_id_seq", len(new_skel))))
     chan_ids = dict(zip(new_chan, lib._next_ids("channel_names_id_seq", len(new_chan))))
     str_ids = dict(zip(new_str, lib._next_ids("strings_id_seq", len(new_str))))
-    mids = lib._next_ids("motions_id_seq", len(batch))
+    mids = ([int(p.motion_id) for p in batch] if preassigned
+            else lib._next_ids("motions_id_seq", len(batch)))
 
     def skel_id(h: str) -> int:
         return caches["skeleton"].get(h) or skel_ids[h]
@@ -699,8 +703,9 @@ def _commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
             "up_axis": m.up_axis, "skeleton_id": skel_id(skel_docs[i][0]) if i in skel_docs else None,
             "subject": _text(p.metadata.get("subject")), "trial": _text(p.metadata.get("trial")),
             "description": p.metadata.get("description"), "category": p.metadata.get("category"),
-            "meta": to_json(m.meta), "notes": to_json(list(p.notes)), "frames_file": "",
-            "frames_row_group": i, "ingested_at": now,
+            "meta": to_json(m.meta), "notes": to_json(list(p.notes)),
+            "frames_file": p.frames[0] if preassigned else "",
+            "frames_row_group": p.frames[1] if preassigned else i, "ingested_at": now,
         }
         for k, v in row.items():
             motions[k].append(v)
@@ -726,10 +731,13 @@ def _commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
             for k, val in zip(var, (mid, v["source_motion_id"], v["kind"], to_json(v["target"]),
                                     to_json(v["params"]), to_json(v["report"]), now)):
                 var[k].append(val)
-        tables.append(_frames.motion_table(mid, m.times, m.values))
+        if not preassigned:
+            tables.append(_frames.motion_table(mid, m.times, m.values))
 
-    frames_file = _frames.write_batch(lib.path, tables)
-    motions["frames_file"] = [frames_file] * len(batch)
+    frames_file = None
+    if not preassigned:
+        frames_file = _frames.write_batch(lib.path, tables)
+        motions["frames_file"] = [frames_file] * len(batch)
     ts = pa.timestamp("us")
     con = lib.con
     con.execute("BEGIN TRANSACTION")
@@ -787,7 +795,8 @@ def _commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
         try:
             con.execute("ROLLBACK")
         finally:
-            (_frames.frames_dir(lib.path) / frames_file).unlink(missing_ok=True)
+            if frames_file is not None:
+                (_frames.frames_dir(lib.path) / frames_file).unlink(missing_ok=True)
         raise
     # Only now do the caches learn about the batch (a rollback must not leave stale ids).
     for h in new_skel:
