@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import duckdb
 import numpy as np
 import pytest
@@ -132,3 +134,32 @@ def test_open_applies_pending_migrations(tmp_path):
         assert lib.migrated == ["0002"]
         assert lib.revision() == "0002"
         assert lib.current_param_set()[0] == 1
+
+
+def test_db_commands(tmp_path, samples_dir):
+    from click.testing import CliRunner
+
+    from store.cli import main
+
+    lib = str(tmp_path / "lib")
+    run = CliRunner().invoke
+    assert "no library" in run(main, ["db", "current", "--lib", lib]).output
+    assert run(main, ["init", "--lib", lib]).exit_code == 0
+    assert run(main, ["ingest", str(samples_dir / "02_01.bvh"), "--lib", lib,
+                      "--jobs", "1"]).exit_code == 0
+    res = run(main, ["db", "current", "--lib", lib])
+    assert res.exit_code == 0 and res.output.startswith("0002 (head 0002, up to date)")
+    res = run(main, ["db", "downgrade", "0001", "--lib", lib])
+    assert res.exit_code == 0 and "reverted 0002; now at 0001" in res.output
+    res = run(main, ["db", "current", "--lib", lib])
+    assert "pending 0002" in res.output and "motionlib db upgrade" in res.output
+    # any other command migrates by itself and says so
+    res = run(main, ["show", "02_01", "--lib", lib, "--json"])
+    assert res.exit_code == 0, res.output
+    assert "applied migrations 0002" in res.stderr
+    assert json.loads(res.stdout)["n_frames"] == 343  # 344 in the file minus the T-pose frame
+    assert run(main, ["db", "downgrade", "base", "--lib", lib]).exit_code == 0
+    res = run(main, ["db", "upgrade", "--lib", lib])
+    assert res.exit_code == 0 and "applied 0001, 0002; now at 0002" in res.output
+    res = run(main, ["db", "downgrade", "0099", "--lib", lib])
+    assert res.exit_code == 1 and "unknown revision" in res.output

@@ -38,8 +38,8 @@ class _Progress:
         if is_tty() and total > 1:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, unit=unit, file=sys.stderr, dynamic_ncols=True,
-                            leave=False)
+            self.bar = tqdm(total=total, unit=unit, file=sys.stderr, leave=False,
+                            unit_scale=False, smoothing=0.1)
 
     def __call__(self, done: int, nbytes: int | None = None) -> None:
         if self.bar is None:
