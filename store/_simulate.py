@@ -336,6 +336,7 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
     if store is None:
         store = not getattr(lib, "read_only", False)
     if store:
+        # the library names it after its source (``02_06+simulate1``)
         variant_id = lib.add_variant(
             chosen.motion_id, result.motion, "simulate",
             [float(v) for v in target],

@@ -47,7 +47,7 @@ def test_reach_near_02_06_is_adapted_from_it(lib_dir, tmp_path) -> None:
         n_variants = lib.con.execute("SELECT count(*) FROM variants").fetchone()[0]
         sim = simulate(lib, target, output=tmp_path / "reach.bvh")
         doc = sim.as_dict()
-        assert doc["chosen"].startswith("02_06")
+        assert doc["chosen"] == "02_06"
         ranking = doc["ranking"]
         assert [r["score"] for r in ranking] == sorted(r["score"] for r in ranking)
         finals = {r["id"]: np.asarray(r["final_task_m"]) for r in ranking}
@@ -70,6 +70,9 @@ def test_reach_near_02_06_is_adapted_from_it(lib_dir, tmp_path) -> None:
         src = lib.con.execute("SELECT source_motion_id FROM variants WHERE motion_id = ?",
                               [doc["variant_id"]]).fetchone()[0]
         assert src == sim.chosen_motion_id
+        # under its own name, so that "02_06" still names the recorded take
+        assert lib.motion_info(doc["variant_id"])["name"].startswith("02_06+simulate")
+        assert lib.resolve("02_06") == sim.chosen_motion_id
         index, _ = open_index(lib)
         assert doc["variant_id"] not in index.motion_ids
 
@@ -161,3 +164,40 @@ def test_failure_kinds() -> None:
     assert failure_kind("could not satisfy every constraint: 140 frames out of balance") == "balance"
     assert failure_kind("Spine1.Zrotation cannot reach -34 inside its ROM on every frame") == "ROM"
     assert failure_kind("read from the file") == "other"      # "from" is not ROM
+
+
+def _lev(a: str, b: str) -> int:
+    prev = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        cur = [i]
+        for j, cb in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
+        prev = cur
+    return prev[-1]
+
+
+def test_pattern_terms_of_where_give_the_structural_term(lib_dir) -> None:
+    from store._retrieval import open_index, rank
+    from store._simulate import pattern_terms, structural_fn
+
+    chan = "RightForeArm.Xrotation"
+    with Library.open(lib_dir, read_only=True) as lib:
+        ids = {n: lib.resolve(n) for n in ("02_06", "02_01", "02_02", "06_02", "06_03")}
+        strings = {n: lib.structure(i)[chan].string for n, i in ids.items()}
+        a, b = strings["02_06"], strings["02_01"]
+        where = f'{chan} = "{a}" or ({chan} = "{b}" and not {chan} ~ "^$")'
+        assert [t.value for t in pattern_terms(where)] == [a, b]     # the negated regex is no cue
+        fn = structural_fn(lib, None, where)
+        got = fn(np.asarray(list(ids.values())))
+        for (n, _), g in zip(ids.items(), got):
+            s = strings[n]
+            want = np.mean([_lev(s, p) / max(len(s), len(p), 1) for p in (a, b)])
+            assert g == pytest.approx(want), n
+        # through the ranking: the score carries the term with its weight
+        index, _ = open_index(lib)
+        cands = rank(index, _final(lib, "02_06"), structural=fn, top=5)
+        for c in cands:
+            assert c.score == pytest.approx(c.distance_term + c.structural_weight * c.structural)
+        sim = simulate(lib, _final(lib, "02_06"), where=where, store=False)
+        assert {r["id"] for r in sim.ranking} <= {n for n, s in strings.items() if s in (a, b)}
+        assert all(0 <= r["structural"] <= 0.5 for r in sim.ranking)
