@@ -388,7 +388,7 @@ def _work(path: Path) -> tuple[str, Path, Any, int]:
         status, value = prepare_file(path, _STATE["options"], _STATE["known"])
     except MotionLibError as e:
         return "fail", path, str(e), _size(path)
-    except (OSError, ValueError, IndexError, KeyError) as e:  # a reader bug: still name the file
+    except Exception as e:  # noqa: BLE001 - one file's bug must not abort a large ingest
         return "fail", path, f"{path}: {type(e).__name__}: {e}", _size(path)
     size = value.file_size if status == "ok" else _size(path)
     return status, path, value, size or 0

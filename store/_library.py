@@ -318,20 +318,30 @@ class Library:
         conds, args = [], []
         if not include_superseded:
             conds.append("m.superseded_by IS NULL")
+        view = None
         if ids is not None:
             ids = [int(i) for i in ids]
             if not ids:
                 return []
-            conds.append(f"m.id IN ({', '.join('?' * len(ids))})")
-            args.extend(ids)
+            if len(ids) <= 256:
+                conds.append(f"m.id IN ({', '.join('?' * len(ids))})")
+                args.extend(ids)
+            else:  # thousands of ids (an ingest report): a registered table, not parameters
+                view = "_list_ids"
+                self.con.register(view, pa.table({"id": pa.array(ids, pa.int64())}))
+                conds.append(f"m.id IN (SELECT id FROM {view})")
         if where:
             conds.append(self._where_sql(where, param_set, args))
         if conds:
             sql += " WHERE " + " AND ".join(conds)
         sql += " ORDER BY m.name, m.version"
-        cur = self.con.execute(sql, args)
-        keys = [d[0] for d in cur.description]
-        return [dict(zip(keys, r)) for r in cur.fetchall()]
+        try:
+            cur = self.con.execute(sql, args)
+            keys = [d[0] for d in cur.description]
+            return [dict(zip(keys, r)) for r in cur.fetchall()]
+        finally:
+            if view is not None:
+                self.con.unregister(view)
 
     def _where_sql(self, where: str, param_set: int | None, args: list[Any]) -> str:
         """SQL condition on ``motions m`` for a ``--where`` query (``store.query``'s filter).

@@ -270,7 +270,8 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
     elif fmt == "csv":
         echo_csv(rows)
     else:
-        echo_table([{**r, "duration_s": f"{r['duration_s']:.2f}", "fps": f"{r['fps']:g}"}
+        echo_table([{**{k: ("" if v is None else v) for k, v in r.items()},
+                     "duration_s": f"{r['duration_s']:.2f}", "fps": f"{r['fps']:g}"}
                     for r in rows], _LS_COLUMNS)
 
 
