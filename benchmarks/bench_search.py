@@ -58,7 +58,7 @@ def read_bvh(path: Path) -> tuple[list[str], np.ndarray, float]:
     must not depend on the store's ingest being finished).
     """
     try:
-        from store.formats import bvh  # noqa: PLC0415
+        from store.formats import bvh
 
         m = bvh.load(path)
         return [c.name for c in m.channels], np.asarray(m.values), float(m.fps)
@@ -80,7 +80,7 @@ def read_bvh(path: Path) -> tuple[list[str], np.ndarray, float]:
 
 def real_structures() -> list[dict]:
     """SMSR of the CMU trials: per trial, per benchmark channel, string and boundaries."""
-    from analysis._smsr import structures_from_motion  # noqa: PLC0415
+    from analysis._smsr import structures_from_motion
 
     out = []
     for path in sorted((SHARED / "cmu" / "bvh").rglob("*.bvh")):
@@ -145,10 +145,10 @@ def read_trials() -> list[dict]:
 def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_windows: int,
                   boundaries: bool = False) -> dict:
     """Write ``root/catalog.duckdb`` in the store schema; returns timings and sizes."""
-    import duckdb  # noqa: PLC0415
-    import sqlalchemy as sa  # noqa: PLC0415
+    import duckdb
+    import sqlalchemy as sa
 
-    from store._models import SEQUENCES, metadata  # noqa: PLC0415
+    from store._models import SEQUENCES, metadata
 
     t0 = time.perf_counter()
     real = real_structures()
@@ -272,7 +272,7 @@ def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_window
     t_total = time.perf_counter() - t0
     con.close()
     return {"analyse_s": t_analyse, "generate_s": t_gen, "load_s": t_total - (t_load0 - t0),
-            "build_s": t_total, "rows": n_rows, "distinct_strings": int(len(uniq)),
+            "build_s": t_total, "rows": n_rows, "distinct_strings": len(uniq),
             "motions": n_motions, "channels": n_ch}
 
 
@@ -322,6 +322,8 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--dir", type=Path, default=None, help="library directory (default: a temp dir)")
     ap.add_argument("--keep", action="store_true", help="keep the library directory")
+    ap.add_argument("--reuse", action="store_true",
+                    help="time the queries on the library already in --dir (no rebuild)")
     ap.add_argument("--no-report", action="store_true", help="skip timing the report")
     ap.add_argument("--boundaries", action="store_true",
                     help="store the real boundary lists (default: empty lists; search never reads "
@@ -329,19 +331,23 @@ def main() -> None:
     args = ap.parse_args()
 
     root = args.dir or Path(tempfile.mkdtemp(prefix="bench_search_"))
-    if (root / "catalog.duckdb").exists():
-        shutil.rmtree(root)
-    rng = np.random.default_rng(20040923)
-    info = build_library(root, args.motions, rng, args.windows, args.boundaries)
-    print(f"library: {info['motions']:,} motions x {info['channels']} channels = {info['rows']:,} "
-          f"structure rows, {info['distinct_strings']:,} distinct strings")
-    print(f"build: {info['build_s']:.1f} s (SMSR of the CMU trials {info['analyse_s']:.1f} s, "
-          f"sampling {info['generate_s'] - info['analyse_s']:.1f} s, DuckDB load {info['load_s']:.1f} s)")
+    if args.reuse and (root / "catalog.duckdb").exists():
+        print(f"library: reusing {root}")
+    else:
+        if (root / "catalog.duckdb").exists():
+            shutil.rmtree(root)
+        rng = np.random.default_rng(20040923)
+        info = build_library(root, args.motions, rng, args.windows, args.boundaries)
+        print(f"library: {info['motions']:,} motions x {info['channels']} channels = "
+              f"{info['rows']:,} structure rows, {info['distinct_strings']:,} distinct strings")
+        print(f"build: {info['build_s']:.1f} s (SMSR of the CMU trials {info['analyse_s']:.1f} s, "
+              f"sampling {info['generate_s'] - info['analyse_s']:.1f} s, "
+              f"DuckDB load {info['load_s']:.1f} s)")
 
-    import duckdb  # noqa: PLC0415
+    import duckdb
 
-    from store._search import ensure_search_index, search  # noqa: PLC0415
-    from store.query import compile_filter  # noqa: PLC0415
+    from store._search import ensure_search_index, search
+    from store.query import compile_filter
 
     con = duckdb.connect(str(root / "catalog.duckdb"))
     lib = _BenchLib(con, root)
@@ -377,7 +383,7 @@ def main() -> None:
           "plain SQL = compile_filter over structures; naive = regexp per channel row)")
 
     if not args.no_report:
-        from store._report import report  # noqa: PLC0415
+        from store._report import report
 
         t = time.perf_counter()
         rep = report(lib)
@@ -398,7 +404,7 @@ class _BenchLib:
         self.read_only = False
 
     def current_param_set(self):
-        from analysis import SMSRParams  # noqa: PLC0415
+        from analysis import SMSRParams
 
         return 1, SMSRParams()
 

@@ -31,7 +31,7 @@ import base64
 import html
 import io
 import json
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -39,7 +39,7 @@ import numpy as np
 
 from ._search import _con, _fetch, _param_set, ensure_views
 
-__all__ = ["SAMPLE_ROWS", "report", "render_report_html", "write_report_html"]
+__all__ = ["SAMPLE_ROWS", "render_report_html", "report", "write_report_html"]
 
 SAMPLE_ROWS = 2_000_000
 _TOP = 5
@@ -176,17 +176,17 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
                            "typical": [{"channel": ch, "string": st, "share": float(sh), "motions": n}
                                        for _, _, ch, st, n, sh in cands[:top]]})
 
-    seg_doc, short, n_below, sampled = _segments(con, ps, eps_time)
+    seg_doc, short, n_below, _ = _segments(con, ps, eps_time)
     long_strings = _long_strings(con, ps, seg_doc.pop("_sample_clause"))
     outliers = {"long_strings": long_strings, "short_segments": short,
                 "n_below_eps_time": n_below}
     return {"motions": int(size[0]), "variants": int(size[1]), "subjects": int(size[2]),
             "skeletons": int(size[3]), "frames": int(size[4]), "hours": float(size[5]),
             "channels": int(channels), "params": params, "param_set_id": ps,
-            "structures": int(p_n.sum()), "distinct_strings": int(len(set(p_sid.tolist()))),
+            "structures": int(p_n.sum()), "distinct_strings": len(set(p_sid.tolist())),
             "symbols": symbols, "joints": list(joints.values()),
             "segment_durations": seg_doc, "categories": categories, "outliers": outliers,
-            "generated_at": datetime.now(timezone.utc).isoformat(timespec="seconds")}
+            "generated_at": datetime.now(UTC).isoformat(timespec="seconds")}
 
 
 def strs_get(con: Any, strs: dict, sid: int) -> str:
@@ -232,7 +232,7 @@ def _segments(con: Any, ps: int, eps_time: float) -> tuple[dict, list, int, bool
         for sym in "UDS":
             d = dur[syms == sym.encode()]
             counts = np.bincount(np.minimum((d / width).astype(np.int64), 39), minlength=40)
-            by_symbol[sym] = {"count": int(len(d)),
+            by_symbol[sym] = {"count": len(d),
                               "median_s": float(np.median(d)) if len(d) else None,
                               "mean_s": float(d.mean()) if len(d) else None,
                               "min_s": float(d.min()) if len(d) else None,
@@ -286,17 +286,17 @@ def _long_strings(con: Any, ps: int, sample: str) -> list[dict]:
 def _png(fig: Any) -> str:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=110, bbox_inches="tight")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     plt.close(fig)
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
 def _figures(doc: dict) -> dict[str, str]:
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     figs: dict[str, str] = {}
     joints = doc["joints"]
@@ -349,7 +349,7 @@ def render_report_html(doc: dict, *, title: str = "motionlib library report") ->
     """The report page as one HTML string (figures embedded)."""
     esc = html.escape
     figs = _figures(doc)
-    img = lambda k: f'<img alt="{k}" src="{figs[k]}">' if k in figs else ""  # noqa: E731
+    img = lambda k: f'<img alt="{k}" src="{figs[k]}">' if k in figs else ""
     size = _table(["motions", "variants", "subjects", "skeletons", "frames", "hours", "channels",
                    "structure rows", "distinct strings"],
                   [[doc["motions"], doc["variants"], doc["subjects"], doc["skeletons"], doc["frames"],

@@ -39,7 +39,7 @@ import pyarrow as pa
 
 from analysis import NotFound, QueryError
 
-from .query import Count, Match, Node, Selector, _Compiler, compile_query, parse
+from .query import Count, Match, Node, Selector, _Compiler, parse
 
 __all__ = ["MOTION_STRINGS_SQL", "ensure_search_index", "ensure_views", "rebuild_search_index",
            "search", "search_rows", "similar", "structure_groups"]
@@ -124,24 +124,36 @@ def ensure_views(lib: Any) -> bool:
 
 # --------------------------------------------------------------------------- index
 
-def _motion_stats(con: Any) -> tuple[int, int, int]:
-    """``(count, max id, hash of the id set)`` of the motions, one aggregate."""
-    n, mx, h = con.execute("SELECT count(*), coalesce(max(id), 0), coalesce(bit_xor(hash(id)), 0) "
-                           "FROM motions").fetchall()[0]
-    return int(n), int(mx), int(h)
+def _state(con: Any) -> dict:
+    """One statement for everything a search checks first: the index fingerprint's
+    counts, the motion ids' count/max/hash, the superseded ids, whether the view exists
+    and whether the index is attached (each separate statement costs a few ms on a
+    loaded machine)."""
+    row = con.execute("""
+        SELECT (SELECT count(*) FROM structures), (SELECT count(*) FROM strings),
+               (SELECT coalesce(max(id), 0) FROM strings), (SELECT count(*) FROM channel_names),
+               (SELECT coalesce(max(id), 0) FROM param_sets),
+               count(*), coalesce(max(id), 0), coalesce(bit_xor(hash(id)), 0),
+               list(id) FILTER (WHERE superseded_by IS NOT NULL)
+        FROM motions""").fetchall()[0]
+    # the catalog functions in a statement of their own: inside the aggregate above they
+    # made it 4x slower
+    row += con.execute(f"""
+        SELECT (SELECT count(*) FROM duckdb_views() WHERE view_name = 'motion_strings'
+                  AND database_name = current_database()),
+               (SELECT count(*) FROM duckdb_databases() WHERE database_name = '{INDEX_DB}')
+        """).fetchall()[0]
+    fp = json.dumps({"format": INDEX_FORMAT, "counts": [int(v) for v in row[:5]],
+                     "motions": [int(row[5]), int(row[7])]})
+    return {"fingerprint": fp, "max_id": int(row[6]), "superseded": list(row[8] or []),
+            "view": bool(row[9]), "attached": bool(row[10])}
 
 
-def _fingerprint(con: Any, stats: tuple[int, int, int] | None = None) -> str:
+def _fingerprint(con: Any) -> str:
     """What the index depends on: row counts of the dictionaries and of ``structures``,
     and the set of motion ids (count and an xor of hashes, so that replacing a motion by
     a new one with the same number of rows is seen)."""
-    stats = stats or _motion_stats(con)
-    row = con.execute(
-        "SELECT (SELECT count(*) FROM structures), (SELECT count(*) FROM strings), "
-        "(SELECT coalesce(max(id), 0) FROM strings), (SELECT count(*) FROM channel_names), "
-        "(SELECT coalesce(max(id), 0) FROM param_sets)").fetchall()[0]
-    return json.dumps({"format": INDEX_FORMAT, "counts": [int(v) for v in row],
-                       "motions": [stats[0], stats[2]]})
+    return _state(con)["fingerprint"]
 
 
 def _attached(con: Any) -> bool:
@@ -174,14 +186,15 @@ def rebuild_search_index(lib: Any) -> str:
     return f"{INDEX_DB}.search_index"
 
 
-def ensure_search_index(lib: Any, _stats: tuple[int, int, int] | None = None) -> str:
+def ensure_search_index(lib: Any, _state_: dict | None = None) -> str:
     """Name of the table to search: the fresh index, else ``structures``.
 
     Rebuilds a stale or missing index when the library is writable.
     """
     con = _con(lib)
-    fp = _fingerprint(con, _stats)
-    if _attached(con) and _index_fresh(con, fp):
+    st = _state_ or _state(con)
+    fp = st["fingerprint"]
+    if st["attached"] and _index_fresh(con, fp):
         return f"{INDEX_DB}.search_index"
     d = _lib_dir(lib)
     if d is None:
@@ -306,21 +319,21 @@ class _MaskPlan:
                f"string_id::BIGINT AS string_id FROM {self.src} WHERE param_set_id = ? "
                f"AND name_id IN ({', '.join('?' * len(names))})")
         params: list = [self.ps, *names]
-        if string_ids is not None:
-            if not string_ids:
-                sql += " AND false"
-            elif len(string_ids) <= 64:
-                sql += f" AND string_id IN ({', '.join('?' * len(string_ids))})"
-                params += string_ids
-            else:
-                sql += " AND string_id IN (SELECT unnest(?::BIGINT[]))"
-                params.append(string_ids)
         # Arrow through a cursor of its own is ~10x faster than fetchnumpy() here, and the
-        # cursor keeps the registered candidate table private to this query
+        # cursor keeps the registered id tables private to this query
         cur = self.con.cursor()
         try:
+            if string_ids is not None:
+                if not string_ids:
+                    sql += " AND false"
+                elif len(string_ids) <= 64:
+                    sql += f" AND string_id IN ({', '.join('?' * len(string_ids))})"
+                    params += string_ids
+                else:  # long id lists as a registered Arrow table, not bound values
+                    sql += " AND string_id IN (SELECT id FROM motionlib_strings)"
+                    cur.register("motionlib_strings",
+                                 pa.table({"id": np.asarray(string_ids, dtype=np.int64)}))
             if self.restrict is not None:
-                # the candidates travel as a registered Arrow table (zero copy), not a list
                 sql += " AND motion_id IN (SELECT id FROM motionlib_candidates)"
                 cur.register("motionlib_candidates", pa.table({"id": self.restrict}))
             t = cur.sql(sql, params=params).to_arrow_table()
@@ -339,7 +352,7 @@ class _MaskPlan:
         return val, has
 
     def node(self, n: Node, positive: bool) -> np.ndarray:
-        from .query import And, Meta, Not, Or  # noqa: PLC0415
+        from .query import And, Meta, Not, Or
 
         if isinstance(n, And):
             saved = self.restrict
@@ -381,7 +394,6 @@ class _MaskPlan:
             total = np.bincount(rows["motion_id"], weights=w[np.minimum(sid, len(w) - 1)],
                                 minlength=self.size)[: self.size]
             has = np.bincount(rows["motion_id"], minlength=self.size)[: self.size] > 0
-            from .query import _PY_CMP  # noqa: PLC0415
 
             out = has & _np_cmp(n.op, total, n.value)
             if positive:
@@ -414,7 +426,7 @@ _RESTRICT_MAX = 200_000
 
 
 def _count_col(symbol: str | None) -> str:
-    from .query import _COUNT_COL  # noqa: PLC0415
+    from .query import _COUNT_COL
 
     return _COUNT_COL[symbol]
 
@@ -452,17 +464,17 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     ast = parse(query) if isinstance(query, str) else query
     con = _con(lib)
     ps = _param_set(lib, param_set)
-    stats = _motion_stats(con)
-    source = ensure_search_index(lib, stats)
-    ensure_views(lib)
+    state = _state(con)
+    source = ensure_search_index(lib, state)
+    if not state["view"]:
+        ensure_views(lib)
     res = _Resolver(con)
-    plan = _MaskPlan(con, ps, source, res, stats[1])
+    plan = _MaskPlan(con, ps, source, res, state["max_id"])
     sel = plan.node(ast, True)  # every mask is a subset of the motion ids
-    if current_only:
-        old = con.execute("SELECT id FROM motions WHERE superseded_by IS NOT NULL").fetchnumpy()["id"]
-        sel &= ~plan.mask(np.asarray(old, dtype=np.int64))
+    if current_only and state["superseded"]:
+        sel &= ~plan.mask(np.asarray(state["superseded"], dtype=np.int64))
     cand = np.flatnonzero(sel)
-    total = int(len(cand))
+    total = len(cand)
 
     # score: per (motion, channel) the best coverage, summed over channels
     score = np.zeros(plan.size)
@@ -515,13 +527,20 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
 def _result_table(con: Any, ids: list[int], score: np.ndarray, pairs: list[tuple],
                   total: int, ps: int, source: str) -> pa.Table:
     """Names, metadata and matched channels of the ranked motions (a handful of rows)."""
-    names = dict(con.execute("SELECT id, name FROM channel_names").fetchall())
-    sids = sorted({p[2] for p in pairs})
-    strings = dict(con.execute("SELECT id, string FROM strings WHERE id IN (SELECT unnest(?::BIGINT[]))",
-                               [sids]).fetchall()) if sids else {}
+    nids = sorted({int(p[1]) for p in pairs})
+    sids = sorted({int(p[2]) for p in pairs})
+    names: dict[int, str] = {}
+    strings: dict[int, str] = {}
+    if pairs:
+        for kind, i, text in con.execute(
+                "SELECT 'n', id, name FROM channel_names WHERE id IN (SELECT unnest(?::BIGINT[])) "
+                "UNION ALL SELECT 's', id, string FROM strings WHERE id IN (SELECT unnest(?::BIGINT[]))",
+                [nids, sids]).fetchall():
+            (names if kind == "n" else strings)[int(i)] = text
     matches: dict[int, dict[str, tuple[str, float | None]]] = {i: {} for i in ids}
     for mid, nid, sid, cov in pairs:
-        ch = names[nid]
+        ch = names[int(nid)]
+        sid = int(sid)
         prev = matches[int(mid)].get(ch)
         if prev is None or (prev[1] is None and cov is not None):
             matches[int(mid)][ch] = (strings[sid], cov)
@@ -668,8 +687,8 @@ def structure_groups(lib: Any, refs: list[Any], *, channels: str = "*", threshol
         ``{"group": k, "members": [ref, ...], "signature": {channel: most common string}}``,
         largest group first.
     """
-    from scipy.cluster.hierarchy import fcluster, linkage  # noqa: PLC0415
-    from scipy.spatial.distance import squareform  # noqa: PLC0415
+    from scipy.cluster.hierarchy import fcluster, linkage
+    from scipy.spatial.distance import squareform
 
     con = _con(lib)
     ps = _param_set(lib, param_set)

@@ -26,14 +26,27 @@ names from this module (or a caller-given alias that is checked to be an identif
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence, Union
+from typing import Union
 
 from analysis import QueryError
 
 __all__ = [
-    "And", "Compiled", "Count", "Match", "Meta", "Not", "Or", "Selector", "Token",
-    "compile_filter", "compile_query", "parse", "tokenize", "METADATA_FIELDS",
+    "METADATA_FIELDS",
+    "And",
+    "Compiled",
+    "Count",
+    "Match",
+    "Meta",
+    "Not",
+    "Or",
+    "Selector",
+    "Token",
+    "compile_filter",
+    "compile_query",
+    "parse",
+    "tokenize",
 ]
 
 # --------------------------------------------------------------------------- tokens
@@ -173,23 +186,23 @@ class Meta:
 
     field: str
     op: str
-    value: Union[str, float]
+    value: str | float
     col: int = 0
 
 
 @dataclass(frozen=True)
 class And:
-    items: tuple["Node", ...]
+    items: tuple[Node, ...]
 
 
 @dataclass(frozen=True)
 class Or:
-    items: tuple["Node", ...]
+    items: tuple[Node, ...]
 
 
 @dataclass(frozen=True)
 class Not:
-    item: "Node"
+    item: Node
 
 
 Node = Union[Match, Count, Meta, And, Or, Not]
@@ -357,7 +370,7 @@ class _Parser:
     def meta_term(self) -> Node:
         tok = self.advance()
         fname = tok.text.lower()
-        column, ftype = METADATA_FIELDS[fname]
+        _, ftype = METADATA_FIELDS[fname]
         op = self.tok
         if op.kind != "op":
             raise self.fail(f"expected a comparison after {fname!r}")
@@ -479,7 +492,7 @@ class _Compiler:
 
     # nodes -------------------------------------------------------------------
     def node(self, n: Node, positive: bool) -> tuple[str, list]:
-        if isinstance(n, And) or isinstance(n, Or):
+        if isinstance(n, (And, Or)):
             parts = [self.node(x, positive) for x in n.items]
             joiner = " AND " if isinstance(n, And) else " OR "
             return "(" + joiner.join(p for p, _ in parts) + ")", [v for _, ps in parts for v in ps]

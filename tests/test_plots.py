@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_search import cmu_lib, cmu_lib_dir  # noqa: F401
 
 from analysis import MotionLibError, NotFound
 from analysis._smsr import smsr_steps, structure_from_trajectory
 from store.cli import main
 from store.formats import bvh
 from store.plots import plot_structure, plot_variant, structure_figure, variant_figure
-from test_search import cmu_lib, cmu_lib_dir  # noqa: F401
 
 PNG = b"\x89PNG\r\n\x1a\n"
 
@@ -37,7 +37,7 @@ def test_fig1_panels_show_each_step(elbow, tmp_path):
     assert [tx.get_text() for tx in axes[3].texts] == list(steps.symbols)
     assert "".join(tx.get_text() for tx in axes[4].texts) == steps.structure.string
     # the boundary markers sit on the trajectory at the boundary frames
-    xs, ys = axes[4].lines[1].get_data()
+    _, ys = axes[4].lines[1].get_data()
     np.testing.assert_allclose(ys, x[steps.structure.boundary_frames])
     assert (tmp_path / "f.png").read_bytes()[:8] == PNG
 

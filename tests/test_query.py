@@ -3,12 +3,23 @@
 from __future__ import annotations
 
 import pytest
+from test_search import QUERIES, cmu_lib, cmu_lib_dir, library_rows, reference_eval  # noqa: F401
 
 from analysis import QueryError
 from store._search import search
-from store.query import (And, Count, Match, Meta, Not, Or, Selector, compile_filter, compile_query,
-                         parse, tokenize)
-from test_search import QUERIES, cmu_lib, cmu_lib_dir, library_rows, reference_eval  # noqa: F401
+from store.query import (
+    And,
+    Count,
+    Match,
+    Meta,
+    Not,
+    Or,
+    Selector,
+    compile_filter,
+    compile_query,
+    parse,
+    tokenize,
+)
 
 
 def test_terms_parse_to_their_nodes():
@@ -144,6 +155,6 @@ def test_compile_filter_agrees_with_reference(cmu_lib, q):  # noqa: F811
 
 def test_compile_query_unpacks_as_sql_and_params():
     sql, params = compile_query(parse('LeftArm.Xrotation ~ "UD" and subject = 2'), 7)
-    assert sql.count("?") == sum(1 if not isinstance(p, list) else 1 for p in params)
+    assert sql.count("?") == len(params)
     assert params == [7, "LeftArm.Xrotation", "UD", 2.0]
     assert "m.id IN" in sql and "TRY_CAST(m.subject AS DOUBLE)" in sql

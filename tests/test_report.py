@@ -9,10 +9,10 @@ import re
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from test_search import cmu_lib, cmu_lib_dir  # noqa: F401
 
 from store._report import render_report_html, report, write_report_html
 from store.cli import main
-from test_search import cmu_lib, cmu_lib_dir  # noqa: F401
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +142,7 @@ def test_html_is_self_contained_and_carries_the_numbers(doc, tmp_path):
     for b64 in images:
         assert base64.b64decode(b64)[:8] == b"\x89PNG\r\n\x1a\n"
     assert f"<td>{doc['motions']}</td>" in page and f"<td>{doc['frames']}</td>" in page
-    embedded = re.search(r'<script type="application/json" id="report-data">(.*?)</script>', page, re.S)
+    embedded = re.search(r'<script type="application/json" id="report-data">(.*?)</script>', page, re.DOTALL)
     import html as _html
 
     assert json.loads(_html.unescape(embedded.group(1)))["symbols"] == doc["symbols"]

@@ -20,10 +20,16 @@ from click.testing import CliRunner
 
 from analysis import NotFound, QueryError
 from store._library import Library
-from store._search import (MOTION_STRINGS_SQL, ensure_search_index, search, search_rows, similar,
-                           structure_groups)
+from store._search import (
+    MOTION_STRINGS_SQL,
+    ensure_search_index,
+    search,
+    search_rows,
+    similar,
+    structure_groups,
+)
 from store.cli import main
-from store.query import And, Count, Match, Meta, Not, Or, parse
+from store.query import And, Count, Meta, Not, Or, parse
 
 
 @pytest.fixture(scope="session")
