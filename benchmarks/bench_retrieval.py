@@ -42,7 +42,7 @@ from store._retrieval import build_index, library_fingerprint, open_index, rank,
 
 def real_positions() -> tuple[np.ndarray, list[str]]:
     """Final hand positions of the CMU trials, task frame, metres: (n, 3) and labels."""
-    from retarget._taskframe import final_effector_task_m
+    from retarget import final_effector_task_m
     from store.formats import leading_tpose_frames, load
 
     points, labels = [], []

@@ -21,6 +21,7 @@ import numpy as np
 
 from analysis import RetargetError
 
+from ._fk import effector_jacobian, forward_kinematics
 from ._model import ROTATION, Skeleton
 
 #: Damping, metres: small against arm-scale lever arms (0.3-0.7 m), large enough to
@@ -86,8 +87,6 @@ def chain_channels(skeleton: Skeleton, effector: str, *, include_root: bool = Fa
 
 
 def _effector_position(skeleton: Skeleton, q: np.ndarray, effector: str) -> np.ndarray:
-    from ._fk import forward_kinematics
-
     pose = forward_kinematics(skeleton, q[None, :])
     return pose.positions[0, pose.index(effector)]
 
@@ -119,8 +118,6 @@ def solve_ik(skeleton: Skeleton, values: np.ndarray, effector: str, target_world
     -------
     IKResult
     """
-    from ._fk import effector_jacobian
-
     q = np.array(values, dtype=np.float64).reshape(-1)
     layout = skeleton.channels()
     if q.shape != (len(layout),):

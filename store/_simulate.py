@@ -243,11 +243,8 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
         When every candidate failed; the message lists each one's reason.
     """
     import retarget
-    from retarget._taskframe import task_frame
 
-    mom = getattr(retarget, "mom", None)
-    if mom is None:  # before retarget's __init__ re-exports it
-        from retarget._mom import mom
+    mom = retarget.mom  # looked up at call time, so that tests can stand in for MoM
 
     attempts: list[Attempt] = []
     for c in cands:
@@ -255,7 +252,7 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
         label = human_id(lib, c.motion_id)
         motion = lib.load_motion(c.motion_id)
         try:
-            frame = task_frame(motion)
+            frame = retarget.task_frame(motion)
             target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
                                       dtype=np.float64).reshape(3)
             result = mom(motion, target_world, effector=c.joint, **(mom_options or {}))

@@ -90,7 +90,7 @@ def wrap_deg(d: np.ndarray) -> np.ndarray:
 
 def effector_path_task_m(motion: Any, joint: str, frame: Any) -> np.ndarray:
     """Effector positions over time in a task frame, metres, shape (F, 3)."""
-    from retarget._fk import forward_kinematics
+    from retarget import forward_kinematics
 
     pose = forward_kinematics(motion.skeleton, motion.values)
     return np.asarray(frame.to_task(pose.position(joint)), dtype=np.float64)
@@ -191,7 +191,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
     dict
         ``{"rows": [...], "summary": {...}}`` (the ``validate --json`` document).
     """
-    from retarget._taskframe import task_frame
+    from retarget import task_frame
 
     index, _ = open_index(lib)
     name = index.resolve_effector(effector)

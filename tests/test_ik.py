@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from analysis import MotionLibError, RetargetError
-from retarget._fk import forward_kinematics
+from retarget import forward_kinematics
 from retarget._ik import chain_channels, interpolate_postures, solve_ik
 from store.formats import leading_tpose_frames, load
 

@@ -34,8 +34,7 @@ def _final(lib, name: str) -> np.ndarray:
 
 
 def _hand_task_m(motion, joint="RightHand") -> np.ndarray:
-    from retarget._fk import forward_kinematics
-    from retarget._taskframe import task_frame
+    from retarget import forward_kinematics, task_frame
 
     pos = forward_kinematics(motion.skeleton, motion.values).position(joint)[-1]
     return np.asarray(task_frame(motion).to_task(pos[None, :]), dtype=np.float64).reshape(3)
@@ -91,9 +90,9 @@ def test_where_filter_and_top(lib_dir) -> None:
 def test_next_candidate_when_mom_fails(lib_dir, monkeypatch) -> None:
     """The orchestration: a candidate MoM rejects is skipped, the next one is adapted."""
     import retarget
-    from retarget._fk import forward_kinematics
-    from retarget._mom import mom as real_mom
+    from retarget import forward_kinematics
 
+    real_mom = retarget.mom
     calls = []
 
     def picky(motion, target_world, **kw):
@@ -105,7 +104,7 @@ def test_next_candidate_when_mom_fails(lib_dir, monkeypatch) -> None:
         own = forward_kinematics(motion.skeleton, motion.values[-1]).position(kw["effector"])[0]
         return real_mom(motion, own, **kw)
 
-    monkeypatch.setattr(retarget, "mom", picky, raising=False)
+    monkeypatch.setattr(retarget, "mom", picky)
     with Library.open(lib_dir, read_only=True) as lib:
         target = _final(lib, "02_06") + np.array([0.05, 0.0, 0.0])
         sim = simulate(lib, target, top=3, store=False)

@@ -20,7 +20,7 @@ def walk(shared_data):
 
 
 def _path(m):
-    from retarget._fk import forward_kinematics
+    from retarget import forward_kinematics
 
     return forward_kinematics(m.skeleton, m.values).position("RightHand") * (0.0254 / 0.45)
 
@@ -90,7 +90,7 @@ def val_lib(shared_data, tmp_path_factory):
 
 
 def test_validate_leave_one_out(val_lib) -> None:
-    from retarget._taskframe import task_frame
+    from retarget import task_frame
     from store._library import Library
     from store._validate import effector_path_task_m, validate
 
