@@ -153,6 +153,12 @@ def test_cli_simulate_json(lib_dir, tmp_path) -> None:
     bad = CliRunner().invoke(main, ["simulate", "--target", "0", "0", "1", "--effector", "Tail",
                                     "--lib", str(lib_dir), "-o", str(out)])
     assert bad.exit_code == 1 and "Tail" in bad.output and "Traceback" not in bad.output
+    tall = CliRunner().invoke(main, ["simulate", "--target", "0", "0", "1", "--stature", "17",
+                                     "--lib", str(lib_dir), "-o", str(out)])
+    assert tall.exit_code == 1 and "--stature must be a body height in metres" in tall.output
+    missing = CliRunner().invoke(main, ["simulate", "--target", "0", "0", "1", "--lib",
+                                        str(tmp_path / "nolib"), "-o", str(out)])
+    assert missing.exit_code == 1 and "no library" in missing.output
 
 
 def test_failure_kinds() -> None:
