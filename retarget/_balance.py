@@ -122,12 +122,15 @@ class BalanceModel:
         return np.asarray(self._b.center_of_mass(self.body, pose), dtype=np.float64)
 
     def base(self, pose: Pose) -> Any:
-        cached = getattr(self, "_base_cache", None)
-        if cached is not None and cached[0] is pose:
-            return cached[1]
+        """The body model's base of support of ``pose`` (the last few are cached)."""
+        cache = self.__dict__.setdefault("_base_cache", [])
+        for p, bos in cache:
+            if p is pose:
+                return bos
         bos = self._b.base_of_support(self.body, pose, self.up_axis, unit_m=self.motion.unit_m,
                                        fps=self.motion.fps)
-        self._base_cache = (pose, bos)
+        cache.append((pose, bos))
+        del cache[:-3]
         return bos
 
     def margins(self, pose: Pose) -> np.ndarray:

@@ -73,7 +73,9 @@ class PostureProblem:
     target : ndarray, shape (3,)
         E in world file units.
     closure_points : ndarray, shape (m,), int
-        Free-foot points held at ``closure_targets`` (m, 3).
+        Free-foot points held at ``closure_targets`` (m, 3), in the coordinates where
+        ``closure_mask`` (m, 3) is True (e.g. only the height of a middle point, since
+        all three coordinates of three foot points would be redundant equalities).
     com_weights : ndarray, shape (P,)
         COM = ``com_weights @ positions``.
     floor_axes : ndarray, shape (2,), int
@@ -97,6 +99,7 @@ class PostureProblem:
     target: np.ndarray
     closure_points: np.ndarray
     closure_targets: np.ndarray
+    closure_mask: np.ndarray
     com_weights: np.ndarray
     floor_axes: np.ndarray
     edges: np.ndarray
@@ -165,13 +168,15 @@ def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[
             return ev.j_hand * s
         cons.append({"type": "eq", "fun": hand, "jac": hand_jac})
     if len(prob.closure_points):
+        rows = np.asarray(prob.closure_mask, dtype=bool).reshape(len(prob.closure_points), 3)
+
         def foot(x):
             ev(x)
-            return ((ev.foot - prob.closure_targets) * s).ravel()
+            return ((ev.foot - prob.closure_targets) * s)[rows]
 
         def foot_jac(x):
             ev(x)
-            return (ev.j_foot * s).reshape(-1, ev.j_foot.shape[-1])
+            return (ev.j_foot * s)[rows]
         cons.append({"type": "eq", "fun": foot, "jac": foot_jac})
     if len(prob.edges):
         n = prob.edges[:, :2]
@@ -218,7 +223,8 @@ class PostureSolution:
 def _finish(prob: PostureProblem, ev: _Evaluator, res, objective: float) -> PostureSolution:
     x = np.clip(np.asarray(res.x, dtype=np.float64), prob.lower, prob.upper)
     ev(x)
-    closure = float(np.abs(ev.foot - prob.closure_targets).max()) if len(prob.closure_points) else 0.0
+    closure = (float(np.abs(ev.foot - prob.closure_targets)[np.asarray(prob.closure_mask, dtype=bool)].max())
+               if len(prob.closure_points) else 0.0)
     slack = float(np.min(prob.edges[:, 2] - prob.edges[:, :2] @ ev.com[prob.floor_axes] - prob.com_margin)) \
         if len(prob.edges) else np.inf
     frame_slack = tuple(

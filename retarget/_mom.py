@@ -25,7 +25,7 @@ reach, or reachable only by changing the structure) and the closest reachable po
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -284,8 +284,7 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
         for side, foot in feet.items():
             if any(support_idx in _ancestors_of(sk, _node_joint(sk, n)) for n in foot.points):
                 continue  # the support foot itself
-            # ankle and toe tip fix the foot on the floor (3 points would be redundant)
-            free_foot, free_points = side, [p for p in (foot.ankle, foot.toe_tip or foot.toe) if p]
+            free_foot, free_points = side, list(foot.points)
             for n in free_points:
                 # a point moves with its joint's ancestors (an End Site also with its joint)
                 j = _node_joint(sk, n)
@@ -309,6 +308,12 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
     sup_pose = ((pose_in.rotation(support_idx)[last], pose_in.positions[last, support_idx])
                 if support_idx is not None else None)
     closure = np.array([kb.index(n) for n in free_points], dtype=np.int64)
+    # the free foot stays planted: its two outermost points fully, the others in height
+    # only (all coordinates of three foot points are redundant equalities, which stall SLSQP)
+    closure_mask = np.zeros((len(closure), 3), dtype=bool)
+    if len(closure):
+        closure_mask[[0, -1]] = True
+        closure_mask[1:-1, "XYZ".index(motion.up_axis)] = True
     margins_in = balance.margins(pose_in)
     m_last = float(margins_in[last])
     base_margin = (min(settings.balance_margin_m / unit, 0.5 * m_last) if m_last >= 0
@@ -319,7 +324,7 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
     edge_range = EDGE_RANGE_M / unit
     edges = _near_edges(all_edges, [com_in[last, balance.floor_axes]], edge_range)
     prob_kw = dict(kb=kb, base_values=motion.values[-1].copy(), support_pose=sup_pose,
-                   effector=kb.index(effector), target=target, closure_points=closure,
+                   effector=kb.index(effector), target=target, closure_points=closure, closure_mask=closure_mask,
                    closure_targets=pose_in.positions[last, closure], com_weights=balance.com_weights(kb.names),
                    floor_axes=balance.floor_axes, scale=unit * 1000.0)
     support_rot = pose_in.rotation(support_idx) if support_idx is not None else None
@@ -341,10 +346,17 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
             # SLSQP may stall far from a feasible point: start again from the closest
             # reachable posture, which is feasible whenever the target is reachable
             closest = closest_reachable(prob, x_ref, maxiter=settings.maxiter)
-            if closest.hand_error * unit < 0.25 * settings.hand_tolerance_m:
+            eq6_iters += closest.iterations
+            if _feasible(closest, unit, settings):
                 sol = solve_final_posture(prob, x_ref, start=closest.x, maxiter=settings.maxiter)
-                eq6_iters += closest.iterations + sol.iterations
+                eq6_iters += sol.iterations
                 feasible = _feasible(sol, unit, settings)
+                if not feasible:
+                    # the closest-point posture meets every constraint; SLSQP could not
+                    # improve Eq. 6's objective from it: keep it (a feasible, not minimal, posture)
+                    sol, feasible = closest, True
+                    sol = replace(sol, objective=float(np.sum((sol.x - x_ref) ** 2)),
+                                  message="Eq. 6 stalled; closest-point posture kept (feasible)")
         if not feasible:
             # no final posture meets the target under the constraints the repairs have
             # uncovered (ROM on every frame, kept strings, balance of the lost frames):
@@ -580,7 +592,8 @@ def _shrink(lo: np.ndarray, hi: np.ndarray, i: int, x: float, ref: float) -> Non
 
 def _feasible(sol: PostureSolution, unit: float, settings: MoMSettings) -> bool:
     return (sol.hand_error * unit < 0.5 * settings.hand_tolerance_m
-            and sol.closure_error * unit < 1e-3 and sol.com_slack > -1e-6 / unit)
+            and sol.closure_error * unit < 1e-3 and sol.com_slack > -1e-6 / unit
+            and all(s > -1e-6 / unit for s in sol.frame_slack))
 
 
 def _trajectories(motion: Motion, structure: MotionStructure, columns: list[int], finals: np.ndarray,

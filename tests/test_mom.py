@@ -226,3 +226,54 @@ def test_figure_6_of_the_six_variants(six, m0206, frame, final_task, tmp_path):
         assert out.stat().st_size > 20_000
     assert (tmp_path / "fig6.png").read_bytes()[:4] == b"\x89PNG"
     assert "(c) down" in (tmp_path / "fig6.svg").read_text() or "down" in (tmp_path / "fig6.svg").read_text()
+
+
+def test_auto_support_on_a_window_with_a_still_foot(m0206):
+    from dataclasses import replace
+
+    # 02_06 frames 720-1079 (3 s): the left toe stays within 2 cm, so support mode engages
+    win = replace(m0206, values=m0206.values[720:1080].copy(), times=m0206.times[:360].copy())
+    tf = task_frame(win)
+    start = tf.to_task(forward_kinematics(win.skeleton, win.values[-1:]).position("RightHand")[0])
+    result = mom(win, tf.to_world(start + [0.0, 0.0, 0.1]))
+    rep = result.report
+    assert rep["mode"] == "support" and rep["support"] == "LeftToeBase"
+    assert rep["feet_movement_m"]["LeftToeBase"] < 0.02
+    _independent_checks_support(win, result)
+
+
+def _independent_checks_support(motion, result):
+    rep = result.report
+    pose_in = forward_kinematics(motion.skeleton, motion.values)
+    pose_out = forward_kinematics(motion.skeleton, result.motion.values)
+    s = pose_in.index(rep["support"])
+    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < 1e-9
+    root = [c for c, ch in enumerate(motion.channels) if ch.joint == "Hips"]
+    assert np.abs(result.motion.values[:, root] - motion.values[:, root]).max() > 1e-3  # derived
+    assert rep["hand_error_m"] < 1e-3 and rep["rom_max_excess_deg"] <= 1e-6
+    assert rep["frames_out_of_balance"] == 0 and all(rep["strings_equal"].values())
+    cols = [motion.channel_index(n) for n in rep["constrained_channels"]]
+    s_in = structures_from_motion(motion.values[:, cols], motion.times)
+    s_out = structures_from_motion(result.motion.values[:, cols], motion.times)
+    assert [a.string for a in s_in] == [b.string for b in s_out]
+    assert rep["free_foot_drift_m"] < 0.05
+
+
+def test_cli_stores_a_variant_with_lib(samples_dir, tmp_path):
+    from store._library import Library
+    from store.cli import main
+
+    lib = tmp_path / "lib"
+    runner = CliRunner()
+    assert runner.invoke(main, ["init", "--lib", str(lib)]).exit_code == 0
+    res = runner.invoke(main, ["ingest", str(samples_dir / "02_06.bvh"), str(samples_dir / "02_01.bvh"),
+                               "--lib", str(lib)])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["retarget", "02_06", "--offset", "0.3", "0", "0", "--lib", str(lib),
+                               "-o", str(tmp_path / "v.bvh"), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output[res.output.index("{"):])
+    assert doc["variant_id"] is not None and "library percentiles" in doc["rom_source"]
+    with Library.open(lib, read_only=True) as library:
+        stored = library.load_motion(doc["variant_id"])
+    assert stored.n_frames == 2235 and stored.channel_names[0] == "Hips.Xposition"
