@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import os
 import shutil
 import statistics
 import sys
@@ -378,7 +379,9 @@ def main() -> None:
         ok &= p50 <= 100 and speed >= 10
         print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {f50:12.1f}ms {n50:8.1f}ms {speed:8.1f}x "
               f"{n_search:9,}  {queries[0]}")
-    print(f"\ntarget p50 <= 100 ms and >= 10x the naive scan: {'met' if ok else 'NOT met'}")
+    load = os.getloadavg()
+    print(f"\ntarget p50 <= 100 ms and >= 10x the naive scan: {'met' if ok else 'NOT met'} "
+          f"(load average {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} cores)")
     print("(search = store._search.search with limit 20, dictionary-first over the sorted index; "
           "plain SQL = compile_filter over structures; naive = regexp per channel row)")
 

@@ -624,43 +624,78 @@ def similar(lib: Any, ref: Any, *, channels: str = "*", limit: int | None = 20,
     con = _con(lib)
     mid = _resolve(lib, ref)
     ps = _param_set(lib, param_set)
-    source = ensure_search_index(lib)
+    state = _state(con)
+    source = ensure_search_index(lib, state)
     sel = Selector(channels)
     op = "GLOB" if sel.is_glob else "="
-    n_ref = con.execute(
-        f"SELECT count(*) FROM structures s JOIN channel_names cn ON cn.id = s.name_id "
-        f"WHERE s.param_set_id = ? AND s.motion_id = ? AND cn.name {op} ?",
-        [ps, mid, channels]).fetchall()[0][0]
+    ref_rows = con.execute(
+        f"SELECT s.name_id, st.string FROM structures s JOIN channel_names cn ON cn.id = s.name_id "
+        f"JOIN strings st ON st.id = s.string_id "
+        f"WHERE s.param_set_id = ? AND s.motion_id = ? AND cn.name {op} ? ORDER BY s.name_id",
+        [ps, mid, channels]).fetchall()
+    n_ref = len(ref_rows)
     if not n_ref:
         raise NotFound(f"motion {ref!r} has no analysed channel matching {channels!r} "
                        f"in parameter set {ps}")
-    cur = "AND m.superseded_by IS NULL" if current_only else ""
-    limit_sql = "" if limit is None else "LIMIT ?"
-    sql = f"""
-    WITH ref AS MATERIALIZED (
-        SELECT s.name_id, st.string AS rs FROM structures s
-        JOIN strings st ON st.id = s.string_id JOIN channel_names cn ON cn.id = s.name_id
-        WHERE s.param_set_id = ? AND s.motion_id = ? AND cn.name {op} ?),
-    rows AS MATERIALIZED (
-        SELECT s.motion_id, s.name_id, s.string_id FROM {source} s
-        WHERE s.param_set_id = ? AND s.name_id IN (SELECT name_id FROM ref)),
-    pairs AS (SELECT DISTINCT name_id, string_id FROM rows),
-    pd AS (SELECT p.name_id, p.string_id,
-                  levenshtein(r.rs, st.string) / greatest(length(r.rs), length(st.string)) AS d
-           FROM pairs p JOIN ref r USING (name_id) JOIN strings st ON st.id = p.string_id),
-    md AS (SELECT rows.motion_id, sum(pd.d) AS sd, count(*) AS n
-           FROM rows JOIN pd USING (name_id, string_id) GROUP BY rows.motion_id)
-    SELECT m.id, m.name, m.version, m.name || '@' || m.version AS ref, m.category, m.description,
-           round((md.sd + (? - md.n)) / ?, 6) AS distance, md.n AS n_compared, ? - md.n AS n_missing
-    FROM md JOIN motions m ON m.id = md.motion_id
-    WHERE m.id <> ? {cur}
-    ORDER BY distance, m.id {limit_sql}
-    """
-    params: list = [ps, mid, channels, ps, n_ref, n_ref, n_ref, mid]
+    # One channel at a time: its rows (one per motion) from the sorted index, the distance
+    # of each distinct string to the reference's computed once (DuckDB levenshtein), then
+    # numpy accumulation per motion -- no GROUP BY with one group per motion.
+    size = state["max_id"] + 1
+    sum_d = np.zeros(size)
+    n_cmp = np.zeros(size, dtype=np.int64)
+    cur = con.cursor()
+    try:
+        for name_id, rs in ref_rows:
+            t = cur.sql(f"SELECT motion_id, string_id FROM {source} WHERE param_set_id = ? "
+                        f"AND name_id = ?", params=[ps, name_id]).to_arrow_table()
+            m_ids = t.column("motion_id").to_numpy()
+            s_ids = t.column("string_id").to_numpy()
+            if not len(m_ids):
+                continue
+            uniq = np.unique(s_ids)
+            cur.register("motionlib_strings", pa.table({"id": uniq.astype(np.int64)}))
+            d = cur.sql("SELECT id, levenshtein(?, string) / greatest(length(?), length(string)) "
+                        "AS d FROM strings WHERE id IN (SELECT id FROM motionlib_strings)",
+                        params=[rs, rs]).to_arrow_table()
+            cur.unregister("motionlib_strings")
+            lut = np.zeros(int(uniq.max()) + 1)
+            lut[d.column("id").to_numpy()] = d.column("d").to_numpy()
+            sum_d += np.bincount(m_ids, weights=lut[s_ids], minlength=size)[:size]
+            n_cmp += np.bincount(m_ids, minlength=size)[:size]
+    finally:
+        cur.close()
+    ok = n_cmp > 0
+    ok[mid] = False
+    if current_only and state["superseded"]:
+        ok[np.asarray(state["superseded"], dtype=np.int64)] = False
+    cand = np.flatnonzero(ok)
+    dist = np.round((sum_d[cand] + (n_ref - n_cmp[cand])) / n_ref, 6)
+    order = np.lexsort((cand, dist))
     if limit is not None:
-        params.append(int(limit))
-    return _fetch(con, sql, params).replace_schema_metadata(
-        {"reference": str(mid), "channels": channels, "n_reference_channels": str(n_ref)})
+        order = order[: int(limit)]
+    top = cand[order].tolist()
+    meta: dict[int, tuple] = {}
+    for lo in range(0, len(top), 500):
+        chunk = top[lo:lo + 500]
+        meta.update({int(r[0]): r[1:] for r in con.execute(
+            "SELECT id, name, version, category, description FROM motions "
+            f"WHERE id IN ({', '.join('?' * len(chunk))})", chunk).fetchall()})
+    cols: dict[str, list] = {k: [] for k in ("id", "name", "version", "ref", "category",
+                                             "description", "distance", "n_compared",
+                                             "n_missing")}
+    for i, dd in zip(top, dist[order].tolist()):
+        name, version, cat, desc = meta[i]
+        for k, v in (("id", i), ("name", name), ("version", version), ("ref", f"{name}@{version}"),
+                     ("category", cat), ("description", desc), ("distance", dd),
+                     ("n_compared", int(n_cmp[i])), ("n_missing", int(n_ref - n_cmp[i]))):
+            cols[k].append(v)
+    schema = pa.schema([("id", pa.int64()), ("name", pa.string()), ("version", pa.int64()),
+                        ("ref", pa.string()), ("category", pa.string()),
+                        ("description", pa.string()), ("distance", pa.float64()),
+                        ("n_compared", pa.int64()), ("n_missing", pa.int64())],
+                       metadata={"reference": str(mid), "channels": channels,
+                                 "n_reference_channels": str(n_ref)})
+    return pa.table(cols, schema=schema)
 
 
 def _lev(a: str, b: str) -> int:
