@@ -14,26 +14,25 @@ gradients of every function, Eq. 7 by a generic SLSQP per channel with
 finite-difference gradients, and the whole-motion forward kinematics of the
 verification as a per-frame Python loop.
 
-BLAS threads are pinned to 1 before numpy loads: on the shared 2-core machine,
-OpenBLAS's threads make SLSQP's small dense solves erratic by factors of 10-100.
+A second figure: support mode (support joint fixed, legs free, root derived) on the
+CMU BVH skeleton (96 channels): 02_06 frames 720-1079, whose left toe stays within 2 cm.
+
+``retarget.mom`` runs its solvers with one OpenBLAS thread (``retarget/_threads.py``):
+with the default threads on the shared 2-core machine SLSQP's tiny solves were erratic
+by factors of 10-100.
 """
 
 from __future__ import annotations
 
-import os
+import argparse
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
-
-import argparse  # noqa: E402
-import statistics  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import numpy as np  # noqa: E402
-from scipy.optimize import minimize  # noqa: E402
+import numpy as np
+from scipy.optimize import minimize
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -41,7 +40,7 @@ sys.path.insert(0, str(REPO))
 import retarget._eq7 as eq7  # noqa: E402
 import retarget._mom as mom_module  # noqa: E402
 from retarget import Pose, find_effector, forward_kinematics, mom, task_frame, with_units  # noqa: E402
-from store.formats import asfamc  # noqa: E402
+from store.formats import asfamc, bvh  # noqa: E402
 
 DIRECTIONS = {"up": (0.0, 0.0, 0.2), "forward": (0.2, 0.0, 0.0), "left": (0.0, 0.2, 0.0)}
 
@@ -50,6 +49,12 @@ def load_motion(data: Path):
     m = asfamc.load(data / "cmu" / "asfamc" / "01_01.amc", data / "cmu" / "asfamc" / "01.asf")
     m, _ = with_units(m)
     return replace(m, values=m.values[:360].copy(), times=m.times[:360].copy())
+
+
+def support_window(data: Path):
+    m, _ = with_units(bvh.load(data / "cmu" / "bvh" / "02" / "02_06.bvh"))
+    m = m.drop_frames(1)
+    return replace(m, values=m.values[720:1080].copy(), times=m.times[:360].copy())
 
 
 # ------------------------------------------------------------------ naive pieces
@@ -92,18 +97,19 @@ class naive:
         mom_module.solve_final_posture, mom_module.forward_kinematics, eq7.waterfill = self.saved
 
 
-def run(motion, targets, repeats: int) -> tuple[list[float], list[dict]]:
+def run(motion, targets, repeats: int, effector: str = "rwrist") -> tuple[list[float], list[dict]]:
     times, reports = [], []
     for _ in range(repeats):
         for label, goal in targets.items():
             t = time.perf_counter()
-            result = mom(motion, goal, effector="rwrist")
+            result = mom(motion, goal, effector=effector)
             times.append(time.perf_counter() - t)
             rep = result.report
             reports.append({"label": label, "hand_mm": rep["hand_error_m"] * 1000,
                             "rom": rep["rom_max_excess_deg"], "bal": rep["frames_out_of_balance"],
                             "strings": all(rep["strings_equal"].values()),
-                            "repairs": len(rep["solver"]["repairs"]), "iters": rep["solver"]["iterations"]})
+                            "repairs": len(rep["solver"]["repairs"]), "iters": rep["solver"]["iterations"],
+                            "mode": rep["mode"]})
     return times, reports
 
 
@@ -129,6 +135,15 @@ def main() -> None:
     med, p95 = statistics.median(fast), float(np.percentile(fast, 95))
     print(f"MoM (analytic Jacobians, exact Eq. 7, vectorised FK): median {med:.3f} s, p95 {p95:.3f} s "
           f"over {len(fast)} runs  [target <= 0.5 s: {'met' if med <= 0.5 else 'NOT met'}]")
+    win = support_window(Path(args.data))
+    wframe = task_frame(win)
+    wfinal = wframe.to_task(forward_kinematics(win.skeleton, win.values[-1:]).position("RightHand")[0])
+    wtargets = {k: wframe.to_world(wfinal + 0.5 * np.array(v)) for k, v in DIRECTIONS.items()}
+    sup, sup_reports = run(win, wtargets, args.repeats, effector="RightHand")
+    print(f"support mode, 02_06 frames 720-1079 ({win.n_channels} channels, targets 0.1 m, "
+          f"modes {sorted({r['mode'] for r in sup_reports})}, all verified: "
+          f"{all(r['strings'] and r['bal'] == 0 and r['hand_mm'] < 1 for r in sup_reports)}): "
+          f"median {statistics.median(sup):.3f} s, p95 {float(np.percentile(sup, 95)):.3f} s")
     with naive():
         slow, naive_reports = run(motion, targets, args.naive_repeats)
     same = all(a["strings"] == b["strings"] and a["bal"] == b["bal"] for a, b in zip(reports, naive_reports))

@@ -42,6 +42,7 @@ from ._fk import forward_kinematics
 from ._kinbase import KinematicBase, can_derive_root, derive_root, support_path
 from ._model import POSITION, ROTATION, Motion
 from ._rom import RomLimits, rom_limits
+from ._threads import single_blas_thread
 
 MODES = ("support", "fixed-root")
 #: Base-of-support edges farther than this from the COM are left out of Eq. 6 (metres).
@@ -239,6 +240,14 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
         No skeleton/units, unknown effector, or an infeasible target: the message gives
         the reason and the closest reachable point (also as ``err.closest_world``).
     """
+    with single_blas_thread():
+        return _mom(motion, target_world, effector=effector, support=support, mode=mode, rom=rom,
+                    params=params, settings=settings, s_mode=s_mode, strict=strict, body=body)
+
+
+def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, support: str, mode: str,
+         rom: RomLimits | None, params: SMSRParams, settings: MoMSettings, s_mode: str, strict: bool,
+         body: Any) -> MoMResult:
     t_start = time.perf_counter()
     if motion.skeleton is None:
         raise RetargetError(f"{motion.source or motion.name}: MoM needs a skeleton (BVH or ASF/AMC)")
