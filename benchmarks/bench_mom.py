@@ -37,10 +37,10 @@ from scipy.optimize import minimize
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-import retarget._eq7 as eq7  # noqa: E402
-import retarget._mom as mom_module  # noqa: E402
-from retarget import Pose, find_effector, forward_kinematics, mom, task_frame, with_units  # noqa: E402
-from store.formats import asfamc, bvh  # noqa: E402
+import retarget._eq7 as eq7
+import retarget._mom as mom_module
+from retarget import Pose, find_effector, forward_kinematics, mom, task_frame, with_units
+from store.formats import asfamc, bvh
 
 DIRECTIONS = {"up": (0.0, 0.0, 0.2), "forward": (0.2, 0.0, 0.0), "left": (0.0, 0.2, 0.0)}
 
@@ -75,7 +75,7 @@ def _naive_waterfill(w, lo, hi, total):
         wi = w[i, free]
         bounds = [(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
                   for a, b in zip(lo[i, free], hi[i, free])]
-        res = minimize(lambda d: float(np.sum(wi * d * d)), np.full(n, total[i] / max(n, 1)),
+        res = minimize(lambda d, wi=wi: float(np.sum(wi * d * d)), np.full(n, total[i] / max(n, 1)),
                        bounds=bounds, constraints=[{"type": "eq", "fun": lambda d, t=total[i]: d.sum() - t}],
                        method="SLSQP", options={"maxiter": 300, "ftol": 1e-12})
         out[i, free] = res.x

@@ -88,7 +88,7 @@ class BalanceModel:
         if body is None:
             try:
                 body = _body.body_model(self.skeleton)
-            except Exception as e:  # noqa: BLE001 - re-raised as the one error type
+            except Exception as e:
                 raise RetargetError(f"{motion.source or motion.name}: no body model for this skeleton ({e})") from e
         self.body = body
         self.mass_kg = mass
@@ -101,14 +101,14 @@ class BalanceModel:
     def right_hand(self) -> str:
         try:
             return str(self._b.find_effector(self.skeleton, "right_hand"))
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             raise RetargetError(f"cannot find the right hand of this skeleton ({e}); pass --effector") from e
 
     def feet(self) -> dict[str, Any]:
         """``{"left": Foot, "right": Foot}`` (ankle, toe, toe tip, heel node names)."""
         try:
             return dict(self._b.find_feet(self.skeleton))
-        except Exception as e:  # noqa: BLE001
+        except Exception as e:
             raise RetargetError(f"cannot find the feet of this skeleton ({e})") from e
 
     @staticmethod

@@ -179,7 +179,6 @@ def _rom_rows(x: np.ndarray, structure: ChannelStructure) -> tuple[np.ndarray, n
     """
     f = np.asarray(structure.boundary_frames)
     bv = np.asarray(structure.boundary_values, dtype=np.float64)
-    n = len(structure.string)
     vals, ra, seg = [], [], []
     for i, sym in enumerate(structure.string):
         part = x[f[i]:f[i + 1] + 1]
@@ -242,7 +241,8 @@ def _qp_with_rom(w: np.ndarray, lo: np.ndarray, hi: np.ndarray, total: float,
         g_a, h_a = g_all[active], h_all[active]
         res = minimize(lambda y: float(np.sum(w * (d_mat @ y + d_fix) ** 2)), y,
                        jac=lambda y: 2.0 * d_mat.T @ (w * (d_mat @ y + d_fix)),
-                       constraints=[{"type": "ineq", "fun": lambda y: g_a @ y + h_a, "jac": lambda y: g_a}],
+                       constraints=[{"type": "ineq", "fun": lambda y, g=g_a, h=h_a: g @ y + h,
+                                     "jac": lambda y, g=g_a: g}],
                        method="SLSQP", options={"maxiter": 300, "ftol": 1e-12})
         y = np.asarray(res.x)
     if np.min(g_all @ y + h_all) < -1e-7:

@@ -30,12 +30,26 @@ from typing import Any
 
 import numpy as np
 
-from analysis import (DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, AnalysisError, MotionStructure,
-                      RetargetError, SMSRParams, generalize_motion, reachable_final_interval,
-                      structures_from_motion)
+from analysis import (
+    DEFAULT_PARAMS,
+    DEFAULT_POSITION_EPS_M,
+    AnalysisError,
+    MotionStructure,
+    RetargetError,
+    SMSRParams,
+    generalize_motion,
+    reachable_final_interval,
+    structures_from_motion,
+)
 
 from ._balance import BalanceModel, out_of_balance, polygon_half_planes
-from ._eq6 import FrameBalance, PostureProblem, PostureSolution, closest_reachable, solve_final_posture
+from ._eq6 import (
+    FrameBalance,
+    PostureProblem,
+    PostureSolution,
+    closest_reachable,
+    solve_final_posture,
+)
 from ._eq7 import final_capacity, plan_boundary_values, reachable_interval
 from ._fk import END_SITE_SUFFIX as END_SITE
 from ._fk import forward_kinematics
@@ -164,7 +178,7 @@ def _choose_support(motion: Motion, pose, candidates: list[str], support: str,
 
 
 def _node_joint(skeleton, name: str) -> int:
-    return skeleton.index(name[:-len(END_SITE)] if name.endswith(END_SITE) else name)
+    return skeleton.index(name.removesuffix(END_SITE))
 
 
 # ---------------------------------------------------------------------- intervals
@@ -542,8 +556,7 @@ def _probe_values(motion: Motion, structure: MotionStructure, columns: list[int]
     change of its final value, also for channels the last solution left alone."""
     finals = x_sol.copy()
     still = np.abs(x_sol - x_ref) <= 1e-9
-    lo, hi = rom.lower[columns], rom.upper[columns]
-    up = x_ref + PROBE_DEG <= hi
+    up = x_ref + PROBE_DEG <= rom.upper[columns]
     finals[still] = np.where(up, x_ref + PROBE_DEG, x_ref - PROBE_DEG)[still]
     values, _, _ = _trajectories(motion, structure, columns, finals, eps, rom, s_mode, safe, params)
     return values

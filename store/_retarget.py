@@ -153,8 +153,9 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
         if closest is not None:
             task = goal["task_frame"].to_task(closest)
             e.closest_task_m = task  # type: ignore[attr-defined]
-            e.args = (f"{e.args[0]} = ({', '.join(f'{v:.4f}' for v in task)}) m in the task frame "
-                      f"(target ({', '.join(f'{v:.4f}' for v in goal['target_task_m'])}) m)",)
+            msg = (f"{e.args[0]} = ({', '.join(f'{v:.4f}' for v in task)}) m in the task frame "
+                   f"(target ({', '.join(f'{v:.4f}' for v in goal['target_task_m'])}) m)")
+            e.args = (msg,)
         raise
     report = dict(result.report)
     report["source"] = src.origin

@@ -93,6 +93,7 @@ def draw_retarget_figure(motion: Any, frame: Any, effector: str, rows: list[dict
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     from retarget import forward_kinematics
 
     output = Path(output)

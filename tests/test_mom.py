@@ -17,8 +17,17 @@ import pytest
 from click.testing import CliRunner
 
 from analysis import DEFAULT_PARAMS, RetargetError, structures_from_motion
-from retarget import (RomLimits, base_of_support, body_model, center_of_mass, forward_kinematics, mom,
-                      rom_limits, task_frame, with_units)
+from retarget import (
+    RomLimits,
+    base_of_support,
+    body_model,
+    center_of_mass,
+    forward_kinematics,
+    mom,
+    rom_limits,
+    task_frame,
+    with_units,
+)
 from retarget._balance import out_of_balance
 from store.formats import bvh, load
 

@@ -9,8 +9,13 @@ from scipy.optimize import minimize
 from analysis import DEFAULT_PARAMS, generalize_trajectory, structure_from_trajectory
 from retarget import forward_kinematics, with_units
 from retarget._balance import out_of_balance, polygon_half_planes
-from retarget._eq7 import (landmark_safe_bounds, plan_boundary_values, reachable_interval,
-                           segment_step_bounds, waterfill)
+from retarget._eq7 import (
+    landmark_safe_bounds,
+    plan_boundary_values,
+    reachable_interval,
+    segment_step_bounds,
+    waterfill,
+)
 from retarget._kinbase import KinematicBase, derive_root
 from store.formats import load
 
@@ -90,10 +95,10 @@ def test_waterfill_matches_a_generic_qp():
         total = float(rng.uniform(lo[np.isfinite(lo)].sum() if np.isfinite(lo).all() else -5,
                                   hi[np.isfinite(hi)].sum() if np.isfinite(hi).all() else 5))
         d = waterfill(w[None], lo[None], hi[None], np.array([total]))[0]
-        ref = minimize(lambda x: np.sum(w * x * x), np.zeros(n), jac=lambda x: 2 * w * x,
+        ref = minimize(lambda x, w=w: np.sum(w * x * x), np.zeros(n), jac=lambda x, w=w: 2 * w * x,
                        bounds=[(None if not np.isfinite(a) else a, None if not np.isfinite(b) else b)
                                for a, b in zip(lo, hi)],
-                       constraints=[{"type": "eq", "fun": lambda x: [x.sum() - total]}], method="SLSQP",
+                       constraints=[{"type": "eq", "fun": lambda x, t=total: [x.sum() - t]}], method="SLSQP",
                        options={"ftol": 1e-14, "maxiter": 500})
         assert d.sum() == pytest.approx(total, abs=1e-9)
         assert np.all(d >= lo - 1e-12) and np.all(d <= hi + 1e-12)

@@ -8,8 +8,7 @@ import pytest
 from analysis import ParseError, RetargetError
 from retarget import ROM_TABLE, read_rom_file, rom_limits, with_units
 from retarget._rom import read_rom_table, skeleton_scheme
-from store.formats import load
-from store.formats import asfamc
+from store.formats import asfamc, load
 
 
 @pytest.fixture(scope="module")
