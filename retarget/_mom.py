@@ -493,6 +493,7 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
         "frames_out_of_balance": check["frames_out_of_balance"],
         "com_margin_min_m": check["com_margin_min"] * unit,
         "com_margin_min_frame": check["com_margin_min_frame"],
+        "com_margin_min_original_m": check["com_margin_min_original"] * unit,
         "mode": used_mode,
         "requested_mode": mode,
         "support": sk.joints[support_idx].name if support_idx is not None else None,
@@ -674,6 +675,7 @@ def _verify(motion: Motion, values: np.ndarray, pose_in, columns: list[int], str
         "balance_worst_frame": int(np.argmax(short)) if bad.any() else None,
         "balance_short": short,
         "com_margin_min": float(margins_out.min()), "com_margin_min_frame": int(np.argmin(margins_out)),
+        "com_margin_min_original": float(margins_in.min()),
         "free_foot_drift": drift,
     }
 
