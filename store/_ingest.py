@@ -472,6 +472,29 @@ def default_jobs() -> int:
                else (os.cpu_count() or 1))
 
 
+def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[list[tuple[Path, int]]]:
+    """Worker tasks: the smallest file alone first (it warms the writer process, whose
+    state forked workers inherit), then chunks of similar byte size, largest first, so
+    that no worker is left with one big chunk at the end."""
+    if not items:
+        return []
+    sized = sorted(items, key=lambda it: _size(it[0]))
+    first, rest = [sized[0]], sized[1:][::-1]
+    target = sum(_size(p) for p, _ in rest) / max(1, jobs * 4)
+    chunks: list[list[tuple[Path, int]]] = [first]
+    current: list[tuple[Path, int]] = []
+    current_bytes = 0
+    for item in rest:
+        current.append(item)
+        current_bytes += _size(item[0])
+        if current_bytes >= target or len(current) >= max_files:
+            chunks.append(current)
+            current, current_bytes = [], 0
+    if current:
+        chunks.append(current)
+    return chunks
+
+
 def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | None = None,
            jobs: int | None = None, units: str | None = None, up: str | None = None,
            on_progress: Callable[[int, int], None] | None = None,
@@ -493,8 +516,7 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
     # Ids are reserved up front so workers can write frames under their final ids
     # (a skipped or failed file leaves a gap in the sequence, which is harmless).
     ids = lib._next_ids("motions_id_seq", len(files))
-    size = max(1, min(batch_motions, -(-len(files) // (jobs * 4))))
-    chunks = [list(zip(files[i:i + size], ids[i:i + size])) for i in range(0, len(files), size)]
+    chunks = _chunks(list(zip(files, ids)), jobs, batch_motions)
 
     seen_hashes: set[str] = set()
     done = 0
