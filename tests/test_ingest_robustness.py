@@ -101,8 +101,12 @@ def test_same_name_from_two_folders_is_ambiguous(tmp_path, samples_dir, cmu_bvh_
         assert res.ingested == 2
         with pytest.raises(NotFound, match="ambiguous"):
             lib.resolve("02_01")
-        assert sorted(r["id"] for r in lib.list_motions()) == ["02_01@1", "02_01@2"]
-        assert lib.load_motion("02_01@2").n_frames == lib.load_motion("02_01@1").n_frames - 2
+        rows = {r["id"]: r for r in lib.list_motions()}
+        assert sorted(rows) == ["02_01@1", "02_01@2"]
+        by_path = {Path(r["source_path"]).parent.name: r for r in rows.values()}
+        assert by_path["other"]["n_frames"] == by_path["samples"]["n_frames"] - 2
+        for r in rows.values():  # name@version and the numeric id name the same motion
+            assert lib.resolve(r["id"]) == r["motion_id"]
 
 
 def test_bad_files_fail_with_a_reason_and_leave_no_rows(tmp_path, samples_dir, shared_data):
