@@ -286,3 +286,49 @@ def test_cli_stores_a_variant_with_lib(samples_dir, tmp_path):
     with Library.open(lib, read_only=True) as library:
         stored = library.load_motion(doc["variant_id"])
     assert stored.n_frames == 2235 and stored.channel_names[0] == "Hips.Xposition"
+
+
+def test_world_target_frames_and_offsets(m0206, frame, final_task):
+    from store._retarget import world_target
+
+    hand = forward_kinematics(m0206.skeleton, m0206.values[-1:]).position("RightHand")[0]
+    unit = m0206.unit_m
+    g = world_target(m0206, "RightHand", target=None, offset=(0.0, 0.0, 0.3), frame="task")
+    np.testing.assert_allclose(g["target_task_m"], final_task + [0, 0, 0.3], atol=1e-12)
+    np.testing.assert_allclose(g["target_world"], frame.to_world(final_task + [0, 0, 0.3]), atol=1e-9)
+    g = world_target(m0206, "RightHand", target=None, offset=(0.0, 0.3, 0.0), frame="world")
+    np.testing.assert_allclose(g["target_world"], hand + [0, 0.3 / unit, 0], atol=1e-9)  # Y is up in the file
+    assert g["target_task_m"][2] == pytest.approx(final_task[2] + 0.3, abs=1e-6)
+    g = world_target(m0206, "RightHand", target=(1.0, 2.0, 3.0), offset=None, frame="world")
+    np.testing.assert_allclose(g["target_world"] * unit, [1.0, 2.0, 3.0])
+    with pytest.raises(Exception, match="exactly one"):
+        world_target(m0206, "RightHand", target=(1, 2, 3), offset=(0, 0, 0), frame="task")
+
+
+def test_cli_rom_file_is_enforced(shared_data, tmp_path):
+    """A user ROM that forbids the move: the target becomes infeasible, naming the limit."""
+    from store.cli import main
+
+    src = str(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh")
+    rom = tmp_path / "rom.csv"
+    names = ["LowerBack", "Spine", "Spine1", "RightShoulder", "RightArm", "RightForeArm", "RightHand"]
+    recorded = load(src).drop_frames(1)
+    rows = ["channel,lower_deg,upper_deg"]
+    for j in names:
+        for a in "ZYX":
+            col = recorded.column(f"{j}.{a}rotation")
+            rows.append(f"{j}.{a}rotation,{col.min() - 0.5},{col.max() + 0.5}")
+    rom.write_text("\n".join(rows) + "\n")
+    res = CliRunner().invoke(main, ["retarget", src, "--offset", "0", "0.3", "0", "--rom", str(rom),
+                                    "-o", str(tmp_path / "x.bvh")])
+    # without --rom this target succeeds (test_paper_experiment_six_targets[left]); with the
+    # recorded ranges + 0.5 deg it cannot, and the limits quoted are the file's
+    assert res.exit_code == 1 and "infeasible" in res.output
+    import re
+
+    quoted = re.findall(r"(\w+\.[XYZ]rotation) at its (lower|upper) ROM limit (-?[\d.]+) deg", res.output)
+    assert quoted
+    for name, side, value in quoted:
+        col = recorded.column(name)
+        assert float(value) == pytest.approx(col.min() - 0.5 if side == "lower" else col.max() + 0.5, abs=0.006)
+    assert not (tmp_path / "x.bvh").exists()
