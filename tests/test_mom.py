@@ -155,6 +155,11 @@ def test_written_bvh_reaches_target_in_pybvh(six, m0206, tmp_path):
     assert ref.frame_time == pytest.approx(1.0 / m0206.fps, rel=1e-4)
     back = bvh.load(path)
     assert back.channel_names == m0206.channel_names and back.n_frames == m0206.n_frames
+    # the strings survive the file's 6-decimal rounding too
+    cols = [m0206.channel_index(n) for n in result.report["constrained_channels"]]
+    s_in = structures_from_motion(m0206.values[:, cols], m0206.times)
+    s_back = structures_from_motion(back.values[:, cols], back.times)
+    assert [a.string for a in s_in] == [b.string for b in s_back]
 
 
 def test_support_mode_keeps_support_joint_and_derives_root(m0206, frame, final_task):
