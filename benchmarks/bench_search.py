@@ -297,20 +297,24 @@ QUERIES = {
 
 # The naive baseline evaluates per channel row (60 M rows): the regex (or the symbol
 # count) is computed for every row of ``structures`` in a materialised CTE, which the
-# optimiser cannot shrink with the channel filter or the strings dictionary.
+# optimiser cannot shrink with the channel filter.  ``{s}`` is the string expression:
+# ``t.string`` lets DuckDB run the regex once per dictionary entry of each vector (its own
+# dictionary trick, "naive, DuckDB-optimised"); the CASE makes the vector flat, so the
+# regex runs on every row ("naive per row", the baseline).
 _NAIVE_ROWS = ("WITH r AS MATERIALIZED (SELECT s.motion_id, s.name_id, {expr} AS v "
                "FROM structures s JOIN strings t ON t.id = s.string_id WHERE s.param_set_id = 1) ")
+_FLAT = "CASE WHEN s.motion_id > 0 THEN t.string END"
 NAIVE = {
-    "2-term": (_NAIVE_ROWS.format(expr="regexp_matches(t.string, ?)") +
+    "2-term": (_NAIVE_ROWS.format(expr="regexp_matches({s}, ?)") +
                "SELECT count(*) FROM (SELECT r.motion_id FROM r JOIN channel_names c ON c.id = r.name_id "
                "WHERE r.v AND c.name = 'RightForeArm.Xrotation' INTERSECT SELECT s.motion_id FROM structures s "
                "JOIN strings t ON t.id = s.string_id JOIN channel_names c ON c.id = s.name_id "
-               "WHERE c.name = 'LeftUpLeg.Xrotation' AND regexp_matches(t.string, '^UD'))"),
-    "glob": (_NAIVE_ROWS.format(expr="regexp_matches(t.string, ?)") +
+               "WHERE c.name = 'LeftUpLeg.Xrotation' AND regexp_matches({s}, '^UD'))"),
+    "glob": (_NAIVE_ROWS.format(expr="regexp_matches({s}, ?)") +
              "SELECT count(DISTINCT r.motion_id) FROM r JOIN channel_names c ON c.id = r.name_id "
              "WHERE r.v AND c.name GLOB 'Right*.Zrotation'"),
     "count": ("SELECT count(*) FROM (" + _NAIVE_ROWS.format(
-        expr="length(regexp_replace(t.string, '[^U]', '', 'g'))") +
+        expr="length(regexp_replace({s}, '[^U]', '', 'g'))") +
         "SELECT r.motion_id FROM r JOIN channel_names c ON c.id = r.name_id "
         "WHERE c.name GLOB 'RightArm.*' GROUP BY r.motion_id HAVING sum(r.v) > CAST(? AS INTEGER))"),
 }
@@ -357,7 +361,7 @@ def main() -> None:
     print(f"search index ({source}): built in {time.perf_counter() - t:.1f} s")
 
     print(f"\n{'query':7} {'p50':>8} {'p95':>8} {'plain SQL p50':>14} {'naive p50':>10} "
-          f"{'speed-up':>9} {'matches':>9}  example")
+          f"{'speed-up':>8} {'naive-opt p50':>11} {'vs opt':>7} {'matches':>9}  example")
     ok = True
     for label, (template, values) in QUERIES.items():
         queries = [template.format(r=v) for v in values]
@@ -368,22 +372,27 @@ def main() -> None:
             return con.execute(f"SELECT count(*) FROM motions m WHERE {where}", params).fetchall()[0][0]
 
         # the three methods agree on the first query before anything is timed
+        flat = NAIVE[label].replace("{s}", _FLAT)
+        opt = NAIVE[label].replace("{s}", "t.string")
         n_search = int(first.schema.metadata[b"total_matches"])
         n_plain = plain(queries[0])
-        n_naive = con.execute(NAIVE[label], [values[0]]).fetchall()[0][0]
-        assert n_search == n_plain == n_naive, (label, n_search, n_plain, n_naive)
+        n_naive = con.execute(flat, [values[0]]).fetchall()[0][0]
+        n_opt = con.execute(opt, [values[0]]).fetchall()[0][0]
+        assert n_search == n_plain == n_naive == n_opt, (label, n_search, n_plain, n_naive, n_opt)
         p50, p95, _ = timeit(lambda q: search(lib, q, limit=20), queries, args.repeat)
         f50, _, _ = timeit(plain, queries, max(3, args.repeat // 4))
-        n50, _, _ = timeit(lambda v: con.execute(NAIVE[label], [v]).fetchall()[0][0], values, 3)
+        n50, _, _ = timeit(lambda v, sql=flat: con.execute(sql, [v]).fetchall()[0][0], values, 3)
+        o50, _, _ = timeit(lambda v, sql=opt: con.execute(sql, [v]).fetchall()[0][0], values, 3)
         speed = n50 / p50
         ok &= p50 <= 100 and speed >= 10
-        print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {f50:12.1f}ms {n50:8.1f}ms {speed:8.1f}x "
-              f"{n_search:9,}  {queries[0]}")
+        print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {f50:12.1f}ms {n50:8.1f}ms {speed:7.1f}x "
+              f"{o50:9.1f}ms {o50 / p50:6.1f}x {n_search:9,}  {queries[0]}")
     load = os.getloadavg()
     print(f"\ntarget p50 <= 100 ms and >= 10x the naive scan: {'met' if ok else 'NOT met'} "
           f"(load average {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} cores)")
-    print("(search = store._search.search with limit 20, dictionary-first over the sorted index; "
-          "plain SQL = compile_filter over structures; naive = regexp per channel row)")
+    print("(search = store._search.search, limit 20, dictionary-first over the sorted index; "
+          "plain SQL = compile_filter over structures;\n naive = regexp_matches on every one of "
+          "the channel rows; naive-opt = the same SQL on DuckDB's dictionary vectors)")
 
     if not args.no_report:
         from store._report import report

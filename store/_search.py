@@ -308,14 +308,16 @@ class _MaskPlan:
         m[motion_ids[motion_ids < self.size]] = True
         return m
 
-    def fetch(self, sel: Selector, string_ids: list[int] | None) -> dict[str, np.ndarray]:
+    def fetch(self, sel: Selector, string_ids: list[int] | None,
+              with_names: bool = True) -> dict[str, np.ndarray]:
         names = self.res.names(sel)
         if not names:
             return {"motion_id": np.zeros(0, np.int64), "name_id": np.zeros(0, np.int64),
                     "string_id": np.zeros(0, np.int64)}
         # 32-bit columns halve what crosses into numpy (ids stay far below 2**31)
         t32 = "INTEGER" if self.size < 2**31 else "BIGINT"
-        sql = (f"SELECT motion_id::{t32} AS motion_id, name_id::INTEGER AS name_id, "
+        name_col = "name_id::INTEGER AS name_id, " if with_names else ""
+        sql = (f"SELECT motion_id::{t32} AS motion_id, {name_col}"
                f"string_id::BIGINT AS string_id FROM {self.src} WHERE param_set_id = ? "
                f"AND name_id IN ({', '.join('?' * len(names))})")
         params: list = [self.ps, *names]
@@ -340,6 +342,19 @@ class _MaskPlan:
         finally:
             cur.close()
         return {k: t.column(k).to_numpy() for k in t.column_names}
+
+    def weights(self, symbol: str | None) -> np.ndarray:
+        """Dense array string id -> symbol count (or segments) from the dictionary."""
+        col = _count_col(symbol)
+        cur = self.con.cursor()
+        try:
+            t = cur.sql(f"SELECT id, {col} AS w FROM strings").to_arrow_table()
+        finally:
+            cur.close()
+        ids = t.column("id").to_numpy()
+        w = np.zeros(int(ids.max(initial=0)) + 1)
+        w[ids] = t.column("w").to_numpy()
+        return w
 
     def lookup(self, ids: list[int], values: list) -> tuple[np.ndarray, np.ndarray]:
         """Dense arrays string_id -> value (and a presence flag)."""
@@ -384,18 +399,16 @@ class _MaskPlan:
                                  f"{str(e).splitlines()[0]}") from e
             return self.mask(ids)
         if isinstance(n, Count) and n.quant is None:
-            rows = self.fetch(n.selector, None)
-            all_ids = self.res.strings(Count("any", n.symbol, n.selector, ">=", 0.0))[0]
-            weights = self.con.execute(
-                f"SELECT id, {_count_col(n.symbol)} FROM strings WHERE id IN "
-                f"(SELECT unnest(?::BIGINT[]))", [all_ids]).fetchall()
-            w, _ = self.lookup([r[0] for r in weights], [float(r[1]) for r in weights])
-            sid = rows["string_id"]
-            total = np.bincount(rows["motion_id"], weights=w[np.minimum(sid, len(w) - 1)],
+            rows = self.fetch(n.selector, None, with_names=False)
+            w = self.weights(n.symbol)
+            total = np.bincount(rows["motion_id"], weights=w[rows["string_id"]],
                                 minlength=self.size)[: self.size]
-            has = np.bincount(rows["motion_id"], minlength=self.size)[: self.size] > 0
-
-            out = has & _np_cmp(n.op, total, n.value)
+            out = _np_cmp(n.op, total, n.value)
+            if _np_cmp(n.op, np.zeros(1), n.value)[0]:
+                # a total of 0 passes: keep only motions that have such a channel at all
+                has = np.zeros(self.size, dtype=bool)
+                has[rows["motion_id"]] = True
+                out &= has
             if positive:
                 self.listed.append(n.selector)
             return out
