@@ -245,6 +245,19 @@ def _qp_with_rom(w: np.ndarray, lo: np.ndarray, hi: np.ndarray, total: float,
                                      "jac": lambda y, g=g_a: g}],
                        method="SLSQP", options={"maxiter": 300, "ftol": 1e-12})
         y = np.asarray(res.x)
+    if np.min(g_all @ y + h_all) >= -1e-7:
+        return d_mat @ y + d_fix
+    # SLSQP lost feasibility: find a feasible point by LP (HiGHS), then improve the
+    # objective from there with every row; keep the LP point if that fails
+    lp = linprog(np.zeros(m), A_ub=-g_all, b_ub=h_all, bounds=[(None, None)] * m, method="highs")
+    if lp.status != 0:
+        return None
+    y0 = np.asarray(lp.x)
+    res = minimize(lambda y: float(np.sum(w * (d_mat @ y + d_fix) ** 2)), y0,
+                   jac=lambda y: 2.0 * d_mat.T @ (w * (d_mat @ y + d_fix)),
+                   constraints=[{"type": "ineq", "fun": lambda y: g_all @ y + h_all, "jac": lambda y: g_all}],
+                   method="SLSQP", options={"maxiter": 300, "ftol": 1e-12})
+    y = np.asarray(res.x) if np.min(g_all @ res.x + h_all) >= -1e-7 else y0
     if np.min(g_all @ y + h_all) < -1e-7:
         return None
     return d_mat @ y + d_fix

@@ -355,6 +355,7 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
     repairs: list[str] = []
     com_margin = base_margin
     safe = np.zeros(len(columns), dtype=bool)
+    ro_fails: dict[int, int] = {}
     watched: dict[int, float] = {}   # frame -> required COM margin (balance repair)
     frames: tuple[FrameBalance, ...] = ()
     eq6_iters = 0
@@ -397,8 +398,10 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
                                            float(rom.lower[c]), float(rom.upper[c]), safe=bool(safe[i]),
                                            params=params)
                 if exact is not None and exact[0] - 1e-9 <= x_ref[i] <= exact[1] + 1e-9:
-                    # shrink a hair inside the LP's optimum so that the QP is strictly feasible
-                    pad = 1e-6 * max(1.0, exact[1] - exact[0])
+                    # stay inside the LP's optimum so that the QP is strictly feasible; ten
+                    # times further inside each time the same channel fails again
+                    ro_fails[i] = ro_fails.get(i, 0) + 1
+                    pad = 1e-3 * 10 ** (ro_fails[i] - 1) * max(1.0, 0.01 * (exact[1] - exact[0]))
                     lo[i], hi[i] = max(lo[i], min(exact[0] + pad, x_ref[i])), min(hi[i], max(exact[1] - pad, x_ref[i]))
                 else:
                     _shrink(lo, hi, i, sol.x[i], x_ref[i])
@@ -539,8 +542,9 @@ def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: 
         m_in = float(margins_in[f])
         base = (0.5 * min(m_in, settings.balance_margin_m / unit) if m_in >= 0
                 else m_in - 0.5 * settings.balance_slack_m / unit)
-        # a frame lost again needs more than the linearised estimate gave it
-        watched[f] = watched[f] + float(short[f]) if f in watched else base
+        # a frame lost again needs more than the linearised estimate gave it (plus 2 mm,
+        # so that a near miss of the linearisation does not repeat)
+        watched[f] = watched[f] + float(short[f]) + 0.002 / unit if f in watched else base
         new.append(f)
     return new
 
