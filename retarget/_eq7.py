@@ -303,30 +303,21 @@ def reachable_interval(x: np.ndarray, times: np.ndarray, structure: ChannelStruc
     return b_n + out[0], b_n + out[1]
 
 
-def locked_segments(structure: ChannelStructure, t_lock: float | None) -> np.ndarray:
-    """Segments that start before ``t_lock`` (kept as recorded by a balance repair), (n,) bool."""
-    n = len(structure.string)
-    if t_lock is None:
-        return np.zeros(n, dtype=bool)
-    return np.asarray(structure.boundary_times[:-1]) < t_lock
-
-
-def final_capacity(structure: ChannelStructure, eps: float, t_lock: float | None,
-                   safe: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[float, float]:
-    """Final values reachable by the unlocked segments' step bounds (no ROM).
+def final_capacity(structure: ChannelStructure, eps: float,
+                   safe: tuple[np.ndarray, np.ndarray, SMSRParams] | None = None) -> tuple[float, float]:
+    """Final values reachable by the segments' step bounds (no ROM).
 
     ``safe``: the landmark-preserving ``(x, times, eps_slope)`` bounds instead of the
     plain step bounds."""
     lo, hi = segment_step_bounds(structure, eps) if safe is None else landmark_safe_bounds(
         safe[0], safe[1], structure, eps, safe[2])
-    free = ~locked_segments(structure, t_lock)
     b_n = float(structure.boundary_values[-1])
-    return b_n + float(lo[free].sum()), b_n + float(hi[free].sum())
+    return b_n + float(lo.sum()), b_n + float(hi.sum())
 
 
 def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list[ChannelStructure],
                          columns: np.ndarray, finals: np.ndarray, eps: np.ndarray,
-                         lower: np.ndarray, upper: np.ndarray, t_lock: float | None = None,
+                         lower: np.ndarray, upper: np.ndarray,
                          safe: np.ndarray | None = None, params: SMSRParams | None = None
                          ) -> tuple[list[np.ndarray], np.ndarray, list[int]]:
     """New boundary values of the chosen channels (Eq. 7 with tau = T).
@@ -344,8 +335,6 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
         Displacement threshold of each channel.
     lower, upper : ndarray, shape (k,)
         ROM of each channel, enforced on every sample of the output.
-    t_lock : float, optional
-        Segments starting before this time keep their recorded values (balance repair).
     safe : ndarray, shape (k,), bool, optional
         Channels that use :func:`landmark_safe_bounds` (structure repair).
     params : SMSRParams
@@ -375,9 +364,6 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
             lo[i, :n], hi[i, :n] = landmark_safe_bounds(values[:, c], times, st, float(eps[i]), params)
         else:
             lo[i, :n], hi[i, :n] = segment_step_bounds(st, float(eps[i]))
-        lock = locked_segments(st, t_lock)
-        lo[i, :n][lock] = 0.0
-        hi[i, :n][lock] = 0.0
         total[i] = finals[i] - st.boundary_values[-1]
         if not (lo[i, :n].sum() - 1e-9 <= total[i] <= hi[i, :n].sum() + 1e-9):
             failed.append(i)

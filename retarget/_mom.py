@@ -425,7 +425,7 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
             for i, c in enumerate(columns):
                 if not safe[i]:
                     safe[i] = True
-                    a, b = final_capacity(structure[c], float(eps[c]), None,
+                    a, b = final_capacity(structure[c], float(eps[c]),
                                           safe=(motion.values[:, c], motion.times, params))
                     lo[i], hi[i] = max(lo[i], min(a, x_ref[i])), min(hi[i], max(b, x_ref[i]))
             repairs.append(f"round {round_ + 1}: strings changed ("
@@ -439,7 +439,7 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
                 # from now on this channel keeps every SMSR landmark (string preserved by
                 # construction); Eq. 6 must stay inside what that allows
                 safe[i] = True
-                a, b = final_capacity(structure[c], float(eps[c]), None,
+                a, b = final_capacity(structure[c], float(eps[c]),
                                       safe=(motion.values[:, c], motion.times, params))
                 lo[i], hi[i] = max(lo[i], min(a, x_ref[i])), min(hi[i], max(b, x_ref[i]))
                 action = "landmark-preserving bounds from now on, final interval"
