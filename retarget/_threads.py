@@ -13,8 +13,8 @@ does nothing.
 from __future__ import annotations
 
 import ctypes
+from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Iterator
 
 # (setter, getter) symbol names of the OpenBLAS builds that numpy/scipy wheels bundle
 _SYMBOLS = (
