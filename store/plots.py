@@ -15,18 +15,23 @@ import numpy as np
 
 from analysis import DEFAULT_PARAMS, AnalysisError, MotionLibError, NotFound, SMSRParams
 
-__all__ = ["plot_structure", "plot_variant", "structure_figure", "variant_figure",
-           "FIGURE_FORMATS"]
+__all__ = [
+    "FIGURE_FORMATS",
+    "plot_structure",
+    "plot_variant",
+    "structure_figure",
+    "variant_figure",
+]
 
 FIGURE_FORMATS = (".png", ".svg", ".pdf")
 _SYMBOL_COLORS = {"U": "#2a8f5a", "D": "#c2453a", "S": "#7a7a7a"}
 
 
 def _plt():
-    import matplotlib  # noqa: PLC0415
+    import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # noqa: PLC0415
+    import matplotlib.pyplot as plt
 
     return plt
 
@@ -73,7 +78,7 @@ def plot_structure(x: Any, times: Any, *, name: str = "channel",
     -------
     matplotlib.figure.Figure
     """
-    from analysis._smsr import smsr_steps  # noqa: PLC0415
+    from analysis._smsr import smsr_steps
 
     xa = np.asarray(x, dtype=np.float64)
     t = np.asarray(times, dtype=np.float64)
@@ -171,7 +176,7 @@ def _unit(motion: Any, col: int) -> str:
 
 def _eps_dx(motion: Any, col: int, params: SMSRParams) -> float | None:
     try:
-        from ._analyse import channel_eps_dx  # noqa: PLC0415
+        from ._analyse import channel_eps_dx
 
         return float(np.asarray(channel_eps_dx(motion, params))[col])
     except ImportError:
@@ -200,8 +205,8 @@ def variant_figure(lib: Any, ref: Any, channel: str, path: str | Path, *,
     is derived with the generalisation method: boundary times scaled by ``time_scale``
     about the start, interior and final boundary values shifted by ``value_shift``.
     """
-    from analysis._generalize import generalize_trajectory, variant_times  # noqa: PLC0415
-    from analysis._smsr import structure_from_trajectory  # noqa: PLC0415
+    from analysis._generalize import generalize_trajectory, variant_times
+    from analysis._smsr import structure_from_trajectory
 
     _, params = lib.current_param_set()
     vid = lib.resolve(ref)
