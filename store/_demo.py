@@ -21,9 +21,9 @@ from analysis import MotionLibError
 SAMPLES = Path(__file__).resolve().parent / "data" / "samples"
 MARKER = ".motionlib-demo"
 
-#: The structure search the demo runs: motions whose right elbow flexes and extends at
-#: least twice (a reach-and-return pattern) while both knees show a stepping pattern.
-DEMO_QUERY = 'RightForeArm.Xrotation ~ "U.*D.*U" and any *Leg.Xrotation ~ "(UD|DU){2}"'
+#: The structure search the demo runs: motions whose right elbow goes through at least
+#: four flexion-extension cycles in a row (dribbling, repeated scooping).
+DEMO_QUERY = 'RightForeArm.Xrotation ~ "(DU){4}"'
 #: The reach the demo simulates: 02_06's recorded final right-hand position moved by this
 #: offset (metres, task frame: X forward, Y left, Z up).
 DEMO_OFFSET_M = (0.15, 0.10, 0.10)
