@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -180,4 +181,19 @@ def with_units(motion: Motion, units: str | float | None = None,
         unit_m, unit_source = unit_guess, "guess"
     report.update(unit_m=unit_m, unit_source=unit_source, unit_guess=unit_guess, unit_reason=unit_reason,
                   up_axis=up_axis, up_source=up_source, up_guess=up_guess, up_reason=up_reason)
+    report["summary"] = _summary(report)
     return replace(motion, unit_m=unit_m, up_axis=up_axis), report
+
+
+def _summary(r: dict) -> str:
+    """One line telling the user both guesses (and what was used)."""
+    def part(what: str, value: Any, source: str, guess: Any, reason: str) -> str:
+        text = f"{what} {value if value is not None else 'unknown'}"
+        if source == "guess":
+            return f"{text} (guessed: {reason})"
+        return f"{text} (from the {source}; guess was {guess}: {reason})"
+
+    unit = f"{r['unit_m']:.4g} m per file unit" if r["unit_m"] else None
+    guess = f"{r['unit_guess']:.4g} m" if r["unit_guess"] else "none"
+    return "; ".join([part("unit", unit, r["unit_source"], guess, r["unit_reason"]),
+                      part("up axis", r["up_axis"], r["up_source"], r["up_guess"], r["up_reason"])])

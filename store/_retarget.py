@@ -10,13 +10,15 @@ writes the output and, with a library, stores it as a variant of its source.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from analysis import MotionLibError, NotFound, RetargetError
+from analysis import MotionLibError, RetargetError
+
+from ._source import Source
+from ._source import load_source as _load_source
 
 #: Library motions sampled for the percentile ROM of channels without an anatomical
 #: limit, and the frame stride within each (percentiles need no more).
@@ -26,49 +28,9 @@ ROM_SAMPLE_STRIDE = 4
 FRAMES = ("task", "world")
 
 
-@dataclass(frozen=True, eq=False)
-class Source:
-    """A motion ready for MoM and where it came from."""
-
-    motion: Any
-    origin: str
-    motion_id: int | None
-    notes: tuple[str, ...]
-
-
 def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto") -> Source:
-    """A motion file (units guessed, converter T-pose dropped) or a library motion by ID."""
-    from retarget import with_units
-
-    from ._analyse import resolve_skip_frames
-
-    notes: list[str] = []
-    path = Path(ref)
-    if path.is_file():
-        from .formats import load
-
-        motion = load(path)
-        n, msg = resolve_skip_frames(motion, skip_frames)
-        if msg:
-            notes.append(msg)
-        motion = motion.drop_frames(n)
-        origin, motion_id = str(path), None
-    else:
-        from ._library import CATALOG, Library
-
-        if lib is None or not (Path(lib) / CATALOG).exists():
-            raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
-                           "(give a motion file, or --lib DIR with a library ID)")
-        with Library.open(lib, read_only=True) as library:
-            motion_id = library.resolve(ref)
-            motion = library.load_motion(motion_id)
-            origin = f"{library.path}:{library.motion_info(motion_id)['id']}"
-    if motion.skeleton is None:
-        raise RetargetError(f"{origin}: MoM needs a skeleton (BVH or ASF/AMC), this motion has none")
-    if motion.unit_m is None or motion.up_axis is None:
-        motion, report = with_units(motion)
-        notes.append(f"units: {report.get('unit_reason', '')}; up axis {report.get('up_axis')}")
-    return Source(motion=motion, origin=origin, motion_id=motion_id, notes=tuple(notes))
+    """A motion with a skeleton, from a file or a library ID (see :mod:`store._source`)."""
+    return _load_source(ref, lib, skip_frames=skip_frames, require_skeleton=True)
 
 
 def library_samples(lib: Path, motion: Any, exclude: int | None = None) -> dict[str, np.ndarray]:

@@ -12,7 +12,7 @@ from typing import Any
 
 import click
 
-from analysis import DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, MotionLibError, NotFound, SMSRParams
+from analysis import MotionLibError, SMSRParams
 
 from ._common import echo_json, echo_table, lib_option, main, note
 
@@ -20,40 +20,11 @@ from ._common import echo_json, echo_table, lib_option, main, note
 def _load(ref: str, lib: Path, skip_frames: str,
           ) -> tuple[Any, SMSRParams, float, str, int | None, list[str]]:
     """The motion, SMSR parameters, position threshold (m), origin, library id, notes."""
-    from .._analyse import resolve_skip_frames
+    from .._source import load_source
 
-    notes: list[str] = []
-    path = Path(ref)
-    if path.is_file():
-        from ..formats import load
-
-        motion = load(path)
-        n, msg = resolve_skip_frames(motion, skip_frames)
-        if msg:
-            notes.append(msg)
-        motion = motion.drop_frames(n)
-        params, pos_m, origin, motion_id = DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, str(path), None
-    else:
-        from .._library import CATALOG, Library
-
-        if not (lib / CATALOG).exists():
-            raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
-                           "(give a motion file, or --lib DIR with a library ID)")
-        with Library.open(lib, read_only=True) as library:
-            motion_id = library.resolve(ref)
-            motion = library.load_motion(motion_id)
-            _, params, pos_m = library.param_set()
-            origin = f"{library.path}:{library.motion_info(motion_id)['id']}"
-    if motion.skeleton is not None and motion.unit_m is None:
-        try:
-            from retarget import with_units
-        except ImportError:  # the units module (issue 3) is not there yet
-            notes.append("file unit unknown: translation threshold taken as 1 cm = 0.01 unit")
-        else:
-            motion, report = with_units(motion)
-            if isinstance(report, dict) and report.get("summary"):
-                notes.append(str(report["summary"]))
-    return motion, params, pos_m, origin, motion_id, notes
+    src = load_source(ref, lib, skip_frames=skip_frames, require_skeleton=False)
+    return (src.motion, src.params, src.position_eps_m, src.origin, src.motion_id,
+            list(src.notes))
 
 
 def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, duration_scale: float,
