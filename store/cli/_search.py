@@ -51,7 +51,10 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
     with _open(lib) as library:
         table = search(library, query, limit=limit or None, param_set=param_set,
                        current_only=not all_versions)
-    rows = search_rows(table)
+        rows = search_rows(table)
+        # the ID users type: the bare stem where unique, else name@version (as `ls`)
+        for r, label in zip(rows, library.display_ids([r["id"] for r in rows])):
+            r["label"] = label
     total = int(table.schema.metadata[b"total_matches"])
     if fmt == "json":
         echo_json(rows)
@@ -60,7 +63,7 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
         echo_csv(rows)
         return
     note(f"{total} motion(s) matched" + (f", showing {len(rows)}" if len(rows) < total else ""))
-    echo_table([{"id": r["id"], "motion": r["ref"], "score": f"{r['score']:.3f}",
+    echo_table([{"id": r["id"], "motion": r["label"], "score": f"{r['score']:.3f}",
                  "category": r["category"] or "",
                  "matches": _short("; ".join(f"{c}={s}" for c, s in r["matches"].items()), 70)}
                 for r in rows])
@@ -93,6 +96,8 @@ def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, g
     with _open(lib) as library:
         table = similar(library, ref, channels=channels, limit=limit or None)
         rows = table.to_pylist()
+        for r, label in zip(rows, library.display_ids([r["id"] for r in rows])):
+            r["label"] = label
         clusters = None
         if groups:
             refs = [library.resolve(ref)] + [r["id"] for r in rows]
@@ -102,7 +107,7 @@ def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, g
         echo_json({"reference": ref, "channels": channels, "results": rows,
                    **({"groups": clusters} if clusters is not None else {})})
         return
-    echo_table([{"id": r["id"], "motion": r["ref"], "distance": f"{r['distance']:.3f}",
+    echo_table([{"id": r["id"], "motion": r["label"], "distance": f"{r['distance']:.3f}",
                  "compared": r["n_compared"], "missing": r["n_missing"],
                  "category": r["category"] or ""} for r in rows])
     for g in clusters or []:
