@@ -44,6 +44,10 @@ def run_six(motion: Any, effector: str, frame: Any, distance_m: float = 0.3, mod
     return rows
 
 
+#: Seconds at the end of the motion drawn as time slices and hand path.
+WINDOW_S = 2.5
+
+
 def _crosshair(ax: Any, p: np.ndarray, size: float, lw: float, color: str) -> None:
     for axis in range(3):
         a, b = p.copy(), p.copy()
@@ -59,7 +63,10 @@ def _draw(ax: Any, motion: Any, frame: Any, effector: str, slices: int, title: s
     pose = forward_kinematics(motion.skeleton, motion.values)
     pts = frame.to_task(pose.positions)                       # (F, N, 3) metres
     parents = pose.parents
-    frames = np.linspace(0, motion.n_frames - 1, max(slices, 1)).round().astype(int)
+    # Time slices over the final movement only (the last WINDOW_S seconds): a long trial
+    # repeats its task, and slices over the whole of it pile up into an unreadable tangle.
+    start = max(0, motion.n_frames - 1 - int(round(WINDOW_S * motion.fps)))
+    frames = np.linspace(start, motion.n_frames - 1, max(slices, 1)).round().astype(int)
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     bones = np.arange(1, len(parents))
@@ -68,7 +75,7 @@ def _draw(ax: Any, motion: Any, frame: Any, effector: str, slices: int, title: s
         # one collection per slice: a line object per bone makes 3-D drawing slow
         segs = np.stack([pts[f, bones], pts[f, parents[bones]]], axis=1)
         ax.add_collection3d(Line3DCollection(segs, colors=[(0.1, 0.2, 0.6, shade)], linewidths=1.2))
-    hand = pts[::4, pose.index(effector)]
+    hand = pts[start::2, pose.index(effector)]
     ax.plot(hand[:, 0], hand[:, 1], hand[:, 2], color="tab:orange", lw=0.8)
     _crosshair(ax, original, 0.08, 2.5, "black")
     for p, lw in targets:
@@ -76,8 +83,8 @@ def _draw(ax: Any, motion: Any, frame: Any, effector: str, slices: int, title: s
     if extra is not None:
         ax.scatter(*extra, marker="x", color="tab:purple", s=40)
     ax.set_title(title, fontsize=9)
-    lo = pts.reshape(-1, 3).min(axis=0)
-    hi = pts.reshape(-1, 3).max(axis=0)
+    lo = pts[start:].reshape(-1, 3).min(axis=0)
+    hi = pts[start:].reshape(-1, 3).max(axis=0)
     centre, half = (lo + hi) / 2, float(max(hi - lo)) / 2 + 0.1
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
