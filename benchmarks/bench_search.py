@@ -285,7 +285,7 @@ def timeit(fn, values, repeat: int) -> tuple[float, float, object]:
         out = fn(values[i % len(values)])
         ts.append(time.perf_counter() - t)
     ts.sort()
-    return statistics.median(ts) * 1e3, ts[min(len(ts) - 1, int(round(0.95 * (len(ts) - 1))))] * 1e3, out
+    return statistics.median(ts) * 1e3, ts[min(len(ts) - 1, round(0.95 * (len(ts) - 1)))] * 1e3, out
 
 
 QUERIES = {
@@ -329,6 +329,8 @@ def main() -> None:
     ap.add_argument("--keep", action="store_true", help="keep the library directory")
     ap.add_argument("--reuse", action="store_true",
                     help="time the queries on the library already in --dir (no rebuild)")
+    ap.add_argument("--rebuild-index", action="store_true",
+                    help="with --reuse: rebuild the search index and the string-id matrix (timed)")
     ap.add_argument("--no-report", action="store_true", help="skip timing the report")
     ap.add_argument("--boundaries", action="store_true",
                     help="store the real boundary lists (default: empty lists; search never reads "
@@ -351,16 +353,28 @@ def main() -> None:
 
     import duckdb
 
-    from store._search import ensure_search_index, search
+    from store._search import INDEX_DB, ensure_search_index, rebuild_search_index, search
+    from store._search_matrix import build_matrix
     from store.query import compile_filter
 
     con = duckdb.connect(str(root / "catalog.duckdb"))
     lib = _BenchLib(con, root)
     t = time.perf_counter()
-    source = ensure_search_index(lib)
-    print(f"search index ({source}): built in {time.perf_counter() - t:.1f} s")
+    if args.rebuild_index:
+        ensure_search_index(lib)  # attaches the index file
+        t = time.perf_counter()
+        source = rebuild_search_index(lib)
+    else:
+        source = ensure_search_index(lib)
+    print(f"search index ({source}) and string-id matrix: built in {time.perf_counter() - t:.1f} s")
+    if args.rebuild_index:
+        from store._search import _fingerprint
 
-    print(f"\n{'query':7} {'p50':>8} {'p95':>8} {'plain SQL p50':>14} {'naive p50':>10} "
+        t = time.perf_counter()
+        build_matrix(con, f"{INDEX_DB}.search_index", root, _fingerprint(con))
+        print(f"  of which the string-id matrix alone: {time.perf_counter() - t:.1f} s")
+
+    print(f"\n{'query':7} {'p50':>8} {'p95':>8} {'index p50':>11} {'plain SQL p50':>14} {'naive p50':>10} "
           f"{'speed-up':>8} {'naive-opt p50':>11} {'vs opt':>7} {'matches':>9}  example")
     ok = True
     for label, (template, values) in QUERIES.items():
@@ -379,20 +393,35 @@ def main() -> None:
         n_naive = con.execute(flat, [values[0]]).fetchall()[0][0]
         n_opt = con.execute(opt, [values[0]]).fetchall()[0][0]
         assert n_search == n_plain == n_naive == n_opt, (label, n_search, n_plain, n_naive, n_opt)
+        assert first.schema.metadata[b"engine"] == b"matrix", label
+        # the matrix path and the SQL path over the sorted index return the same table
+        # (ids, order, scores, matches) for every query value
+        for q in queries:
+            a, b = search(lib, q, limit=20), search(con, q, limit=20, param_set=1)
+            assert b.schema.metadata[b"engine"] == b"sql"
+            assert (a.to_pylist(), a.schema.metadata[b"total_matches"]) == \
+                (b.to_pylist(), b.schema.metadata[b"total_matches"]), q
+        s50, _, _ = timeit(lambda q: search(con, q, limit=20, param_set=1), queries,
+                             max(3, args.repeat // 4))
         p50, p95, _ = timeit(lambda q: search(lib, q, limit=20), queries, args.repeat)
         f50, _, _ = timeit(plain, queries, max(3, args.repeat // 4))
         n50, _, _ = timeit(lambda v, sql=flat: con.execute(sql, [v]).fetchall()[0][0], values, 3)
         o50, _, _ = timeit(lambda v, sql=opt: con.execute(sql, [v]).fetchall()[0][0], values, 3)
         speed = n50 / p50
         ok &= p50 <= 100 and speed >= 10
-        print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {f50:12.1f}ms {n50:8.1f}ms {speed:7.1f}x "
-              f"{o50:9.1f}ms {o50 / p50:6.1f}x {n_search:9,}  {queries[0]}")
+        print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {s50:9.1f}ms {f50:12.1f}ms {n50:8.1f}ms "
+              f"{speed:7.1f}x {o50:9.1f}ms {o50 / p50:6.1f}x {n_search:9,}  {queries[0]}")
     load = os.getloadavg()
     print(f"\ntarget p50 <= 100 ms and >= 10x the naive scan: {'met' if ok else 'NOT met'} "
           f"(load average {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} cores)")
-    print("(search = store._search.search, limit 20, dictionary-first over the sorted index; "
-          "plain SQL = compile_filter over structures;\n naive = regexp_matches on every one of "
-          "the channel rows; naive-opt = the same SQL on DuckDB's dictionary vectors)")
+    print("(search = store._search.search, limit 20, over the string-id matrix; index = the same "
+          "search over the sorted index without the matrix;\n plain SQL = compile_filter over "
+          "structures; naive = regexp_matches on every one of the channel rows; naive-opt = the "
+          "same SQL on DuckDB's dictionary vectors)")
+    import resource
+
+    print(f"peak RSS of the benchmark process: "
+          f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
     if not args.no_report:
         from store._report import report

@@ -6,15 +6,15 @@ How a search runs
 2. Dictionaries first: each term's channel glob is evaluated over ``channel_names``
    (tens of rows) and its regex over ``strings`` (one row per *distinct* string); the
    results are integer id lists, memoised for the query.
-3. Only those ids meet the big table of structure rows.  That table is the **search
-   index** when it is fresh: a copy of ``structures(param_set_id, name_id, string_id,
-   motion_id)`` sorted by those columns, in ``<lib>/index/search.duckdb``.  Sorted, a
-   term on one channel reads only that channel's row groups (DuckDB zonemaps), so the
-   cost grows with the rows of the channels named, not with the library.  The index is
-   rebuilt automatically when the library's fingerprint changes (counts of structures
-   rows, strings, channel names, parameter sets, and a hash of the motion ids); a
-   read-only library with no fresh index is searched over ``structures`` directly
-   (same results, slower).
+3. With a fresh **string-id matrix** (:mod:`store._search_matrix`: per channel a column
+   of string ids over every motion, plus postings) each term is a lookup table over the
+   string ids gathered over its channels' columns: no SQL on the big table at all.
+   Otherwise only those ids meet the **search index**: a copy of ``structures(param_set_id,
+   name_id, string_id, motion_id)`` sorted by those columns, in ``<lib>/index/search.duckdb``
+   (zonemaps let a term read only its channels' row groups).  Both are rebuilt when the
+   library's fingerprint changes (counts of structures rows, strings, channel names,
+   parameter sets, and a hash of the motion ids); a read-only library with neither fresh
+   is searched over ``structures`` directly (same results, slower).
 4. Ranking (documented in docs/search.md): ``score`` = sum over the motion's matched
    channels of the fraction of the channel's string covered by the pattern (the length
    of the regex's first match / the string's length; 1 for ``=``); count terms list
@@ -39,6 +39,7 @@ import pyarrow as pa
 
 from analysis import NotFound, QueryError
 
+from . import _search_matrix as _sm
 from .query import Count, Match, Node, Selector, _Compiler, parse
 
 __all__ = ["MOTION_STRINGS_SQL", "ensure_search_index", "ensure_views", "rebuild_search_index",
@@ -183,7 +184,18 @@ def rebuild_search_index(lib: Any) -> str:
     con.execute(f"CREATE OR REPLACE TABLE {INDEX_DB}.search_index AS "
                 "SELECT param_set_id, name_id, string_id, motion_id FROM structures ORDER BY ALL")
     con.execute(f"CREATE OR REPLACE TABLE {INDEX_DB}.meta AS SELECT ? AS fingerprint", [fp])
+    _sm.build_matrix(con, f"{INDEX_DB}.search_index", d, fp)
     return f"{INDEX_DB}.search_index"
+
+
+def _with_matrix(lib: Any, source: str, fp: str) -> str:
+    """Build the string-id matrix beside a fresh index that lacks one (an index written
+    before the matrix existed); a read-only library searches without it."""
+    d = _lib_dir(lib)
+    if (source.endswith("search_index") and d is not None and not _lib_read_only(lib)
+            and not _sm.matrix_built(d, fp)):
+        _sm.build_matrix(_con(lib), source, d, fp)
+    return source
 
 
 def ensure_search_index(lib: Any, _state_: dict | None = None) -> str:
@@ -195,7 +207,7 @@ def ensure_search_index(lib: Any, _state_: dict | None = None) -> str:
     st = _state_ or _state(con)
     fp = st["fingerprint"]
     if st["attached"] and _index_fresh(con, fp):
-        return f"{INDEX_DB}.search_index"
+        return _with_matrix(lib, f"{INDEX_DB}.search_index", fp)
     d = _lib_dir(lib)
     if d is None:
         return "structures"
@@ -210,7 +222,7 @@ def ensure_search_index(lib: Any, _state_: dict | None = None) -> str:
                 return "structures"
             path.unlink()
     if _attached(con) and _index_fresh(con, fp):
-        return f"{INDEX_DB}.search_index"
+        return _with_matrix(lib, f"{INDEX_DB}.search_index", fp)
     if read_only:
         return "structures"
     return rebuild_search_index(lib)
@@ -435,7 +447,7 @@ class _MaskPlan:
         return holds
 
 
-_RESTRICT_MAX = 200_000
+_RESTRICT_MAX = _sm.RESTRICT_MAX  # one rule for both paths: the same rows are ranked
 
 
 def _count_col(symbol: str | None) -> str:
@@ -444,8 +456,7 @@ def _count_col(symbol: str | None) -> str:
     return _COUNT_COL[symbol]
 
 
-def _np_cmp(op: str, a: np.ndarray, b: float) -> np.ndarray:
-    return {"=": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op]
+_np_cmp = _sm._np_cmp
 
 
 def search(lib: Any, query: str | Node, *, limit: int | None = None,
@@ -478,10 +489,26 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     con = _con(lib)
     ps = _param_set(lib, param_set)
     state = _state(con)
-    source = ensure_search_index(lib, state)
+    # a fresh string-id matrix answers without touching the index tables (it was built
+    # from the index under the same fingerprint)
+    mat = _sm.load_matrix(_lib_dir(lib), state["fingerprint"])
+    if mat is None:
+        source = ensure_search_index(lib, state)
+        if source.endswith("search_index"):
+            mat = _sm.load_matrix(_lib_dir(lib), state["fingerprint"])
+    else:
+        source = f"{INDEX_DB}.search_index"
     if not state["view"]:
         ensure_views(lib)
     res = _Resolver(con)
+    if mat is not None:
+        mplan = _sm.MatrixPlan(con, ps, source, res, mat)
+        top_arr, top_score, pairs, total = _sm.matrix_search(mplan, ast, state["superseded"],
+                                                         current_only, limit)
+        top_ids = top_arr.tolist()
+        score_by_id = dict(zip(top_ids, top_score.tolist()))
+        return _sm.result_table(con, top_ids, score_by_id, pairs, total, ps, source, "matrix",
+                                _sm.dictionary_lookup(con, state["fingerprint"]))
     plan = _MaskPlan(con, ps, source, res, state["max_id"])
     sel = plan.node(ast, True)  # every mask is a subset of the motion ids
     if current_only and state["superseded"]:
@@ -534,61 +561,8 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
                     f"AND name_id IN ({', '.join('?' * len(names))}) "
                     f"AND motion_id IN (SELECT unnest(?::BIGINT[]))", [ps, *names, top_ids]).fetchall():
                 pairs.append((r[0], r[1], r[2], None))
-    return _result_table(con, top_ids, score, pairs, total, ps, source)
-
-
-def _result_table(con: Any, ids: list[int], score: np.ndarray, pairs: list[tuple],
-                  total: int, ps: int, source: str) -> pa.Table:
-    """Names, metadata and matched channels of the ranked motions (a handful of rows)."""
-    nids = sorted({int(p[1]) for p in pairs})
-    sids = sorted({int(p[2]) for p in pairs})
-    names: dict[int, str] = {}
-    strings: dict[int, str] = {}
-    if pairs:
-        for kind, i, text in con.execute(
-                "SELECT 'n', id, name FROM channel_names WHERE id IN (SELECT unnest(?::BIGINT[])) "
-                "UNION ALL SELECT 's', id, string FROM strings WHERE id IN (SELECT unnest(?::BIGINT[]))",
-                [nids, sids]).fetchall():
-            (names if kind == "n" else strings)[int(i)] = text
-    matches: dict[int, dict[str, tuple[str, float | None]]] = {i: {} for i in ids}
-    for mid, nid, sid, cov in pairs:
-        ch = names[int(nid)]
-        sid = int(sid)
-        prev = matches[int(mid)].get(ch)
-        if prev is None or (prev[1] is None and cov is not None):
-            matches[int(mid)][ch] = (strings[sid], cov)
-    meta: dict[int, tuple] = {}
-    for lo in range(0, len(ids), 500):  # literal id lists let zonemaps skip row groups
-        chunk = ids[lo:lo + 500]
-        meta.update({int(r[0]): r[1:] for r in con.execute(
-            "SELECT id, name, version, category, description, duration_s FROM motions "
-            f"WHERE id IN ({', '.join('?' * len(chunk))})", chunk).fetchall()})
-    cols: dict[str, list] = {k: [] for k in ("id", "name", "version", "ref", "category",
-                                             "description", "duration_s", "score", "n_matched",
-                                             "matches")}
-    for i in ids:
-        name, version, cat, desc, dur = meta[i]
-        cols["id"].append(i)
-        cols["name"].append(name)
-        cols["version"].append(version)
-        cols["ref"].append(f"{name}@{version}")
-        cols["category"].append(cat)
-        cols["description"].append(desc)
-        cols["duration_s"].append(dur)
-        cols["score"].append(round(float(score[i]), 6) if i < len(score) else 0.0)
-        cols["n_matched"].append(len(matches[i]))
-        cols["matches"].append([{"channel": ch, "string": s, "coverage": cov}
-                                for ch, (s, cov) in sorted(matches[i].items())])
-    schema = pa.schema([("id", pa.int64()), ("name", pa.string()), ("version", pa.int64()),
-                        ("ref", pa.string()), ("category", pa.string()),
-                        ("description", pa.string()), ("duration_s", pa.float64()),
-                        ("score", pa.float64()), ("n_matched", pa.int64()),
-                        ("matches", pa.list_(pa.struct([("channel", pa.string()),
-                                                        ("string", pa.string()),
-                                                        ("coverage", pa.float64())])))],
-                       metadata={"total_matches": str(total), "param_set_id": str(ps),
-                                 "index": source})
-    return pa.table(cols, schema=schema)
+    return _sm.result_table(con, top_ids, {i: float(score[i]) for i in top_ids}, pairs, total,
+                            ps, source, "sql")
 
 
 def search_rows(table: pa.Table) -> list[dict]:

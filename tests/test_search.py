@@ -320,3 +320,109 @@ def test_copy_of_library_without_index_dir_still_searches(cmu_lib_dir, tmp_path)
         assert t.schema.metadata[b"index"] == b"structures"
     with Library.open(cmu_lib_dir) as lib:
         assert t.column("id").to_pylist() == search(lib, 'LeftUpLeg.Xrotation ~ "UDU"').column("id").to_pylist()
+
+
+# --------------------------------------------------------------------------- string-id matrix
+
+MATRIX_QUERIES = QUERIES + [
+    '*.Xrotation ~ "UDU"',
+    'Right*.Zrotation ~ "^SUSD" or Right*.Zrotation ~ "DS"',
+    'all Right*.Xrotation ~ "U" and LeftArm.Zrotation ~ "^S"',
+    'Hips.Xrotation ~ "" and not (LeftLeg.Xrotation ~ "^U" or category = "walk")',
+    'not not LeftUpLeg.Xrotation ~ "D"',
+    'count(U in RightArm.*) > 5 and RightArm.Xrotation ~ "U"',
+    'segments(LeftUpLeg.Xrotation) < 400',
+    'all count(U in *Foot*) >= 1 or LeftHand.Xrotation = "S"',
+    'NoSuchChannel.Xrotation ~ "U" or not NoSuch* ~ "U"',
+]
+
+
+def _comparable(table):
+    return table.to_pylist(), table.schema.metadata[b"total_matches"]
+
+
+def _assert_matrix_equals_sql(lib, queries):
+    ps = lib.current_param_set()[0]
+    for q in queries:
+        for limit in (None, 3):
+            fast = search(lib, q, limit=limit)
+            slow = search(lib.con, q, limit=limit, param_set=ps)  # no directory: SQL path
+            assert fast.schema.metadata[b"engine"] == b"matrix", q
+            assert slow.schema.metadata[b"engine"] == b"sql", q
+            assert _comparable(fast) == _comparable(slow), (q, limit)
+
+
+@pytest.mark.parametrize("posting_cost", [None, 0, 10**9])
+def test_matrix_path_equals_sql_path(cmu_lib, monkeypatch, posting_cost):
+    # None: the size rule picks postings or gathers per term; 0 / 10**9: every `any` term
+    # of an unrestricted plan is read from the postings / gathered over all motions
+    import store._search_matrix as sm
+
+    if posting_cost is not None:
+        monkeypatch.setattr(sm, "_POSTING_COST", posting_cost)
+    _assert_matrix_equals_sql(cmu_lib, MATRIX_QUERIES)
+
+
+def test_matrix_with_motions_lacking_channels(tmp_path, shared_data):
+    """CMU walks beside BVH files of other skeletons (other channel names): the sentinel
+    "no such channel" must behave like a missing row of the SQL path."""
+    from store._ingest import ingest
+
+    d = tmp_path / "mixed"
+    quirks = shared_data / "bvh-quirks"
+    files = [shared_data / "cmu" / "bvh" / "02" / "02_01.bvh", quirks / "fairmotion_sinusoidal.bvh",
+             quirks / "pymo_walk_xyz.bvh", quirks / "bvhtoolbox_walk01_scientific.bvh"]
+    files = [f if f.exists() else next((shared_data / "cmu" / "bvh").rglob(f.name), f) for f in files]
+    with Library.open(d, create=True) as lib:
+        result = ingest(lib, files, jobs=1)
+        assert result.ingested >= 3, result
+        per_motion = lib.con.execute(
+            "SELECT motion_id, list(DISTINCT name_id ORDER BY name_id) FROM structures "
+            "GROUP BY 1").fetchall()
+        assert len({tuple(n) for _, n in per_motion}) >= 2  # really different channel sets
+        names = [r[0] for r in lib.con.execute("SELECT name FROM channel_names ORDER BY id").fetchall()]
+        some = names[:2] + names[-2:]
+        queries = MATRIX_QUERIES[:8] + [f'"{n}" ~ "U"' for n in some] + [
+            f'not "{some[-1]}" ~ "D"', f'all *rotation ~ "U" or "{some[0]}" = "S"',
+            f'segments("{some[-1]}") >= 1', f'count(D in "{some[-1]}") = 0',
+            'any count(S in *) >= 1 and not all *.Zrotation ~ "S"']
+        _assert_matrix_equals_sql(lib, queries)
+        strings, meta = library_rows(lib)
+        for q in queries:
+            want = {m for m in meta if reference_eval(parse(q), strings.get(m, {}), meta[m])}
+            assert set(search(lib, q).column("id").to_pylist()) == want, q
+
+
+def test_matrix_is_rebuilt_after_ingest(tmp_path, samples_dir):
+    from store._ingest import ingest
+
+    d = tmp_path / "lib"
+    meta_file = d / "index" / "matrix" / "meta.json"
+    with Library.open(d, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        t = search(lib, 'Hips.Xrotation ~ ""')
+        assert t.schema.metadata[b"engine"] == b"matrix"
+        assert t.column("name").to_pylist() == ["02_01"]
+        first = json.loads(meta_file.read_text())
+        assert first["usable"] and first["motions"] == 1
+        ingest(lib, [samples_dir / "06_02.bvh"], jobs=1)
+        t = search(lib, 'Hips.Xrotation ~ ""')
+        assert t.schema.metadata[b"engine"] == b"matrix"
+        assert sorted(t.column("name").to_pylist()) == ["02_01", "06_02"]
+        second = json.loads(meta_file.read_text())
+        assert second["fingerprint"] != first["fingerprint"] and second["motions"] == 2
+        _assert_matrix_equals_sql(lib, ['Hips.Xrotation ~ "U"', 'not LeftUpLeg.Xrotation ~ "UD"'])
+    with Library.open(d, read_only=True) as lib:  # fresh matrix: used read-only
+        assert search(lib, 'Hips.Xrotation ~ ""').schema.metadata[b"engine"] == b"matrix"
+
+
+def test_read_only_library_without_matrix_uses_the_index(cmu_lib_dir, tmp_path):
+    d = tmp_path / "copy"
+    shutil.copytree(cmu_lib_dir, d, ignore=shutil.ignore_patterns("matrix"))
+    with Library.open(d, read_only=True) as lib:
+        t = search(lib, 'LeftUpLeg.Xrotation ~ "UDU"')
+        assert t.schema.metadata[b"engine"] == b"sql"
+        assert t.schema.metadata[b"index"].endswith(b"search_index")
+        assert not (d / "index" / "matrix").exists()
+    with Library.open(cmu_lib_dir) as lib:
+        assert _comparable(t) == _comparable(search(lib, 'LeftUpLeg.Xrotation ~ "UDU"'))
