@@ -426,3 +426,26 @@ def test_read_only_library_without_matrix_uses_the_index(cmu_lib_dir, tmp_path):
         assert not (d / "index" / "matrix").exists()
     with Library.open(cmu_lib_dir) as lib:
         assert _comparable(t) == _comparable(search(lib, 'LeftUpLeg.Xrotation ~ "UDU"'))
+
+
+def test_duplicate_channel_names_fall_back_to_sql(tmp_path, samples_dir):
+    """A motion with two channels of one name cannot be a matrix column: the matrix is
+    marked unusable and the SQL path answers (both strings count)."""
+    from store._ingest import ingest
+
+    d = tmp_path / "dup"
+    with Library.open(d, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        con = lib.con
+        con.execute("CREATE TEMP TABLE dup AS SELECT * FROM structures s WHERE s.name_id = "
+                    "(SELECT id FROM channel_names WHERE name = 'Hips.Xrotation')")
+        other = con.execute("SELECT id, string FROM strings WHERE string <> (SELECT st.string "
+                            "FROM dup JOIN strings st ON st.id = dup.string_id) "
+                            "ORDER BY id LIMIT 1").fetchall()[0]
+        con.execute("UPDATE dup SET channel_idx = channel_idx + 1000, string_id = ?", [other[0]])
+        con.execute("INSERT INTO structures SELECT * FROM dup")
+        t = search(lib, f'Hips.Xrotation = "{other[1]}"')
+        meta = json.loads((d / "index" / "matrix" / "meta.json").read_text())
+        assert meta["usable"] is False
+        assert t.schema.metadata[b"engine"] == b"sql"
+        assert t.column("name").to_pylist() == ["02_01"]
