@@ -38,7 +38,7 @@ def _pybvh_parse(files: list[Path], repeats: int) -> tuple[float, list[Path]]:
         try:
             pybvh.read_bvh_file(f)
             usable.append(f)
-        except Exception:  # noqa: BLE001 - pybvh's own limits; left out of its sum
+        except Exception:  # noqa: BLE001, S110 - pybvh's own limits; left out of its sum
             pass
     best = float("inf")
     for _ in range(repeats):

@@ -92,7 +92,7 @@ def _make(i: int):
     rng = np.random.default_rng((_STATE["seed"], i))
     k = int(rng.integers(len(_STATE["bases"])))
     base = _STATE["bases"][k]
-    n = int(round(rng.uniform(1.5, 5.0) * base.fps))
+    n = round(rng.uniform(1.5, 5.0) * base.fps)
     n = min(n, base.n_frames)
     a = int(rng.integers(0, base.n_frames - n + 1))
     window = replace(base, values=base.values[a:a + n], times=base.times[a:a + n] - base.times[a],
