@@ -11,8 +11,14 @@ from typing import Any
 
 import numpy as np
 
-from analysis import DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, MotionLibError, SMSRParams
-from analysis import MotionStructure, structures_from_motion
+from analysis import (
+    DEFAULT_PARAMS,
+    DEFAULT_POSITION_EPS_M,
+    MotionLibError,
+    MotionStructure,
+    SMSRParams,
+    structures_from_motion,
+)
 from retarget import POSITION, Motion
 
 
@@ -33,11 +39,12 @@ def channel_eps_dx(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
     return eps
 
 
-def analyse_motion(motion: Motion, params: SMSRParams = DEFAULT_PARAMS) -> MotionStructure:
-    """SMSR of every channel of ``motion`` with per-kind thresholds."""
+def analyse_motion(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
+                   position_eps_m: float = DEFAULT_POSITION_EPS_M) -> MotionStructure:
+    """SMSR of every channel of ``motion`` with per-kind thresholds (see :func:`channel_eps_dx`)."""
     return structures_from_motion(
         motion.values, motion.times, names=list(motion.channel_names), params=params,
-        eps_dx=channel_eps_dx(motion, params),
+        eps_dx=channel_eps_dx(motion, params, position_eps_m),
     )
 
 

@@ -34,11 +34,10 @@ from analysis import (
     MotionLibError,
     ParseError,
     SMSRParams,
-    structures_from_motion,
 )
 from retarget import Channel, Motion
 
-from ._analyse import channel_eps_dx, resolve_skip_frames
+from ._analyse import analyse_motion, resolve_skip_frames
 from ._library import Library
 
 #: Extensions a folder walk picks up; ``.asf`` is a skeleton (read with its ``.amc``).
@@ -107,9 +106,7 @@ class IngestResult:
 # ------------------------------------------------------------------ analysis bits
 def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M):
     """SMSR of every channel (rotation eps_dx in degrees, translations 1 cm in file units)."""
-    return structures_from_motion(motion.values, motion.times, names=list(motion.channel_names),
-                                  params=params,
-                                  eps_dx=channel_eps_dx(motion, params, eps_dx_position_m))
+    return analyse_motion(motion, params, eps_dx_position_m)
 
 
 #: Forward kinematics for the task frame runs on every FK_STRIDE-th frame (plus the last).

@@ -174,13 +174,10 @@ def _unit(motion: Any, col: int) -> str:
     return "file units" if motion.channels[col].kind == "position" else "deg"
 
 
-def _eps_dx(motion: Any, col: int, params: SMSRParams) -> float | None:
-    try:
-        from ._analyse import channel_eps_dx
+def _eps_dx(motion: Any, col: int, params: SMSRParams) -> float:
+    from ._analyse import channel_eps_dx
 
-        return float(np.asarray(channel_eps_dx(motion, params))[col])
-    except ImportError:
-        return None
+    return float(channel_eps_dx(motion, params)[col])
 
 
 def structure_figure(lib: Any, ref: Any, channel: str, path: str | Path) -> dict:
