@@ -249,6 +249,7 @@ class _Ranked:
     and the positions where its rows exist (None: everywhere)."""
 
     columns: tuple  # ((name_id, column), ...)
+    ids: np.ndarray  # the accepted string ids
     ok: np.ndarray  # (sentinel + 1,) bool
     cov: np.ndarray  # (sentinel + 1,) float64
     allowed: np.ndarray | None  # (n_motions,) bool
@@ -257,6 +258,11 @@ class _Ranked:
     def best(self) -> np.ndarray:
         """(sentinel + 1,) float64: the coverage of accepted strings, -1 elsewhere."""
         return np.where(self.ok, self.cov, -1.0)
+
+    @property
+    def gain(self) -> np.ndarray:
+        """(sentinel + 1,) float64: the coverage of accepted strings, 0 elsewhere."""
+        return np.where(self.ok, self.cov, 0.0)
 
 
 class MatrixPlan:
@@ -384,9 +390,13 @@ class MatrixPlan:
         total = np.zeros(k, dtype=np.int64)
         zero_passes = bool(_np_cmp(n.op, np.zeros(1), n.value)[0])
         has = np.zeros(k, dtype=bool) if zero_passes else None
+        # a reused output buffer: each fresh 10^6-element temporary costs ~1 ms of page
+        # faults; mode="clip" because numpy copies `out` under the default "raise" (the
+        # ids are in range by construction: every id <= sentinel < len(w))
+        val = np.empty(k, dtype=w.dtype)
         for _, col in self.columns(n.selector):
             c = self.here(col)
-            total += w.take(c)
+            total += w.take(c, out=val, mode="clip")
             if has is not None:
                 has |= c != self.sentinel
         out = _np_cmp(n.op, total, n.value)
@@ -417,47 +427,52 @@ class MatrixPlan:
             holds = self._postings(ids, cols)
             allowed = None
         else:
+            g = np.empty(k, dtype=bool)  # reused: see _total
             for _, col in cols:
-                good_any |= ok.take(self.here(col))
+                good_any |= ok.take(self.here(col), out=g, mode="clip")
             holds = self.spread(good_any)
             allowed = None if self.restrict is None else self.mask(self.restrict)
         if positive:
             if pattern:
-                self.ranked.append(_Ranked(cols, ok, cov, allowed))
+                self.ranked.append(_Ranked(cols, self.ids(ids), ok, cov, allowed))
             else:
                 self.listed.append(n.selector)  # type: ignore[union-attr]
         return holds
 
+    def ids(self, ids: list[int]) -> np.ndarray:
+        a = np.asarray(ids, dtype=np.int64)
+        return a[a < self.sentinel]
+
+    def n_rows(self, a: np.ndarray, cols: tuple) -> int:
+        """Rows of the channels ``cols`` holding one of the string ids ``a`` (offsets)."""
+        posts = self.mat.postings[self.ps]
+        return sum(int((posts[nid][1][a + 1] - posts[nid][1][a]).sum()) for nid, _ in cols)
+
+    def rows(self, nid: int, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Positions of channel ``nid`` holding a string id of ``a`` (from the postings),
+        and per string id of ``a`` its number of such positions, and ``a`` itself, both
+        restricted to the ids present."""
+        positions, offs = self.mat.postings[self.ps][nid]
+        start, length = offs[a], offs[a + 1] - offs[a]
+        nz = length > 0
+        start, length, a = start[nz], length[nz], a[nz]
+        total = int(length.sum())
+        # every row index of the ranges [start, start + length), vectorised
+        first = np.cumsum(length) - length
+        idx = np.arange(total, dtype=np.int64) + np.repeat(start - first, length)
+        return positions.take(idx), length, a
+
     def _few(self, ids: list[int], cols: tuple) -> bool:
         """Whether the term's rows are few enough to read from the postings (cost grows
         with the matching rows) rather than to gather every motion's string id."""
-        if not ids:
-            return True
-        a = np.asarray(ids, dtype=np.int64)
-        a = a[a < self.sentinel]
-        posts = self.mat.postings[self.ps]
-        rows = sum(int((posts[nid][1][a + 1] - posts[nid][1][a]).sum()) for nid, _ in cols)
-        return rows * _POSTING_COST < self.size * len(cols)
+        return self.n_rows(self.ids(ids), cols) * _POSTING_COST < self.size * len(cols)
 
     def _postings(self, ids: list[int], cols: tuple) -> np.ndarray:
         out = np.zeros(self.size, dtype=bool)
-        a = np.asarray(ids, dtype=np.int64)
-        a = a[a < self.sentinel]
-        if not len(a):
-            return out
-        posts = self.mat.postings[self.ps]
-        for nid, _ in cols:
-            positions, offs = posts[nid]
-            start, length = offs[a], offs[a + 1] - offs[a]
-            nz = length > 0
-            start, length = start[nz], length[nz]
-            total = int(length.sum())
-            if not total:
-                continue
-            # every row index of the ranges [start, start + length), vectorised
-            first = np.cumsum(length) - length
-            idx = np.arange(total, dtype=np.int64) + np.repeat(start - first, length)
-            out[positions.take(idx)] = True
+        a = self.ids(ids)
+        if len(a):
+            for nid, _ in cols:
+                out[self.rows(nid, a)[0]] = True
         return out
 
     # ---------------------------------------------------------------- ranking
@@ -485,15 +500,52 @@ class MatrixPlan:
                 best[upd] = cv[upd]
             yield nid, sid, best
 
-    def score(self, pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Score and matched-channel count at ``pos`` (channels summed in name-id order,
-        as the SQL path's bincount does, so the floats are identical)."""
+    def _simple(self) -> dict[int, _Ranked] | None:
+        """``{name_id: term}`` when every ranked channel has one term accepting it
+        everywhere (the usual case): one lookup-table gather per channel then suffices."""
+        out: dict[int, _Ranked] = {}
+        for r in self.ranked:
+            if r.allowed is not None:
+                return None
+            for nid, _ in r.columns:
+                if nid in out:
+                    return None
+                out[nid] = r
+        return out
+
+    def score(self, pos: np.ndarray) -> np.ndarray:
+        """Score at ``pos`` (channels summed in name-id order, as the SQL path's bincount
+        does, so the floats are identical)."""
         score = np.zeros(len(pos))
-        nmatch = np.zeros(len(pos), dtype=np.int64)
+        simple = self._simple()
+        if simple is not None:
+            sid, val = None, np.empty(len(pos))  # reused buffers: see _total
+            for nid in sorted(simple):
+                col = self.cols[nid]
+                sid = np.empty(len(pos), dtype=col.dtype) if sid is None else sid
+                # a channel that matched no term adds 0.0: the same float sums
+                col.take(pos, out=sid, mode="clip")
+                score += simple[nid].gain.take(sid, out=val, mode="clip")
+            return score
         for _, _, best in self.best(pos):
-            score += np.maximum(best, 0.0)  # -1 (no match) adds 0.0: the same float sums
-            nmatch += best >= 0
-        return score, nmatch
+            score += np.maximum(best, 0.0)
+        return score
+
+    def nmatch(self, pos: np.ndarray) -> np.ndarray:
+        """Number of matched (ranked) channels at ``pos``."""
+        n = np.zeros(len(pos), dtype=np.int64)
+        simple = self._simple()
+        if simple is not None:
+            sid, hit = None, np.empty(len(pos), dtype=bool)
+            for nid in sorted(simple):
+                col = self.cols[nid]
+                sid = np.empty(len(pos), dtype=col.dtype) if sid is None else sid
+                col.take(pos, out=sid, mode="clip")
+                n += simple[nid].ok.take(sid, out=hit, mode="clip")
+            return n
+        for _, _, best in self.best(pos):
+            n += best >= 0
+        return n
 
     def pairs(self, pos: np.ndarray) -> list[tuple[int, int, int, float | None]]:
         """``(motion_id, name_id, string_id, coverage)`` of the listed channels at ``pos``."""
@@ -545,6 +597,22 @@ def _np_cmp(op: str, a: np.ndarray, b: float) -> np.ndarray:
     return {"=": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op]
 
 
+def _top(score: np.ndarray, nmatch: Any, k: int) -> np.ndarray:
+    """Indices (ascending) of the ``k`` best by (score desc, ``nmatch(indices)`` desc,
+    index asc), in O(n): many motions tie on the score, and sorting every tie cost ~10 ms
+    on 10^5; the matched-channel counts are computed for the tied motions only."""
+    thr = np.partition(score, len(score) - k)[len(score) - k]  # the k-th best score
+    above = np.flatnonzero(score > thr)  # fewer than k
+    ties = np.flatnonzero(score == thr)
+    need = k - len(above)
+    if len(ties) > need:
+        nm = nmatch(ties)
+        thr2 = np.partition(nm, len(nm) - need)[len(nm) - need]
+        hi = ties[nm > thr2]
+        ties = np.concatenate([hi, ties[nm == thr2][: need - len(hi)]])  # smallest first
+    return np.sort(np.concatenate([above, ties]))
+
+
 def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: bool,
                   limit: int | None) -> tuple[np.ndarray, np.ndarray, list, int]:
     """Evaluate, rank and list: ``(top motion ids, their scores, pairs, total)``."""
@@ -554,14 +622,11 @@ def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: b
     cand = np.flatnonzero(sel)
     total = len(cand)
     if plan.ranked:
-        score, nmatch = plan.score(cand)
+        score = plan.score(cand)
         if limit is not None and 0 < int(limit) < len(cand):
-            # only motions scoring at least the limit-th best score can make the top
-            k = len(cand) - int(limit)
-            thr = np.partition(score, k)[k]
-            keep = score >= thr
-            cand, score, nmatch = cand[keep], score[keep], nmatch[keep]
-        order = np.lexsort((cand, -nmatch, -score))
+            keep = _top(score, lambda idx: plan.nmatch(cand[idx]), int(limit))
+            cand, score = cand[keep], score[keep]
+        order = np.lexsort((cand, -plan.nmatch(cand), -score))
         cand, score = cand[order], score[order]
     else:
         score = np.zeros(len(cand))
