@@ -140,6 +140,9 @@ class Skeleton:
                 raise MotionLibError(f"skeleton: joint {j.name!r} has parent index {j.parent}; "
                                      "joints must be ordered parents first with one root")
         object.__setattr__(self, "_index", {n: i for i, n in enumerate(names)})
+        # the channel layout is asked for on every Motion construction: compute it once
+        object.__setattr__(self, "_channels", tuple(
+            Channel.from_bvh(j.name, k) for j in joints for k in j.channels))
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -163,7 +166,7 @@ class Skeleton:
 
     def channels(self) -> tuple[Channel, ...]:
         """The channel layout implied by the hierarchy (BVH order)."""
-        return tuple(Channel.from_bvh(j.name, k) for j in self.joints for k in j.channels)
+        return self._channels  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,7 +230,8 @@ class Motion:
         names = [c.name for c in channels]
         if len(set(names)) != len(names):
             raise MotionLibError(f"{where}: duplicate channel names")
-        if self.skeleton is not None and tuple(c.name for c in self.skeleton.channels()) != tuple(names):
+        if self.skeleton is not None and channels != self.skeleton.channels() and \
+                tuple(c.name for c in self.skeleton.channels()) != tuple(names):
             raise MotionLibError(f"{where}: channels do not match the skeleton's channel layout")
         if self.up_axis is not None and self.up_axis not in AXES:
             raise MotionLibError(f"{where}: up_axis must be X, Y or Z, got {self.up_axis!r}")

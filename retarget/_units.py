@@ -146,17 +146,18 @@ def _parse_units(units: str | float) -> float:
 
 
 def with_units(motion: Motion, units: str | float | None = None,
-               up: str | None = None) -> tuple[Motion, dict]:
+               up: str | None = None, *, pose: Pose | None = None) -> tuple[Motion, dict]:
     """The motion with ``unit_m`` and ``up_axis`` set, and a report of both guesses.
 
     Precedence: the user's ``units`` / ``up`` win, then what the file declared
     (``motion.unit_m`` / ``motion.up_axis`` already set, e.g. ASF ``:units``), then
-    the guess.  The guesses are always reported.
+    the guess.  The guesses are always reported.  ``pose`` may give the forward
+    kinematics of (a subsample of) the motion's frames, to save computing it again.
     """
     report: dict = {}
-    pose = None
     if motion.skeleton is not None:
-        pose = forward_kinematics(motion.skeleton, motion.values)
+        if pose is None:
+            pose = forward_kinematics(motion.skeleton, motion.values)
         up_guess, up_reason = guess_up_axis(motion.skeleton, motion.values, pose=pose)
     else:
         up_guess, up_reason = None, "no skeleton: nothing to guess from"

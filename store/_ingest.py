@@ -113,7 +113,19 @@ def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAU
 FK_STRIDE = 4
 
 
-def _pose_and_frame(motion: Motion) -> tuple[Any, Any]:
+def subsample_pose(motion: Motion) -> tuple[np.ndarray, Any]:
+    """Forward kinematics of every FK_STRIDE-th frame plus the last: ``(frames, pose)``.
+
+    Computed once per file and shared by the unit/up guesses and the task frame.
+    """
+    from retarget import forward_kinematics
+
+    n = motion.n_frames
+    keep = np.unique(np.r_[np.arange(0, n, FK_STRIDE), n - 1])
+    return keep, forward_kinematics(motion.skeleton, motion.values[keep])
+
+
+def _pose_and_frame(motion: Motion, sub: tuple[np.ndarray, Any] | None = None) -> tuple[Any, Any]:
     """Forward kinematics and task frame for the final hand positions, cheaply.
 
     The task frame needs frame 0 (origin and heading), the last frame (the hands) and,
@@ -131,9 +143,8 @@ def _pose_and_frame(motion: Motion) -> tuple[Any, Any]:
 
     sk = motion.skeleton
     n = motion.n_frames
-    keep = np.unique(np.r_[np.arange(0, n, FK_STRIDE), n - 1])
+    keep, pose = sub if sub is not None else subsample_pose(motion)
     if len(keep) < n:
-        pose = forward_kinematics(sk, motion.values[keep])
         frame = task_frame(motion, pose=pose)
         feet = find_feet(sk)
         if len(feet) == 2:
@@ -153,7 +164,8 @@ def _pose_and_frame(motion: Motion) -> tuple[Any, Any]:
     return pose, task_frame(motion, pose=pose)
 
 
-def hand_effectors(motion: Motion) -> tuple[tuple, dict[str, str], list[str]]:
+def hand_effectors(motion: Motion, sub: tuple[np.ndarray, Any] | None = None
+                   ) -> tuple[tuple, dict[str, str], list[str]]:
     """Final right/left hand positions in the task frame, the role map and notes.
 
     A motion without a skeleton (a joint-angle table) has no effectors; the note says so.
@@ -163,7 +175,7 @@ def hand_effectors(motion: Motion) -> tuple[tuple, dict[str, str], list[str]]:
     from retarget import final_effector_task_m, find_effector
 
     try:
-        pose, frame = _pose_and_frame(motion)
+        pose, frame = _pose_and_frame(motion, sub)
     except MotionLibError as e:
         return (), {}, [f"no effector positions: {e}"]
     rows, roles, notes = [], {}, []
@@ -187,7 +199,8 @@ def hand_effectors(motion: Motion) -> tuple[tuple, dict[str, str], list[str]]:
 UNITS_STRIDE = 8
 
 
-def resolve_units(motion: Motion, units: str | None, up: str | None) -> tuple[Motion, str]:
+def resolve_units(motion: Motion, units: str | None, up: str | None,
+                  sub: tuple[np.ndarray, Any] | None = None) -> tuple[Motion, str]:
     """``retarget.with_units`` on a frame subsample, applied to the whole motion.
 
     The guesses are robust statistics of the pose (99th-percentile standing height,
@@ -197,10 +210,15 @@ def resolve_units(motion: Motion, units: str | None, up: str | None) -> tuple[Mo
     """
     from retarget import with_units
 
-    stride = max(1, min(UNITS_STRIDE, motion.n_frames // 60))
-    sub = motion if stride == 1 else replace(motion, values=motion.values[::stride],
-                                             times=motion.times[::stride])
-    guessed, report = with_units(sub, units=units, up=up)
+    if sub is not None:  # the shared subsample pose (see subsample_pose)
+        keep, pose = sub
+        part = replace(motion, values=motion.values[keep], times=motion.times[keep])
+        guessed, report = with_units(part, units=units, up=up, pose=pose)
+    else:
+        stride = max(1, min(UNITS_STRIDE, motion.n_frames // 60))
+        part = motion if stride == 1 else replace(motion, values=motion.values[::stride],
+                                                  times=motion.times[::stride])
+        guessed, report = with_units(part, units=units, up=up)
     motion = replace(motion, unit_m=guessed.unit_m, up_axis=guessed.up_axis)
     unit = "unknown" if motion.unit_m is None else f"{motion.unit_m:.6g} m per file unit"
     note = (f"units: {unit} ({report.get('unit_source')}: {report.get('unit_reason')}); "
@@ -213,13 +231,14 @@ def prepare_motion(motion: Motion, *, params: SMSRParams, param_set_id: int | No
                    metadata: dict[str, Any] | None = None, origin: str = "file",
                    content_hash: str | None = None, file_size: int | None = None,
                    source_path: str | None = None, file_fps: float | None = None,
-                   notes: Sequence[str] = ()) -> PreparedMotion:
+                   notes: Sequence[str] = (), sub: tuple[np.ndarray, Any] | None = None
+                   ) -> PreparedMotion:
     """Analyse ``motion`` (unless ``structure`` is given) and compute its effectors."""
     if structure is None:
         structure = analyse(motion, params, eps_dx_position_m)
     elif tuple(structure.names) != motion.channel_names:
         raise MotionLibError(f"{motion.name}: structure channels do not match the motion's")
-    effectors, roles, eff_notes = hand_effectors(motion)
+    effectors, roles, eff_notes = hand_effectors(motion, sub)
     if content_hash is None:
         content_hash = hashlib.sha256(np.ascontiguousarray(motion.values).tobytes()).hexdigest()
     return PreparedMotion(
@@ -359,15 +378,17 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
         motion = replace(motion, fps=float(true_fps), times=motion.times * (file_fps / true_fps))
         notes.append(f"frame rate {true_fps:g} fps from the metadata CSV replaces the file's "
                      f"{file_fps:g} fps")
+    sub = None
     if motion.skeleton is not None:
-        motion, note = resolve_units(motion, options.units, options.up)
+        sub = subsample_pose(motion)
+        motion, note = resolve_units(motion, options.units, options.up, sub)
         notes.append(note)
     if motion.n_frames < 2:
         raise MotionLibError(f"{path}: SMSR needs at least 2 frames, the file has {motion.n_frames}")
     prepared = prepare_motion(
         motion, params=options.params, param_set_id=options.param_set_id,
         eps_dx_position_m=options.eps_dx_position_m, metadata=meta, content_hash=content_hash,
-        file_size=size, source_path=str(path), file_fps=file_fps, notes=notes)
+        file_size=size, source_path=str(path), file_fps=file_fps, notes=notes, sub=sub)
     return "ok", prepared
 
 
