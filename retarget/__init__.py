@@ -14,6 +14,7 @@ from ._body import (
     find_feet,
 )
 from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, euler_to_matrix, forward_kinematics
+from ._ik import IKResult, chain_channels, interpolate_postures, solve_ik
 from ._model import AXES, BVH_CHANNELS, KINDS, POSITION, ROTATION, Channel, Joint, Motion, Skeleton
 from ._mom import DEFAULT_SETTINGS, MoMResult, MoMSettings, mom
 from ._rom import ROM_TABLE, RomLimits, read_rom_file, rom_limits
@@ -23,6 +24,7 @@ from ._units import UNITS, guess_unit_m, guess_up_axis, with_units
 __all__ = [
     "DEFAULT_SETTINGS", "MoMResult", "MoMSettings", "ROM_TABLE", "RomLimits", "mom",
     "read_rom_file", "rom_limits",
+    "IKResult", "chain_channels", "interpolate_postures", "solve_ik",
     "AXES",
     "BVH_CHANNELS",
     "END_SITE_SUFFIX",

@@ -44,3 +44,13 @@ def test_every_command_help_has_an_example():
                 yield path + [name], cmd
     for path, cmd in walk(main, []):
         assert "Example:" in (cmd.help or ""), " ".join(path)
+
+
+def test_public_api_names_resolve():
+    import analysis
+    import retarget
+    import store
+
+    for pkg in (analysis, retarget, store):
+        for name in pkg.__all__:
+            assert getattr(pkg, name) is not None, f"{pkg.__name__}.{name}"
