@@ -32,7 +32,8 @@ def _short(s: str, n: int = 40) -> str:
 @output_options
 @click.option("--limit", type=click.IntRange(min=0), default=20, show_default=True,
               help="Maximum number of motions (0: all).")
-@click.option("--param-set", type=int, default=None, help="Analysis parameter set (default: current).")
+@click.option("--params", "--param-set", "param_set", type=int, default=None,
+              help="Analysis parameter set id (default: the newest).")
 @click.option("--all-versions", is_flag=True, help="Include motions superseded by a newer version.")
 def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | None,
                all_versions: bool) -> None:
@@ -119,7 +120,8 @@ def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, g
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Write the HTML report here (default: report.html unless --json).")
 @click.option("--json", "as_json", is_flag=True, help="Print the numbers as JSON.")
-@click.option("--param-set", type=int, default=None, help="Analysis parameter set (default: current).")
+@click.option("--params", "--param-set", "param_set", type=int, default=None,
+              help="Analysis parameter set id (default: the newest).")
 def report_cmd(lib: Path, output: Path | None, as_json: bool, param_set: int | None) -> None:
     """Library statistics: size, parameters, string lengths, symbols, segment durations,
     typical structures per category, outliers.
