@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -253,6 +254,9 @@ class _Ranked:
     ok: np.ndarray  # (sentinel + 1,) bool
     cov: np.ndarray  # (sentinel + 1,) float64
     allowed: np.ndarray | None  # (n_motions,) bool
+    #: ``{name_id: (positions, per-row coverage)}`` when the term was read from the
+    #: postings: its score is then added row by row (cost: the matching rows)
+    rows: dict | None = None
 
     @property
     def best(self) -> np.ndarray:
@@ -413,6 +417,7 @@ class MatrixPlan:
         cols = self.columns(n.selector)  # type: ignore[union-attr]
         k = self.n_here()
         good_any = np.zeros(k, dtype=bool)
+        rows = None
         if n.quant == "all":  # type: ignore[union-attr]
             bad_any = np.zeros(k, dtype=bool)
             for _, col in cols:
@@ -424,7 +429,7 @@ class MatrixPlan:
             # a copy: and/or combine the returned mask in place
             allowed: np.ndarray | None = holds.copy()
         elif self.restrict is None and cols and self._few(ids, cols):
-            holds = self._postings(ids, cols)
+            holds, rows = self._postings(ids, cols, cov if positive and pattern else None)
             allowed = None
         else:
             g = np.empty(k, dtype=bool)  # reused: see _total
@@ -434,7 +439,7 @@ class MatrixPlan:
             allowed = None if self.restrict is None else self.mask(self.restrict)
         if positive:
             if pattern:
-                self.ranked.append(_Ranked(cols, self.ids(ids), ok, cov, allowed))
+                self.ranked.append(_Ranked(cols, self.ids(ids), ok, cov, allowed, rows))
             else:
                 self.listed.append(n.selector)  # type: ignore[union-attr]
         return holds
@@ -467,13 +472,20 @@ class MatrixPlan:
         with the matching rows) rather than to gather every motion's string id."""
         return self.n_rows(self.ids(ids), cols) * _POSTING_COST < self.size * len(cols)
 
-    def _postings(self, ids: list[int], cols: tuple) -> np.ndarray:
+    def _postings(self, ids: list[int], cols: tuple, cov: np.ndarray | None,
+                  ) -> tuple[np.ndarray, dict]:
+        """The term's mask from the postings, and per channel its rows' positions and
+        (with ``cov``) coverages."""
         out = np.zeros(self.size, dtype=bool)
         a = self.ids(ids)
+        rows: dict = {}
         if len(a):
             for nid, _ in cols:
-                out[self.rows(nid, a)[0]] = True
-        return out
+                at, length, present = self.rows(nid, a)
+                out[at] = True
+                if cov is not None:  # intp: numpy's fancy indexing converts otherwise
+                    rows[nid] = (at.astype(np.intp), np.repeat(cov[present], length))
+        return out, rows
 
     # ---------------------------------------------------------------- ranking
     def best(self, pos: np.ndarray):
@@ -518,6 +530,23 @@ class MatrixPlan:
         does, so the floats are identical)."""
         score = np.zeros(len(pos))
         simple = self._simple()
+        if simple is not None and all(r.rows is not None for r in simple.values()):
+            # every term was read from its postings: add each matching row's coverage at
+            # its position (a channel's positions are unique, and the channels go in
+            # name-id order, so every motion's float sum is the same as below)
+            full = _scratch(self.size)
+            try:
+                for nid in sorted(simple):
+                    at, cv = simple[nid].rows.get(nid, (None, None))
+                    if at is not None:
+                        full[at] += cv
+                score = full.take(pos)
+            finally:
+                for nid in simple:
+                    at, _ = simple[nid].rows.get(nid, (None, None))
+                    if at is not None:
+                        full[at] = 0.0
+            return score
         if simple is not None:
             sid, val = None, np.empty(len(pos))  # reused buffers: see _total
             for nid in sorted(simple):
@@ -597,10 +626,30 @@ def _np_cmp(op: str, a: np.ndarray, b: float) -> np.ndarray:
     return {"=": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op]
 
 
+_SCRATCH = threading.local()
+
+
+def _scratch(n: int) -> np.ndarray:
+    """A zeroed float64 array of ``n``, kept per thread (callers zero what they touched):
+    a fresh 8 MB array per search costs ~2 ms of page faults."""
+    a = getattr(_SCRATCH, "a", None)
+    if a is None or len(a) != n:
+        a = _SCRATCH.a = np.zeros(n)
+    return a
+
+
 def _top(score: np.ndarray, nmatch: Any, k: int) -> np.ndarray:
     """Indices (ascending) of the ``k`` best by (score desc, ``nmatch(indices)`` desc,
     index asc), in O(n): many motions tie on the score, and sorting every tie cost ~10 ms
     on 10^5; the matched-channel counts are computed for the tied motions only."""
+    if len(score) > 256 * k:
+        # the k-th best of every 64th score is at most the k-th best of all: keep only
+        # the scores reaching it (a superset of the top k, ties included), then select
+        sub = score[::64]
+        low = np.partition(sub, len(sub) - k)[len(sub) - k]
+        pre = np.flatnonzero(score >= low)
+        if len(pre) < len(score):
+            return pre[_top(score[pre], lambda idx: nmatch(pre[idx]), k)]
     thr = np.partition(score, len(score) - k)[len(score) - k]  # the k-th best score
     above = np.flatnonzero(score > thr)  # fewer than k
     ties = np.flatnonzero(score == thr)

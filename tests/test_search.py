@@ -449,3 +449,18 @@ def test_duplicate_channel_names_fall_back_to_sql(tmp_path, samples_dir):
         assert meta["usable"] is False
         assert t.schema.metadata[b"engine"] == b"sql"
         assert t.column("name").to_pylist() == ["02_01"]
+
+
+@pytest.mark.parametrize("k", [1, 20, 300])
+def test_matrix_top_k_equals_a_full_sort(k):
+    """The O(n) top-k selection (subsample bound, then ties by matched channels, then id)
+    picks what sorting every candidate picks; scores tie a lot, as coverages do."""
+    from store._search_matrix import _top
+
+    rng = np.random.default_rng(k)
+    n = 200_000
+    score = rng.integers(0, 40, n) / 8.0
+    nmatch = rng.integers(0, 5, n)
+    got = _top(score, lambda idx: nmatch[idx], k)
+    want = np.sort(np.lexsort((np.arange(n), -nmatch, -score))[:k])
+    assert got.tolist() == want.tolist()
