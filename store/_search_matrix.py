@@ -391,14 +391,19 @@ class MatrixPlan:
     def _total(self, n: Count, positive: bool) -> np.ndarray:
         w = self.weights(n.symbol)
         k = self.n_here()
-        total = np.zeros(k, dtype=np.int64)
+        cols = self.columns(n.selector)
+        # the narrowest totals that cannot overflow: less memory traffic per gather
+        top = int(w.max(initial=0)) * max(len(cols), 1)
+        dt = next(t for t in (np.int16, np.int32, np.int64) if top < np.iinfo(t).max)
+        w = w.astype(dt, copy=False)
+        total = np.zeros(k, dtype=dt)
         zero_passes = bool(_np_cmp(n.op, np.zeros(1), n.value)[0])
         has = np.zeros(k, dtype=bool) if zero_passes else None
         # a reused output buffer: each fresh 10^6-element temporary costs ~1 ms of page
         # faults; mode="clip" because numpy copies `out` under the default "raise" (the
         # ids are in range by construction: every id <= sentinel < len(w))
         val = np.empty(k, dtype=w.dtype)
-        for _, col in self.columns(n.selector):
+        for _, col in cols:
             c = self.here(col)
             total += w.take(c, out=val, mode="clip")
             if has is not None:
@@ -622,8 +627,13 @@ def dictionary_lookup(con: Any, fingerprint: str):
     return lookup
 
 
+_CMP = {"=": np.equal, "!=": np.not_equal, "<": np.less, "<=": np.less_equal,
+        ">": np.greater, ">=": np.greater_equal}
+
+
 def _np_cmp(op: str, a: np.ndarray, b: float) -> np.ndarray:
-    return {"=": a == b, "!=": a != b, "<": a < b, "<=": a <= b, ">": a > b, ">=": a >= b}[op]
+    # one comparison (a dict of all six results evaluated each on 10^6 totals: 3 ms)
+    return _CMP[op](a, b)
 
 
 _SCRATCH = threading.local()
