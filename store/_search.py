@@ -461,6 +461,26 @@ def _count_col(symbol: str | None) -> str:
 _np_cmp = _sm._np_cmp
 
 
+_EXECUTOR: list = []
+
+
+def _executor() -> Any:
+    if not _EXECUTOR:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _EXECUTOR.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="motionlib-state"))
+    return _EXECUTOR[0]
+
+
+def _matrix_result(con: Any, mplan: Any, ast: Node, state: dict, current_only: bool,
+                   limit: int | None, ps: int, sel: np.ndarray | None = None) -> pa.Table:
+    top_arr, top_score, pairs, total = _sm.matrix_search(mplan, ast, state["superseded"],
+                                                         current_only, limit, sel)
+    top_ids = top_arr.tolist()
+    return _sm.result_table(con, top_ids, dict(zip(top_ids, top_score.tolist())), pairs, total,
+                            ps, mplan.src, "matrix", _sm.dictionary_lookup(con, state["fingerprint"]))
+
+
 def search(lib: Any, query: str | Node, *, limit: int | None = None,
            param_set: int | None = None, current_only: bool = True) -> pa.Table:
     """Motions matching a structure query, ranked.
@@ -490,7 +510,29 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     ast = parse(query) if isinstance(query, str) else query
     con = _con(lib)
     ps = _param_set(lib, param_set)
-    state = _state(con)
+    spec = _sm.cached_matrix(_lib_dir(lib))
+    if spec is not None:
+        # Speculatively evaluate on the matrix this process holds while the library's
+        # state (fingerprint, superseded motions) is read on a cursor of its own: the
+        # two overlap (DuckDB and numpy release the GIL).  A changed fingerprint throws
+        # the evaluation away.
+        res = _Resolver(con)
+        mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
+        cur = con.cursor()
+        try:
+            fut = _executor().submit(_state, cur)
+            try:
+                sel = mplan.node(ast, True)
+            finally:
+                state = fut.result()  # before an error propagates: the cursor is busy
+        finally:
+            cur.close()
+        if state["fingerprint"] == spec.fingerprint:
+            if not state["view"]:
+                ensure_views(lib)
+            return _matrix_result(con, mplan, ast, state, current_only, limit, ps, sel)
+    else:
+        state = _state(con)
     # a fresh string-id matrix answers without touching the index tables (it was built
     # from the index under the same fingerprint)
     mat = _sm.load_matrix(_lib_dir(lib), state["fingerprint"])
@@ -505,12 +547,7 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     res = _Resolver(con)
     if mat is not None:
         mplan = _sm.MatrixPlan(con, ps, source, res, mat)
-        top_arr, top_score, pairs, total = _sm.matrix_search(mplan, ast, state["superseded"],
-                                                         current_only, limit)
-        top_ids = top_arr.tolist()
-        score_by_id = dict(zip(top_ids, top_score.tolist()))
-        return _sm.result_table(con, top_ids, score_by_id, pairs, total, ps, source, "matrix",
-                                _sm.dictionary_lookup(con, state["fingerprint"]))
+        return _matrix_result(con, mplan, ast, state, current_only, limit, ps)
     plan = _MaskPlan(con, ps, source, res, state["max_id"])
     sel = plan.node(ast, True)  # every mask is a subset of the motion ids
     if current_only and state["superseded"]:

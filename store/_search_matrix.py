@@ -672,10 +672,18 @@ def _top(score: np.ndarray, nmatch: Any, k: int) -> np.ndarray:
     return np.sort(np.concatenate([above, ties]))
 
 
+def cached_matrix(lib_dir: Path | None) -> StringMatrix | None:
+    """The matrix this process last loaded for ``lib_dir`` (freshness unchecked)."""
+    return None if lib_dir is None else _CACHE.get(str(_dir(Path(lib_dir))))
+
+
 def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: bool,
-                  limit: int | None) -> tuple[np.ndarray, np.ndarray, list, int]:
-    """Evaluate, rank and list: ``(top motion ids, their scores, pairs, total)``."""
-    sel = plan.node(ast, True)
+                  limit: int | None, sel: np.ndarray | None = None,
+                  ) -> tuple[np.ndarray, np.ndarray, list, int]:
+    """Evaluate (unless ``sel``, the evaluated mask, is given), rank and list:
+    ``(top motion ids, their scores, pairs, total)``."""
+    if sel is None:
+        sel = plan.node(ast, True)
     if current_only and superseded:
         sel &= ~plan.mask(plan.mat.positions(np.asarray(superseded, dtype=np.int64)))
     cand = np.flatnonzero(sel)
