@@ -28,7 +28,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -536,22 +535,16 @@ class MatrixPlan:
         score = np.zeros(len(pos))
         simple = self._simple()
         if simple is not None and all(r.rows is not None for r in simple.values()):
-            # every term was read from its postings: add each matching row's coverage at
-            # its position (a channel's positions are unique, and the channels go in
-            # name-id order, so every motion's float sum is the same as below)
-            full = _scratch(self.size)
-            try:
-                for nid in sorted(simple):
-                    at, cv = simple[nid].rows.get(nid, (None, None))
-                    if at is not None:
-                        full[at] += cv
-                score = full.take(pos)
-            finally:
-                for nid in simple:
-                    at, _ = simple[nid].rows.get(nid, (None, None))
-                    if at is not None:
-                        full[at] = 0.0
-            return score
+            # every term was read from its postings: sum each matching row's coverage at
+            # its position (one bincount; rows concatenated in name-id order, so every
+            # motion's float sum is added in the same order as below)
+            parts = [simple[nid].rows[nid] for nid in sorted(simple) if nid in simple[nid].rows]
+            if not parts:
+                return score
+            full = np.bincount(np.concatenate([at for at, _ in parts]),
+                               weights=np.concatenate([cv for _, cv in parts]),
+                               minlength=self.size)
+            return full.take(pos)
         if simple is not None:
             sid, val = None, np.empty(len(pos))  # reused buffers: see _total
             for nid in sorted(simple):
@@ -634,18 +627,6 @@ _CMP = {"=": np.equal, "!=": np.not_equal, "<": np.less, "<=": np.less_equal,
 def _np_cmp(op: str, a: np.ndarray, b: float) -> np.ndarray:
     # one comparison (a dict of all six results evaluated each on 10^6 totals: 3 ms)
     return _CMP[op](a, b)
-
-
-_SCRATCH = threading.local()
-
-
-def _scratch(n: int) -> np.ndarray:
-    """A zeroed float64 array of ``n``, kept per thread (callers zero what they touched):
-    a fresh 8 MB array per search costs ~2 ms of page faults."""
-    a = getattr(_SCRATCH, "a", None)
-    if a is None or len(a) != n:
-        a = _SCRATCH.a = np.zeros(n)
-    return a
 
 
 def _top(score: np.ndarray, nmatch: Any, k: int) -> np.ndarray:
