@@ -30,6 +30,7 @@ the other motion lacks counts 1.  Distances are computed once per distinct
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -465,11 +466,13 @@ _EXECUTOR: list = []
 
 
 def _executor() -> Any:
-    if not _EXECUTOR:
+    # per process: a forked child (parallel ingest) inherits the executor but not its thread
+    if not _EXECUTOR or _EXECUTOR[0][0] != os.getpid():
         from concurrent.futures import ThreadPoolExecutor
 
-        _EXECUTOR.append(ThreadPoolExecutor(max_workers=1, thread_name_prefix="motionlib-state"))
-    return _EXECUTOR[0]
+        _EXECUTOR[:] = [(os.getpid(), ThreadPoolExecutor(max_workers=1,
+                                                          thread_name_prefix="motionlib-state"))]
+    return _EXECUTOR[0][1]
 
 
 def _matrix_result(con: Any, mplan: Any, ast: Node, state: dict, current_only: bool,
