@@ -127,29 +127,28 @@ def ensure_views(lib: Any) -> bool:
 # --------------------------------------------------------------------------- index
 
 def _state(con: Any) -> dict:
-    """One statement for everything a search checks first: the index fingerprint's
-    counts, the motion ids' count/max/hash, the superseded ids, whether the view exists
-    and whether the index is attached (each separate statement costs a few ms on a
-    loaded machine)."""
+    """Everything a search checks first: the index fingerprint's counts, the motion ids'
+    count/max/hash, the superseded ids, whether the view exists and whether the index
+    is attached.  Three statements: the scalar subqueries, the aggregate over the motion
+    ids, and the catalog functions each on their own measured 4 ms on 10^6 motions, the
+    aggregate with the subqueries in its SELECT 5-7 ms, the catalog functions inside it
+    4x slower."""
     row = con.execute("""
         SELECT (SELECT count(*) FROM structures), (SELECT count(*) FROM strings),
                (SELECT coalesce(max(id), 0) FROM strings), (SELECT count(*) FROM channel_names),
                (SELECT coalesce(max(id), 0) FROM param_sets),
-               count(*), coalesce(max(id), 0), coalesce(bit_xor(hash(id)), 0),
-               -- a subquery of its own: zonemaps skip the row groups without superseded
-               -- motions (1 ms less on 10^6 motions than a FILTER in the aggregate)
-               (SELECT list(id) FROM motions WHERE superseded_by IS NOT NULL)
-        FROM motions""").fetchall()[0]
-    # the catalog functions in a statement of their own: inside the aggregate above they
-    # made it 4x slower
+               -- zonemaps skip the row groups without superseded motions
+               (SELECT list(id) FROM motions WHERE superseded_by IS NOT NULL)""").fetchall()[0]
+    row += con.execute("SELECT count(*), coalesce(max(id), 0), coalesce(bit_xor(hash(id)), 0) "
+                       "FROM motions").fetchall()[0]
     row += con.execute(f"""
         SELECT (SELECT count(*) FROM duckdb_views() WHERE view_name = 'motion_strings'
                   AND database_name = current_database()),
                (SELECT count(*) FROM duckdb_databases() WHERE database_name = '{INDEX_DB}')
         """).fetchall()[0]
     fp = json.dumps({"format": INDEX_FORMAT, "counts": [int(v) for v in row[:5]],
-                     "motions": [int(row[5]), int(row[7])]})
-    return {"fingerprint": fp, "max_id": int(row[6]), "superseded": list(row[8] or []),
+                     "motions": [int(row[6]), int(row[8])]})
+    return {"fingerprint": fp, "max_id": int(row[7]), "superseded": list(row[5] or []),
             "view": bool(row[9]), "attached": bool(row[10])}
 
 
