@@ -16,12 +16,15 @@ tables created from the SQLAlchemy models, rows bulk-loaded from Arrow):
 
 Then, in the same run, it times (p50/p95 over repeated runs, query values rotated):
 a 2-term query, a glob query and a count query through ``store._search.search``
-(dictionary-first evaluation over the sorted search index), the same queries through
-``compile_filter`` over the plain ``structures`` table, and the naive baseline that
-evaluates ``regexp_matches`` on every channel row.  It prints the build time of the
-library and of the search index, and the report's build time.
+(dictionary-first evaluation over the string-id matrix), the same search without the
+matrix (over the sorted search index: it must return the identical table, checked for
+every query value), the same queries through ``compile_filter`` over the plain
+``structures`` table, and the naive baseline that evaluates ``regexp_matches`` on every
+channel row.  It prints the build time of the library and of the search index + matrix,
+the report's build time and the process's peak RSS.
 
 Run:  .venv/bin/python benchmarks/bench_search.py [--motions 1000000] [--dir /tmp/x]
+      .venv/bin/python benchmarks/bench_search.py --dir /tmp/x --reuse --rebuild-index
 """
 
 from __future__ import annotations
