@@ -181,3 +181,22 @@ def test_add_variant_is_stored_like_a_motion(tmp_path, samples_dir):
         out = tmp_path / "v.bvh"
         lib.export(vid, out)
         np.testing.assert_allclose(formats.load(out).values, values, atol=5e-4)
+
+
+def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, shared_data):
+    """Integer rows for printed decimals (with -0.0 kept), float rows otherwise; bit for bit."""
+    from store._frames import FrameReader, exact_decimals, motion_table, write_batch
+    from store.formats import bvh
+
+    cmu = bvh.load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh")
+    assert exact_decimals(cmu.values) == 4  # CMU prints 4 decimals
+    assert np.any((cmu.values == 0) & np.signbit(cmu.values))  # and "-0.0000" in places
+    sci = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
+    noisy = cmu.values + np.random.default_rng(1).normal(0, 1e-3, cmu.values.shape)
+    assert exact_decimals(noisy) is None
+    motions = [(cmu.times, cmu.values), (sci.times, sci.values), (cmu.times, noisy)]
+    name = write_batch(tmp_path, [motion_table(i, t, v) for i, (t, v) in enumerate(motions)])
+    reader = FrameReader(tmp_path)
+    for i, (t, v) in enumerate(motions):
+        tt, vv = reader.read(name, i, i)
+        assert tt.tobytes() == t.tobytes() and vv.tobytes() == v.tobytes()
