@@ -20,7 +20,10 @@ a 2-term query, a glob query and a count query through ``store._search.search``
 matrix (over the sorted search index: it must return the identical table, checked for
 every query value), the same queries through ``compile_filter`` over the plain
 ``structures`` table, and the naive baseline that evaluates ``regexp_matches`` on every
-channel row.  It prints the build time of the library and of the search index + matrix,
+channel row.  The search numbers are "cold" (each pattern evaluated afresh; only the
+library state, dictionaries and metadata cached per library), with "warm" (pattern results
+cached too) and "no-cache" (state read on every search, as after a write) beside them.
+It prints the build time of the library and of the search index + matrix,
 the report's build time and the process's peak RSS.
 
 Run:  .venv/bin/python benchmarks/bench_search.py [--motions 1000000] [--dir /tmp/x]
@@ -356,7 +359,13 @@ def main() -> None:
 
     import duckdb
 
-    from store._search import INDEX_DB, ensure_search_index, rebuild_search_index, search
+    from store._search import (
+        INDEX_DB,
+        ensure_search_index,
+        forget_patterns,
+        rebuild_search_index,
+        search,
+    )
     from store._search_matrix import build_matrix
     from store.query import compile_filter
 
@@ -377,9 +386,11 @@ def main() -> None:
         build_matrix(con, f"{INDEX_DB}.search_index", root, _fingerprint(con))
         print(f"  of which the string-id matrix alone: {time.perf_counter() - t:.1f} s")
 
-    print(f"\n{'query':7} {'p50':>8} {'p95':>8} {'index p50':>11} {'plain SQL p50':>14} {'naive p50':>10} "
-          f"{'speed-up':>8} {'naive-opt p50':>11} {'vs opt':>7} {'matches':>9}  example")
+    print(f"\n{'query':7} {'p50':>8} {'p95':>8} {'warm p50':>9} {'warm p95':>9} {'no-cache p50':>12} "
+          f"{'index p50':>10} {'plain SQL p50':>13} {'naive p50':>10} {'speed-up':>8} "
+          f"{'naive-opt p50':>11} {'vs opt':>7} {'matches':>9}  example")
     ok = True
+    reload: list[float] = []
     for label, (template, values) in QUERIES.items():
         queries = [template.format(r=v) for v in values]
         first = search(lib, queries[0], limit=20)  # warm-up (attaches the index)
@@ -404,20 +415,52 @@ def main() -> None:
             assert b.schema.metadata[b"engine"] == b"sql"
             assert (a.to_pylist(), a.schema.metadata[b"total_matches"]) == \
                 (b.to_pylist(), b.schema.metadata[b"total_matches"]), q
+        def cold(q: str):
+            # the first evaluation of the pattern since the catalog last changed: only the
+            # library state and the dictionaries come from the library's cache
+            forget_patterns(lib)
+            return search(lib, q, limit=20)
+
+        def uncached(q: str):
+            lib.generation += 1  # as after a write: the state is read again
+            return search(lib, q, limit=20)
+
+        for q in queries:  # cold, warm and uncached answer alike
+            a = search(lib, q, limit=20)
+            for b in (cold(q), uncached(q), search(lib, q, limit=20)):
+                assert (a.to_pylist(), a.schema.metadata) == (b.to_pylist(), b.schema.metadata), q
         s50, _, _ = timeit(lambda q: search(con, q, limit=20, param_set=1), queries,
                              max(3, args.repeat // 4))
-        p50, p95, _ = timeit(lambda q: search(lib, q, limit=20), queries, args.repeat)
+        u50, _, _ = timeit(uncached, queries, max(3, args.repeat // 2))
+        # after a write: the first search reads the state, the second loads the cached
+        # copy of the motions' metadata (once per generation); both outside the timings
+        t_first = time.perf_counter()
+        uncached(queries[0])
+        t_second = time.perf_counter()
+        search(lib, queries[0], limit=20)
+        t_end = time.perf_counter()
+        reload.append((t_second - t_first) * 1e3)
+        reload.append((t_end - t_second) * 1e3)
+        w50, w95, _ = timeit(lambda q: search(lib, q, limit=20), queries, args.repeat)
+        p50, p95, _ = timeit(cold, queries, args.repeat)
         f50, _, _ = timeit(plain, queries, max(3, args.repeat // 4))
         n50, _, _ = timeit(lambda v, sql=flat: con.execute(sql, [v]).fetchall()[0][0], values, 3)
         o50, _, _ = timeit(lambda v, sql=opt: con.execute(sql, [v]).fetchall()[0][0], values, 3)
         speed = n50 / p50
         ok &= p50 <= 100 and speed >= 10
-        print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {s50:9.1f}ms {f50:12.1f}ms {n50:8.1f}ms "
-              f"{speed:7.1f}x {o50:9.1f}ms {o50 / p50:6.1f}x {n_search:9,}  {queries[0]}")
+        print(f"{label:7} {p50:6.1f}ms {p95:6.1f}ms {w50:7.1f}ms {w95:7.1f}ms {u50:10.1f}ms "
+              f"{s50:8.1f}ms {f50:11.1f}ms {n50:8.1f}ms {speed:7.1f}x {o50:9.1f}ms "
+              f"{o50 / p50:6.1f}x {n_search:9,}  {queries[0]}")
+    print(f"after a write (per query): first search {', '.join(f'{v:.0f}' for v in reload[::2])} ms "
+          f"(state read), second {', '.join(f'{v:.0f}' for v in reload[1::2])} ms (+ the copy of "
+          "the motions' metadata)")
     load = os.getloadavg()
     print(f"\ntarget p50 <= 100 ms and >= 10x the naive scan: {'met' if ok else 'NOT met'} "
           f"(load average {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} cores)")
-    print("(search = store._search.search, limit 20, over the string-id matrix; index = the same "
+    print("(p50/p95 = store._search.search, limit 20, over the string-id matrix, each pattern "
+          "evaluated afresh (cold: the library state and dictionaries cached, the per-pattern "
+          "results not);\n warm = the same with the per-pattern results cached; no-cache = the "
+          "state read again on every search, as after a write;\n index = the same "
           "search over the sorted index without the matrix;\n plain SQL = compile_filter over "
           "structures; naive = regexp_matches on every one of the channel rows; naive-opt = the "
           "same SQL on DuckDB's dictionary vectors)")
@@ -440,12 +483,15 @@ def main() -> None:
 
 
 class _BenchLib:
-    """The two things search needs from a Library: the connection and the directory."""
+    """What search needs from a Library: the connection, the directory and the write
+    generation (the per-library cache of ``store._search``)."""
 
     def __init__(self, con, path: Path) -> None:
         self.con = con
         self.path = path
         self.read_only = False
+        #: the benchmark writes nothing through ``con`` (a Library bumps this on its writes)
+        self.generation = 0
 
     def current_param_set(self):
         from analysis import SMSRParams

@@ -152,6 +152,11 @@ class Library:
                                        poolclass=StaticPool)
         self.frames = _frames.FrameReader(path)
         self._caches: dict[str, Any] | None = None
+        #: Bumped by every write made through this object (batches, structures, parameter
+        #: sets, migrations and other SQLAlchemy statements): ``store._search`` caches the
+        #: library state per generation (DuckDB lets no other process write meanwhile).
+        self.generation = 0
+        sa.event.listen(self.engine, "before_cursor_execute", lambda *_: self.bump_generation())
         #: Frames files removed at open (left by an interrupted writer).
         self.removed_orphans: list[str] = []
         #: Migrations applied at open.
@@ -222,6 +227,10 @@ class Library:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def bump_generation(self) -> None:
+        """Mark the catalog as changed (call after writing through ``con`` directly)."""
+        self.generation += 1
+
     def revision(self) -> str | None:
         return _migrate.current(self.engine)
 
@@ -237,6 +246,7 @@ class Library:
     def create_param_set(self, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
                          complete: bool = False, note: str | None = None) -> int:
         self._require_writer()
+        self.bump_generation()
         return int(self.con.execute(
             "INSERT INTO param_sets (eps_slope, eps_time, eps_dx, eps_dx_position_m, "
             "analysis_version, complete, created_at, note) VALUES (?, ?, ?, ?, ?, ?, ?, ?) "
@@ -536,7 +546,10 @@ class Library:
         from ._writer import commit_batch
 
         self._require_writer()
-        return commit_batch(self, batch)
+        try:
+            return commit_batch(self, batch)
+        finally:
+            self.bump_generation()
 
     def add_structures(self, param_set_id: int, items: Sequence[tuple[int, MotionStructure]]) -> None:
         """Store re-analysed structures of existing motions, atomically (``analyze``)."""
@@ -545,6 +558,7 @@ class Library:
         self._require_writer()
         if not items:
             return
+        self.bump_generation()
         caches = self._load_caches()
         mids = [int(m) for m, _ in items]
         name_ids: dict[int, list[int]] = {}
@@ -586,6 +600,8 @@ class Library:
         except BaseException:
             self.con.execute("ROLLBACK")
             raise
+        finally:
+            self.bump_generation()
         caches["string"].update(str_ids)
 
     def export(self, ref: str | int, out: str | Path) -> Path:

@@ -5,7 +5,9 @@ How a search runs
 1. The query is parsed and compiled by :mod:`store.query`.
 2. Dictionaries first: each term's channel glob is evaluated over ``channel_names``
    (tens of rows) and its regex over ``strings`` (one row per *distinct* string); the
-   results are integer id lists, memoised for the query.
+   results are integer id lists, memoised for the query (for a Library, per pattern
+   until its catalog changes: see :func:`_lib_cache`, which also keeps the library state,
+   so that repeated searches of an unchanged library run no SQL but new patterns' lookups).
 3. With a fresh **string-id matrix** (:mod:`store._search_matrix`: per channel a column
    of string ids over every motion, plus postings) each term is a lookup table over the
    string ids gathered over its channels' columns: no SQL on the big table at all.
@@ -43,7 +45,8 @@ from analysis import NotFound, QueryError
 from . import _search_matrix as _sm
 from .query import Count, Match, Node, Selector, _Compiler, parse
 
-__all__ = ["MOTION_STRINGS_SQL", "ensure_search_index", "ensure_views", "rebuild_search_index",
+__all__ = ["MOTION_STRINGS_SQL", "ensure_search_index", "ensure_views", "forget_patterns",
+           "rebuild_search_index",
            "search", "search_rows", "similar", "structure_groups"]
 
 INDEX_DB = "motionlib_search"
@@ -76,11 +79,16 @@ def _lib_dir(lib: Any) -> Path | None:
     return None
 
 
-def _param_set(lib: Any, param_set: int | None) -> int:
+def _param_set(lib: Any, param_set: int | None, cache: dict | None = None) -> int:
     if param_set is not None:
         return int(param_set)
+    if cache is not None and "param_set" in cache:
+        return cache["param_set"]
     if hasattr(lib, "current_param_set"):
-        return int(lib.current_param_set()[0])
+        ps = int(lib.current_param_set()[0])
+        if cache is not None:
+            cache["param_set"] = ps
+        return ps
     row = _con(lib).execute("SELECT max(id) FROM param_sets").fetchall()[0][0]
     if row is None:
         raise NotFound("the library has no analysis parameter set (nothing analysed yet)")
@@ -122,6 +130,65 @@ def ensure_views(lib: Any) -> bool:
         return False
     con.execute(MOTION_STRINGS_SQL)
     return True
+
+
+# --------------------------------------------------------------------------- per-library cache
+
+#: pattern results kept per library generation (bounded)
+_PATTERNS_MAX = 512
+
+
+def _catalog_signature(d: Path) -> tuple:
+    """Size and mtime of the catalog file and its WAL: a committed write changes one of
+    them (the WAL on commit, the file on a checkpoint).  Two ``stat`` calls (~5 us)."""
+    out = []
+    for name in ("catalog.duckdb", "catalog.duckdb.wal"):
+        try:
+            st = os.stat(d / name)
+            out.append((st.st_size, st.st_mtime_ns))
+        except OSError:
+            out.append(None)
+    return tuple(out)
+
+
+def _lib_cache(lib: Any) -> dict | None:
+    """What a search of ``lib`` read before, valid while the catalog is unchanged.
+
+    Only for objects with a write ``generation`` counter and a directory (a
+    :class:`~store._library.Library`): while one is open, DuckDB lets no other process
+    open the catalog (a writer excludes every other process, readers exclude a writer),
+    so the catalog changes only through this object, which bumps ``generation`` on each
+    of its writes.  The catalog files' size and mtime are checked too (two ``stat``
+    calls), which also catches SQL written through ``lib.con`` directly.  The cache lives
+    on the object itself: a closed and reopened library starts empty.  A bare DuckDB
+    connection gets no cache (the state is read on every search, as before).
+
+    Keys: ``state`` (the :func:`_state` dict, set once a search found the matrix fresh),
+    ``param_set`` (the current parameter set), ``names`` / ``strings`` (glob and regex
+    results per pattern, see :class:`_Resolver`), ``lookup`` (the result dictionaries).
+    """
+    gen = getattr(lib, "generation", None)
+    d = _lib_dir(lib)
+    if gen is None or d is None or not hasattr(lib, "con"):
+        return None
+    key = (gen, _catalog_signature(d))
+    c = getattr(lib, "_search_cache", None)
+    if c is None or c["key"] != key:
+        c = {"key": key, "state": None, "names": {}, "strings": {}, "lookup": None}
+        try:
+            lib._search_cache = c
+        except AttributeError:
+            return None
+    return c
+
+
+def forget_patterns(lib: Any) -> None:
+    """Drop the per-pattern results cached for ``lib`` (the next search of each pattern
+    evaluates it on the dictionary again; the benchmark's "cold" numbers use this)."""
+    c = getattr(lib, "_search_cache", None)
+    if c is not None:
+        c["names"].clear()
+        c["strings"].clear()
 
 
 # --------------------------------------------------------------------------- index
@@ -176,6 +243,8 @@ def rebuild_search_index(lib: Any) -> str:
     """(Re)build ``<lib>/index/search.duckdb``; returns the table name to search."""
     con = _con(lib)
     d = _lib_dir(lib)
+    if getattr(lib, "_search_cache", None) is not None:
+        lib._search_cache = None  # a forced rebuild: read everything again
     if d is None or _lib_read_only(lib):
         return "structures"
     path = d / "index" / "search.duckdb"
@@ -235,10 +304,13 @@ def ensure_search_index(lib: Any, _state_: dict | None = None) -> str:
 class _Resolver:
     """Dictionary lookups for one query, memoised (with regex coverage per string)."""
 
-    def __init__(self, con: Any) -> None:
+    def __init__(self, con: Any, cache: dict | None = None) -> None:
         self.con = con
-        self.names_cache: dict[str, list[int]] = {}
-        self.strings_cache: dict[tuple, tuple[list[int], list[float | None]]] = {}
+        #: with a library cache (:func:`_lib_cache`) the results outlive the query: they
+        #: depend only on the dictionaries, which change only with the catalog
+        self.names_cache: dict[str, list[int]] = {} if cache is None else cache["names"]
+        self.strings_cache: dict[tuple, tuple[list[int], list[float | None]]] = (
+            {} if cache is None else cache["strings"])
 
     def __call__(self, what: str, obj: Any) -> list[int]:
         if what == "names":
@@ -250,35 +322,99 @@ class _Resolver:
             op = "GLOB" if sel.is_glob else "="
             rows = self.con.execute(f"SELECT id FROM channel_names WHERE name {op} ? ORDER BY id",
                                     [sel.pattern]).fetchall()
-            self.names_cache[sel.pattern] = [r[0] for r in rows]
+            self._store(self.names_cache, sel.pattern, [r[0] for r in rows])
         return self.names_cache[sel.pattern]
 
-    def strings(self, term: Node) -> tuple[list[int], list[float | None]]:
+    @staticmethod
+    def _key(term: Node) -> tuple:
         if isinstance(term, Match):
-            key: tuple = ("m", term.op, term.value)
-        else:
-            key = ("c", term.symbol, term.op, term.value)  # type: ignore[union-attr]
+            return ("m", term.op, term.value)
+        return ("c", term.symbol, term.op, term.value)  # type: ignore[union-attr]
+
+    @staticmethod
+    def _strings_sql(term: Node) -> tuple[str, list]:
+        """``SELECT id, coverage FROM strings WHERE ...`` for a term, and its parameters."""
+        if isinstance(term, Match) and term.op == "~":
+            sql = ("SELECT id, length(regexp_extract(string, ?)) / length(string) FROM strings "
+                   "WHERE regexp_matches(string, ?) ORDER BY id")
+            return sql, [term.value, term.value]
+        if isinstance(term, Match):
+            return "SELECT id, 1.0 FROM strings WHERE string = ?", [term.value]
+        from .query import string_predicate
+
+        pred, params = string_predicate(term)
+        return f"SELECT id, NULL FROM strings WHERE {pred} ORDER BY id", params
+
+    def _store(self, cache: dict, key: Any, value: Any) -> None:
+        if len(cache) > _PATTERNS_MAX:
+            cache.clear()
+        cache[key] = value
+
+    def prefetch(self, ast: Node) -> None:
+        """Every dictionary lookup of the query not cached yet, in one statement (each
+        statement costs ~0.5-1 ms of fixed overhead).  On any error nothing is stored:
+        the lookups then run one by one and report the failing term."""
+        from .query import And, Not, Or
+
+        sels: dict[str, Selector] = {}
+        terms: dict[tuple, Node] = {}
+
+        def walk(n: Node) -> None:
+            if isinstance(n, (And, Or)):
+                for x in n.items:
+                    walk(x)
+            elif isinstance(n, Not):
+                walk(n.item)
+            elif isinstance(n, (Match, Count)):
+                if n.selector.pattern not in self.names_cache:
+                    sels.setdefault(n.selector.pattern, n.selector)
+                if isinstance(n, Match) or n.quant is not None:
+                    key = self._key(n)
+                    if key not in self.strings_cache:
+                        terms.setdefault(key, n)
+
+        walk(ast)
+        if len(terms) < 2:  # a union of one regex and a glob measured slower than the two
+            return
+        parts, params = [], []
+        for k, sel in enumerate(sels.values()):
+            op = "GLOB" if sel.is_glob else "="
+            parts.append(f"SELECT {k} AS k, id::BIGINT AS id, NULL::DOUBLE AS c FROM channel_names "
+                         f"WHERE name {op} ?")
+            params.append(sel.pattern)
+        for k, term in enumerate(terms.values(), len(sels)):
+            sql, p = self._strings_sql(term)
+            sql = sql.removesuffix(" ORDER BY id").replace("SELECT id, ", "SELECT id, (", 1)
+            sql = sql.replace(" FROM strings", ")::DOUBLE AS c FROM strings", 1)
+            parts.append(f"SELECT {k} AS k, id::BIGINT AS id, c FROM ({sql})")
+            params += p
+        try:
+            rows = self.con.execute(" UNION ALL ".join(f"({q})" for q in parts) +
+                                    " ORDER BY k, id", params).fetchall()
+        except duckdb.Error:
+            return
+        got: list[list[tuple]] = [[] for _ in parts]
+        for r in rows:
+            got[r[0]].append(r)
+        for k, pattern in enumerate(sels):
+            self._store(self.names_cache, pattern, [r[1] for r in got[k]])
+        for k, key in enumerate(terms, len(sels)):
+            self._store(self.strings_cache, key, ([r[1] for r in got[k]],
+                                                  [None if r[2] is None else float(r[2])
+                                                   for r in got[k]]))
+
+    def strings(self, term: Node) -> tuple[list[int], list[float | None]]:
+        key = self._key(term)
         if key in self.strings_cache:
             return self.strings_cache[key]
+        sql, params = self._strings_sql(term)
         try:
-            if isinstance(term, Match) and term.op == "~":
-                rows = self.con.execute(
-                    "SELECT id, length(regexp_extract(string, ?)) / length(string) FROM strings "
-                    "WHERE regexp_matches(string, ?) ORDER BY id", [term.value, term.value]).fetchall()
-            elif isinstance(term, Match):
-                rows = self.con.execute("SELECT id, 1.0 FROM strings WHERE string = ?",
-                                        [term.value]).fetchall()
-            else:
-                from .query import string_predicate
-
-                pred, params = string_predicate(term)
-                rows = self.con.execute(f"SELECT id, NULL FROM strings WHERE {pred} ORDER BY id",
-                                        params).fetchall()
+            rows = self.con.execute(sql, params).fetchall()
         except duckdb.InvalidInputException as e:  # RE2 rejects what Python's re accepted
             raise QueryError(f"bad regex {term.value!r} (RE2 syntax): "
                              f"{str(e).splitlines()[0]}") from e
         out = ([r[0] for r in rows], [None if r[1] is None else float(r[1]) for r in rows])
-        self.strings_cache[key] = out
+        self._store(self.strings_cache, key, out)
         return out
 
 
@@ -475,12 +611,56 @@ def _executor() -> Any:
 
 
 def _matrix_result(con: Any, mplan: Any, ast: Node, state: dict, current_only: bool,
-                   limit: int | None, ps: int, sel: np.ndarray | None = None) -> pa.Table:
+                   limit: int | None, ps: int, sel: np.ndarray | None = None,
+                   lookup: Any = None, motion_meta: Any = None) -> pa.Table:
     top_arr, top_score, pairs, total = _sm.matrix_search(mplan, ast, state["superseded"],
                                                          current_only, limit, sel)
     top_ids = top_arr.tolist()
+    if lookup is None:
+        lookup = _sm.dictionary_lookup(con, state["fingerprint"])
     return _sm.result_table(con, top_ids, dict(zip(top_ids, top_score.tolist())), pairs, total,
-                            ps, mplan.src, "matrix", _sm.dictionary_lookup(con, state["fingerprint"]))
+                            ps, mplan.src, "matrix", lookup, motion_meta)
+
+
+_META_SQL = "SELECT id, name, version, category, description, duration_s FROM motions"
+
+
+def _motion_meta(con: Any, cache: dict) -> Any:
+    """``ids -> {id: (name, version, category, description, duration_s)}`` from a copy of
+    those ``motions`` columns kept in the library cache (loaded on the first search that
+    hits the cache, ~60 ms and ~70 MB per 10^6 motions): the top rows' ids are scattered
+    over the table, so the SQL lookup reads a row group per id (3-4 ms on 10^6)."""
+    m = cache.get("meta")
+    if m is None:
+        cur = con.cursor()
+        try:
+            t = cur.sql(_META_SQL).to_arrow_table()
+        finally:
+            cur.close()
+        ids = t.column("id").to_numpy()
+        if len(ids) > 1 and not bool((ids[1:] > ids[:-1]).all()):
+            order = np.argsort(ids, kind="stable")
+            t, ids = t.take(order), ids[order]
+        m = cache["meta"] = (ids, t.combine_chunks())
+    ids_sorted, table = m
+
+    def fetch(ids: list[int]) -> dict[int, tuple] | None:
+        a = np.asarray(ids, dtype=np.int64)
+        pos = np.minimum(np.searchsorted(ids_sorted, a), max(len(ids_sorted) - 1, 0))
+        if not len(ids_sorted) or (ids_sorted[pos] != a).any():
+            return None  # not in the copy: the SQL lookup answers
+        rows = table.take(pa.array(pos)).to_pylist()
+        return {int(r["id"]): (r["name"], r["version"], r["category"], r["description"],
+                               r["duration_s"]) for r in rows}
+    return fetch
+
+
+def _remember(lib: Any, state: dict) -> None:
+    """Keep the state of a library whose matrix was fresh for its next searches (after
+    ``ensure_views``, whose CREATE VIEW is itself a write)."""
+    cache = _lib_cache(lib)
+    if cache is not None:
+        cache["state"] = dict(state, view=True)
 
 
 def search(lib: Any, query: str | Node, *, limit: int | None = None,
@@ -511,19 +691,33 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         raise QueryError(f"limit must be a non-negative integer, got {limit!r}")
     ast = parse(query) if isinstance(query, str) else query
     con = _con(lib)
-    ps = _param_set(lib, param_set)
+    cache = _lib_cache(lib)
+    ps = _param_set(lib, param_set, cache)
     spec = _sm.cached_matrix(_lib_dir(lib))
+    if (cache is not None and cache["state"] is not None and spec is not None
+            and spec.fingerprint == cache["state"]["fingerprint"]):
+        # the catalog has not changed since a search found this matrix fresh: no SQL
+        # but the regexes of patterns not evaluated yet and the result rows' metadata
+        state = cache["state"]
+        res = _Resolver(con, cache)
+        res.prefetch(ast)
+        mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
+        if cache["lookup"] is None:
+            cache["lookup"] = _sm.dictionary_lookup(con, state["fingerprint"])
+        return _matrix_result(con, mplan, ast, state, current_only, limit, ps,
+                              lookup=cache["lookup"], motion_meta=_motion_meta(con, cache))
     if spec is not None:
         # Speculatively evaluate on the matrix this process holds while the library's
         # state (fingerprint, superseded motions) is read on a cursor of its own: the
         # two overlap (DuckDB and numpy release the GIL).  A changed fingerprint throws
         # the evaluation away.
-        res = _Resolver(con)
+        res = _Resolver(con, cache)
         mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
         cur = con.cursor()
         try:
             fut = _executor().submit(_state, cur)
             try:
+                res.prefetch(ast)
                 sel = mplan.node(ast, True)
             finally:
                 state = fut.result()  # before an error propagates: the cursor is busy
@@ -532,7 +726,9 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         if state["fingerprint"] == spec.fingerprint:
             if not state["view"]:
                 ensure_views(lib)
-            return _matrix_result(con, mplan, ast, state, current_only, limit, ps, sel)
+            out = _matrix_result(con, mplan, ast, state, current_only, limit, ps, sel)
+            _remember(lib, state)
+            return out
     else:
         state = _state(con)
     # a fresh string-id matrix answers without touching the index tables (it was built
@@ -546,10 +742,14 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         source = f"{INDEX_DB}.search_index"
     if not state["view"]:
         ensure_views(lib)
-    res = _Resolver(con)
+    res = _Resolver(con, cache)
+    res.prefetch(ast)
     if mat is not None:
         mplan = _sm.MatrixPlan(con, ps, source, res, mat)
-        return _matrix_result(con, mplan, ast, state, current_only, limit, ps)
+        out = _matrix_result(con, mplan, ast, state, current_only, limit, ps)
+        if source.endswith("search_index"):
+            _remember(lib, state)
+        return out
     plan = _MaskPlan(con, ps, source, res, state["max_id"])
     sel = plan.node(ast, True)  # every mask is a subset of the motion ids
     if current_only and state["superseded"]:

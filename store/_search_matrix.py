@@ -685,11 +685,13 @@ def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: b
 
 def result_table(con: Any, ids: list[int], score: dict[int, float], pairs: list[tuple],
                   total: int, ps: int, source: str, engine: str,
-                  lookup: Any = None) -> pa.Table:
+                  lookup: Any = None, motion_meta: Any = None) -> pa.Table:
     """The result table of both search paths: names, metadata and matched channels of
     the ranked motions (a handful of rows).
 
-    ``lookup(name_ids, string_ids) -> (names, strings)`` replaces the dictionary query.
+    ``lookup(name_ids, string_ids) -> (names, strings)`` replaces the dictionary query;
+    ``motion_meta(ids) -> {id: (name, version, category, description, duration_s)}`` (or
+    None) the query of the motions' metadata.
     """
     nids = sorted({int(p[1]) for p in pairs})
     sids = sorted({int(p[2]) for p in pairs})
@@ -710,8 +712,8 @@ def result_table(con: Any, ids: list[int], score: dict[int, float], pairs: list[
         prev = matches[int(mid)].get(ch)
         if prev is None or (prev[1] is None and cov is not None):
             matches[int(mid)][ch] = (strings[sid], cov)
-    meta: dict[int, tuple] = {}
-    for lo in range(0, len(ids), 500):  # literal id lists let zonemaps skip row groups
+    meta: dict[int, tuple] = (motion_meta(ids) if motion_meta is not None and ids else None) or {}
+    for lo in range(0, len(ids) if not meta else 0, 500):  # literal id lists: zonemaps prune
         chunk = ids[lo:lo + 500]
         meta.update({int(r[0]): r[1:] for r in con.execute(
             "SELECT id, name, version, category, description, duration_s FROM motions "

@@ -464,3 +464,98 @@ def test_matrix_top_k_equals_a_full_sort(k):
     got = _top(score, lambda idx: nmatch[idx], k)
     want = np.sort(np.lexsort((np.arange(n), -nmatch, -score))[:k])
     assert got.tolist() == want.tolist()
+
+
+# --------------------------------------------------------------------------- per-library cache
+
+def _cache_hit(lib) -> bool:
+    """Whether the next search of ``lib`` would skip reading the library state."""
+    from store._search import _lib_cache
+
+    c = _lib_cache(lib)
+    return c is not None and c["state"] is not None
+
+
+def _fresh(lib, q):
+    """The same search over a bare connection: no per-library cache, state read anew."""
+    return search(lib.con, q, param_set=lib.current_param_set()[0])
+
+
+def test_search_cache_sees_ingest_and_analyze(tmp_path, samples_dir):
+    """The state, dictionaries and pattern results cached on a Library are dropped by
+    every write through it: a search after an ingest or an analyze sees the new motions,
+    strings and parameter set, and one after SQL written through ``lib.con`` directly
+    sees it too (the catalog files' signature)."""
+    from analysis import DEFAULT_PARAMS, SMSRParams
+    from store._ingest import analyze, ingest
+
+    q = 'all * ~ "."'  # every channel must match: a stale string-id list would miss new strings
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        first = search(lib, q)
+        assert first.column("name").to_pylist() == ["02_01"]
+        assert first.schema.metadata[b"engine"] == b"matrix"
+        assert _cache_hit(lib)
+        assert _comparable(search(lib, q)) == _comparable(first)  # from the cache
+
+        gen = lib.generation
+        ingest(lib, [samples_dir / "02_02.bvh", samples_dir / "06_02.bvh"], jobs=1)
+        assert lib.generation > gen and not _cache_hit(lib)
+        t = search(lib, q)
+        assert sorted(t.column("name").to_pylist()) == ["02_01", "02_02", "06_02"]
+        assert _comparable(t) == _comparable(_fresh(lib, q))
+        assert _cache_hit(lib)
+
+        old_ps = lib.current_param_set()[0]
+        p = DEFAULT_PARAMS
+        res = analyze(lib, SMSRParams(p.eps_slope * 8, p.eps_time, p.eps_dx), jobs=1)
+        assert res["param_set"] != old_ps and lib.current_param_set()[0] == res["param_set"]
+        after = search(lib, q)
+        assert after.schema.metadata[b"param_set_id"] == str(res["param_set"]).encode()
+        assert _comparable(after) == _comparable(_fresh(lib, q))
+        assert after.to_pylist() != t.to_pylist()  # other thresholds, other strings
+        assert _cache_hit(lib)
+
+        # a write that bypasses the Library's methods (no generation bump)
+        gen = lib.generation
+        mid = int(after.column("id")[0].as_py())
+        other = lib.con.execute("SELECT max(id) FROM motions").fetchone()[0]
+        lib.con.execute("UPDATE motions SET superseded_by = ? WHERE id = ?", [other, mid])
+        assert lib.generation == gen and not _cache_hit(lib)
+        gone = search(lib, q)
+        assert mid not in gone.column("id").to_pylist()
+        assert _comparable(gone) == _comparable(_fresh(lib, q))
+
+
+def test_search_cache_never_outlives_the_library_object(tmp_path, samples_dir):
+    """Close, change the library through another Library, reopen: the new object starts
+    without a cache and sees the change (also read-only)."""
+    from store._ingest import ingest
+
+    d = tmp_path / "lib"
+    q = 'RightArm.* ~ "U" or LeftUpLeg.Xrotation ~ "^S"'
+    with Library.open(d, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        before = search(lib, q)
+        assert _cache_hit(lib)
+    with Library.open(d) as writer:
+        ingest(writer, [samples_dir / "02_02.bvh", samples_dir / "06_03.bvh"], jobs=1)
+        want = _fresh(writer, q)
+    assert len(want) > len(before)
+    for read_only in (False, True):
+        with Library.open(d, read_only=read_only) as lib:
+            assert getattr(lib, "_search_cache", None) is None and not _cache_hit(lib)
+            for _ in range(2):  # the state read, then the cache
+                t = search(lib, q)
+                assert _comparable(t) == _comparable(want)
+
+
+def test_batched_dictionary_lookups_report_the_failing_regex(cmu_lib):
+    """A query's dictionary lookups run as one statement; a regex RE2 rejects still gets
+    its own error (and nothing half-evaluated is cached)."""
+    q = 'LeftUpLeg.Xrotation ~ "^UD" and RightArm.Xrotation ~ "(?P<x>U)(?P=x)"'
+    for _ in range(2):
+        with pytest.raises(QueryError, match="RE2"):
+            search(cmu_lib, q)
+    ok = 'LeftUpLeg.Xrotation ~ "^UD" and RightArm.Xrotation ~ "U"'
+    assert _comparable(search(cmu_lib, ok)) == _comparable(_fresh(cmu_lib, ok))
