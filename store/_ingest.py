@@ -15,6 +15,7 @@ parameter set (new, or an interrupted one it resumes).
 from __future__ import annotations
 
 import csv
+import gc
 import hashlib
 import multiprocessing as mp
 import os
@@ -74,6 +75,10 @@ class PreparedMotion:
     #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
     motion_id: int | None = None
     frames: tuple[str, int] | None = None
+    #: The stored motion's frame count and duration when ``motion`` was slimmed down to
+    #: its first frame after its frames were written (see :func:`_slim`).
+    n_frames: int | None = None
+    duration_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -428,8 +433,16 @@ def _work_chunk(chunk: list[tuple[Path, int]]) -> list[tuple[str, Path, Any, int
             for i, mid in ok])
         for rg, (i, mid) in enumerate(ok):
             status, path, value, size = results[i]
-            results[i] = (status, path, replace(value, motion_id=mid, frames=(name, rg)), size)
+            results[i] = (status, path, _slim(replace(value, motion_id=mid, frames=(name, rg))), size)
     return results
+
+
+def _slim(prepared: PreparedMotion) -> PreparedMotion:
+    """Drop the samples once they are in the frames file: the writer needs the motion's
+    metadata, not its values, and sending them back to it cost a third of a worker's time."""
+    m = prepared.motion
+    return replace(prepared, motion=replace(m, values=m.values[:1].copy(), times=m.times[:1].copy()),
+                   n_frames=m.n_frames, duration_s=m.duration)
 
 
 def _size(path: Path) -> int:
@@ -462,7 +475,17 @@ def _pool(jobs: int, initializer: Callable, initargs: tuple) -> Any:
     # inherited, and Pool workers leave through os._exit without closing it).
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
     ctx = mp.get_context(method)
-    return ctx.Pool(jobs, initializer=_worker_init, initargs=(initializer, initargs))
+    if method == "fork":
+        # Move the writer's objects out of the collector's reach first: otherwise every
+        # garbage collection in a child touches their headers and copies the whole
+        # inherited heap page by page (copy-on-write), which cost the workers ~35 % CPU.
+        # The parent unfreezes once the workers exist, so its own garbage stays collectable.
+        gc.freeze()
+    try:
+        return ctx.Pool(jobs, initializer=_worker_init, initargs=(initializer, initargs))
+    finally:
+        if method == "fork":
+            gc.unfreeze()
 
 
 def _results(func: Callable, items: Sequence, jobs: int, initializer: Callable,
