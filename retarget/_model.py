@@ -58,7 +58,7 @@ class Channel:
         return f"{self.axis}{self.kind}" if self.axis else ""
 
     @staticmethod
-    def from_bvh(joint: str, keyword: str) -> "Channel":
+    def from_bvh(joint: str, keyword: str) -> Channel:
         kind, axis = BVH_CHANNELS[keyword]
         return Channel(name=f"{joint}.{keyword}", joint=joint, kind=kind, axis=axis)
 
@@ -263,11 +263,11 @@ class Motion:
     def column(self, name: str) -> np.ndarray:
         return self.values[:, self.channel_index(name)]
 
-    def with_values(self, values: np.ndarray, **changes: Any) -> "Motion":
+    def with_values(self, values: np.ndarray, **changes: Any) -> Motion:
         """A copy with new values (same channels), e.g. a MoM result."""
         return replace(self, values=values, **changes)
 
-    def drop_frames(self, n: int) -> "Motion":
+    def drop_frames(self, n: int) -> Motion:
         """A copy without the first ``n`` frames (times re-based to 0)."""
         if n <= 0:
             return self

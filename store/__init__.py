@@ -32,7 +32,28 @@ _EXPORTS = {
     "run_demo": "._demo",
 }
 
-__all__ = sorted(_EXPORTS)
+__all__ = [  # noqa: RUF022 (same order as _EXPORTS)
+    "Library",
+    "ingest",
+    "analyze",
+    "IngestResult",
+    "search",
+    "search_rows",
+    "similar",
+    "structure_groups",
+    "parse",
+    "compile_query",
+    "compile_filter",
+    "report",
+    "write_report_html",
+    "simulate",
+    "validate",
+    "load_source",
+    "analyse_motion",
+    "channel_eps_dx",
+    "structure_of_file",
+    "run_demo",
+]
 
 
 def __getattr__(name: str) -> Any:

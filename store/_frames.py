@@ -27,6 +27,7 @@ import os
 import uuid
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
+from itertools import pairwise
 from pathlib import Path
 
 import numpy as np
@@ -203,7 +204,7 @@ def _rows(table: pa.Table, name: str, row_group: int) -> list[np.ndarray]:
     if "ivalues" not in table.column_names:  # files written before the integer encoding
         off = floats.offsets.to_numpy()
         flat = floats.flatten().to_numpy()
-        return [flat[a:b] for a, b in zip(off[:-1], off[1:])]
+        return [flat[a:b] for a, b in pairwise(off)]
     ints = table.column("ivalues").combine_chunks()
     decimals = table.column("decimals").to_numpy()
     f_off, f_flat = floats.offsets.to_numpy(), floats.flatten().to_numpy()

@@ -38,7 +38,7 @@ def test_demo_builds_searches_simulates_and_reports(demo):
 
 
 def test_demo_output_bvh_reaches_the_target(demo):
-    from retarget import find_effector, forward_kinematics, task_frame
+    from retarget import find_effector, forward_kinematics
     from store.formats import bvh
 
     out, doc = demo

@@ -5,10 +5,9 @@ from __future__ import annotations
 import re
 
 import click
+from conftest import REPO
 
 from store.cli import main
-
-from conftest import REPO
 
 
 def _commands(group: click.Group, prefix: str = "") -> list[str]:
