@@ -43,7 +43,7 @@ import pyarrow as pa
 from analysis import NotFound, QueryError
 
 from . import _search_matrix as _sm
-from .query import Count, Match, Node, Selector, _Compiler, parse
+from .query import Count, Match, Node, Selector, parse
 
 __all__ = ["MOTION_STRINGS_SQL", "ensure_search_index", "ensure_views", "forget_patterns",
            "rebuild_search_index",
@@ -418,7 +418,7 @@ class _Resolver:
         return out
 
 
-class _MaskPlan:
+class _MaskPlan(_sm.BooleanPlan):
     """Evaluates an AST to a boolean mask over motion ids (numpy set algebra).
 
     Each structure term reads only the rows of the channels it names from the sorted
@@ -516,52 +516,28 @@ class _MaskPlan:
             has[ids] = True
         return val, has
 
-    def node(self, n: Node, positive: bool) -> np.ndarray:
-        from .query import And, Meta, Not, Or
+    def complement(self, mask: np.ndarray) -> np.ndarray:
+        return self.universe & ~mask
 
-        if isinstance(n, And):
-            saved = self.restrict
-            out = self.node(n.items[0], positive)
-            for x in n.items[1:]:
-                cand = np.flatnonzero(out)
-                if len(cand) <= _RESTRICT_MAX and (saved is None or len(cand) < len(saved)):
-                    self.restrict = cand
-                out &= self.node(x, positive)
-            self.restrict = saved
-            return out
-        if isinstance(n, Or):
-            out = self.node(n.items[0], positive)
-            for x in n.items[1:]:
-                out |= self.node(x, positive)
-            return out
-        if isinstance(n, Not):
-            saved, self.restrict = self.restrict, None  # the complement needs every row
-            out = self.universe & ~self.node(n.item, not positive)
-            self.restrict = saved
-            return out
-        if isinstance(n, Meta):
-            pred, params = _Compiler(self.ps, "m", self.src, None).meta(n)
-            try:
-                ids = np.asarray(self.con.execute(f"SELECT m.id FROM motions m WHERE {pred}",
-                                                  params).fetchnumpy()["id"], dtype=np.int64)
-            except duckdb.InvalidInputException as e:
-                raise QueryError(f"bad regex {n.value!r} for {n.field} (RE2 syntax): "
-                                 f"{str(e).splitlines()[0]}") from e
-            return self.mask(ids)
-        if isinstance(n, Count) and n.quant is None:
-            rows = self.fetch(n.selector, None, with_names=False)
-            w = self.weights(n.symbol)
-            total = np.bincount(rows["motion_id"], weights=w[rows["string_id"]],
-                                minlength=self.size)[: self.size]
-            out = _np_cmp(n.op, total, n.value)
-            if _np_cmp(n.op, np.zeros(1), n.value)[0]:
-                # a total of 0 passes: keep only motions that have such a channel at all
-                has = np.zeros(self.size, dtype=bool)
-                has[rows["motion_id"]] = True
-                out &= has
-            if positive:
-                self.listed.append(n.selector)
-            return out
+    def ids_mask(self, motion_ids: np.ndarray) -> np.ndarray:
+        return self.mask(motion_ids)
+
+    def total(self, n: Count, positive: bool) -> np.ndarray:
+        rows = self.fetch(n.selector, None, with_names=False)
+        w = self.weights(n.symbol)
+        total = np.bincount(rows["motion_id"], weights=w[rows["string_id"]],
+                            minlength=self.size)[: self.size]
+        out = _np_cmp(n.op, total, n.value)
+        if _np_cmp(n.op, np.zeros(1), n.value)[0]:
+            # a total of 0 passes: keep only motions that have such a channel at all
+            has = np.zeros(self.size, dtype=bool)
+            has[rows["motion_id"]] = True
+            out &= has
+        if positive:
+            self.listed.append(n.selector)
+        return out
+
+    def term(self, n: Node, positive: bool) -> np.ndarray:
         ids, cov = self.res.strings(n)
         pattern = isinstance(n, Match)
         if n.quant == "all":  # type: ignore[union-attr]
@@ -585,7 +561,6 @@ class _MaskPlan:
         return holds
 
 
-_RESTRICT_MAX = _sm.RESTRICT_MAX  # one rule for both paths: the same rows are ranked
 
 
 def _count_col(symbol: str | None) -> str:

@@ -268,7 +268,68 @@ class _Ranked:
         return np.where(self.ok, self.cov, 0.0)
 
 
-class MatrixPlan:
+class BooleanPlan:
+    """The query algebra shared by both evaluation paths (``MatrixPlan`` here and
+    ``store._search._MaskPlan``): ``and`` narrows later terms to the candidates so far
+    (``restrict``), ``or``/``not`` are numpy ``|``/``~``, metadata filters are one SQL
+    query.  Subclasses say how a structure term, a count total and a complement are
+    evaluated over their masks."""
+
+    con: Any
+    ps: int
+    src: str
+    restrict: np.ndarray | None
+
+    def node(self, n: Node, positive: bool) -> np.ndarray:
+        from .query import And, Meta, Not, Or
+
+        if isinstance(n, And):
+            saved = self.restrict
+            out = self.node(n.items[0], positive)
+            for x in n.items[1:]:
+                cand = np.flatnonzero(out)
+                if len(cand) <= RESTRICT_MAX and (saved is None or len(cand) < len(saved)):
+                    self.restrict = cand
+                out &= self.node(x, positive)
+            self.restrict = saved
+            return out
+        if isinstance(n, Or):
+            out = self.node(n.items[0], positive)
+            for x in n.items[1:]:
+                out |= self.node(x, positive)
+            return out
+        if isinstance(n, Not):
+            saved, self.restrict = self.restrict, None  # the complement needs every motion
+            out = self.complement(self.node(n.item, not positive))
+            self.restrict = saved
+            return out
+        if isinstance(n, Meta):
+            pred, params = _Compiler(self.ps, "m", self.src, None).meta(n)
+            try:
+                ids = self.con.execute(f"SELECT m.id FROM motions m WHERE {pred}",
+                                       params).fetchnumpy()["id"]
+            except duckdb.InvalidInputException as e:
+                raise QueryError(f"bad regex {n.value!r} for {n.field} (RE2 syntax): "
+                                 f"{str(e).splitlines()[0]}") from e
+            return self.ids_mask(np.asarray(ids, dtype=np.int64))
+        if isinstance(n, Count) and n.quant is None:
+            return self.total(n, positive)
+        return self.term(n, positive)
+
+    def complement(self, mask: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def ids_mask(self, motion_ids: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def total(self, n: Count, positive: bool) -> np.ndarray:
+        raise NotImplementedError
+
+    def term(self, n: Node, positive: bool) -> np.ndarray:
+        raise NotImplementedError
+
+
+class MatrixPlan(BooleanPlan):
     """Evaluates an AST to a boolean mask over matrix positions.
 
     The same algebra as ``store._search._MaskPlan`` with each "fetch the rows of these
@@ -351,40 +412,16 @@ class MatrixPlan:
         return self.size if self.restrict is None else len(self.restrict)
 
     # ---------------------------------------------------------------- algebra
-    def node(self, n: Node, positive: bool) -> np.ndarray:
-        from .query import And, Meta, Not, Or
+    def complement(self, mask: np.ndarray) -> np.ndarray:
+        return ~mask
 
-        if isinstance(n, And):
-            saved = self.restrict
-            out = self.node(n.items[0], positive)
-            for x in n.items[1:]:
-                cand = np.flatnonzero(out)
-                if len(cand) <= RESTRICT_MAX and (saved is None or len(cand) < len(saved)):
-                    self.restrict = cand
-                out &= self.node(x, positive)
-            self.restrict = saved
-            return out
-        if isinstance(n, Or):
-            out = self.node(n.items[0], positive)
-            for x in n.items[1:]:
-                out |= self.node(x, positive)
-            return out
-        if isinstance(n, Not):
-            saved, self.restrict = self.restrict, None  # the complement needs every motion
-            out = ~self.node(n.item, not positive)
-            self.restrict = saved
-            return out
-        if isinstance(n, Meta):
-            pred, params = _Compiler(self.ps, "m", self.src, None).meta(n)
-            try:
-                ids = self.con.execute(f"SELECT m.id FROM motions m WHERE {pred}",
-                                       params).fetchnumpy()["id"]
-            except duckdb.InvalidInputException as e:
-                raise QueryError(f"bad regex {n.value!r} for {n.field} (RE2 syntax): "
-                                 f"{str(e).splitlines()[0]}") from e
-            return self.mask(self.mat.positions(np.asarray(ids, dtype=np.int64)))
-        if isinstance(n, Count) and n.quant is None:
-            return self._total(n, positive)
+    def ids_mask(self, motion_ids: np.ndarray) -> np.ndarray:
+        return self.mask(self.mat.positions(motion_ids))
+
+    def total(self, n: Count, positive: bool) -> np.ndarray:
+        return self._total(n, positive)
+
+    def term(self, n: Node, positive: bool) -> np.ndarray:
         return self._term(n, positive)
 
     def _total(self, n: Count, positive: bool) -> np.ndarray:
