@@ -115,6 +115,20 @@ class ChannelStructure:
     __hash__ = None  # type: ignore[assignment]  # holds arrays
 
 
+def _structure_from_flat(names: tuple[str, ...], strings: str, n: np.ndarray, frames: np.ndarray,
+                         times: np.ndarray, values: np.ndarray, eps: np.ndarray,
+                         params: SMSRParams) -> "MotionStructure":
+    """Inverse of :meth:`MotionStructure.__reduce__` (trusted: it was valid when pickled)."""
+    chans, pos, k = [], 0, 0
+    for name, m, e in zip(names, n.tolist(), eps.tolist()):
+        sl = slice(pos, pos + m)
+        chans.append(ChannelStructure._trusted(
+            name, strings[k:k + m - 1], _readonly(frames[sl].copy()), _readonly(times[sl].copy()),
+            _readonly(values[sl].copy()), None if e != e else e))
+        pos, k = pos + m, k + m - 1
+    return MotionStructure(channels=tuple(chans), params=params)
+
+
 @dataclass(frozen=True, eq=False)
 class MotionStructure:
     """SMSR results of every channel of a motion, in column order.
@@ -142,6 +156,19 @@ class MotionStructure:
             raise AnalysisError("MotionStructure: duplicate channel names")
         object.__setattr__(self, "channels", channels)
         object.__setattr__(self, "_index", index)
+
+    def __reduce__(self) -> tuple:
+        """Pickle as a few flat arrays (ingest workers send structures to the writer:
+        the default form, ~400 small objects per motion, cost 10 % of ingest)."""
+        chans = self.channels
+        n = np.fromiter((len(c.string) + 1 for c in chans), dtype=np.int64, count=len(chans))
+        cat = (lambda attr, dt: np.concatenate([getattr(c, attr) for c in chans]).astype(dt)
+               if chans else np.zeros(0, dt))
+        eps = np.array([np.nan if c.eps_dx is None else c.eps_dx for c in chans], dtype=np.float64)
+        return (_structure_from_flat, (tuple(c.name for c in chans), "".join(c.string for c in chans),
+                                       n, cat("boundary_frames", np.int64),
+                                       cat("boundary_times", np.float64),
+                                       cat("boundary_values", np.float64), eps, self.params))
 
     def __getitem__(self, key: str | int) -> ChannelStructure:
         if isinstance(key, (int, np.integer)):

@@ -385,3 +385,19 @@ def test_numba_kernel_is_cached_on_disk(tmp_path):
                            check=True).stdout.split() for _ in range(2)]
     assert runs[0] == ["0", "1"]  # compiled and written
     assert runs[1] == ["1", "0"]  # loaded from the cache
+
+
+def test_motion_structure_pickles_to_an_equal_object():
+    """The compact pickle form (ingest workers send structures to the writer) loses nothing."""
+    import pickle
+
+    rng = np.random.default_rng(7)
+    values = np.cumsum(rng.normal(0, 0.5, (400, 5)), axis=0)
+    ms = structures_from_motion(values, fps=120.0, names=[f"c{i}" for i in range(5)],
+                                eps_dx=np.array([1.0, 1.0, 0.2, 1.0, 3.0]))
+    back = pickle.loads(pickle.dumps(ms))
+    assert back == ms and back.params == ms.params
+    assert [back.eps_dx_of(i) for i in range(5)] == [ms.eps_dx_of(i) for i in range(5)]
+    assert not back["c2"].boundary_frames.flags.writeable
+    empty = structures_from_motion(np.zeros((3, 0)), fps=120.0, names=[])
+    assert pickle.loads(pickle.dumps(empty)) == empty
