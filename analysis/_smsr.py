@@ -117,14 +117,14 @@ class ChannelStructure:
 
 def _structure_from_flat(names: tuple[str, ...], strings: str, n: np.ndarray, frames: np.ndarray,
                          times: np.ndarray, values: np.ndarray, eps: np.ndarray,
-                         params: SMSRParams) -> "MotionStructure":
+                         params: SMSRParams) -> MotionStructure:
     """Inverse of :meth:`MotionStructure.__reduce__` (trusted: it was valid when pickled)."""
     chans, pos, k = [], 0, 0
     for name, m, e in zip(names, n.tolist(), eps.tolist()):
         sl = slice(pos, pos + m)
         chans.append(ChannelStructure._trusted(
             name, strings[k:k + m - 1], _readonly(frames[sl].copy()), _readonly(times[sl].copy()),
-            _readonly(values[sl].copy()), None if e != e else e))
+            _readonly(values[sl].copy()), None if np.isnan(e) else e))
         pos, k = pos + m, k + m - 1
     return MotionStructure(channels=tuple(chans), params=params)
 
