@@ -193,5 +193,12 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
                  "file": r["file"] or "-", "reason": r["reason"]} for r in rows])
     click.echo(f"{written} of {n} variant(s) written to {out_dir}; "
                f"{n - written} broke the structure and were not written")
+    if not written and duration_scale != 1.0:
+        # SMSR's thresholds are absolute (eps_time in s, eps_slope in deg/s): stretching the
+        # motion moves some channels' landmark gaps across them (docs/analysis.md)
+        note("note: a new duration stretches every channel, and SMSR's thresholds are absolute "
+             "in time, so channels with features near eps_time or eps_slope change their "
+             "strings (on CMU data 36-39 % of channels at x0.9 / x1.1); amplitude and jitter "
+             "variants keep them")
     if add and written:
         click.echo(f"stored {written} variant(s) in {lib} as variants of {origin.rsplit(':', 1)[-1]}")
