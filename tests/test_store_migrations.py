@@ -26,6 +26,8 @@ def _schema(con: duckdb.DuckDBPyConnection) -> dict:
     columns = con.execute(
         "SELECT table_name, ordinal_position, column_name, data_type, is_nullable "
         "FROM information_schema.columns WHERE table_name <> 'alembic_version' "
+        "AND table_name IN (SELECT table_name FROM information_schema.tables "
+        "WHERE table_type = 'BASE TABLE') "
         "ORDER BY table_name, ordinal_position").fetchall()
     constraints = con.execute(
         "SELECT tc.table_name, tc.constraint_type, list(k.column_name ORDER BY k.ordinal_position) "
@@ -42,8 +44,13 @@ def _schema(con: duckdb.DuckDBPyConnection) -> dict:
 def test_migrations_produce_the_models_schema(tmp_path):
     migrated = duckdb.connect(str(tmp_path / "migrated.duckdb"))
     applied = _migrate.upgrade(_engine(migrated))
-    assert applied == ["0001", "0002"] == _migrate.revisions()
-    assert _migrate.current(_engine(migrated)) == _migrate.head() == "0002"
+    assert applied == ["0001", "0002", "0003"] == _migrate.revisions()
+    assert _migrate.current(_engine(migrated)) == _migrate.head() == "0003"
+    # the documented view for plain DuckDB exists from the start (it is not in the models)
+    view_cols = [r[0] for r in migrated.execute(
+        "SELECT column_name FROM information_schema.columns WHERE table_name = 'motion_strings' "
+        "ORDER BY ordinal_position").fetchall()]
+    assert view_cols[:3] == ["motion_id", "motion", "version"] and "string" in view_cols
 
     modelled = duckdb.connect(str(tmp_path / "models.duckdb"))
     metadata.create_all(_engine(modelled))
@@ -65,7 +72,7 @@ def test_downgrade_to_base_removes_everything(tmp_path):
     con = duckdb.connect(str(tmp_path / "c.duckdb"))
     eng = _engine(con)
     _migrate.upgrade(eng)
-    assert _migrate.downgrade(eng, "base") == ["0002", "0001"]
+    assert _migrate.downgrade(eng, "base") == ["0003", "0002", "0001"]
     left = con.execute("SELECT table_name FROM information_schema.tables").fetchall()
     assert left == [("alembic_version",)]
     assert con.execute("SELECT count(*) FROM duckdb_sequences()").fetchone()[0] == 0
@@ -99,14 +106,14 @@ def test_populated_library_survives_downgrade_and_upgrade(tmp_path, samples_dir)
         strings_before = lib.structure("02_01").strings()
         assert len(before["structures"]) == 2 * 96
 
-        assert _migrate.downgrade(lib.engine, "0001") == ["0002"]
+        assert _migrate.downgrade(lib.engine, "0001") == ["0003", "0002"]
         inline = lib.con.execute(
             "SELECT motion_id, channel_idx, string, n_segments FROM structures ORDER BY ALL").fetchall()
         assert len(inline) == len(before["structures"])
         assert {r[2] for r in inline} == {r[0] for r in before["strings"]}
         assert all(len(r[2]) == r[3] for r in inline)
 
-        assert _migrate.upgrade(lib.engine) == ["0002"]
+        assert _migrate.upgrade(lib.engine) == ["0002", "0003"]
         assert _snapshot(lib.con) == before
 
     # The re-upgraded library works as before, including a new ingest (sequences intact).
@@ -131,8 +138,8 @@ def test_open_applies_pending_migrations(tmp_path):
     with pytest.raises(Exception, match="db upgrade"):
         Library.open(lib_dir, migrate=False)
     with Library.open(lib_dir, read_only=True) as lib:
-        assert lib.migrated == ["0002"]
-        assert lib.revision() == "0002"
+        assert lib.migrated == ["0002", "0003"]
+        assert lib.revision() == "0003"
         assert lib.current_param_set()[0] == 1
 
 
@@ -148,18 +155,31 @@ def test_db_commands(tmp_path, samples_dir):
     assert run(main, ["ingest", str(samples_dir / "02_01.bvh"), "--lib", lib,
                       "--jobs", "1"]).exit_code == 0
     res = run(main, ["db", "current", "--lib", lib])
-    assert res.exit_code == 0 and res.output.startswith("0002 (head 0002, up to date)")
+    assert res.exit_code == 0 and res.output.startswith("0003 (head 0003, up to date)")
     res = run(main, ["db", "downgrade", "0001", "--lib", lib])
-    assert res.exit_code == 0 and "reverted 0002; now at 0001" in res.output
+    assert res.exit_code == 0 and "reverted 0003, 0002; now at 0001" in res.output, res.output
     res = run(main, ["db", "current", "--lib", lib])
-    assert "pending 0002" in res.output and "motionlib db upgrade" in res.output
+    assert "pending 0002, 0003" in res.output and "motionlib db upgrade" in res.output, res.output
     # any other command migrates by itself and says so
     res = run(main, ["show", "02_01", "--lib", lib, "--json"])
     assert res.exit_code == 0, res.output
-    assert "applied migrations 0002" in res.stderr
+    assert "applied migrations 0002, 0003" in res.stderr, res.stderr
     assert json.loads(res.stdout)["n_frames"] == 343  # 344 in the file minus the T-pose frame
     assert run(main, ["db", "downgrade", "base", "--lib", lib]).exit_code == 0
     res = run(main, ["db", "upgrade", "--lib", lib])
-    assert res.exit_code == 0 and "applied 0001, 0002; now at 0002" in res.output
+    assert res.exit_code == 0 and "applied 0001, 0002, 0003; now at 0003" in res.output
     res = run(main, ["db", "downgrade", "0099", "--lib", lib])
     assert res.exit_code == 1 and "unknown revision" in res.output
+
+
+def test_plain_duckdb_sees_motion_strings_right_after_ingest(tmp_path, samples_dir):
+    """The documented view is there without any motionlib search having run."""
+    lib_dir = tmp_path / "lib"
+    with Library.open(lib_dir, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        want = lib.structure("02_01").strings()
+    con = duckdb.connect(str(lib_dir / "catalog.duckdb"), read_only=True)
+    rows = dict(con.execute("SELECT channel, string FROM motion_strings WHERE motion = '02_01' "
+                            "AND is_current").fetchall())
+    con.close()
+    assert rows == want and len(rows) == 96
