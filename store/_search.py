@@ -52,6 +52,9 @@ __all__ = ["MOTION_STRINGS_SQL", "ensure_search_index", "ensure_views", "forget_
 INDEX_DB = "motionlib_search"
 INDEX_FORMAT = 1
 
+#: The view as of today.  Migration 0003 creates it (with its own frozen copy, as a
+#: migration must); this one recreates it when it was dropped, and builds it on bare
+#: connections (benchmark databases made without migrations).
 MOTION_STRINGS_SQL = """
 CREATE OR REPLACE VIEW motion_strings AS
 SELECT m.id AS motion_id, m.name AS motion, m.version, m.name || '@' || m.version AS ref,

@@ -583,28 +583,32 @@ class MatrixPlan(BooleanPlan):
                                minlength=self.size)
             return full.take(pos)
         if simple is not None:
-            sid, val = None, np.empty(len(pos))  # reused buffers: see _total
-            for nid in sorted(simple):
-                col = self.cols[nid]
-                sid = np.empty(len(pos), dtype=col.dtype) if sid is None else sid
+            val = np.empty(len(pos))  # reused buffer: see _total
+            for nid, sid in self._simple_ids(simple, pos):
                 # a channel that matched no term adds 0.0: the same float sums
-                col.take(pos, out=sid, mode="clip")
                 score += simple[nid].gain.take(sid, out=val, mode="clip")
             return score
         for _, _, best in self.best(pos):
             score += np.maximum(best, 0.0)
         return score
 
+    def _simple_ids(self, simple: dict, pos: np.ndarray):
+        """``(name_id, string ids at pos)`` per ranked channel, in name order, through one
+        reused buffer (consume each before the next)."""
+        sid = None
+        for nid in sorted(simple):
+            col = self.cols[nid]
+            sid = np.empty(len(pos), dtype=col.dtype) if sid is None else sid
+            col.take(pos, out=sid, mode="clip")
+            yield nid, sid
+
     def nmatch(self, pos: np.ndarray) -> np.ndarray:
         """Number of matched (ranked) channels at ``pos``."""
         n = np.zeros(len(pos), dtype=np.int64)
         simple = self._simple()
         if simple is not None:
-            sid, hit = None, np.empty(len(pos), dtype=bool)
-            for nid in sorted(simple):
-                col = self.cols[nid]
-                sid = np.empty(len(pos), dtype=col.dtype) if sid is None else sid
-                col.take(pos, out=sid, mode="clip")
+            hit = np.empty(len(pos), dtype=bool)
+            for nid, sid in self._simple_ids(simple, pos):
                 n += simple[nid].ok.take(sid, out=hit, mode="clip")
             return n
         for _, _, best in self.best(pos):
