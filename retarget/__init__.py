@@ -18,7 +18,7 @@ from ._ik import IKResult, chain_channels, interpolate_postures, solve_ik
 from ._model import AXES, BVH_CHANNELS, KINDS, POSITION, ROTATION, Channel, Joint, Motion, Skeleton
 from ._mom import DEFAULT_SETTINGS, MoMResult, MoMSettings, mom
 from ._rom import ROM_TABLE, RomLimits, read_rom_file, rom_limits
-from ._taskframe import TaskFrame, final_effector_task_m, task_frame
+from ._taskframe import TaskFrame, final_effector_task_m, frame_nodes, task_frame
 from ._units import UNITS, guess_unit_m, guess_up_axis, with_units
 
 __all__ = [
@@ -57,6 +57,7 @@ __all__ = [
     "find_effector",
     "find_feet",
     "forward_kinematics",
+    "frame_nodes",
     "guess_unit_m",
     "guess_up_axis",
     "interpolate_postures",

@@ -36,7 +36,7 @@ from __future__ import annotations
 import json
 import re
 from dataclasses import dataclass, field
-from functools import cached_property
+from functools import cached_property, lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -341,16 +341,41 @@ def _read_mapping(mapping: dict | str | Path, lookup: dict[str, str]) -> tuple[d
     return found, where
 
 
+@lru_cache(maxsize=512)
+def _cached_lookup(names: tuple[str, ...]) -> dict[str, str]:
+    """:func:`name_lookup` per node-name layout (read only: callers never change it)."""
+    return name_lookup(names)
+
+
+@lru_cache(maxsize=512)
+def _auto_landmarks(names: tuple[str, ...], scheme: str, required: tuple[str, ...]
+                    ) -> tuple[str, dict[str, str]]:
+    return _landmarks(names, scheme, None, required)
+
+
 def landmarks(skeleton: Skeleton, *, scheme: str = "auto", mapping: dict | str | Path | None = None,
               required: tuple[str, ...] = REQUIRED) -> tuple[str, dict[str, str]]:
     """Resolve anatomical landmarks to node names: ``(scheme, {landmark: node})``.
+
+    Without a mapping the answer depends only on the node names, so it is computed once
+    per naming layout (ingest asks about every file of a folder of the same skeleton;
+    the name matching was a tenth of its time).
 
     Raises
     ------
     MotionLibError
         Naming the scheme(s) tried and the segments whose joints are missing.
     """
-    lookup = name_lookup(node_names(skeleton))
+    names = node_names(skeleton)
+    if mapping is None:
+        used, found = _auto_landmarks(names, scheme, tuple(required))
+        return used, dict(found)
+    return _landmarks(names, scheme, mapping, tuple(required))
+
+
+def _landmarks(names: tuple[str, ...], scheme: str, mapping: dict | str | Path | None, required: tuple[str, ...]
+               ) -> tuple[str, dict[str, str]]:
+    lookup = _cached_lookup(names)
     if mapping is not None:
         found, where = _read_mapping(mapping, lookup)
         missing = [k for k in required if k not in found]
@@ -375,7 +400,8 @@ def landmarks(skeleton: Skeleton, *, scheme: str = "auto", mapping: dict | str |
         raise MotionLibError("skeleton joints do not cover the body model: " + " / ".join(problems)
                              + "; give a joint mapping JSON {landmark: joint}")
     raise MotionLibError(
-        f"skeleton (root {skeleton.root.name!r}, {len(skeleton.joints)} joints) matches no known naming "
+        f"skeleton (root {names[0]!r}, {sum(not n.endswith(END_SITE_SUFFIX) for n in names)} joints) "
+        "matches no known naming "
         f"scheme ({', '.join(SCHEME_NAMES)}); give a joint mapping JSON {{landmark: joint}} with "
         f"landmarks {', '.join(REQUIRED)}")
 
@@ -433,7 +459,7 @@ def find_effector(skeleton: Skeleton, effector: str = "right_hand") -> str:
     ``rwrist``, Mixamo ``mixamorig:RightHand``, Xsens ``RightHand``); any landmark
     name (``"head_top"``) or joint / End Site name is accepted too.
     """
-    lookup = name_lookup(node_names(skeleton))
+    lookup = _cached_lookup(node_names(skeleton))
     if effector in lookup:
         return lookup[effector]
     key = {"right_hand": "right_wrist", "left_hand": "left_wrist",

@@ -19,6 +19,7 @@ loops run over joints (or hierarchy levels), never over frames.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -383,6 +384,8 @@ def _world(plan: _Plan, rot: Soa, trans: list[np.ndarray], wr: Soa, wp: list[np.
 
 
 _SMALL_FRAMES = 16
+#: Long motions' positions come from the compiled positions-only pass (False: numpy).
+_KERNEL_POSITIONS = True
 _KERNEL: list = []
 
 
@@ -399,12 +402,12 @@ def _small_kernel():
 
 def _numpy_fk(skeleton: Skeleton, values: np.ndarray) -> Pose:
     """The vectorised numpy path for any number of frames (tests compare both)."""
-    global _SMALL_FRAMES
-    saved, _SMALL_FRAMES = _SMALL_FRAMES, 0
+    global _SMALL_FRAMES, _KERNEL_POSITIONS
+    saved, _SMALL_FRAMES, _KERNEL_POSITIONS = (_SMALL_FRAMES, _KERNEL_POSITIONS), 0, False
     try:
         return forward_kinematics(skeleton, values)
     finally:
-        _SMALL_FRAMES = saved
+        _SMALL_FRAMES, _KERNEL_POSITIONS = saved
 
 
 #: frames per block: the working set of a block (about 40 arrays of N x 2048
@@ -412,7 +415,40 @@ def _numpy_fk(skeleton: Skeleton, values: np.ndarray) -> Pose:
 _BLOCK = 2048
 
 
-def forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> Pose:
+_SUBSETS: weakref.WeakKeyDictionary[Skeleton, dict] = weakref.WeakKeyDictionary()
+
+
+def _subset(skeleton: Skeleton, plan: _Plan, nodes: frozenset[str]) -> tuple:
+    """``(names, parents, need, out_index)`` of the pose restricted to ``nodes`` and
+    their ancestor joints (cached per skeleton)."""
+    per_skeleton = _SUBSETS.setdefault(skeleton, {})
+    hit = per_skeleton.get(nodes)
+    if hit is not None:
+        return hit
+    index = {n: i for i, n in enumerate(plan.names)}
+    keep = np.zeros(len(plan.names), dtype=bool)
+    for name in nodes:
+        i = index.get(name)
+        if i is None:
+            raise MotionLibError(f"skeleton has no joint or End Site {name!r}")
+        if i >= plan.n_joints:  # an End Site: itself, then its joint's chain
+            keep[i] = True
+            i = int(plan.parents[i])
+        while i >= 0 and not keep[i]:
+            keep[i] = True
+            i = int(plan.parents[i])
+    chosen = np.flatnonzero(keep)
+    out_index = np.full(len(plan.names), -1, dtype=np.int64)
+    out_index[chosen] = np.arange(len(chosen))
+    parents = np.array([out_index[plan.parents[i]] if plan.parents[i] >= 0 else -1 for i in chosen],
+                       dtype=np.int64)
+    hit = (tuple(plan.names[i] for i in chosen), parents, keep[: plan.n_joints].copy(), out_index)
+    per_skeleton[nodes] = hit
+    return hit
+
+
+def forward_kinematics(skeleton: Skeleton, values: np.ndarray, *,
+                       nodes: Iterable[str] | None = None) -> Pose:
     """World pose of every joint and End Site for every frame.
 
     Parameters
@@ -421,26 +457,56 @@ def forward_kinematics(skeleton: Skeleton, values: np.ndarray) -> Pose:
     values : array_like, shape (F, C) or (C,)
         Channel values in ``skeleton.channels()`` order: rotations in degrees,
         translations in file units.  A 1-D array is one frame.
+    nodes : iterable of str, optional
+        Only these joints / End Sites and the joints above them: the pose holds just
+        those nodes (hierarchy order; ``parents`` index into them) and positions only.
+        Ingest asks for the head, feet, hips, shoulders and wrists, which skips the
+        fingers and costs a fraction of the whole skeleton.
 
     Returns
     -------
     Pose
         ``positions`` (F, N, 3) in file units and ``rotations`` (F, N, 3, 3), with
-        ``N`` = joints + End Sites.
+        ``N`` = joints + End Sites (or the selected nodes).
     """
     plan = _plan(skeleton)
     v = _as_values(plan, values)
+    if nodes is not None:
+        return _subset_fk(skeleton, plan, v, frozenset(nodes))
     kernel = _small_kernel() if v.shape[0] <= _SMALL_FRAMES else None
     if kernel is not None:
         k_rot, k_pos = kernel(np.ascontiguousarray(v), *plan.kernel_args)
         return Pose(names=plan.names, parents=plan.parents, n_joints=plan.n_joints,
                     positions=np.stack(list(k_pos), axis=-1).transpose(1, 0, 2),
                     rotation_entries=tuple(tuple(k_rot[r, q] for q in range(3)) for r in range(3)))
-    positions, _ = _numpy_pass(plan, v, keep_rotations=False)
+    if _KERNEL_POSITIONS and _small_kernel() is not None:
+        # positions from the compiled frame-by-frame pass (4x the numpy path on a long
+        # CMU take, equal to the last bit on all BVH files here); orientations, which
+        # most callers never ask for, stay the numpy pass's on first access
+        from ._fk_small import fk_positions
+
+        n = len(plan.names)
+        positions = fk_positions(np.ascontiguousarray(v), np.ones(plan.n_joints, dtype=bool),
+                                 np.arange(n, dtype=np.int64), n, *plan.kernel_args)
+    else:
+        positions, _ = _numpy_pass(plan, v, keep_rotations=False)
     # the values are copied so that later edits of the caller's array cannot change
     # orientations computed on demand
     return Pose(names=plan.names, parents=plan.parents, n_joints=plan.n_joints,
                 positions=positions, _lazy=(plan, v.copy()))
+
+
+def _subset_fk(skeleton: Skeleton, plan: _Plan, v: np.ndarray, nodes: frozenset[str]) -> Pose:
+    names, parents, need, out_index = _subset(skeleton, plan, nodes)
+    if _small_kernel() is None:  # numba missing: the whole pose, then the selection
+        full = forward_kinematics(skeleton, v)
+        positions = full.positions[:, [full.index(n) for n in names]]
+    else:
+        from ._fk_small import fk_positions
+
+        positions = fk_positions(np.ascontiguousarray(v), need, out_index, len(names),
+                                 *plan.kernel_args)
+    return Pose(names=names, parents=parents, n_joints=int(need.sum()), positions=positions)
 
 
 def _numpy_pass(plan: _Plan, v: np.ndarray, *, keep_rotations: bool) -> tuple[np.ndarray, Soa | None]:

@@ -85,3 +85,86 @@ def fk_small(v, parents, offsets, rot_cols, rot_axes, n_rot, trans_cols, has_axi
                 for b in range(3):
                     wr[a, b, n_j + e, f] = wr[a, b, j, f]
     return wr, wp
+
+
+@njit(cache=True)
+def fk_positions(v, need, out_index, n_out, parents, offsets, rot_cols, rot_axes, n_rot, trans_cols,
+                 has_axis, axis, end_joint, end_offsets):  # pragma: no cover - compiled
+    """World positions (F, n_out, 3) of the nodes with ``out_index >= 0``, every frame.
+
+    Only joints with ``need[j]`` are computed (the caller passes the selected nodes and
+    all their ancestors), frame by frame with the world rotations in a scratch array:
+    no (3, 3, N, F) orientation output, so memory traffic stays per frame.  The
+    arithmetic is that of :func:`fk_small`, joint by joint.
+    """
+    f_count = v.shape[0]
+    n_j = parents.shape[0]
+    out = np.empty((f_count, n_out, 3))
+    wr = np.empty((n_j, 3, 3))
+    wp = np.empty((n_j, 3))
+    r = np.empty((3, 3))
+    tmp = np.empty((3, 3))
+    t = np.empty(3)
+    for f in range(f_count):
+        for j in range(n_j):
+            if not need[j]:
+                continue
+            for a in range(3):
+                for b in range(3):
+                    r[a, b] = 1.0 if a == b else 0.0
+            for m in range(n_rot[j]):
+                ang = np.deg2rad(v[f, rot_cols[j, m]])
+                c, s = np.cos(ang), np.sin(ang)
+                ax = rot_axes[j, m]
+                i, k = (ax + 1) % 3, (ax + 2) % 3
+                for a in range(3):
+                    mi, mk = r[a, i], r[a, k]
+                    r[a, i] = c * mi + s * mk
+                    r[a, k] = c * mk - s * mi
+            if has_axis[j]:
+                for a in range(3):
+                    for b in range(3):
+                        acc = 0.0
+                        for q in range(3):
+                            acc += axis[j, a, q] * r[q, b]
+                        tmp[a, b] = acc
+                for a in range(3):
+                    for b in range(3):
+                        acc = 0.0
+                        for q in range(3):
+                            acc += tmp[a, q] * axis[j, b, q]
+                        r[a, b] = acc
+            for a in range(3):
+                t[a] = offsets[j, a] if trans_cols[j, a] < 0 else v[f, trans_cols[j, a]]
+            p = parents[j]
+            if p < 0:
+                for a in range(3):
+                    wp[j, a] = t[a]
+                    for b in range(3):
+                        wr[j, a, b] = r[a, b]
+            else:
+                for a in range(3):
+                    acc = wp[p, a]
+                    for q in range(3):
+                        acc += wr[p, a, q] * t[q]
+                    wp[j, a] = acc
+                    for b in range(3):
+                        acc = 0.0
+                        for q in range(3):
+                            acc += wr[p, a, q] * r[q, b]
+                        wr[j, a, b] = acc
+            o = out_index[j]
+            if o >= 0:
+                for a in range(3):
+                    out[f, o, a] = wp[j, a]
+        for e in range(end_joint.shape[0]):
+            o = out_index[n_j + e]
+            if o < 0:
+                continue
+            j = end_joint[e]
+            for a in range(3):
+                acc = wp[j, a]
+                for q in range(3):
+                    acc += wr[j, a, q] * end_offsets[e, q]
+                out[f, o, a] = acc
+    return out

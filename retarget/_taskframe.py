@@ -24,7 +24,7 @@ from analysis import MotionLibError
 
 from ._body import find_effector, find_feet, floor_axes, landmarks
 from ._fk import Pose, forward_kinematics
-from ._model import Motion
+from ._model import Motion, Skeleton
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,6 +142,37 @@ def task_frame(motion: Motion, pose: Pose | None = None, support: str | None = N
     axes = np.stack([forward, np.cross(up, forward), up])
     return TaskFrame(origin=pose.position(node)[0].copy(), axes=axes, unit_m=unit_m, up_axis=up_axis,
                      support=node, support_side=side, toe_motion_m=moved, notes=tuple(notes))
+
+
+def frame_nodes(skeleton: Skeleton, effectors: tuple[str, ...] = ("right_hand", "left_hand")
+                ) -> tuple[str, ...]:
+    """The nodes whose positions :func:`~retarget.with_units`, :func:`task_frame` (auto
+    support) and :func:`final_effector_task_m` of ``effectors`` read.
+
+    ``forward_kinematics(..., nodes=frame_nodes(sk))`` is then all they need: on a CMU
+    skeleton it leaves out the fingers and thumbs, a quarter of the nodes.  A piece the
+    skeleton cannot provide (no recognisable feet, say) adds nothing: the function that
+    needs it raises its own error before it reads a position.
+    """
+    from ._units import _marks
+
+    nodes: set[str] = set()
+    marks = _marks(skeleton)
+    if marks is not None:
+        nodes.update([marks.top, *marks.feet])
+    try:
+        nodes.update(f.toe or f.toe_tip or f.ankle for f in find_feet(skeleton).values())
+        _, hips = landmarks(skeleton, required=("left_hip", "right_hip"))
+        nodes.update(hips[k] for k in ("left_hip", "right_hip", "left_shoulder", "right_shoulder")
+                     if k in hips)
+    except MotionLibError:
+        pass
+    for effector in effectors:
+        try:
+            nodes.add(find_effector(skeleton, effector))
+        except MotionLibError:
+            pass
+    return tuple(sorted(nodes))
 
 
 def final_effector_task_m(motion: Motion, effector: str = "right_hand", *,

@@ -54,7 +54,10 @@ _WRITE_OPTIONS = {
     "compression": "zstd",
     "compression_level": 1,
     "use_dictionary": False,
-    "column_encoding": {"values": "BYTE_STREAM_SPLIT", "ivalues": "DELTA_BINARY_PACKED"},
+    # keyed by the Parquet leaf path: a list column's own name is silently ignored
+    # (found when ingest files turned out PLAIN-encoded, 2.4 instead of 1.6 B per value)
+    "column_encoding": {"values.list.element": "BYTE_STREAM_SPLIT",
+                        "ivalues.list.element": "DELTA_BINARY_PACKED"},
     "write_statistics": ["motion_id", "channel_idx"],
 }
 
@@ -65,40 +68,10 @@ MAX_DECIMALS = 6
 NEG_ZERO = np.int32(-(2**31))
 
 
-def _encode(values: np.ndarray, decimals: int) -> np.ndarray:
-    k = np.round(values * 10.0 ** decimals).astype(np.int32)
-    k[(values == 0) & np.signbit(values)] = NEG_ZERO
-    return k
-
-
 def _decode(k: np.ndarray, decimals: int) -> np.ndarray:
     out = k / 10.0 ** decimals
     out[k == NEG_ZERO] = -0.0
     return out
-
-
-def exact_decimals(values: np.ndarray) -> int | None:
-    """Smallest ``d <= MAX_DECIMALS`` with ``values == round(values * 10**d) / 10**d`` and
-    the integers in int32, else None.
-
-    ``k / 10**d`` of an exact integer ``k`` is the double nearest to the decimal, which is
-    what a reader parsing the printed text produced, so decoding is lossless.
-    """
-    def ok(d: int) -> bool:
-        scale = 10.0 ** d
-        k = np.round(values * scale)
-        if k.size and np.abs(k).max() >= 2**31 - 1:
-            return False
-        # equal as numbers; the sign of zero is kept by NEG_ZERO (see _encode)
-        return bool(np.array_equal(k / scale, values))
-
-    values = np.asarray(values, dtype=np.float64)
-    if not ok(MAX_DECIMALS):
-        return None
-    for d in range(MAX_DECIMALS):
-        if ok(d):
-            return d
-    return MAX_DECIMALS
 
 
 def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Table:
@@ -110,10 +83,14 @@ def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Ta
     times : ndarray, shape (n_frames,), seconds
     values : ndarray, shape (n_frames, n_channels)
     """
+    from ._frames_kernel import decimal_encoding
+
     values = np.asarray(values, dtype=np.float64)
     times = np.asarray(times, dtype=np.float64)
     n_frames, n_channels = values.shape
-    decimals = exact_decimals(values)
+    # one compiled pass finds the smallest exact decimal count and the integers
+    decimals, k = decimal_encoding(np.ascontiguousarray(values), MAX_DECIMALS, NEG_ZERO)
+    decimals = None if decimals < 0 else int(decimals)
     # Column-major flattening: row r (channel r-1) is a contiguous slice of samples.
     if decimals is None:
         flat = np.concatenate([times, values.T.reshape(-1)])
@@ -128,7 +105,6 @@ def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Ta
         floats = pa.ListArray.from_arrays(pa.array(f_off), pa.array(times, pa.float64()),
                                           type=SCHEMA.field("values").type,
                                           mask=pa.array(np.r_[False, np.ones(n_channels, bool)]))
-        k = _encode(values.T.reshape(-1), decimals)
         i_off = np.r_[0, 0, np.arange(1, n_channels + 1) * n_frames].astype(np.int32)
         ints = pa.ListArray.from_arrays(pa.array(i_off), pa.array(k, pa.int32()),
                                         type=SCHEMA.field("ivalues").type,

@@ -121,13 +121,15 @@ FK_STRIDE = 4
 def subsample_pose(motion: Motion) -> tuple[np.ndarray, Any]:
     """Forward kinematics of every FK_STRIDE-th frame plus the last: ``(frames, pose)``.
 
-    Computed once per file and shared by the unit/up guesses and the task frame.
+    Computed once per file and shared by the unit/up guesses and the task frame, for
+    just the nodes those read (:func:`retarget.frame_nodes`: no fingers).
     """
-    from retarget import forward_kinematics
+    from retarget import forward_kinematics, frame_nodes
 
     n = motion.n_frames
     keep = np.unique(np.r_[np.arange(0, n, FK_STRIDE), n - 1])
-    return keep, forward_kinematics(motion.skeleton, motion.values[keep])
+    return keep, forward_kinematics(motion.skeleton, motion.values[keep],
+                                    nodes=frame_nodes(motion.skeleton))
 
 
 def _pose_and_frame(motion: Motion, sub: tuple[np.ndarray, Any] | None = None) -> tuple[Any, Any]:
@@ -144,7 +146,7 @@ def _pose_and_frame(motion: Motion, sub: tuple[np.ndarray, Any] | None = None) -
     The positions that reach the catalog are then identical to the all-frames result
     (checked on the 31 BVH files of shared/data), for a quarter of the cost.
     """
-    from retarget import find_feet, forward_kinematics, task_frame
+    from retarget import find_feet, forward_kinematics, frame_nodes, task_frame
 
     sk = motion.skeleton
     n = motion.n_frames
@@ -165,7 +167,7 @@ def _pose_and_frame(motion: Motion, sub: tuple[np.ndarray, Any] | None = None) -
             # safe when the stiller foot's upper bound stays below the other's lower bound
             if (upper[a] - lower[b]) * frame.unit_m < -1e-3:
                 return pose, frame
-    pose = forward_kinematics(sk, motion.values)
+    pose = forward_kinematics(sk, motion.values, nodes=frame_nodes(sk))
     return pose, task_frame(motion, pose=pose)
 
 

@@ -276,6 +276,46 @@ def test_few_frame_kernel_equals_the_numpy_path(shared_data, source):
         assert fast.names == ref.names
 
 
+@pytest.mark.parametrize("source", ["cmu/bvh/02/02_06.bvh", "cmu/asfamc/01_01.amc",
+                                    "bvh-quirks/pybvh_rotation_first_root.bvh",
+                                    "bvh-quirks/pybvh_mixed_orders.bvh", "bvh-quirks/pymo_walk_xyz.bvh"])
+def test_long_motion_positions_kernel_and_node_subsets_equal_the_numpy_path(shared_data, source):
+    """Long calls take positions from the compiled frame-by-frame pass, and ``nodes=``
+    computes only the chains above the asked nodes: same numbers as the numpy path."""
+    from retarget._fk import _numpy_fk
+
+    path = shared_data / source
+    motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
+    values = np.tile(motion.values, (-(-40 // motion.n_frames), 1))  # short quirk files too
+    ref = _numpy_fk(motion.skeleton, values)
+    fast = forward_kinematics(motion.skeleton, values)
+    assert fast.names == ref.names and len(values) > 16
+    np.testing.assert_allclose(fast.positions, ref.positions, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fast.rotations[::40], ref.rotations[::40], atol=1e-14)
+    leaf = ref.names[-1]  # an End Site
+    mid = motion.skeleton.names[len(motion.skeleton.joints) // 2]
+    sub = forward_kinematics(motion.skeleton, values, nodes=[leaf, mid])
+    # the asked nodes, every joint above them, nothing else
+    chain = set()
+    for name in (motion.skeleton.names[int(ref.parents[ref.index(leaf)])], mid):
+        j = motion.skeleton.index(name)
+        while j >= 0:
+            chain.add(motion.skeleton.names[j])
+            j = motion.skeleton.joints[j].parent
+    assert set(sub.names) == chain | {leaf}
+    assert len(sub.names) < len(ref.names)
+    for name in sub.names:
+        np.testing.assert_allclose(sub.position(name), ref.position(name), rtol=0, atol=1e-12)
+        p = int(sub.parents[sub.index(name)])
+        assert (p == -1) == (name == motion.skeleton.root.name)
+        if p >= 0:
+            assert sub.names[p] == ref.names[int(ref.parents[ref.index(name)])]
+    with pytest.raises(MotionLibError, match="no joint or End Site 'Nose'"):
+        forward_kinematics(motion.skeleton, values, nodes=["Nose"])
+    with pytest.raises(MotionLibError, match="no orientations"):
+        sub.rotation(leaf)
+
+
 def test_orientations_on_demand_use_the_values_of_the_call(samples_dir):
     """Long motions compute orientations on first access; editing the caller's array
     in between must not change them."""

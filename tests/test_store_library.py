@@ -6,6 +6,8 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
+import pyarrow.compute  # noqa: F401
 import pytest
 from click.testing import CliRunner
 
@@ -183,20 +185,73 @@ def test_add_variant_is_stored_like_a_motion(tmp_path, samples_dir):
         np.testing.assert_allclose(formats.load(out).values, values, atol=5e-4)
 
 
+def _reference_decimals(values: np.ndarray, max_decimals: int = 6) -> int | None:
+    """Smallest d with every value == round(v * 10**d) / 10**d inside int32 (numpy)."""
+    for d in range(max_decimals + 1):
+        with np.errstate(invalid="ignore", over="ignore"):
+            k = np.round(values * 10.0**d)
+            if np.all(np.abs(k) < 2**31 - 1) and np.array_equal(k / 10.0**d, values):
+                return d
+    return None
+
+
+def test_decimal_encoding_kernel_matches_the_plain_numpy_search(shared_data):
+    """The compiled pass finds the same smallest decimal count as trying each count on
+    the whole array, gives k with k / 10**d == value, and refuses what int32 cannot hold."""
+    from store._frames import MAX_DECIMALS, NEG_ZERO
+    from store._frames_kernel import decimal_encoding
+    from store.formats import bvh
+
+    cmu = bvh.load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh").values
+    rng = np.random.default_rng(7)
+    cases = {
+        "cmu": cmu,
+        "integers": np.round(cmu),
+        "two places": np.round(cmu, 2),
+        "six places": np.round(rng.uniform(-2000, 2000, (50, 4)), 6),
+        "seven places": np.round(rng.uniform(-1, 1, (50, 4)), 7),
+        "noisy": cmu + rng.normal(0, 1e-3, cmu.shape),
+        "too big for int32 at 4 places": np.array([[250000.0001, 1.0]]),
+        "nan": np.array([[1.5, np.nan]]),
+        "inf": np.array([[np.inf, 0.0]]),
+        "signed zeros": np.array([[-0.0, 0.0], [0.25, -0.0]]),
+    }
+    for label, values in cases.items():
+        d, k = decimal_encoding(np.ascontiguousarray(values), MAX_DECIMALS, NEG_ZERO)
+        expected = _reference_decimals(values)
+        assert (None if d < 0 else d) == expected, label
+        if expected is not None:
+            k = k.reshape(values.shape[1], values.shape[0]).T  # channel-major
+            zero_neg = (values == 0) & np.signbit(values)
+            assert np.array_equal(k == NEG_ZERO, zero_neg), label
+            assert np.array_equal(np.where(zero_neg, 0, k) / 10.0**d, values), label
+    assert _reference_decimals(cmu) == 4  # CMU prints 4 decimals
+
+
 def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, shared_data):
     """Integer rows for printed decimals (with -0.0 kept), float rows otherwise; bit for bit."""
-    from store._frames import FrameReader, exact_decimals, motion_table, write_batch
+    from store._frames import FrameReader, motion_table, write_batch
     from store.formats import bvh
 
     cmu = bvh.load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh")
-    assert exact_decimals(cmu.values) == 4  # CMU prints 4 decimals
     assert np.any((cmu.values == 0) & np.signbit(cmu.values))  # and "-0.0000" in places
     sci = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
     noisy = cmu.values + np.random.default_rng(1).normal(0, 1e-3, cmu.values.shape)
-    assert exact_decimals(noisy) is None
     motions = [(cmu.times, cmu.values), (sci.times, sci.values), (cmu.times, noisy)]
     name = write_batch(tmp_path, [motion_table(i, t, v) for i, (t, v) in enumerate(motions)])
     reader = FrameReader(tmp_path)
     for i, (t, v) in enumerate(motions):
         tt, vv = reader.read(name, i, i)
         assert tt.tobytes() == t.tobytes() and vv.tobytes() == v.tobytes()
+    import pyarrow.parquet as pq
+
+    stored = pq.read_table(tmp_path / "frames" / name, columns=["motion_id", "decimals"])
+    per_motion = {m: set(stored.filter(pa.compute.equal(stored["motion_id"], m))["decimals"]
+                         .to_pylist()) for m in range(3)}
+    assert per_motion[0] == {-1, 4}  # CMU: integer rows with 4 decimals (time row float)
+    assert per_motion[2] == {-1}     # noisy: float rows
+    chunks = pq.ParquetFile(tmp_path / "frames" / name).metadata.row_group(0)
+    encodings = {chunks.column(i).path_in_schema: chunks.column(i).encodings
+                 for i in range(chunks.num_columns)}
+    assert "DELTA_BINARY_PACKED" in encodings["ivalues.list.element"]
+    assert "BYTE_STREAM_SPLIT" in encodings["values.list.element"]
