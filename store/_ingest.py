@@ -21,6 +21,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -491,11 +492,14 @@ def _pool(jobs: int, initializer: Callable, initargs: tuple) -> Any:
 
 
 def _results(func: Callable, items: Sequence, jobs: int, initializer: Callable,
-             initargs: tuple) -> Iterator:
+             initargs: tuple, teardown: list[threading.Thread] | None = None) -> Iterator:
     """``func`` over ``items``, in worker processes when ``jobs > 1``.
 
     The first item is always done in this process: it warms the code paths (imports,
-    numba caches) that forked workers then inherit.
+    numba caches) that forked workers then inherit.  With ``teardown`` given, the pool
+    is shut down by a thread appended to it once every result is in (stopping and
+    joining the workers takes 5-13 ms, which then overlaps the caller's last commit);
+    the caller joins it.  An interrupted iteration terminates the pool at once.
     """
     if not items:
         return
@@ -506,8 +510,18 @@ def _results(func: Callable, items: Sequence, jobs: int, initializer: Callable,
         for item in rest:
             yield func(item)
         return
-    with _pool(min(jobs, len(rest)), initializer, initargs) as pool:
-        yield from pool.imap_unordered(func, rest, chunksize=1)
+    pool = _pool(min(jobs, len(rest)), initializer, initargs)
+    try:
+        for i, result in enumerate(pool.imap_unordered(func, rest, chunksize=1), start=1):
+            if i == len(rest) and teardown is not None:
+                # every task is done: the workers can go while the caller commits
+                thread = threading.Thread(target=pool.terminate, name="motionlib-pool-teardown")
+                thread.start()
+                teardown.append(thread)
+            yield result
+    finally:
+        if teardown is None or not teardown:
+            pool.terminate()
 
 
 def default_jobs() -> int:
@@ -562,12 +576,9 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
     chunks = _chunks(list(zip(files, ids)), jobs, batch_motions)
 
     seen_hashes: set[str] = set()
-    done = 0
     pending: list[PreparedMotion] = []
-    last_commit = time.monotonic()
 
     def commit() -> None:
-        nonlocal last_commit
         if pending:
             result.motions.extend(lib.commit_batch(pending))
             result.ingested += len(pending)
@@ -575,10 +586,28 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
                 result.notes.extend(f"{p.motion.name}: {n}" for n in p.notes
                                     if n.startswith("frame rate"))
             pending.clear()
-        last_commit = time.monotonic()
 
-    for chunk_results in _results(_work_chunk, chunks, jobs, _init_worker,
-                                  (options, known, lib.path)):
+    teardown: list[threading.Thread] = []
+    results = _results(_work_chunk, chunks, jobs, _init_worker, (options, known, lib.path),
+                       teardown)
+    try:
+        _gather(results, result, pending, seen_hashes, lib, commit, batch_motions, on_progress)
+        commit()
+    finally:
+        results.close()  # an interrupted run stops its workers here
+        for thread in teardown:
+            thread.join()
+    result.seconds = time.perf_counter() - start
+    return result
+
+
+def _gather(results: Iterator, result: IngestResult, pending: list[PreparedMotion],
+            seen_hashes: set[str], lib: Library, commit: Callable[[], None], batch_motions: int,
+            on_progress: Callable[[int, int], None] | None) -> None:
+    """Sort the workers' results into ``result`` and ``pending``, committing as it goes."""
+    done = 0
+    last_commit = time.monotonic()
+    for chunk_results in results:
         for status, path, value, nbytes in chunk_results:
             done += 1
             result.bytes += nbytes
@@ -597,11 +626,9 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
         # A commit has a fixed cost (~10 statements, a WAL sync): gather several chunks.
         if len(pending) >= batch_motions or time.monotonic() - last_commit > COMMIT_SECONDS:
             commit()
+            last_commit = time.monotonic()
         if on_progress is not None:
             on_progress(done, result.bytes)
-    commit()
-    result.seconds = time.perf_counter() - start
-    return result
 
 
 # ------------------------------------------------------------------ re-analysis
