@@ -58,7 +58,8 @@ FPS_TOLERANCE = 1e-3
 class PreparedMotion:
     """A parsed and analysed motion ready for :meth:`Library.commit_batch` (picklable)."""
 
-    motion: Motion
+    #: None once the worker wrote the frames and reduced it to ``catalog`` (see _slim)
+    motion: Motion | None
     structure: Any  # analysis.MotionStructure under ``param_set_id`` (or None)
     param_set_id: int | None
     content_hash: str
@@ -76,10 +77,12 @@ class PreparedMotion:
     #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
     motion_id: int | None = None
     frames: tuple[str, int] | None = None
-    #: The stored motion's frame count and duration when ``motion`` was slimmed down to
-    #: its first frame after its frames were written (see :func:`_slim`).
-    n_frames: int | None = None
-    duration_s: float | None = None
+    #: The catalog rows (``store._writer.CatalogRows``), computed by the worker.
+    catalog: Any = None
+
+    @property
+    def name(self) -> str:
+        return self.motion.name if self.motion is not None else self.catalog.name
 
 
 @dataclass(frozen=True)
@@ -441,11 +444,15 @@ def _work_chunk(chunk: list[tuple[Path, int]]) -> list[tuple[str, Path, Any, int
 
 
 def _slim(prepared: PreparedMotion) -> PreparedMotion:
-    """Drop the samples once they are in the frames file: the writer needs the motion's
-    metadata, not its values, and sending them back to it cost a third of a worker's time."""
-    m = prepared.motion
-    return replace(prepared, motion=replace(m, values=m.values[:1].copy(), times=m.times[:1].copy()),
-                   n_frames=m.n_frames, duration_s=m.duration)
+    """Replace the motion by its catalog rows once its frames are in the frames file.
+
+    The writer needs rows, not samples: sending the samples back cost a third of a
+    worker's time, and unpickling skeletons and building rows channel by channel was
+    half of the single writer's commit.
+    """
+    from ._writer import catalog_rows
+
+    return replace(prepared, motion=None, structure=None, catalog=catalog_rows(prepared))
 
 
 def _size(path: Path) -> int:
@@ -583,7 +590,7 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
             result.motions.extend(lib.commit_batch(pending))
             result.ingested += len(pending)
             for p in pending:
-                result.notes.extend(f"{p.motion.name}: {n}" for n in p.notes
+                result.notes.extend(f"{p.name}: {n}" for n in p.notes
                                     if n.startswith("frame rate"))
             pending.clear()
 
@@ -607,7 +614,11 @@ def _gather(results: Iterator, result: IngestResult, pending: list[PreparedMotio
     """Sort the workers' results into ``result`` and ``pending``, committing as it goes."""
     done = 0
     last_commit = time.monotonic()
-    for chunk_results in results:
+    for n_chunks, chunk_results in enumerate(results, start=1):
+        if n_chunks == 2:
+            # the first worker chunk is in and the writer is idle until the next: read the
+            # catalog's dictionaries now rather than at the first commit
+            lib._load_caches()
         for status, path, value, nbytes in chunk_results:
             done += 1
             result.bytes += nbytes

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import duckdb
@@ -53,40 +54,112 @@ def _insert(con: duckdb.DuckDBPyConnection, table: str, data: dict[str, Any]) ->
         con.unregister(view)
 
 
+@dataclass(frozen=True)
+class CatalogRows:
+    """The catalog rows of one prepared motion, minus the ids only the writer assigns.
+
+    Built by :func:`catalog_rows` wherever the motion was prepared: an ingest worker
+    sends these (a few strings and flat arrays) instead of the motion object, so the
+    single writer neither unpickles skeletons nor loops over channels in Python.
+    """
+
+    name: str
+    #: ``(hash, entry)`` of the skeleton table row (``entry`` has its columns but the id).
+    skeleton: tuple[str, dict[str, Any]] | None
+    #: motions columns known before the commit (no id, version, skeleton id, frames).
+    motion: dict[str, Any]
+    channel_keys: tuple[tuple[str, str, str, str], ...]
+    #: per channel, when there is a structure: string, boundary counts, and the
+    #: concatenated boundary frames / times / values
+    strings: tuple[str, ...] | None = None
+    bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    effectors: tuple[tuple[str, str, float, float, float], ...] = ()
+
+
+def catalog_rows(p: PreparedMotion) -> CatalogRows:
+    """:class:`CatalogRows` of a prepared motion that still holds its motion."""
+    m = p.motion
+    skeleton = None
+    if m.skeleton is not None:
+        doc = skeleton_to_json(m.skeleton)
+        skeleton = (_skeleton_hash(doc, m.unit_m, m.up_axis), {
+            "n_joints": len(doc), "root": m.skeleton.root.name, "joints": _doc_json(doc),
+            "channel_layout": [c.name for c in m.skeleton.channels()], "unit_m": m.unit_m,
+            "up_axis": m.up_axis, "segment_map": to_json(p.segment_map)})
+    motion = {
+        "name": m.name, "origin": p.origin, "source_path": p.source_path,
+        "content_hash": p.content_hash, "file_size": p.file_size, "format": m.format or "",
+        "fps": float(m.fps), "file_fps": p.file_fps, "n_frames": m.n_frames,
+        "first_frame": int(m.first_frame), "duration_s": m.duration, "n_channels": m.n_channels,
+        "unit_m": m.unit_m, "up_axis": m.up_axis,
+        "subject": _text(p.metadata.get("subject")), "trial": _text(p.metadata.get("trial")),
+        "description": p.metadata.get("description"), "category": p.metadata.get("category"),
+        "meta": to_json(m.meta), "notes": to_json(list(p.notes)),
+    }
+    strings = bounds = None
+    if p.structure is not None:
+        chans = p.structure.channels
+        strings = tuple(cs.string for cs in chans)
+        bounds = (np.fromiter((len(cs.boundary_frames) for cs in chans), np.int64, len(chans)),
+                  _concat([cs.boundary_frames for cs in chans], np.int64),
+                  _concat([cs.boundary_times for cs in chans], np.float64),
+                  _concat([cs.boundary_values for cs in chans], np.float64))
+    return CatalogRows(
+        name=m.name, skeleton=skeleton, motion=motion,
+        channel_keys=tuple((c.name, c.joint, c.kind, c.axis) for c in m.channels),
+        strings=strings, bounds=bounds,
+        effectors=tuple((r, j, float(x), float(y), float(z)) for r, j, x, y, z in p.effectors))
+
+
+def _doc_json(doc: list[dict[str, Any]]) -> str:
+    """``to_json(doc)`` of a skeleton doc, which holds plain Python values already: the
+    generic walk through ``_plain`` is only needed when a value is not finite."""
+    try:
+        return json.dumps(doc, allow_nan=False)
+    except ValueError:
+        return to_json(doc)
+
+
+def _concat(parts: list[Any], dtype: type) -> np.ndarray:
+    return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
+
+
+def _flat_list_array(lengths: list[np.ndarray], flats: list[np.ndarray],
+                     value_type: pa.DataType) -> pa.ListArray:
+    offsets = np.zeros(sum(len(x) for x in lengths) + 1, dtype=np.int32)
+    if len(offsets) > 1:
+        np.cumsum(np.concatenate(lengths), out=offsets[1:])
+    flat = np.concatenate(flats) if flats else np.zeros(0)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, value_type))
+
+
 def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
     """Frames file, then one transaction with all rows of all motions of ``batch``."""
     if not batch:
         return []
     caches = lib._load_caches()
     now = _utcnow()
+    rows = [p.catalog if p.catalog is not None else catalog_rows(p) for p in batch]
 
     # Pass 1: dictionary entries this batch adds (ids allocated before the transaction;
     # a rolled-back batch only leaves gaps in the sequences).
-    skel_docs: dict[int, tuple[str, list[dict[str, Any]]]] = {}
     new_skel: dict[str, dict[str, Any]] = {}
     new_chan: list[tuple[str, str, str, str]] = []
     new_str: list[str] = []
     seen_chan, seen_str = set(caches["channel"]), set(caches["string"])
-    for i, p in enumerate(batch):
-        m = p.motion
-        if m.skeleton is not None:
-            doc = skeleton_to_json(m.skeleton)
-            h = _skeleton_hash(doc, m.unit_m, m.up_axis)
-            skel_docs[i] = (h, doc)
+    for r in rows:
+        if r.skeleton is not None:
+            h, entry = r.skeleton
             if h not in caches["skeleton"] and h not in new_skel:
-                new_skel[h] = {"doc": doc, "unit_m": m.unit_m, "up_axis": m.up_axis,
-                               "root": m.skeleton.root.name, "segment_map": p.segment_map,
-                               "layout": [c.name for c in m.skeleton.channels()]}
-        for c in m.channels:
-            key = (c.name, c.joint, c.kind, c.axis)
+                new_skel[h] = entry
+        for key in r.channel_keys:
             if key not in seen_chan:
                 seen_chan.add(key)
                 new_chan.append(key)
-        if p.structure is not None:
-            for cs in p.structure.channels:
-                if cs.string not in seen_str:
-                    seen_str.add(cs.string)
-                    new_str.append(cs.string)
+        for string in r.strings or ():
+            if string not in seen_str:
+                seen_str.add(string)
+                new_str.append(string)
     preassigned = all(p.frames is not None and p.motion_id is not None for p in batch)
     if not preassigned and any(p.frames is not None for p in batch):
         raise MotionLibError("a batch mixes motions with and without written frames")
@@ -95,75 +168,61 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
     str_ids = dict(zip(new_str, lib._next_ids("strings_id_seq", len(new_str))))
     mids = ([int(p.motion_id) for p in batch] if preassigned
             else lib._next_ids("motions_id_seq", len(batch)))
-
-    def skel_id(h: str) -> int:
-        return caches["skeleton"].get(h) or skel_ids[h]
-
-    def chan_id(key: tuple[str, str, str, str]) -> int:
-        return caches["channel"].get(key) or chan_ids[key]
-
-    def str_id(s: str) -> int:
-        return caches["string"].get(s) or str_ids[s]
+    chan_id = {**caches["channel"], **chan_ids}
+    str_id = {**caches["string"], **str_ids} if new_str else caches["string"]
 
     # Pass 2: rows.
     versions: dict[str, int] = {}
     paths: dict[str, tuple[int, str]] = {}
     superseded: list[tuple[int, int]] = []
     motions: dict[str, list[Any]] = {k: [] for k in _MOTION_COLUMNS if k != "superseded_by"}
-    channels: dict[str, list[Any]] = {"motion_id": [], "idx": [], "name_id": []}
-    st: dict[str, list[Any]] = {k: [] for k in ("param_set_id", "motion_id", "channel_idx",
-                                                "name_id", "string_id")}
-    bf: list[np.ndarray] = []
-    bt: list[np.ndarray] = []
-    bv: list[np.ndarray] = []
+    n_chan: list[int] = []
+    name_ids: list[int] = []
+    st_mid: list[np.ndarray] = []
+    st_name: list[int] = []
+    st_str: list[int] = []
+    st_pid: list[np.ndarray] = []
+    st_idx: list[np.ndarray] = []
+    b_len: list[np.ndarray] = []
+    b_f: list[np.ndarray] = []
+    b_t: list[np.ndarray] = []
+    b_v: list[np.ndarray] = []
     eff: dict[str, list[Any]] = {k: [] for k in ("motion_id", "effector", "joint", "x_m", "y_m",
                                                  "z_m")}
     var: dict[str, list[Any]] = {k: [] for k in ("motion_id", "source_motion_id", "kind", "target",
                                                  "params", "report", "created_at")}
     tables = []
-    for i, (p, mid) in enumerate(zip(batch, mids)):
-        m = p.motion
-        version = versions.get(m.name, caches["version"].get(m.name, 0)) + 1
-        versions[m.name] = version
+    for i, (p, r, mid) in enumerate(zip(batch, rows, mids)):
+        version = versions.get(r.name, caches["version"].get(r.name, 0)) + 1
+        versions[r.name] = version
         if p.source_path and p.origin == "file":
             old = paths.get(p.source_path, caches["path"].get(p.source_path))
             if old is not None:
                 superseded.append((old[0], mid))
             paths[p.source_path] = (mid, p.content_hash)
-        row = {
-            "id": mid, "name": m.name, "version": version, "origin": p.origin,
-            "source_path": p.source_path, "content_hash": p.content_hash,
-            "file_size": p.file_size, "format": m.format or "", "fps": float(m.fps),
-            "file_fps": p.file_fps,
-            "n_frames": m.n_frames if p.n_frames is None else p.n_frames,
-            "first_frame": int(m.first_frame),
-            "duration_s": m.duration if p.duration_s is None else p.duration_s,
-            "n_channels": m.n_channels, "unit_m": m.unit_m,
-            "up_axis": m.up_axis, "skeleton_id": skel_id(skel_docs[i][0]) if i in skel_docs else None,
-            "subject": _text(p.metadata.get("subject")), "trial": _text(p.metadata.get("trial")),
-            "description": p.metadata.get("description"), "category": p.metadata.get("category"),
-            "meta": to_json(m.meta), "notes": to_json(list(p.notes)),
-            "frames_file": p.frames[0] if preassigned else "",
-            "frames_row_group": p.frames[1] if preassigned else i, "ingested_at": now,
-        }
-        for k, v in row.items():
-            motions[k].append(v)
-        for idx, c in enumerate(m.channels):
-            channels["motion_id"].append(mid)
-            channels["idx"].append(idx)
-            channels["name_id"].append(chan_id((c.name, c.joint, c.kind, c.axis)))
-        if p.structure is not None:
-            for idx, (c, cs) in enumerate(zip(m.channels, p.structure.channels)):
-                st["param_set_id"].append(p.param_set_id)
-                st["motion_id"].append(mid)
-                st["channel_idx"].append(idx)
-                st["name_id"].append(chan_id((c.name, c.joint, c.kind, c.axis)))
-                st["string_id"].append(str_id(cs.string))
-                bf.append(np.asarray(cs.boundary_frames, dtype=np.int64))
-                bt.append(np.asarray(cs.boundary_times, dtype=np.float64))
-                bv.append(np.asarray(cs.boundary_values, dtype=np.float64))
-        for role, joint, x, y, z in p.effectors:
-            for k, v in zip(eff, (mid, role, joint, float(x), float(y), float(z))):
+        row = dict(r.motion, id=mid, version=version,
+                   skeleton_id=(caches["skeleton"].get(r.skeleton[0]) or skel_ids[r.skeleton[0]]
+                                if r.skeleton is not None else None),
+                   frames_file=p.frames[0] if preassigned else "",
+                   frames_row_group=p.frames[1] if preassigned else i, ingested_at=now)
+        for k in motions:
+            motions[k].append(row[k])
+        ids = [chan_id[key] for key in r.channel_keys]
+        n_chan.append(len(ids))
+        name_ids.extend(ids)
+        if r.strings is not None:
+            n = len(r.strings)
+            st_mid.append(np.full(n, mid, dtype=np.int64))
+            st_pid.append(np.full(n, p.param_set_id, dtype=np.int32))
+            st_idx.append(np.arange(n, dtype=np.int32))
+            st_name.extend(ids[:n])
+            st_str.extend(str_id[string] for string in r.strings)
+            b_len.append(r.bounds[0])
+            b_f.append(r.bounds[1])
+            b_t.append(r.bounds[2])
+            b_v.append(r.bounds[3])
+        for role, joint, x, y, z in r.effectors:
+            for k, v in zip(eff, (mid, role, joint, x, y, z)):
                 eff[k].append(v)
         if p.variant is not None:
             v = p.variant
@@ -171,7 +230,7 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
                                     to_json(v["params"]), to_json(v["report"]), now)):
                 var[k].append(val)
         if not preassigned:
-            tables.append(_frames.motion_table(mid, m.times, m.values))
+            tables.append(_frames.motion_table(mid, p.motion.times, p.motion.values))
 
     frames_file = None
     if not preassigned:
@@ -184,14 +243,14 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
         _insert(con, "skeletons", {
             "id": pa.array([skel_ids[h] for h in new_skel], pa.int64()),
             "hash": list(new_skel),
-            "n_joints": [len(s["doc"]) for s in new_skel.values()],
+            "n_joints": [s["n_joints"] for s in new_skel.values()],
             "root": [s["root"] for s in new_skel.values()],
-            "joints": [to_json(s["doc"]) for s in new_skel.values()],
-            "channel_layout": pa.array([s["layout"] for s in new_skel.values()],
+            "joints": [s["joints"] for s in new_skel.values()],
+            "channel_layout": pa.array([s["channel_layout"] for s in new_skel.values()],
                                        pa.list_(pa.string())),
             "unit_m": pa.array([s["unit_m"] for s in new_skel.values()], pa.float64()),
             "up_axis": pa.array([s["up_axis"] for s in new_skel.values()], pa.string()),
-            "segment_map": [to_json(s["segment_map"]) for s in new_skel.values()],
+            "segment_map": [s["segment_map"] for s in new_skel.values()],
             "created_at": pa.array([now] * len(new_skel), ts),
         })
         _insert(con, "channel_names", {
@@ -208,21 +267,23 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
         for k in ("skeleton_id", "file_size"):
             motions[k] = pa.array(motions[k], pa.int64())
         _insert(con, "motions", motions)
+        counts = np.asarray(n_chan, dtype=np.int64)
         _insert(con, "channels", {
-            "motion_id": pa.array(channels["motion_id"], pa.int64()),
-            "idx": pa.array(channels["idx"], pa.int32()),
-            "name_id": pa.array(channels["name_id"], pa.int32()),
+            "motion_id": pa.array(np.repeat(np.asarray(mids, dtype=np.int64), counts)),
+            "idx": pa.array(np.concatenate([np.arange(n, dtype=np.int32) for n in n_chan])
+                            if n_chan else np.zeros(0, np.int32)),
+            "name_id": pa.array(name_ids, pa.int32()),
         })
-        if st["motion_id"]:
+        if st_mid:
             _insert(con, "structures", {
-                "param_set_id": pa.array(st["param_set_id"], pa.int32()),
-                "motion_id": pa.array(st["motion_id"], pa.int64()),
-                "channel_idx": pa.array(st["channel_idx"], pa.int32()),
-                "name_id": pa.array(st["name_id"], pa.int32()),
-                "string_id": pa.array(st["string_id"], pa.int64()),
-                "boundary_frames": _list_array(bf, pa.int64()),
-                "boundary_times": _list_array(bt, pa.float64()),
-                "boundary_values": _list_array(bv, pa.float64()),
+                "param_set_id": pa.array(np.concatenate(st_pid)),
+                "motion_id": pa.array(np.concatenate(st_mid)),
+                "channel_idx": pa.array(np.concatenate(st_idx)),
+                "name_id": pa.array(st_name, pa.int32()),
+                "string_id": pa.array(st_str, pa.int64()),
+                "boundary_frames": _flat_list_array(b_len, b_f, pa.int64()),
+                "boundary_times": _flat_list_array(b_len, b_t, pa.float64()),
+                "boundary_values": _flat_list_array(b_len, b_v, pa.float64()),
             })
         _insert(con, "effectors", eff)
         var["created_at"] = pa.array(var["created_at"], ts)
