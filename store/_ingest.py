@@ -473,8 +473,20 @@ def _die_with_parent() -> None:
             pass
 
 
+def _keep_freed_memory() -> None:
+    """EXPERIMENT"""
+    import os as _os
+    if _os.environ.get("ML_MALLOPT") and sys.platform.startswith("linux"):
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(-3, 1 << 30)  # M_MMAP_THRESHOLD
+        libc.mallopt(-1, 1 << 30)  # M_TRIM_THRESHOLD
+
+
 def _worker_init(initializer: Callable, initargs: tuple) -> None:
     _die_with_parent()
+    _keep_freed_memory()
     initializer(*initargs)
 
 

@@ -455,3 +455,10 @@ def test_fast_path_is_exact_or_declines():
     assert accepted["%.15g"] > 600 and accepted["%r"] > 200  # the rest go to the general path
     assert _fast_values(b"1 2\n3 nan\n", 2, 2) is None and _fast_values(b"1 2\n3\n", 2, 2) is None
     assert _fast_values(b"1 2\n3 4\n", 2, 3) is None and _fast_values(b"1 1e-30\n", 2, 1) is None
+    # mantissa limits: digits are counted, 16-18 compared with 2**53, more declined
+    # (19+ digits would overflow int64)
+    assert _fast_values(b"9007199254740992", 1, 1)[0, 0] == 2.0**53
+    assert _fast_values(b"-900719925474099.2", 1, 1)[0, 0] == float("-900719925474099.2")
+    for tok in (b"9007199254740993", b"99999999999999999.9", b"123456789012345678901",
+                b"18446744073709551617", b"0.0000000000000000001"):
+        assert _fast_values(tok, 1, 1) is None, tok

@@ -239,43 +239,44 @@ def _parse_block(buf: np.ndarray, n_channels: int, n_frames: int, pow10: np.ndar
     two53 = 9007199254740992
     while i < n:
         c = buf[i]
-        if c == 10:
-            if col:
+        if c <= 32:
+            if c == 10 and col:
                 if col != n_channels:
                     return out, False
                 row += 1
                 col = 0
             i += 1
             continue
-        if c <= 32:
-            i += 1
-            continue
         # a token
         if row >= n_frames or col >= n_channels:
             return out, False
-        neg = False
-        if c == 45 or c == 43:
-            neg = c == 45
+        neg = c == 45
+        if neg or c == 43:
             i += 1
+        # Digits are counted, not range-checked one by one: up to 15 digits stay below
+        # 2**53, 16 to 18 cannot overflow int64 and are compared once, more are refused.
         m = 0
-        digits = 0
-        frac = 0
-        while i < n and 48 <= buf[i] <= 57:
-            m = m * 10 + (buf[i] - 48)
-            digits += 1
-            if m > two53:
-                return out, False
+        start = i
+        while i < n:
+            d = buf[i] - 48
+            if d < 0 or d > 9:
+                break
+            m = m * 10 + d
             i += 1
+        digits = i - start
+        frac = 0
         if i < n and buf[i] == 46:
             i += 1
-            while i < n and 48 <= buf[i] <= 57:
-                m = m * 10 + (buf[i] - 48)
-                digits += 1
-                frac += 1
-                if m > two53:
-                    return out, False
+            start = i
+            while i < n:
+                d = buf[i] - 48
+                if d < 0 or d > 9:
+                    break
+                m = m * 10 + d
                 i += 1
-        if digits == 0:
+            frac = i - start
+            digits += frac
+        if digits == 0 or digits > 18 or (digits > 15 and m > two53):
             return out, False
         e = 0
         if i < n and (buf[i] == 101 or buf[i] == 69):
@@ -315,7 +316,7 @@ def _parse_block(buf: np.ndarray, n_channels: int, n_frames: int, pow10: np.ndar
     return out, row == n_frames
 
 
-def _fast_values(data: bytes, n_channels: int, n_frames: int) -> np.ndarray | None:
+def _fast_values(data: bytes | memoryview, n_channels: int, n_frames: int) -> np.ndarray | None:
     """Values from the compiled parser, or None when the general path must decide."""
     values, ok = _parse_block(np.frombuffer(data, dtype=np.uint8), n_channels, n_frames, _POW10)
     return values.reshape(n_frames, n_channels) if ok else None
@@ -366,7 +367,10 @@ def _general_values(data: bytes, n_channels: int, n_frames: int, path: str, firs
 
 
 def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
-    text = decode_utf8(raw, path)
+    # Only the hierarchy and the two header lines are decoded as text up front: the
+    # compiled reader takes the frame data as bytes and refuses any byte that is not
+    # ASCII, and the whole file is checked as UTF-8 (naming the line of a bad byte)
+    # before the general reader runs.  Decoding all 19 MB of the CMU files cost 9 ms.
     # MOTION must be a line of its own; search bytes so offsets stay byte offsets
     motion_at = -1
     pos = 0
@@ -381,9 +385,10 @@ def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
             break
         pos = found + 6
     if motion_at < 0:
+        text = decode_utf8(raw, path)
         raise ParseError(path, text.count("\n") + 1, "no MOTION section (the file may be truncated)")
     motion_line = raw.count(b"\n", 0, motion_at) + 1
-    skeleton = _parse_hierarchy(_Tokens(raw[:motion_at].decode("utf-8").lstrip("\ufeff"), path, motion_line))
+    skeleton = _parse_hierarchy(_Tokens(decode_utf8(raw[:motion_at], path), path, motion_line))
 
     # "Frames:" and "Frame Time:" follow MOTION, blank lines allowed in between
     cursor = raw.find(b"\n", motion_at)
@@ -397,6 +402,8 @@ def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
         cursor = raw.find(b"\n", start)
         number += 1
         line = raw[start: cursor if cursor >= 0 else None]
+        if not line.isascii():
+            decode_utf8(raw, path)  # names the line of a byte that is not UTF-8
         if line.strip():
             header.append((line, number))
     (frames_raw, frames_line), (time_raw, time_line) = header
@@ -418,10 +425,13 @@ def _parse(raw: bytes, path: str, skip_frames: int | str = 0) -> Motion:
     n_channels = sum(len(j.channels) for j in skeleton.joints)
     if n_channels == 0:
         raise ParseError(path, motion_line, "the hierarchy declares no CHANNELS")
-    data = raw[cursor + 1:] if cursor >= 0 else b""
+    # a view, not a copy of the frame data (the general reader takes bytes)
+    view = memoryview(raw)[cursor + 1:] if cursor >= 0 else memoryview(b"")
     first_data_line = time_line + 1
-    values = _fast_values(data, n_channels, n_frames)
+    values = _fast_values(view, n_channels, n_frames)
     if values is None:
+        decode_utf8(raw, path)
+        data = view.tobytes()
         values = _general_values(data, n_channels, n_frames, path, first_data_line, frames_line, time_line)
     fps = fps_from_frame_time(frame_time, time_text)
     motion = Motion(
