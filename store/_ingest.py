@@ -365,15 +365,27 @@ def file_hash(path: Path) -> tuple[str, int]:
     return h.hexdigest(), size
 
 
+def _read_and_hash(path: Path) -> tuple[str, int, bytes | None]:
+    """Content hash and size; a BVH file's bytes too, which its reader then takes
+    rather than reading the file a second time."""
+    if path.suffix.lower() != ".bvh":
+        return (*file_hash(path), None)
+    from .formats._common import read_bytes
+
+    raw = read_bytes(path)
+    return hashlib.sha256(raw).hexdigest(), len(raw), raw
+
+
 def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = frozenset()
                  ) -> tuple[str, Any]:
     """Parse and analyse one file: ``("ok", PreparedMotion)`` or ``("skip", hash)``."""
-    from .formats import load
+    from .formats import bvh, load
 
-    content_hash, size = file_hash(path)
+    content_hash, size, raw = _read_and_hash(path)
     if content_hash in known:
         return "skip", content_hash
-    motion = load(path)
+    motion = load(path) if raw is None else bvh.load_bytes(raw, path)
+    del raw
     notes: list[str] = []
     n, msg = resolve_skip_frames(motion, options.skip_frames)
     if msg:

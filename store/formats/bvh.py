@@ -29,7 +29,7 @@ from retarget import BVH_CHANNELS, POSITION, ROTATION, Joint, Motion, Skeleton
 
 from ._common import apply_skip, decode_utf8, read_bytes
 
-__all__ = ["dumps", "load", "loads", "save"]
+__all__ = ["dumps", "load", "load_bytes", "loads", "save"]
 
 _KEYWORDS = ", ".join(BVH_CHANNELS)
 
@@ -470,6 +470,11 @@ def load(path: str | Path, *, skip_frames: int | str = 0) -> Motion:
         Naming the file, the 1-based line and what was expected.
     """
     return _parse(read_bytes(path), str(path), skip_frames)
+
+
+def load_bytes(raw: bytes, path: str | Path, *, skip_frames: int | str = 0) -> Motion:
+    """:func:`load` of a file's bytes already in memory (ingest hashes them first)."""
+    return _parse(raw, str(path), skip_frames)
 
 
 def loads(text: str, path: str = "<string>", *, skip_frames: int | str = 0) -> Motion:
