@@ -575,24 +575,35 @@ def default_jobs() -> int:
                else (os.cpu_count() or 1))
 
 
+#: Guided chunking: a chunk takes the bytes left / (CHUNK_SHARE x workers), and at
+#: least MIN_CHUNK_BYTES (a chunk has a fixed cost: a frames file, two fsyncs, a result).
+#: On the 31 BVH files with 2 workers: medians of 12 ingests 217 ms at 1.5, 232 ms at
+#: 3, 225 ms with the fixed-size chunks used before (noise about +-10 ms).
+CHUNK_SHARE = 1.5
+MIN_CHUNK_BYTES = 1 << 20
+
+
 def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[list[tuple[Path, int]]]:
     """Worker tasks: the smallest file alone first (it warms the writer process, whose
-    state forked workers inherit), then chunks of similar byte size, largest first, so
-    that no worker is left with one big chunk at the end."""
+    state forked workers inherit), then the rest largest first in chunks that shrink
+    as the bytes left shrink (guided self-scheduling), so that the workers run out of
+    work at nearly the same time: a large chunk at the end would leave a core idle."""
     if not items:
         return []
-    sized = sorted(items, key=lambda it: _size(it[0]))
-    first, rest = [sized[0]], sized[1:][::-1]
-    target = sum(_size(p) for p, _ in rest) / max(1, jobs * 4)
-    chunks: list[list[tuple[Path, int]]] = [first]
+    sized = sorted(((it, _size(it[0])) for it in items), key=lambda x: x[1])
+    chunks: list[list[tuple[Path, int]]] = [[sized[0][0]]]
+    left = sum(size for _, size in sized[1:])
     current: list[tuple[Path, int]] = []
     current_bytes = 0
-    for item in rest:
+    target = max(MIN_CHUNK_BYTES, left / (jobs * CHUNK_SHARE))
+    for item, size in reversed(sized[1:]):
         current.append(item)
-        current_bytes += _size(item[0])
+        current_bytes += size
         if current_bytes >= target or len(current) >= max_files:
             chunks.append(current)
+            left -= current_bytes
             current, current_bytes = [], 0
+            target = max(MIN_CHUNK_BYTES, left / (jobs * CHUNK_SHARE))
     if current:
         chunks.append(current)
     return chunks
