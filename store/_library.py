@@ -536,10 +536,19 @@ class Library:
         return self._caches
 
     def _next_ids(self, sequence: str, n: int) -> list[int]:
-        if n == 0:
-            return []
-        return [int(r[0]) for r in self.con.execute(
-            f"SELECT nextval('{sequence}') FROM range(?)", [n]).fetchall()]
+        return self._next_id_blocks({sequence: n})[sequence]
+
+    def _next_id_blocks(self, counts: dict[str, int]) -> dict[str, list[int]]:
+        """``n`` new ids from each sequence, in one statement (a statement costs ~1 ms)."""
+        out: dict[str, list[int]] = {seq: [] for seq in counts}
+        wanted = [(seq, n) for seq, n in counts.items() if n > 0]
+        if not wanted:
+            return out
+        sql = " UNION ALL ".join(f"SELECT {k} AS k, nextval('{seq}') AS v FROM range(?)"
+                                 for k, (seq, _) in enumerate(wanted))
+        for k, v in self.con.execute(sql, [n for _, n in wanted]).fetchall():
+            out[wanted[k][0]].append(int(v))
+        return out
 
     def commit_batch(self, batch: Sequence[PreparedMotion]) -> list[int]:
         """Store prepared motions atomically (all or none); returns their motion ids."""

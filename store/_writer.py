@@ -42,16 +42,13 @@ def _list_array(chunks: list[np.ndarray], value_type: pa.DataType) -> pa.ListArr
 
 
 def _insert(con: duckdb.DuckDBPyConnection, table: str, data: dict[str, Any]) -> None:
-    arrow = pa.table(data)
-    if arrow.num_rows == 0:
+    _motionlib_rows = pa.table(data)
+    if _motionlib_rows.num_rows == 0:
         return
-    view = f"_new_{table}"
-    con.register(view, arrow)
-    try:
-        cols = ", ".join(data)
-        con.execute(f"INSERT INTO {table} ({cols}) SELECT {cols} FROM {view}")
-    finally:
-        con.unregister(view)
+    cols = ", ".join(data)
+    # DuckDB reads the local Arrow table by its name (a replacement scan): no register /
+    # unregister round trips, which were a fifth of an insert's cost
+    con.execute(f"INSERT INTO {table} ({cols}) SELECT {cols} FROM _motionlib_rows")
 
 
 @dataclass(frozen=True)
@@ -163,11 +160,13 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
     preassigned = all(p.frames is not None and p.motion_id is not None for p in batch)
     if not preassigned and any(p.frames is not None for p in batch):
         raise MotionLibError("a batch mixes motions with and without written frames")
-    skel_ids = dict(zip(new_skel, lib._next_ids("skeletons_id_seq", len(new_skel))))
-    chan_ids = dict(zip(new_chan, lib._next_ids("channel_names_id_seq", len(new_chan))))
-    str_ids = dict(zip(new_str, lib._next_ids("strings_id_seq", len(new_str))))
-    mids = ([int(p.motion_id) for p in batch] if preassigned
-            else lib._next_ids("motions_id_seq", len(batch)))
+    blocks = lib._next_id_blocks({
+        "skeletons_id_seq": len(new_skel), "channel_names_id_seq": len(new_chan),
+        "strings_id_seq": len(new_str), "motions_id_seq": 0 if preassigned else len(batch)})
+    skel_ids = dict(zip(new_skel, blocks["skeletons_id_seq"]))
+    chan_ids = dict(zip(new_chan, blocks["channel_names_id_seq"]))
+    str_ids = dict(zip(new_str, blocks["strings_id_seq"]))
+    mids = [int(p.motion_id) for p in batch] if preassigned else blocks["motions_id_seq"]
     chan_id = {**caches["channel"], **chan_ids}
     str_id = {**caches["string"], **str_ids} if new_str else caches["string"]
 
