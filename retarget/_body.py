@@ -312,7 +312,12 @@ class BodyModel:
 
 def node_names(skeleton: Skeleton) -> tuple[str, ...]:
     """Names of the nodes of ``forward_kinematics(skeleton, ...)``: joints, then End Sites."""
-    return skeleton.names + tuple(j.name + END_SITE_SUFFIX for j in skeleton.joints if j.end_site is not None)
+    names = getattr(skeleton, "_node_names", None)
+    if names is None:  # computed once per skeleton (name lookups ask for it many times)
+        names = skeleton.names + tuple(j.name + END_SITE_SUFFIX for j in skeleton.joints
+                                       if j.end_site is not None)
+        object.__setattr__(skeleton, "_node_names", names)
+    return names
 
 
 def _foot(landmarks: dict[str, str], side: str) -> Foot:

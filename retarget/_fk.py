@@ -159,7 +159,10 @@ def _plan(skeleton: Skeleton) -> _Plan:
     k_trans = np.full((n, 3), -1, dtype=np.int64)
     for j, a, c in zip(trans_joint, trans_axis, trans_col):
         k_trans[j, a] = c  # the last channel of an axis wins, as in the numpy path
-    k_axis = np.array([jt.axis if jt.axis is not None else np.eye(3) for jt in joints])
+    k_axis = np.tile(np.eye(3), (n, 1, 1))
+    for j, jt in enumerate(joints):
+        if jt.axis is not None:
+            k_axis[j] = jt.axis
     end_joint_arr = end_joint.copy()
     kernel_args = (
         np.array([jt.parent for jt in joints], dtype=np.int64),

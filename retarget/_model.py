@@ -139,6 +139,7 @@ class Skeleton:
             if (i == 0) != (j.parent == -1) or j.parent >= i:
                 raise MotionLibError(f"skeleton: joint {j.name!r} has parent index {j.parent}; "
                                      "joints must be ordered parents first with one root")
+        object.__setattr__(self, "_names", tuple(names))
         object.__setattr__(self, "_index", {n: i for i, n in enumerate(names)})
         # the channel layout is asked for on every Motion construction: compute it once
         object.__setattr__(self, "_channels", tuple(
@@ -146,7 +147,7 @@ class Skeleton:
 
     @property
     def names(self) -> tuple[str, ...]:
-        return tuple(j.name for j in self.joints)
+        return self._names  # type: ignore[attr-defined]
 
     @property
     def root(self) -> Joint:

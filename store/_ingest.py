@@ -119,7 +119,7 @@ def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAU
 
 
 #: Forward kinematics for the task frame runs on every FK_STRIDE-th frame (plus the last).
-FK_STRIDE = 4
+FK_STRIDE = 8
 
 
 def subsample_pose(motion: Motion) -> tuple[np.ndarray, Any]:

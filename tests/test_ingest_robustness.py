@@ -261,3 +261,39 @@ def test_kill_9_leaves_no_partial_motion(tmp_path, samples_dir, cmu_bvh_files):
         with Library.open(lib_dir) as lib:
             assert _check_consistent(lib) == len(files)
             assert sorted(r["name"] for r in lib.list_motions()) == sorted(Path(f).stem for f in files)
+
+
+def test_ingest_shortcuts_give_the_all_frames_answers(all_bvh_files):
+    """Ingest computes units, up axis, support foot and final hand positions from a
+    frame subsample and the few joint chains they read (retarget.frame_nodes); on every
+    BVH file here the answers equal the plain all-frames, all-joints computation."""
+    from analysis import DEFAULT_PARAMS
+    from retarget import final_effector_task_m, forward_kinematics, task_frame, with_units
+    from store._ingest import HAND_ROLES, IngestOptions, prepare_file
+    from store._analyse import resolve_skip_frames
+    from store.formats import bvh
+
+    options = IngestOptions(params=DEFAULT_PARAMS, param_set_id=1)
+    checked = 0
+    for path in all_bvh_files:
+        status, prepared = prepare_file(path, options)
+        assert status == "ok"
+        motion = bvh.load(path)
+        motion = motion.drop_frames(resolve_skip_frames(motion, "auto")[0])
+        full, _ = with_units(motion)
+        assert (prepared.motion.unit_m, prepared.motion.up_axis) == (full.unit_m, full.up_axis), path
+        if full.unit_m is None:
+            continue
+        pose = forward_kinematics(full.skeleton, full.values)
+        try:
+            frame = task_frame(full, pose=pose)
+        except Exception:  # noqa: BLE001 - no task frame: ingest stores no hands either
+            assert prepared.effectors == (), path
+            continue
+        assert prepared.segment_map.get("support") == frame.support, path
+        stored = {role: np.array(xyz) for role, _, *xyz in prepared.effectors}
+        for role in HAND_ROLES:
+            expected = final_effector_task_m(full, role, frame=frame, pose=pose)
+            np.testing.assert_allclose(stored[role], expected, rtol=0, atol=1e-12, err_msg=str(path))
+        checked += 1
+    assert checked >= 23  # every CMU take at least
