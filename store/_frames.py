@@ -52,7 +52,9 @@ SCHEMA = pa.schema([
 
 _WRITE_OPTIONS = {
     "compression": "zstd",
-    "compression_level": 1,
+    # zstd's fastest standard mode: on the 31 BVH files 35 ms against level 1's 39 ms to
+    # write, for 3.78 against 3.77 MB (decompression does not depend on the level)
+    "compression_level": -1,
     "use_dictionary": False,
     # keyed by the Parquet leaf path: a list column's own name is silently ignored
     # (found when ingest files turned out PLAIN-encoded, 2.4 instead of 1.6 B per value)

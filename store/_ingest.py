@@ -141,38 +141,42 @@ def _pose_and_frame(motion: Motion, sub: tuple[np.ndarray, Any] | None = None) -
 
     The task frame needs frame 0 (origin and heading), the last frame (the hands) and,
     to pick the support foot, each toe's largest distance from its frame-0 position.
-    Frames 0 and last are always kept; the largest distance is taken on every 4th
-    frame, which can underestimate it by about the distance a toe travels between two
-    kept frames.  Each foot gets a lower bound (the sampled maximum) and an upper bound
-    (sampled distance plus 1.5 x the neighbouring chords); when the stiller foot's upper
-    bound does not stay below the other foot's lower bound, the choice could differ from
-    the all-frames one, and the FK is redone on every frame.
-    The positions that reach the catalog are then identical to the all-frames result
-    (checked on the 31 BVH files of shared/data), for a quarter of the cost.
+    Frames 0 and last are always kept; the largest distance is taken on every
+    FK_STRIDE-th frame, which can underestimate it by about the distance a toe travels
+    between two kept frames.  Each foot gets a lower bound (the sampled maximum) and an
+    upper bound (sampled distance plus 1.5 x the neighbouring chords); when the
+    stiller foot's upper bound does not stay below the other foot's lower bound, the
+    choice could differ from the all-frames one, and the toes alone are computed on
+    every frame to decide (3 of the 31 BVH files here).  The positions that reach the
+    catalog equal the all-frames, all-joints result (a test checks every BVH file).
     """
-    from retarget import find_feet, forward_kinematics, frame_nodes, task_frame
+    from retarget import find_feet, forward_kinematics, task_frame
 
     sk = motion.skeleton
-    n = motion.n_frames
     keep, pose = sub if sub is not None else subsample_pose(motion)
-    if len(keep) < n:
-        frame = task_frame(motion, pose=pose)
-        feet = find_feet(sk)
-        if len(feet) == 2:
-            lower, upper = {}, {}
-            for side, f in feet.items():
-                p = pose.position(f.toe or f.toe_tip or f.ankle)
-                d = np.linalg.norm(p - p[0], axis=1)
-                chord = np.linalg.norm(np.diff(p, axis=0), axis=1)
-                reach = np.maximum(np.r_[chord, 0.0], np.r_[0.0, chord])
-                lower[side] = float(d.max())
-                upper[side] = float((d + 1.5 * reach).max())
-            a, b = sorted(feet, key=lambda k: lower[k])
-            # safe when the stiller foot's upper bound stays below the other's lower bound
-            if (upper[a] - lower[b]) * frame.unit_m < -1e-3:
-                return pose, frame
-    pose = forward_kinematics(sk, motion.values, nodes=frame_nodes(sk))
-    return pose, task_frame(motion, pose=pose)
+    frame = task_frame(motion, pose=pose)
+    if len(keep) == motion.n_frames:
+        return pose, frame
+    toes = {side: f.toe or f.toe_tip or f.ankle for side, f in find_feet(sk).items()}
+    lower, upper = {}, {}
+    for side, toe in toes.items():
+        p = pose.position(toe)
+        d = np.linalg.norm(p - p[0], axis=1)
+        chord = np.linalg.norm(np.diff(p, axis=0), axis=1)
+        reach = np.maximum(np.r_[chord, 0.0], np.r_[0.0, chord])
+        lower[side] = float(d.max())
+        upper[side] = float((d + 1.5 * reach).max())
+    a, b = sorted(toes, key=lambda k: lower[k])
+    # safe when the stiller foot's upper bound stays below the other's lower bound
+    if (upper[a] - lower[b]) * frame.unit_m < -1e-3:
+        return pose, frame
+    exact = forward_kinematics(sk, motion.values, nodes=toes.values())
+    moved = {}
+    for side, toe in toes.items():
+        p = exact.position(toe)
+        moved[side] = float(np.linalg.norm(p - p[0], axis=1).max())
+    # the rest of the frame (frame 0) and the hands (last frame) are in the subsample
+    return pose, task_frame(motion, pose=pose, support=min(moved, key=lambda k: moved[k]))
 
 
 def hand_effectors(motion: Motion, sub: tuple[np.ndarray, Any] | None = None
