@@ -10,6 +10,7 @@ layout (joints in hierarchy order, each joint's channels in declared order).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -59,8 +60,15 @@ class Channel:
 
     @staticmethod
     def from_bvh(joint: str, keyword: str) -> Channel:
-        kind, axis = BVH_CHANNELS[keyword]
-        return Channel(name=f"{joint}.{keyword}", joint=joint, kind=kind, axis=axis)
+        return _bvh_channel(joint, keyword)
+
+
+@lru_cache(maxsize=16384)
+def _bvh_channel(joint: str, keyword: str) -> Channel:
+    """Channels are immutable values: one object per (joint, keyword) serves every
+    skeleton that has that joint (a folder of CMU files repeats the same 96)."""
+    kind, axis = BVH_CHANNELS[keyword]
+    return Channel(name=f"{joint}.{keyword}", joint=joint, kind=kind, axis=axis)
 
 
 @dataclass(frozen=True, eq=False)

@@ -34,8 +34,7 @@ def decimal_encoding(values, max_decimals, neg_zero):  # pragma: no cover - comp
             a = abs(v)
             if not a < _INT_LIMIT:  # also NaN and inf
                 return -1, np.empty(0, dtype=np.int32)
-            if a > biggest:
-                biggest = a
+            biggest = max(biggest, a)
             while np.round(v * scale) / scale != v:
                 d += 1
                 if d > max_decimals:

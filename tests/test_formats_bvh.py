@@ -462,3 +462,40 @@ def test_fast_path_is_exact_or_declines():
     for tok in (b"9007199254740993", b"99999999999999999.9", b"123456789012345678901",
                 b"18446744073709551617", b"0.0000000000000000001"):
         assert _fast_values(tok, 1, 1) is None, tok
+
+
+def _skeleton_tuple(sk):
+    return [(j.name, j.parent, j.offset.tolist(), j.channels,
+             None if j.end_site is None else j.end_site.tolist()) for j in sk.joints]
+
+
+def test_fast_hierarchy_equals_the_checking_parser_or_declines(all_bvh_files, cmu_lines):
+    """The one-pass hierarchy reader gives the checking parser's skeleton on every
+    real file, and declines (None) every malformed variant, so that the checking
+    parser names the error."""
+    from store.formats.bvh import _fast_hierarchy, _parse_hierarchy, _Tokens
+
+    def head(text: str) -> str:
+        return text[: text.index("MOTION")]
+
+    for path in all_bvh_files:
+        text = head(path.read_text(encoding="utf-8-sig"))
+        fast = _fast_hierarchy(text)
+        assert fast is not None, path.name
+        assert _skeleton_tuple(fast) == _skeleton_tuple(_parse_hierarchy(_Tokens(text, str(path), 1)))
+    good = head("\n".join(cmu_lines))
+    assert _fast_hierarchy(good) is not None
+    broken = {
+        "dropped brace": good.replace("{", "", 3),
+        "extra brace": good + "}\n",
+        "duplicate name": good.replace("JOINT RightLeg", "JOINT LeftLeg"),
+        "unknown channel": good.replace("Yrotation", "Yrotaton", 1),
+        "count too big": good.replace("CHANNELS 3", "CHANNELS 4", 1),
+        "nan offset": good.replace("OFFSET", "OFFSET nan", 1),
+        "second end site": good.replace("End Site", "End Site {\nOFFSET 0 0 0\n}\nEnd Site", 1),
+        "second root": good + "ROOT X\n{\nOFFSET 0 0 0\n}\n",
+        "no hierarchy": good.replace("HIERARCHY", "HIERARCHIE"),
+        "cut short": good[: len(good) // 2],
+    }
+    for label, text in broken.items():
+        assert _fast_hierarchy(text) is None, label

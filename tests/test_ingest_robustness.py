@@ -269,8 +269,8 @@ def test_ingest_shortcuts_give_the_all_frames_answers(all_bvh_files):
     BVH file here the answers equal the plain all-frames, all-joints computation."""
     from analysis import DEFAULT_PARAMS
     from retarget import final_effector_task_m, forward_kinematics, task_frame, with_units
-    from store._ingest import HAND_ROLES, IngestOptions, prepare_file
     from store._analyse import resolve_skip_frames
+    from store._ingest import HAND_ROLES, IngestOptions, prepare_file
     from store.formats import bvh
 
     options = IngestOptions(params=DEFAULT_PARAMS, param_set_id=1)
