@@ -541,28 +541,45 @@ def _pool(jobs: int, initializer: Callable, initargs: tuple) -> Any:
             gc.unfreeze()
 
 
+#: Task functions that have run in this process: its imports and compiled kernels are
+#: loaded, so workers forked from it start warm.
+_WARMED: set[Callable] = set()
+
+
 def _results(func: Callable, items: Sequence, jobs: int, initializer: Callable,
              initargs: tuple, teardown: list[threading.Thread] | None = None) -> Iterator:
     """``func`` over ``items``, in worker processes when ``jobs > 1``.
 
-    The first item is always done in this process: it warms the code paths (imports,
-    numba caches) that forked workers then inherit.  With ``teardown`` given, the pool
-    is shut down by a thread appended to it once every result is in (stopping and
-    joining the workers takes 5-13 ms, which then overlaps the caller's last commit);
-    the caller joins it.  An interrupted iteration terminates the pool at once.
+    The first item is done in this process.  In a fresh process it runs before the
+    workers are forked: it loads the code (imports, numba caches) that they then
+    inherit instead of loading it each.  Once a process is warm, the workers are forked
+    first and start on the rest while this process does the first item (5-15 ms of
+    pool start-up hidden).  With ``teardown`` given, the pool is shut down by a thread
+    appended to it once every result is in (stopping and joining the workers takes
+    5-13 ms, which then overlaps the caller's last commit); the caller joins it.  An
+    interrupted iteration terminates the pool at once.
     """
     if not items:
         return
     initializer(*initargs)
-    yield func(items[0])
     rest = items[1:]
-    if jobs <= 1 or len(rest) <= 1:
-        for item in rest:
-            yield func(item)
-        return
+    parallel = jobs > 1 and len(rest) > 1
+    if not parallel or func not in _WARMED:
+        yield func(items[0])
+        _WARMED.add(func)
+        if not parallel:
+            for item in rest:
+                yield func(item)
+            return
+        first_done = True
+    else:
+        first_done = False
     pool = _pool(min(jobs, len(rest)), initializer, initargs)
     try:
-        for i, result in enumerate(pool.imap_unordered(func, rest, chunksize=1), start=1):
+        results = pool.imap_unordered(func, rest, chunksize=1)
+        if not first_done:
+            yield func(items[0])
+        for i, result in enumerate(results, start=1):
             if i == len(rest) and teardown is not None:
                 # every task is done: the workers can go while the caller commits
                 thread = threading.Thread(target=pool.terminate, name="motionlib-pool-teardown")
