@@ -9,8 +9,11 @@ the calling process commits).  The time covers the whole call: starting the work
 hashing, parsing, dropping T-pose frames, unit guesses, SMSR of every channel, final
 hand positions in the task frame (forward kinematics), Parquet frames and the DuckDB
 commit (fsynced).  Module imports are done before timing, for both sides.  The figure
-is the best of ``N`` repeats (the 2 cores are shared with other work).  Target: ingest
->= 2x pybvh's parse-only MB/s with 2 cores.
+is the best of ``N`` repeats (the 2 cores are shared with other work).  All repeats run
+in one process, so from the second on its compiled kernels are loaded, as in any
+long-running process (which then also forks its workers before doing its first file);
+the first, cold run is printed as well.  Target: ingest >= 2x pybvh's parse-only MB/s
+with 2 cores.
 """
 
 from __future__ import annotations
@@ -85,13 +88,16 @@ def main() -> None:
     pybvh_mb = sum(f.stat().st_size for f in usable) / 1e6
 
     rows = []
-    for jobs in sorted({1, args.jobs}):
+    cold = None
+    for jobs in sorted({1, args.jobs}, reverse=True):
         best = None
         for _ in range(args.repeats):
             run = _ingest_once(files, jobs)
+            cold = run[0] if cold is None else cold
             if best is None or run[0] < best[0]:
                 best = run
         rows.append((jobs, *best))
+    rows.reverse()
 
     pybvh_rate = pybvh_mb / pybvh_s
     print(f"files: {len(files)} BVH ({size_mb:.2f} MB), best of {args.repeats}")
@@ -105,6 +111,9 @@ def main() -> None:
               f"ratio {rate / pybvh_rate:.2f}x")
         for f in failed:
             print(f"   failed: {f['error']}")
+    print(f"first run of the process (kernels other than the parser not yet loaded), "
+          f"--jobs {args.jobs}: {cold * 1e3:.0f} ms, "
+          f"ratio {size_mb / cold / pybvh_rate:.2f}x")
     best_rate = size_mb / min(r[1] for r in rows)
     print(f"best ratio vs pybvh parse-only: {best_rate / pybvh_rate:.2f}x (target >= 2x)")
 
