@@ -2,8 +2,9 @@
 
 Usage: ``python benchmarks/bench_fk.py [--repeats N] [--naive-frames N] [DATA_DIR]``
 
-* FK of a 10,000-frame, 31-joint motion (CMU 02_06 tiled): the vectorised
-  :func:`retarget.forward_kinematics` against a plainly written per-frame, per-joint
+* FK of a 10,000-frame, 31-joint motion (CMU 02_06 tiled):
+  :func:`retarget.forward_kinematics` (positions from the compiled frame-by-frame pass;
+  orientations, assembled on request, from the vectorised numpy pass) against a plainly written per-frame, per-joint
   loop (numpy 3x3 matrices).  The loop runs on ``--naive-frames`` frames (default
   1,000) and is scaled to 10,000 frames (it is linear in frames); both results are
   compared on those frames.  Target: well under 0.1 s.
@@ -103,7 +104,7 @@ def main() -> None:
     ref = naive_fk(sk, values[:n])
     naive = (time.perf_counter() - t0) * len(values) / n
     diff = np.abs(forward_kinematics(sk, values[:n]).positions[:, : len(sk.joints)] - ref).max()
-    print(f"FK vectorised, 10,000 frames : best {best * 1e3:7.1f} ms   median {med * 1e3:7.1f} ms"
+    print(f"FK positions, 10,000 frames  : best {best * 1e3:7.1f} ms   median {med * 1e3:7.1f} ms"
           f"   (target well under 100 ms)")
     print(f"FK naive per-frame loop      : {naive * 1e3:7.0f} ms for 10,000 frames "
           f"(measured on {n}, linear)   ratio {naive / best:5.0f}x   max |diff| {diff:.1e}")
