@@ -8,12 +8,15 @@ Layout of a frames file (``<lib>/frames/<batch>.parquet``), long format::
 
 Every motion is exactly one row group (C+1 rows), so reading a motion reads one row
 group; the catalog records ``(frames_file, frames_row_group)``.  Storage is lossless
-(an export reproduces the parsed numbers bit for bit): a motion whose samples are all
-exact decimals with at most 6 places (what text formats print; CMU BVH has 4) is stored
-as int32 ``k`` with ``value = k / 10**decimals`` (DELTA_BINARY_PACKED + zstd(1), about
-1.6 bytes per value on CMU data and 5x faster to write than the float encoding); other
-motions (computed variants) as float64 with BYTE_STREAM_SPLIT + zstd(1).  Files written
-before the integer encoding (float rows only) are still read.
+(an export reproduces the parsed numbers bit for bit), decided channel by channel: a
+channel whose samples are all exact decimals with at most 6 places (what text formats
+print; CMU BVH has up to 4) is an int32 row ``k`` with ``value = k / 10**decimals``
+(DELTA_BINARY_PACKED + zstd, 1.52 bytes per value on the 23 CMU takes); a channel
+that was computed (a MoM or synthetic variant changes some channels and keeps the
+others as printed) is a float64 row with BYTE_STREAM_SPLIT + zstd.  Per-channel rows
+made a synthetic library's frames 2.4x smaller than all-float rows for any motion
+with one computed channel.  Files written before the integer encoding (float rows
+only) are still read.
 
 Files are written under a temporary name, fsynced and renamed into place before the
 catalog transaction that references them commits; a crash in between leaves an
@@ -90,28 +93,22 @@ def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Ta
     values = np.asarray(values, dtype=np.float64)
     times = np.asarray(times, dtype=np.float64)
     n_frames, n_channels = values.shape
-    # one compiled pass finds the smallest exact decimal count and the integers
+    # one compiled pass: per channel the smallest exact decimal count, and the integers
     decimals, k = decimal_encoding(np.ascontiguousarray(values), MAX_DECIMALS, NEG_ZERO)
-    decimals = None if decimals < 0 else int(decimals)
-    # Column-major flattening: row r (channel r-1) is a contiguous slice of samples.
-    if decimals is None:
-        flat = np.concatenate([times, values.T.reshape(-1)])
-        offsets = np.arange(n_channels + 2, dtype=np.int32) * n_frames
-        floats = pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, pa.float64()),
-                                          type=SCHEMA.field("values").type)
-        ints = pa.nulls(n_channels + 1, SCHEMA.field("ivalues").type)
-        dec = np.full(n_channels + 1, -1, dtype=np.int8)
-    else:
-        # the time row stays float; channel rows are integers
-        f_off = np.r_[0, np.full(n_channels + 1, n_frames)].astype(np.int32)
-        floats = pa.ListArray.from_arrays(pa.array(f_off), pa.array(times, pa.float64()),
-                                          type=SCHEMA.field("values").type,
-                                          mask=pa.array(np.r_[False, np.ones(n_channels, bool)]))
-        i_off = np.r_[0, 0, np.arange(1, n_channels + 1) * n_frames].astype(np.int32)
-        ints = pa.ListArray.from_arrays(pa.array(i_off), pa.array(k, pa.int32()),
-                                        type=SCHEMA.field("ivalues").type,
-                                        mask=pa.array(np.r_[True, np.zeros(n_channels, bool)]))
-        dec = np.r_[-1, np.full(n_channels, decimals)].astype(np.int8)
+    dec = np.r_[-1, decimals].astype(np.int8)  # the time row stays float
+    is_int = dec >= 0
+    # Column-major flattening: each row's samples are a contiguous slice.
+    lengths = np.full(n_channels + 1, n_frames, dtype=np.int32)
+    f_off = np.zeros(n_channels + 2, dtype=np.int32)
+    np.cumsum(np.where(is_int, 0, lengths), out=f_off[1:])
+    i_off = np.zeros(n_channels + 2, dtype=np.int32)
+    np.cumsum(np.where(is_int, lengths, 0), out=i_off[1:])
+    float_cols = np.flatnonzero(~is_int[1:])
+    flat = np.concatenate([times, values[:, float_cols].T.reshape(-1)])
+    floats = pa.ListArray.from_arrays(pa.array(f_off), pa.array(flat, pa.float64()),
+                                      type=SCHEMA.field("values").type, mask=pa.array(is_int))
+    ints = pa.ListArray.from_arrays(pa.array(i_off), pa.array(k, pa.int32()),
+                                    type=SCHEMA.field("ivalues").type, mask=pa.array(~is_int))
     return pa.Table.from_arrays([
         pa.array(np.full(n_channels + 1, motion_id, dtype=np.int64)),
         pa.array(np.arange(-1, n_channels, dtype=np.int32)),

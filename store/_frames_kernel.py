@@ -16,39 +16,55 @@ _INT_LIMIT = 2.0**31 - 1
 
 @njit(cache=True)
 def decimal_encoding(values, max_decimals, neg_zero):  # pragma: no cover - compiled
-    """``(d, k)``: the smallest ``d <= max_decimals`` with every ``values[f, c] ==
-    k / 10**d`` for int32 ``k`` (``k`` channel-major, -0.0 as ``neg_zero``), or
-    ``(-1, empty)`` when there is none.
+    """``(decimals, k)`` per channel of ``values`` (n_frames, n_channels).
+
+    ``decimals[c]`` is the smallest ``d <= max_decimals`` with every ``values[f, c] ==
+    k / 10**d`` for an int32 ``k``, or -1 when there is none (the channel is stored as
+    float64).  ``k`` holds the integers of the exact channels, channel after channel
+    (-0.0 as ``neg_zero``).
 
     A value exact at ``d`` is exact at every larger ``d`` (``k * 10**(e-d) / 10**e`` is
-    the same rational, so the same nearest double), so one running ``d`` over the
-    samples finds the smallest ``d`` that suits them all.
+    the same rational, so the same nearest double), so one running ``d`` over a
+    channel's samples finds the smallest ``d`` that suits them all.
     """
     n_frames, n_channels = values.shape
-    d = 0
-    scale = 1.0
-    biggest = 0.0
-    for f in range(n_frames):
-        for c in range(n_channels):
+    decimals = np.full(n_channels, -1, dtype=np.int64)
+    n_exact = 0
+    for c in range(n_channels):
+        d = 0
+        scale = 1.0
+        biggest = 0.0
+        exact = True
+        for f in range(n_frames):
             v = values[f, c]
             a = abs(v)
             if not a < _INT_LIMIT:  # also NaN and inf
-                return -1, np.empty(0, dtype=np.int32)
-            biggest = max(biggest, a)
+                exact = False
+                break
+            if a > biggest:
+                biggest = a
             while np.round(v * scale) / scale != v:
                 d += 1
                 if d > max_decimals:
-                    return -1, np.empty(0, dtype=np.int32)
+                    exact = False
+                    break
                 scale = 10.0**d
-    if not np.round(biggest * scale) < _INT_LIMIT:
-        return -1, np.empty(0, dtype=np.int32)
-    out = np.empty(n_frames * n_channels, dtype=np.int32)
+            if not exact:
+                break
+        if exact and np.round(biggest * scale) < _INT_LIMIT:
+            decimals[c] = d
+            n_exact += 1
+    out = np.empty(n_exact * n_frames, dtype=np.int32)
+    base = 0
     for c in range(n_channels):
-        base = c * n_frames
+        if decimals[c] < 0:
+            continue
+        scale = 10.0 ** decimals[c]
         for f in range(n_frames):
             v = values[f, c]
             if v == 0.0 and np.signbit(v):
                 out[base + f] = neg_zero
             else:
                 out[base + f] = np.int32(np.round(v * scale))
-    return d, out
+        base += n_frames
+    return decimals, out

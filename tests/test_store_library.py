@@ -196,36 +196,39 @@ def _reference_decimals(values: np.ndarray, max_decimals: int = 6) -> int | None
 
 
 def test_decimal_encoding_kernel_matches_the_plain_numpy_search(shared_data):
-    """The compiled pass finds the same smallest decimal count as trying each count on
-    the whole array, gives k with k / 10**d == value, and refuses what int32 cannot hold."""
+    """Per channel, the compiled pass finds the same smallest decimal count as trying
+    each count on the whole column, gives k with k / 10**d == value, and leaves as
+    float what int32 cannot hold exactly."""
     from store._frames import MAX_DECIMALS, NEG_ZERO
     from store._frames_kernel import decimal_encoding
     from store.formats import bvh
 
     cmu = bvh.load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh").values
     rng = np.random.default_rng(7)
-    cases = {
-        "cmu": cmu,
-        "integers": np.round(cmu),
-        "two places": np.round(cmu, 2),
-        "six places": np.round(rng.uniform(-2000, 2000, (50, 4)), 6),
-        "seven places": np.round(rng.uniform(-1, 1, (50, 4)), 7),
-        "noisy": cmu + rng.normal(0, 1e-3, cmu.shape),
-        "too big for int32 at 4 places": np.array([[250000.0001, 1.0]]),
-        "nan": np.array([[1.5, np.nan]]),
-        "inf": np.array([[np.inf, 0.0]]),
-        "signed zeros": np.array([[-0.0, 0.0], [0.25, -0.0]]),
+    columns = {
+        "cmu": cmu[:, 5],
+        "integers": np.round(cmu[:, 6]),
+        "two places": np.round(rng.uniform(-100, 100, len(cmu)), 2),
+        "six places": np.round(rng.uniform(-2000, 2000, len(cmu)), 6),
+        "seven places": np.round(rng.uniform(-1, 1, len(cmu)), 7),
+        "noisy": cmu[:, 8] + rng.normal(0, 1e-3, len(cmu)),
+        "too big for int32 at 4 places": np.full(len(cmu), 250000.0001),
+        "nan": np.where(np.arange(len(cmu)) == 9, np.nan, 1.5),
+        "inf": np.where(np.arange(len(cmu)) == 0, np.inf, 0.0),
+        "signed zeros": np.where(np.arange(len(cmu)) % 3 == 0, -0.0, 0.25),
     }
-    for label, values in cases.items():
-        d, k = decimal_encoding(np.ascontiguousarray(values), MAX_DECIMALS, NEG_ZERO)
-        expected = _reference_decimals(values)
-        assert (None if d < 0 else d) == expected, label
-        if expected is not None:
-            k = k.reshape(values.shape[1], values.shape[0]).T  # channel-major
-            zero_neg = (values == 0) & np.signbit(values)
-            assert np.array_equal(k == NEG_ZERO, zero_neg), label
-            assert np.array_equal(np.where(zero_neg, 0, k) / 10.0**d, values), label
-    assert _reference_decimals(cmu) == 4  # CMU prints 4 decimals
+    values = np.column_stack(list(columns.values()))
+    d, k = decimal_encoding(np.ascontiguousarray(values), MAX_DECIMALS, NEG_ZERO)
+    expected = [_reference_decimals(col) for col in columns.values()]
+    assert [None if x < 0 else int(x) for x in d] == expected
+    assert expected[:4] == [4, 0, 2, 6] and expected[4:9] == [None] * 5
+    exact = [i for i, e in enumerate(expected) if e is not None]
+    k = k.reshape(len(exact), len(cmu))
+    for row, c in zip(k, exact):
+        col = values[:, c]
+        zero_neg = (col == 0) & np.signbit(col)
+        assert np.array_equal(row == NEG_ZERO, zero_neg), c
+        assert np.array_equal(np.where(zero_neg, 0, row) / 10.0 ** d[c], col), c
 
 
 def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, shared_data):
@@ -237,7 +240,10 @@ def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, 
     assert np.any((cmu.values == 0) & np.signbit(cmu.values))  # and "-0.0000" in places
     sci = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
     noisy = cmu.values + np.random.default_rng(1).normal(0, 1e-3, cmu.values.shape)
-    motions = [(cmu.times, cmu.values), (sci.times, sci.values), (cmu.times, noisy)]
+    mixed = cmu.values.copy()  # a variant: three channels computed, the rest as printed
+    mixed[:, [3, 40, 41]] *= 1.0 + 1e-9
+    motions = [(cmu.times, cmu.values), (sci.times, sci.values), (cmu.times, noisy),
+               (cmu.times, mixed)]
     name = write_batch(tmp_path, [motion_table(i, t, v) for i, (t, v) in enumerate(motions)])
     reader = FrameReader(tmp_path)
     for i, (t, v) in enumerate(motions):
@@ -246,10 +252,13 @@ def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, 
     import pyarrow.parquet as pq
 
     stored = pq.read_table(tmp_path / "frames" / name, columns=["motion_id", "decimals"])
-    per_motion = {m: set(stored.filter(pa.compute.equal(stored["motion_id"], m))["decimals"]
-                         .to_pylist()) for m in range(3)}
-    assert per_motion[0] == {-1, 4}  # CMU: integer rows with 4 decimals (time row float)
-    assert per_motion[2] == {-1}     # noisy: float rows
+    per_motion = {m: stored.filter(pa.compute.equal(stored["motion_id"], m))["decimals"]
+                  .to_pylist() for m in range(4)}
+    # CMU: every channel an integer row (at most 4 decimals), the time row float
+    assert per_motion[0][0] == -1 and min(per_motion[0][1:]) >= 0 and max(per_motion[0]) == 4
+    assert set(per_motion[2]) == {-1}     # noisy: float rows
+    # the variant: float rows for the computed channels only (channel c is row c + 1)
+    assert [r - 1 for r, d in enumerate(per_motion[3]) if d < 0] == [-1, 3, 40, 41]
     chunks = pq.ParquetFile(tmp_path / "frames" / name).metadata.row_group(0)
     encodings = {chunks.column(i).path_in_schema: chunks.column(i).encodings
                  for i in range(chunks.num_columns)}
