@@ -602,13 +602,17 @@ def default_jobs() -> int:
 #: 3, 225 ms with the fixed-size chunks used before (noise about +-10 ms).
 CHUNK_SHARE = 1.5
 MIN_CHUNK_BYTES = 1 << 20
+#: A worker holds its whole chunk in memory until it writes the chunk's frames file, so
+#: a chunk of a large ingest stops at this many source bytes (besides BATCH_MOTIONS files).
+MAX_CHUNK_BYTES = 128 << 20
 
 
 def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[list[tuple[Path, int]]]:
     """Worker tasks: the smallest file alone first (it warms the writer process, whose
     state forked workers inherit), then the rest largest first in chunks that shrink
     as the bytes left shrink (guided self-scheduling), so that the workers run out of
-    work at nearly the same time: a large chunk at the end would leave a core idle."""
+    work at nearly the same time: a large chunk at the end would leave a core idle.
+    A chunk has at most ``max_files`` files and MAX_CHUNK_BYTES source bytes."""
     if not items:
         return []
     sized = sorted(((it, _size(it[0])) for it in items), key=lambda x: x[1])
@@ -616,7 +620,11 @@ def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[li
     left = sum(size for _, size in sized[1:])
     current: list[tuple[Path, int]] = []
     current_bytes = 0
-    target = max(MIN_CHUNK_BYTES, left / (jobs * CHUNK_SHARE))
+
+    def target_bytes() -> float:
+        return min(MAX_CHUNK_BYTES, max(MIN_CHUNK_BYTES, left / (jobs * CHUNK_SHARE)))
+
+    target = target_bytes()
     for item, size in reversed(sized[1:]):
         current.append(item)
         current_bytes += size
@@ -624,7 +632,7 @@ def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[li
             chunks.append(current)
             left -= current_bytes
             current, current_bytes = [], 0
-            target = max(MIN_CHUNK_BYTES, left / (jobs * CHUNK_SHARE))
+            target = target_bytes()
     if current:
         chunks.append(current)
     return chunks

@@ -297,3 +297,31 @@ def test_ingest_shortcuts_give_the_all_frames_answers(all_bvh_files):
             np.testing.assert_allclose(stored[role], expected, rtol=0, atol=1e-12, err_msg=str(path))
         checked += 1
     assert checked >= 23  # every CMU take at least
+
+
+def test_chunks_cover_every_file_once_and_shrink(tmp_path, monkeypatch):
+    """Worker tasks: the smallest file alone first, then every other file exactly once,
+    largest first, in chunks that shrink with the bytes left and respect the caps."""
+    import store._ingest as ingest_mod
+
+    rng = np.random.default_rng(3)
+    sizes = rng.integers(1_000, 400_000, 60)
+    items = []
+    for i, size in enumerate(sizes):
+        f = tmp_path / f"m{i:02d}.bvh"
+        f.write_bytes(b"x" * int(size))
+        items.append((f, i))
+    monkeypatch.setattr(ingest_mod, "MIN_CHUNK_BYTES", 100_000)
+    monkeypatch.setattr(ingest_mod, "MAX_CHUNK_BYTES", 2_000_000)
+    chunks = ingest_mod._chunks(items, 2, 8)
+    assert chunks[0] == [items[int(np.argmin(sizes))]]
+    flat = [it for c in chunks for it in c]
+    assert sorted(i for _, i in flat) == list(range(60))
+    order = [int(sizes[i]) for _, i in flat[1:]]
+    assert order == sorted(order, reverse=True)  # largest first
+    totals = [sum(int(sizes[i]) for _, i in c) for c in chunks[1:]]
+    assert all(len(c) <= 8 for c in chunks)
+    # a chunk closes at the first file that reaches its target, so it exceeds the cap by
+    # at most one file
+    assert all(t < 2_000_000 + 400_000 for t in totals)
+    assert totals[0] > 2 * totals[-2]  # guided: later chunks are smaller
