@@ -41,8 +41,7 @@ def decimal_encoding(values, max_decimals, neg_zero):  # pragma: no cover - comp
             if not a < _INT_LIMIT:  # also NaN and inf
                 exact = False
                 break
-            if a > biggest:
-                biggest = a
+            biggest = max(biggest, a)
             while np.round(v * scale) / scale != v:
                 d += 1
                 if d > max_decimals:

@@ -26,7 +26,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -41,6 +41,9 @@ from retarget import Channel, Motion
 
 from ._analyse import analyse_motion, resolve_skip_frames
 from ._library import Library
+
+if TYPE_CHECKING:
+    from ._writer import CatalogRows
 
 #: Extensions a folder walk picks up; ``.asf`` is a skeleton (read with its ``.amc``).
 _WALK_SKIP = {".asf"}
@@ -77,8 +80,8 @@ class PreparedMotion:
     #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
     motion_id: int | None = None
     frames: tuple[str, int] | None = None
-    #: The catalog rows (``store._writer.CatalogRows``), computed by the worker.
-    catalog: Any = None
+    #: The catalog rows, computed by the worker (see _slim).
+    catalog: CatalogRows | None = None
 
     @property
     def name(self) -> str:

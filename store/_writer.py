@@ -204,8 +204,8 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
                                 if r.skeleton is not None else None),
                    frames_file=p.frames[0] if preassigned else "",
                    frames_row_group=p.frames[1] if preassigned else i, ingested_at=now)
-        for k in motions:
-            motions[k].append(row[k])
+        for k, column in motions.items():
+            column.append(row[k])
         ids = [chan_id[key] for key in r.channel_keys]
         n_chan.append(len(ids))
         name_ids.extend(ids)
