@@ -159,7 +159,7 @@ def main() -> None:
             print(f"sources: {len(bases)} CMU trials ingested in {res.seconds:.1f} s")
 
             start = time.perf_counter()
-            done = frames = 0
+            frames = 0
             gen_s = prep_s = commit_s = 0.0
             pending = []
             last = start
@@ -168,12 +168,12 @@ def main() -> None:
                      for i in range(0, args.n, CHUNK)]
             results = _results(_make_chunk, tasks, args.jobs, _init,
                                (bases, base_ids, pid, args.seed, lib.path))
-            for g, p, prepared in (item for chunk in results for item in chunk):
+            items = (item for chunk in results for item in chunk)
+            for done, (g, p, prepared) in enumerate(items, start=1):
                 gen_s += g
                 prep_s += p
                 pending.append(prepared)
                 frames += prepared.motion.n_frames
-                done += 1
                 if len(pending) >= BATCH:
                     t0 = time.perf_counter()
                     lib.commit_batch(pending)

@@ -150,14 +150,17 @@ class KinematicBase:
                 g[1].append([c for c, _ in cols])
         fk_groups = tuple((o, np.array(js), np.array(cs)) for o, (js, cs) in by_order.items())
         trans = [(j, _AXIS[axis], c) for c, (j, kind, axis, _) in enumerate(owners) if kind == POSITION]
-        for key, value in dict(names=names, _sign=sign, _mask=mask, _joint=joint_of,
-                               _parent=parent_of, _amat=a_mats, _axis=axis_idx,
-                               _groups=groups, n_channels=col, _fk_groups=fk_groups, _trans=trans,
-                               _parents=np.array([jt.parent for jt in joints]),
-                               _offsets=np.array([jt.offset for jt in joints]),
-                               _axes_a=[(j, jt.axis) for j, jt in enumerate(joints) if jt.axis is not None],
-                               _ends=np.array(ends, dtype=np.int64),
-                               _end_offsets=np.array([joints[j].end_site for j in ends]).reshape(-1, 3)).items():
+        fields = {
+            "names": names, "_sign": sign, "_mask": mask, "_joint": joint_of,
+            "_parent": parent_of, "_amat": a_mats, "_axis": axis_idx, "_groups": groups,
+            "n_channels": col, "_fk_groups": fk_groups, "_trans": trans,
+            "_parents": np.array([jt.parent for jt in joints]),
+            "_offsets": np.array([jt.offset for jt in joints]),
+            "_axes_a": [(j, jt.axis) for j, jt in enumerate(joints) if jt.axis is not None],
+            "_ends": np.array(ends, dtype=np.int64),
+            "_end_offsets": np.array([joints[j].end_site for j in ends]).reshape(-1, 3),
+        }
+        for key, value in fields.items():
             object.__setattr__(self, key, value)
 
     # ------------------------------------------------------------------ one posture

@@ -346,10 +346,13 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
     com_in = balance.com(pose_in)
     edge_range = EDGE_RANGE_M / unit
     edges = _near_edges(all_edges, [com_in[last, balance.floor_axes]], edge_range)
-    prob_kw = dict(kb=kb, base_values=motion.values[-1].copy(), support_pose=sup_pose,
-                   effector=kb.index(effector), target=target, closure_points=closure, closure_mask=closure_mask,
-                   closure_targets=pose_in.positions[last, closure], com_weights=balance.com_weights(kb.names),
-                   floor_axes=balance.floor_axes, scale=unit * 1000.0)
+    prob_kw = {
+        "kb": kb, "base_values": motion.values[-1].copy(), "support_pose": sup_pose,
+        "effector": kb.index(effector), "target": target, "closure_points": closure,
+        "closure_mask": closure_mask, "closure_targets": pose_in.positions[last, closure],
+        "com_weights": balance.com_weights(kb.names), "floor_axes": balance.floor_axes,
+        "scale": unit * 1000.0,
+    }
     support_rot = pose_in.rotation(support_idx) if support_idx is not None else None
 
     repairs: list[str] = []

@@ -22,6 +22,7 @@ domain objects of ``retarget``.
 from __future__ import annotations
 
 from datetime import datetime
+from typing import ClassVar
 
 from sqlalchemy import (
     ARRAY,
@@ -137,7 +138,7 @@ class ChannelRow(Base):
     idx: Mapped[int] = mapped_column(Integer, nullable=False)
     name_id: Mapped[int] = mapped_column(Integer, nullable=False)
 
-    __mapper_args__ = {"primary_key": ["motion_id", "idx"]}
+    __mapper_args__: ClassVar[dict] = {"primary_key": ["motion_id", "idx"]}
 
 
 class ParamSetRow(Base):
@@ -191,7 +192,7 @@ class StructureRow(Base):
     boundary_times: Mapped[list[float]] = mapped_column(ARRAY(Double), nullable=False)
     boundary_values: Mapped[list[float]] = mapped_column(ARRAY(Double), nullable=False)
 
-    __mapper_args__ = {"primary_key": ["param_set_id", "motion_id", "channel_idx"]}
+    __mapper_args__: ClassVar[dict] = {"primary_key": ["param_set_id", "motion_id", "channel_idx"]}
 
 
 class EffectorRow(Base):

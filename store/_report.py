@@ -109,8 +109,8 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
     # (channel, string) pair counts of current motions = all rows minus the rows of the
     # (few) superseded motions: a plain GROUP BY is 3x faster than one filtered by a join
     counts: dict[tuple[int, int], int] = {}
-    for sign, cond in ((1, ""), (-1, "AND motion_id IN (SELECT id FROM motions "
-                                     "WHERE superseded_by IS NOT NULL)")):
+    superseded = "AND motion_id IN (SELECT id FROM motions WHERE superseded_by IS NOT NULL)"
+    for sign, cond in ((1, ""), (-1, superseded)):
         for nid, sid, n in con.execute(f"SELECT name_id, string_id, count(*) FROM structures "
                                        f"WHERE param_set_id = ? {cond} GROUP BY 1, 2", [ps]).fetchall():
             counts[(nid, sid)] = counts.get((nid, sid), 0) + sign * n

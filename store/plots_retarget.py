@@ -65,7 +65,7 @@ def _draw(ax: Any, motion: Any, frame: Any, effector: str, slices: int, title: s
     parents = pose.parents
     # Time slices over the final movement only (the last WINDOW_S seconds): a long trial
     # repeats its task, and slices over the whole of it pile up into an unreadable tangle.
-    start = max(0, motion.n_frames - 1 - int(round(WINDOW_S * motion.fps)))
+    start = max(0, motion.n_frames - 1 - round(WINDOW_S * motion.fps))
     frames = np.linspace(start, motion.n_frames - 1, max(slices, 1)).round().astype(int)
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 

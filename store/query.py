@@ -28,7 +28,6 @@ from __future__ import annotations
 import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Union
 
 from analysis import QueryError
 
@@ -205,7 +204,7 @@ class Not:
     item: Node
 
 
-Node = Union[Match, Count, Meta, And, Or, Not]
+Node = Match | Count | Meta | And | Or | Not
 
 _CMP = ("=", "!=", "<", "<=", ">", ">=")
 _STRING_RE = re.compile(r"[UDS]+")
@@ -514,17 +513,17 @@ class _Compiler:
         quant = n.quant  # type: ignore[union-attr]
         if isinstance(n, Count) and quant is None:
             col = _COUNT_COL[n.symbol]
-            return (f"SELECT s.motion_id FROM {self.src} s JOIN strings t ON t.id = s.string_id "
-                    f"{where} GROUP BY s.motion_id HAVING sum(t.{col}) {_SQL_CMP[n.op]} ?",
-                    [*base_p, n.value])
+            sql = (f"SELECT s.motion_id FROM {self.src} s JOIN strings t ON t.id = s.string_id "
+                   f"{where} GROUP BY s.motion_id HAVING sum(t.{col}) {_SQL_CMP[n.op]} ?")
+            return sql, [*base_p, n.value]
         str_sql, str_p = self.strings(n)
         if quant == "any":
             return f"SELECT s.motion_id {base} AND s.string_id IN ({str_sql})", [*base_p, *str_p]
         # all: the motion has matching channels and none of them fails
-        return (f"SELECT s.motion_id FROM {self.src} s LEFT JOIN ({str_sql}) r(id) "
-                f"ON r.id = s.string_id WHERE s.param_set_id = ? AND s.name_id IN ({names_sql}) "
-                f"GROUP BY s.motion_id HAVING count(r.id) = count(*)",
-                [*str_p, self.ps, *names_p])
+        sql = (f"SELECT s.motion_id FROM {self.src} s LEFT JOIN ({str_sql}) r(id) "
+               f"ON r.id = s.string_id WHERE s.param_set_id = ? AND s.name_id IN ({names_sql}) "
+               f"GROUP BY s.motion_id HAVING count(r.id) = count(*)")
+        return sql, [*str_p, self.ps, *names_p]
 
     def meta(self, n: Meta) -> tuple[str, list]:
         column, ftype = METADATA_FIELDS[n.field]
