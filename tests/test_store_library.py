@@ -128,6 +128,9 @@ def test_export_round_trip(lib_dir, tmp_path):
         # BVH and CSV are text (6 decimals); Parquet is exact
         atol = 0 if ext == ".parquet" else 5e-6 * max(1.0, float(np.abs(stored.values).max()))
         np.testing.assert_allclose(back.values, stored.values, rtol=0, atol=atol)
+        # CMU prints 4 decimals, so even the text exports give back the very same doubles,
+        # "-0.0000" included
+        assert back.values.tobytes() == stored.values.tobytes(), ext
     bvh = formats.load(tmp_path / "02_01.bvh")
     assert bvh.skeleton is not None
     np.testing.assert_allclose(bvh.skeleton.joints[1].offset, stored.skeleton.joints[1].offset)

@@ -585,7 +585,11 @@ def _baked(motion: Motion) -> tuple[Skeleton, np.ndarray]:
 
 def _fmt(x: float, precision: int) -> str:
     s = f"{x:.{precision}f}"
-    return "0" if float(s) == 0 else s.rstrip("0").rstrip(".") if "." in s else s
+    if float(s) == 0:
+        # "-0.0000" is common in BVH files: keep the sign of an exact zero, so that a
+        # parsed file exports bit for bit (a tiny value that rounds to zero prints "0")
+        return "-0" if x == 0 and math.copysign(1.0, x) < 0 else "0"
+    return s.rstrip("0").rstrip(".") if "." in s else s
 
 
 def dumps(motion: Motion, precision: int = 6) -> str:
@@ -622,8 +626,11 @@ def dumps(motion: Motion, precision: int = 6) -> str:
     if not isinstance(frame_time, float) or not math.isclose(frame_time * motion.fps, 1.0, rel_tol=1e-4):
         frame_time = 1.0 / motion.fps
     out += ["MOTION", f"Frames: {motion.n_frames}", f"Frame Time: {frame_time!r}"]
-    # %-formatting of whole rows is C code per row; '-0' becomes '0' so files diff cleanly
+    # %-formatting of whole rows is C code per row.  A tiny negative that rounds to zero
+    # prints as 0 (files diff cleanly), but an exact -0.0 (a parsed "-0.0000") keeps its
+    # sign, so that a parsed file exports bit for bit
     rounded = np.round(values, precision) + 0.0
+    rounded[(values == 0) & np.signbit(values)] = -0.0
     line = " ".join([f"%.{precision}f"] * values.shape[1])
     out += [line % tuple(row) for row in rounded.tolist()]
     return "\n".join(out) + "\n"

@@ -40,6 +40,12 @@ def _read(path: str) -> tuple[pa.Table, dict, int | None]:
         return table, meta, None
     try:
         table = pcsv.read_csv(path, convert_options=pcsv.ConvertOptions(strings_can_be_null=True))
+        whole = {f.name: pa.float64() for f in table.schema if pa.types.is_integer(f.type)}
+        if whole:
+            # A column of whole numbers is inferred as int64, which reads "-0" as 0: such
+            # columns are read again as doubles, so an exported "-0.0000" comes back as -0.0
+            table = pcsv.read_csv(path, convert_options=pcsv.ConvertOptions(
+                strings_can_be_null=True, column_types=whole))
     except FileNotFoundError as e:
         raise ParseError(path, None, "file does not exist") from e
     except pa.ArrowInvalid as e:
