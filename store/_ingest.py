@@ -122,7 +122,7 @@ def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAU
 
 
 #: Forward kinematics for the task frame runs on every FK_STRIDE-th frame (plus the last).
-FK_STRIDE = 8
+FK_STRIDE = 4
 
 
 def subsample_pose(motion: Motion) -> tuple[np.ndarray, Any]:
@@ -150,7 +150,7 @@ def _pose_and_frame(motion: Motion, sub: tuple[np.ndarray, Any] | None = None) -
     upper bound (sampled distance plus 1.5 x the neighbouring chords); when the
     stiller foot's upper bound does not stay below the other foot's lower bound, the
     choice could differ from the all-frames one, and the toes alone are computed on
-    every frame to decide (3 of the 31 BVH files here).  The positions that reach the
+    every frame to decide (9 of the 31 BVH files here).  The positions that reach the
     catalog equal the all-frames, all-joints result (a test checks every BVH file).
     """
     from retarget import find_feet, forward_kinematics, task_frame
