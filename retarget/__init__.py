@@ -16,7 +16,6 @@ from ._body import (
 from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, euler_to_matrix, forward_kinematics
 from ._ik import IKResult, chain_channels, interpolate_postures, solve_ik
 from ._model import AXES, BVH_CHANNELS, KINDS, POSITION, ROTATION, Channel, Joint, Motion, Skeleton
-from ._mom import DEFAULT_SETTINGS, MoMResult, MoMSettings, mom
 from ._rom import ROM_TABLE, RomLimits, read_rom_file, rom_limits
 from ._taskframe import TaskFrame, final_effector_task_m, frame_nodes, task_frame
 from ._units import UNITS, guess_unit_m, guess_up_axis, with_units
@@ -68,3 +67,19 @@ __all__ = [
     "task_frame",
     "with_units",
 ]
+
+#: Imported on first use: MoM's solvers need scipy.optimize (a third of a second to
+#: import), which commands that never retarget (ingest, search, ls, show) do not pay.
+_LAZY = {"DEFAULT_SETTINGS": "._mom", "MoMResult": "._mom", "MoMSettings": "._mom",
+         "mom": "._mom"}
+
+
+def __getattr__(name: str) -> object:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module, __name__), name)
+    globals()[name] = value
+    return value

@@ -21,9 +21,6 @@ from typing import TYPE_CHECKING, Any, Self
 import duckdb
 import numpy as np
 import pyarrow as pa
-import sqlalchemy as sa
-from duckdb_engine import ConnectionWrapper
-from sqlalchemy.pool import StaticPool
 
 from analysis import (
     ANALYSIS_VERSION,
@@ -140,7 +137,7 @@ class Library:
     con : duckdb.DuckDBPyConnection
         Raw DuckDB connection (bulk inserts, Arrow queries).
     engine : sqlalchemy.Engine
-        SQLAlchemy engine on the same database (migrations, ORM use).
+        SQLAlchemy engine on the same database (migrations, ORM use), made on first use.
     read_only : bool
     """
 
@@ -148,19 +145,33 @@ class Library:
         self.path = path
         self.con = con
         self.read_only = read_only
-        self.engine = sa.create_engine("duckdb://", creator=lambda: ConnectionWrapper(con.cursor()),
-                                       poolclass=StaticPool)
+        self._engine: Any = None
         self.frames = _frames.FrameReader(path)
         self._caches: dict[str, Any] | None = None
         #: Bumped by every write made through this object (batches, structures, parameter
         #: sets, migrations and other SQLAlchemy statements): ``store._search`` caches the
         #: library state per generation (DuckDB lets no other process write meanwhile).
         self.generation = 0
-        sa.event.listen(self.engine, "before_cursor_execute", lambda *_: self.bump_generation())
         #: Frames files removed at open (left by an interrupted writer).
         self.removed_orphans: list[str] = []
         #: Migrations applied at open.
         self.migrated: list[str] = []
+
+    @property
+    def engine(self) -> Any:
+        """The SQLAlchemy engine, created (and SQLAlchemy imported, ~0.2 s) on first use:
+        commands on an up-to-date library never need it."""
+        if self._engine is None:
+            import sqlalchemy as sa
+            from duckdb_engine import ConnectionWrapper
+            from sqlalchemy.pool import StaticPool
+
+            con = self.con
+            self._engine = sa.create_engine(
+                "duckdb://", creator=lambda: ConnectionWrapper(con.cursor()), poolclass=StaticPool)
+            sa.event.listen(self._engine, "before_cursor_execute",
+                            lambda *_: self.bump_generation())
+        return self._engine
 
     # ---------------------------------------------------------------- opening
     @classmethod
@@ -189,7 +200,10 @@ class Library:
             _frames.frames_dir(path).mkdir(parents=True, exist_ok=True)
         lib = cls(path, _connect(catalog, read_only), read_only)
         try:
-            todo = _migrate.pending(lib.engine)
+            # the common case, a library at the head revision, is told without Alembic
+            head = _migrate.quick_head()
+            at_head = head is not None and _migrate.quick_current(lib.con) == head
+            todo = [] if at_head else _migrate.pending(lib.engine)
             if todo:
                 if not migrate:
                     raise SchemaError(f"library {path} needs migrations {', '.join(todo)}; run "
@@ -203,7 +217,7 @@ class Library:
                     lib.migrated = migrated
                 else:
                     lib.migrated = _migrate.upgrade(lib.engine)
-            if not read_only and _migrate.current(lib.engine) == _migrate.head():
+            if not read_only and (at_head or _migrate.current(lib.engine) == _migrate.head()):
                 lib._ensure_param_set()
                 referenced = [r[0] for r in lib.con.execute(
                     "SELECT DISTINCT frames_file FROM motions").fetchall()]
@@ -215,7 +229,8 @@ class Library:
 
     def close(self) -> None:
         self.frames.close()
-        self.engine.dispose()
+        if self._engine is not None:
+            self._engine.dispose()
         try:
             self.con.close()
         except duckdb.Error:

@@ -8,14 +8,20 @@ on a connection of the process that already holds the library's DuckDB lock.
 from __future__ import annotations
 
 import io
+import re
 from pathlib import Path
-
-import sqlalchemy as sa
-from alembic import command
-from alembic.config import Config
-from alembic.script import ScriptDirectory
+from typing import TYPE_CHECKING, Any
 
 from analysis import SchemaError
+
+if TYPE_CHECKING:
+    import duckdb
+    import sqlalchemy as sa
+    from alembic.config import Config
+
+# Alembic and SQLAlchemy take a quarter of a second to import.  Opening a library that
+# is already at the head revision needs neither (see quick_head / quick_current), so
+# they are imported only where a migration is looked at or run.
 
 
 def script_location() -> Path:
@@ -25,8 +31,10 @@ def script_location() -> Path:
     return Path(migrations.__file__).resolve().parent
 
 
-def alembic_config(connection: sa.Connection | None = None, *, stdout=None) -> Config:
+def alembic_config(connection: sa.Connection | None = None, *, stdout: Any = None) -> Config:
     """An Alembic config built in code; ``connection`` is handed to ``env.py``."""
+    from alembic.config import Config
+
     cfg = Config(stdout=stdout or io.StringIO())
     cfg.set_main_option("script_location", str(script_location()))
     if connection is not None:
@@ -36,11 +44,15 @@ def alembic_config(connection: sa.Connection | None = None, *, stdout=None) -> C
 
 def revisions() -> list[str]:
     """All revision ids, oldest first."""
+    from alembic.script import ScriptDirectory
+
     script = ScriptDirectory.from_config(alembic_config())
     return [rev.revision for rev in reversed(list(script.walk_revisions()))]
 
 
 def head() -> str:
+    from alembic.script import ScriptDirectory
+
     script = ScriptDirectory.from_config(alembic_config())
     heads = script.get_heads()
     if len(heads) != 1:
@@ -54,6 +66,8 @@ def current(engine: sa.Engine) -> str | None:
     Reads ``alembic_version`` directly: Alembic's own lookup goes through reflection,
     which duckdb-engine does not support.
     """
+    import sqlalchemy as sa
+
     with engine.connect() as conn:
         exists = conn.execute(sa.text(
             "SELECT count(*) FROM information_schema.tables WHERE table_name = 'alembic_version'"
@@ -77,6 +91,8 @@ def pending(engine: sa.Engine) -> list[str]:
 
 def upgrade(engine: sa.Engine, revision: str = "head") -> list[str]:
     """Apply migrations up to ``revision``; returns the revisions applied."""
+    from alembic import command
+
     before = pending(engine)
     with engine.begin() as conn:
         command.upgrade(alembic_config(conn), revision)
@@ -92,8 +108,44 @@ def downgrade(engine: sa.Engine, revision: str) -> list[str]:
         return []
     if revision not in ("base", *revs) and not revision.startswith("-"):
         raise SchemaError(f"unknown revision {revision!r}; known: base, {', '.join(revs)}")
+    from alembic import command
+
     with engine.begin() as conn:
         command.downgrade(alembic_config(conn), revision)
     new = current(engine)
     end = revs.index(new) + 1 if new is not None else 0
     return list(reversed(revs[end:revs.index(cur) + 1]))
+
+
+_REVISION = re.compile(r"^revision\s*=\s*[\"']([^\"']+)[\"']\s*$", re.MULTILINE)
+_DOWN = re.compile(r"^down_revision\s*=\s*(?:None|[\"']([^\"']+)[\"'])\s*$", re.MULTILINE)
+
+
+def quick_head() -> str | None:
+    """:func:`head` read from the revision files' ``revision = "..."`` and
+    ``down_revision = ...`` lines, without importing Alembic; None when the files are
+    not that plain (a merge, a tuple of parents), and the caller asks Alembic.  A test
+    checks it equals :func:`head`."""
+    revs: set[str] = set()
+    parents: set[str] = set()
+    for path in (script_location() / "versions").glob("*.py"):
+        text = path.read_text(encoding="utf-8")
+        rev, down = _REVISION.findall(text), _DOWN.findall(text)
+        if not rev and not down:
+            continue  # not a revision (``__init__.py``)
+        if len(rev) != 1 or len(down) != 1:
+            return None
+        revs.add(rev[0])
+        if down[0]:
+            parents.add(down[0])
+    heads = revs - parents
+    return heads.pop() if len(heads) == 1 else None
+
+
+def quick_current(con: duckdb.DuckDBPyConnection) -> str | None:
+    """:func:`current` on the raw DuckDB connection (no SQLAlchemy engine needed)."""
+    if not con.execute("SELECT count(*) FROM information_schema.tables "
+                       "WHERE table_name = 'alembic_version'").fetchone()[0]:
+        return None
+    row = con.execute("SELECT version_num FROM alembic_version").fetchone()
+    return None if row is None else row[0]

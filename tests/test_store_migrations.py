@@ -183,3 +183,46 @@ def test_plain_duckdb_sees_motion_strings_right_after_ingest(tmp_path, samples_d
                             "AND is_current").fetchall())
     con.close()
     assert rows == want and len(rows) == 96
+
+
+def test_quick_revision_checks_agree_with_alembic(tmp_path):
+    """Opening an up-to-date library reads the head from the revision files and the
+    current revision through DuckDB; both must say what Alembic says."""
+    assert _migrate.quick_head() == _migrate.head()
+    con = duckdb.connect(str(tmp_path / "empty.duckdb"))
+    assert _migrate.quick_current(con) is None
+    con.close()
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        assert _migrate.quick_current(lib.con) == _migrate.current(lib.engine) == _migrate.head()
+        _migrate.downgrade(lib.engine, "0001")
+        assert _migrate.quick_current(lib.con) == _migrate.current(lib.engine) == "0001"
+    with Library.open(tmp_path / "lib") as lib:  # not at head: Alembic upgrades it
+        assert lib.migrated == _migrate.revisions()[1:]
+        assert _migrate.quick_current(lib.con) == _migrate.head()
+
+
+def test_everyday_commands_import_neither_alembic_nor_scipy(tmp_path, samples_dir):
+    """Alembic/SQLAlchemy (~0.25 s) and scipy.optimize (~0.3 s) load only when a
+    migration runs or a motion is retargeted, not for ingest, ls, show or search."""
+    import subprocess
+    import sys
+
+    lib_dir = tmp_path / "lib"
+    with Library.open(lib_dir, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+    code = (
+        "import sys\n"
+        "from store.cli import main\n"
+        f"lib = {str(lib_dir)!r}\n"
+        f"src = {str(samples_dir / '06_03.bvh')!r}\n"
+        "for args in (['ingest', src, '--jobs', '1'], ['ls'], ['show', '02_01'],\n"
+        "             ['search', 'RightForeArm.Xrotation ~ \"D\"']):\n"
+        "    try:\n"
+        "        main([*args, '--lib', lib])\n"
+        "    except SystemExit as e:\n"
+        "        assert not e.code, (args, e.code)\n"
+        "heavy = [m for m in ('sqlalchemy', 'alembic', 'scipy.optimize') if m in sys.modules]\n"
+        "print('HEAVY', heavy)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert "HEAVY []" in out.stdout, out.stdout[-2000:] + out.stderr[-2000:]
