@@ -4,7 +4,9 @@ Layout of a frames file (``<lib>/frames/<batch>.parquet``), long format::
 
     motion_id   int64    the catalog's motions.id
     channel_idx int32    -1 for the time axis, then 0..C-1 in the motion's column order
+    decimals    int8     -1: the samples are in ``values``; d >= 0: in ``ivalues`` as k / 10**d
     values      list<double>  the channel's samples (seconds for -1; degrees / file units)
+    ivalues     list<int32>   the integers k (-2**31 stands for -0.0)
 
 Every motion is exactly one row group (C+1 rows), so reading a motion reads one row
 group; the catalog records ``(frames_file, frames_row_group)``.  Storage is lossless

@@ -267,3 +267,27 @@ def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, 
                  for i in range(chunks.num_columns)}
     assert "DELTA_BINARY_PACKED" in encodings["ivalues.list.element"]
     assert "BYTE_STREAM_SPLIT" in encodings["values.list.element"]
+
+
+def test_documented_frames_sql_reads_the_samples_bit_for_bit(tmp_path, all_bvh_files):
+    """The plain-DuckDB query in docs/store.md decodes every stored motion exactly as
+    the library's reader does, "-0.0000" included."""
+    import re
+
+    import duckdb
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "store.md").read_text()
+    sql = re.search(r"```sql\n(SELECT channel_idx,.*?)```", doc, re.S).group(1)
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        ingest(lib, all_bvh_files, jobs=1)
+        rows = lib.con.execute("SELECT id, frames_file, frames_row_group FROM motions").fetchall()
+        con = duckdb.connect()
+        for mid, name, rg in rows:
+            query = (sql.replace("library/frames/<frames_file>", str(tmp_path / "lib" / "frames" / name))
+                     .replace("motion_id = 42", f"motion_id = {mid}"))
+            got = con.execute(query).fetchall()
+            times, values = lib.frames.read(name, rg, mid)
+            assert [r[0] for r in got] == list(range(-1, values.shape[1]))
+            assert np.array(got[0][1]).tobytes() == times.tobytes()
+            assert np.array([r[1] for r in got[1:]]).T.tobytes() == values.tobytes(), mid
+        assert len(rows) == len(all_bvh_files)
