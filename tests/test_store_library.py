@@ -277,7 +277,7 @@ def test_documented_frames_sql_reads_the_samples_bit_for_bit(tmp_path, all_bvh_f
     import duckdb
 
     doc = (Path(__file__).resolve().parents[1] / "docs" / "store.md").read_text()
-    sql = re.search(r"```sql\n(SELECT channel_idx,.*?)```", doc, re.S).group(1)
+    sql = re.search(r"```sql\n(SELECT channel_idx,.*?)```", doc, re.DOTALL).group(1)
     with Library.open(tmp_path / "lib", create=True) as lib:
         ingest(lib, all_bvh_files, jobs=1)
         rows = lib.con.execute("SELECT id, frames_file, frames_row_group FROM motions").fetchall()
