@@ -499,3 +499,43 @@ def test_fast_hierarchy_equals_the_checking_parser_or_declines(all_bvh_files, cm
     }
     for label, text in broken.items():
         assert _fast_hierarchy(text) is None, label
+
+
+def test_fast_hierarchy_never_accepts_what_the_checking_parser_rejects(cmu_lines):
+    """Random token edits of a CMU hierarchy: whenever the one-pass reader returns a
+    skeleton, the checking parser returns the same one (never an error)."""
+    import random
+
+    from analysis import MotionLibError
+    from store.formats.bvh import _fast_hierarchy, _parse_hierarchy, _Tokens
+
+    text = "\n".join(cmu_lines)
+    tokens = text[: text.index("MOTION")].replace("{", " { ").replace("}", " } ").split()
+    vocab = ["{", "}", "JOINT", "End", "Site", "OFFSET", "CHANNELS", "3", "6", "0", "7", "-1",
+             "Xrotation", "Zposition", "ROOT", "nan", "1e400", "x", "Hips"]
+    rng = random.Random(5)
+    accepted = 0
+    for _ in range(1500):
+        t = list(tokens)
+        for _ in range(rng.randint(1, 3)):
+            op, i = rng.random(), rng.randrange(len(t))
+            if op < 0.3:
+                del t[i]
+            elif op < 0.6:
+                t.insert(i, rng.choice(vocab))
+            elif op < 0.8:
+                t[i] = rng.choice(vocab)
+            else:
+                j = rng.randrange(len(t))
+                t[i], t[j] = t[j], t[i]
+        mutated = " ".join(t)
+        fast = _fast_hierarchy(mutated)
+        if fast is None:
+            continue
+        accepted += 1
+        try:
+            slow = _parse_hierarchy(_Tokens(mutated, "mutant", 1))
+        except (ParseError, MotionLibError) as e:
+            pytest.fail(f"the one-pass reader accepted a hierarchy the parser rejects: {e}")
+        assert _skeleton_tuple(fast) == _skeleton_tuple(slow)
+    assert accepted > 10  # some edits stay valid (a swapped offset, a changed number)
