@@ -17,6 +17,42 @@ from numba import njit
 SMALL_FRAMES = 16
 
 
+@njit(cache=True, inline="always")
+def _local_transform(v, f, j, offsets, rot_cols, rot_axes, n_rot, trans_cols, has_axis, axis,
+                     r, tmp, t):  # pragma: no cover - compiled
+    """Joint ``j``'s local rotation into ``r`` (3, 3) and translation into ``t`` (3,) at
+    frame ``f``: ``A @ R(rotations, file order) @ A.T`` and the offset with its position
+    channels replaced (``tmp`` is scratch).  Shared by both kernels; inlined, because as
+    a call it made the 10,000-frame positions pass 30 % slower (24 against 18.5 ms)."""
+    for a in range(3):
+        for b in range(3):
+            r[a, b] = 1.0 if a == b else 0.0
+    for m in range(n_rot[j]):
+        ang = np.deg2rad(v[f, rot_cols[j, m]])
+        c, s = np.cos(ang), np.sin(ang)
+        ax = rot_axes[j, m]
+        i, k = (ax + 1) % 3, (ax + 2) % 3
+        for a in range(3):
+            mi, mk = r[a, i], r[a, k]
+            r[a, i] = c * mi + s * mk
+            r[a, k] = c * mk - s * mi
+    if has_axis[j]:
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for q in range(3):
+                    acc += axis[j, a, q] * r[q, b]
+                tmp[a, b] = acc
+        for a in range(3):
+            for b in range(3):
+                acc = 0.0
+                for q in range(3):
+                    acc += tmp[a, q] * axis[j, b, q]
+                r[a, b] = acc
+    for a in range(3):
+        t[a] = offsets[j, a] if trans_cols[j, a] < 0 else v[f, trans_cols[j, a]]
+
+
 @njit(cache=True)
 def fk_small(v, parents, offsets, rot_cols, rot_axes, n_rot, trans_cols, has_axis, axis,
              end_joint, end_offsets):  # pragma: no cover - compiled
@@ -31,33 +67,8 @@ def fk_small(v, parents, offsets, rot_cols, rot_axes, n_rot, trans_cols, has_axi
     t = np.empty(3)
     for f in range(f_count):
         for j in range(n_j):
-            for a in range(3):
-                for b in range(3):
-                    r[a, b] = 1.0 if a == b else 0.0
-            for m in range(n_rot[j]):
-                ang = np.deg2rad(v[f, rot_cols[j, m]])
-                c, s = np.cos(ang), np.sin(ang)
-                ax = rot_axes[j, m]
-                i, k = (ax + 1) % 3, (ax + 2) % 3
-                for a in range(3):
-                    mi, mk = r[a, i], r[a, k]
-                    r[a, i] = c * mi + s * mk
-                    r[a, k] = c * mk - s * mi
-            if has_axis[j]:
-                for a in range(3):
-                    for b in range(3):
-                        acc = 0.0
-                        for q in range(3):
-                            acc += axis[j, a, q] * r[q, b]
-                        tmp[a, b] = acc
-                for a in range(3):
-                    for b in range(3):
-                        acc = 0.0
-                        for q in range(3):
-                            acc += tmp[a, q] * axis[j, b, q]
-                        r[a, b] = acc
-            for a in range(3):
-                t[a] = offsets[j, a] if trans_cols[j, a] < 0 else v[f, trans_cols[j, a]]
+            _local_transform(v, f, j, offsets, rot_cols, rot_axes, n_rot, trans_cols, has_axis,
+                             axis, r, tmp, t)
             p = parents[j]
             if p < 0:
                 for a in range(3):
@@ -95,7 +106,7 @@ def fk_positions(v, need, out_index, n_out, parents, offsets, rot_cols, rot_axes
     Only joints with ``need[j]`` are computed (the caller passes the selected nodes and
     all their ancestors), frame by frame with the world rotations in a scratch array:
     no (3, 3, N, F) orientation output, so memory traffic stays per frame.  The
-    arithmetic is that of :func:`fk_small`, joint by joint.
+    arithmetic is that of :func:`fk_small` (the same :func:`_local_transform`).
     """
     f_count = v.shape[0]
     n_j = parents.shape[0]
@@ -109,33 +120,8 @@ def fk_positions(v, need, out_index, n_out, parents, offsets, rot_cols, rot_axes
         for j in range(n_j):
             if not need[j]:
                 continue
-            for a in range(3):
-                for b in range(3):
-                    r[a, b] = 1.0 if a == b else 0.0
-            for m in range(n_rot[j]):
-                ang = np.deg2rad(v[f, rot_cols[j, m]])
-                c, s = np.cos(ang), np.sin(ang)
-                ax = rot_axes[j, m]
-                i, k = (ax + 1) % 3, (ax + 2) % 3
-                for a in range(3):
-                    mi, mk = r[a, i], r[a, k]
-                    r[a, i] = c * mi + s * mk
-                    r[a, k] = c * mk - s * mi
-            if has_axis[j]:
-                for a in range(3):
-                    for b in range(3):
-                        acc = 0.0
-                        for q in range(3):
-                            acc += axis[j, a, q] * r[q, b]
-                        tmp[a, b] = acc
-                for a in range(3):
-                    for b in range(3):
-                        acc = 0.0
-                        for q in range(3):
-                            acc += tmp[a, q] * axis[j, b, q]
-                        r[a, b] = acc
-            for a in range(3):
-                t[a] = offsets[j, a] if trans_cols[j, a] < 0 else v[f, trans_cols[j, a]]
+            _local_transform(v, f, j, offsets, rot_cols, rot_axes, n_rot, trans_cols, has_axis,
+                             axis, r, tmp, t)
             p = parents[j]
             if p < 0:
                 for a in range(3):
