@@ -567,20 +567,18 @@ def _results(func: Callable, items: Sequence, jobs: int, initializer: Callable,
     initializer(*initargs)
     rest = items[1:]
     parallel = jobs > 1 and len(rest) > 1
-    if not parallel or func not in _WARMED:
+    warm = func in _WARMED
+    if not (parallel and warm):
         yield func(items[0])
         _WARMED.add(func)
-        if not parallel:
-            for item in rest:
-                yield func(item)
-            return
-        first_done = True
-    else:
-        first_done = False
+    if not parallel:
+        for item in rest:
+            yield func(item)
+        return
     pool = _pool(min(jobs, len(rest)), initializer, initargs)
     try:
         results = pool.imap_unordered(func, rest, chunksize=1)
-        if not first_done:
+        if warm:
             yield func(items[0])
         for i, result in enumerate(results, start=1):
             if i == len(rest) and teardown is not None:

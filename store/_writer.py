@@ -33,12 +33,18 @@ def _skeleton_hash(doc: list[dict[str, Any]], unit_m: float | None, up_axis: str
     return hashlib.sha256(canon.encode()).hexdigest()
 
 
+def _list_from_lengths(lengths: np.ndarray, flat: np.ndarray, value_type: pa.DataType
+                       ) -> pa.ListArray:
+    """A list array of consecutive slices of ``flat``, ``lengths[i]`` values each."""
+    offsets = np.zeros(len(lengths) + 1, dtype=np.int32)
+    np.cumsum(lengths, out=offsets[1:])
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, value_type))
+
+
 def _list_array(chunks: list[np.ndarray], value_type: pa.DataType) -> pa.ListArray:
     lengths = np.fromiter((len(c) for c in chunks), dtype=np.int64, count=len(chunks))
-    offsets = np.zeros(len(chunks) + 1, dtype=np.int32)
-    np.cumsum(lengths, out=offsets[1:])
-    flat = np.concatenate(chunks) if chunks else np.zeros(0)
-    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, value_type))
+    return _list_from_lengths(lengths, np.concatenate(chunks) if chunks else np.zeros(0),
+                              value_type)
 
 
 def _insert(con: duckdb.DuckDBPyConnection, table: str, data: dict[str, Any]) -> None:
@@ -119,15 +125,6 @@ def _doc_json(doc: list[dict[str, Any]]) -> str:
 
 def _concat(parts: list[Any], dtype: type) -> np.ndarray:
     return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
-
-
-def _flat_list_array(lengths: list[np.ndarray], flats: list[np.ndarray],
-                     value_type: pa.DataType) -> pa.ListArray:
-    offsets = np.zeros(sum(len(x) for x in lengths) + 1, dtype=np.int32)
-    if len(offsets) > 1:
-        np.cumsum(np.concatenate(lengths), out=offsets[1:])
-    flat = np.concatenate(flats) if flats else np.zeros(0)
-    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(flat, value_type))
 
 
 def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
@@ -274,15 +271,16 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
             "name_id": pa.array(name_ids, pa.int32()),
         })
         if st_mid:
+            lengths = np.concatenate(b_len)
             _insert(con, "structures", {
                 "param_set_id": pa.array(np.concatenate(st_pid)),
                 "motion_id": pa.array(np.concatenate(st_mid)),
                 "channel_idx": pa.array(np.concatenate(st_idx)),
                 "name_id": pa.array(st_name, pa.int32()),
                 "string_id": pa.array(st_str, pa.int64()),
-                "boundary_frames": _flat_list_array(b_len, b_f, pa.int64()),
-                "boundary_times": _flat_list_array(b_len, b_t, pa.float64()),
-                "boundary_values": _flat_list_array(b_len, b_v, pa.float64()),
+                "boundary_frames": _list_from_lengths(lengths, np.concatenate(b_f), pa.int64()),
+                "boundary_times": _list_from_lengths(lengths, np.concatenate(b_t), pa.float64()),
+                "boundary_values": _list_from_lengths(lengths, np.concatenate(b_v), pa.float64()),
             })
         _insert(con, "effectors", eff)
         var["created_at"] = pa.array(var["created_at"], ts)
