@@ -1,26 +1,28 @@
 """Shared test fixtures: where the real data lives.
 
-The real public motion files sit beside the checkout in ``../shared/data`` (CI lays a
-copy there too); ``MOTIONLIB_SHARED_DATA`` overrides the location.  Tests that need
-them fail loudly when they are missing rather than skipping silently.
+The real public motion files the tests read live inside the repository, in
+``tests/data`` (origin and licence of each in ``tests/data/SOURCES.md``).  The suite reads
+nothing outside the checkout: there is deliberately no environment variable pointing
+elsewhere.  Tests that need a file fail loudly when it is missing rather than skipping.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = Path(os.environ.get("MOTIONLIB_SHARED_DATA", REPO.parent / "shared" / "data"))
+SHARED_DATA = REPO / "tests" / "data"
 SAMPLES = REPO / "store" / "data" / "samples"
 
 
 def _require(path: Path) -> Path:
     if not path.exists():
         raise FileNotFoundError(
-            f"test data {path} is missing; set MOTIONLIB_SHARED_DATA to the shared/data folder"
+            f"test data {path} is missing from the checkout (see tests/data/SOURCES.md)"
         )
     return path
 
@@ -39,7 +41,7 @@ def cmu_bvh_files() -> list[Path]:
 
 @pytest.fixture(scope="session")
 def all_bvh_files() -> list[Path]:
-    """Every BVH in shared/data: 23 CMU trials and 8 quirk files."""
+    """Every BVH in tests/data: 23 CMU trials and 8 quirk files."""
     files = sorted(_require(SHARED_DATA).rglob("*.bvh"))
     assert len(files) == 31
     return files
@@ -48,3 +50,30 @@ def all_bvh_files() -> list[Path]:
 @pytest.fixture(scope="session")
 def samples_dir() -> Path:
     return _require(SAMPLES)
+
+
+# The suite must pass on a clone with nothing beside it: any attempt to open a file in a
+# ``shared`` folder next to the checkout (where developers keep the larger corpora the
+# benchmarks read) is recorded by an audit hook and fails the run at the end.
+_OUTSIDE = REPO.parent / "shared"
+_outside_reads: list[str] = []
+
+
+def _audit(event: str, args: tuple) -> None:
+    if event == "open" and args and isinstance(args[0], (str, bytes, os.PathLike)):
+        try:
+            path = os.path.abspath(os.fsdecode(args[0]))
+        except (TypeError, ValueError):
+            return
+        if path.startswith(str(_OUTSIDE) + os.sep):
+            _outside_reads.append(path)
+
+
+sys.addaudithook(_audit)
+
+
+def pytest_sessionfinish(session, exitstatus):  # noqa: ARG001 (pytest hook signature)
+    if _outside_reads:
+        session.exitstatus = 1
+        print(f"\nERROR: the tests read {len(_outside_reads)} file(s) outside the checkout, "
+              f"e.g. {_outside_reads[0]}; test data belongs in tests/data")
