@@ -21,6 +21,7 @@ from ._generalize import (
     variant_times,
 )
 from ._params import ANALYSIS_VERSION, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, TOL, SMSRParams
+from ._precision import BVH_DECIMALS, rounding_margin, written_values
 from ._smsr import (
     ChannelStructure,
     MotionStructure,
@@ -34,6 +35,7 @@ from ._vary import Variant, vary
 
 __all__ = [
     "ANALYSIS_VERSION",
+    "BVH_DECIMALS",
     "DEFAULT_PARAMS",
     "DEFAULT_POSITION_EPS_M",
     "SAFETY_MARGIN",
@@ -57,10 +59,12 @@ __all__ = [
     "generalize_motion",
     "generalize_trajectory",
     "reachable_final_interval",
+    "rounding_margin",
     "smsr_steps",
     "structure_from_trajectory",
     "structures_from_motion",
     "validate_trajectory",
     "variant_times",
     "vary",
+    "written_values",
 ]

@@ -33,6 +33,7 @@ import numpy as np
 from ._errors import AnalysisError
 from ._generalize import _backward, _steps, generalize_trajectory
 from ._params import TOL, SMSRParams
+from ._precision import rounding_margin
 from ._smsr import (
     ChannelStructure,
     MotionStructure,
@@ -41,7 +42,9 @@ from ._smsr import (
 )
 
 #: Margin of the jitter bounds (fraction of eps_dx): jittered points stay this far inside
-#: the symbol thresholds, so a draw never lands on a threshold by rounding.
+#: the symbol thresholds, so a draw never lands on a threshold by float rounding.  With
+#: ``decimals`` the margin is at least the writer's rounding margin (``10**-d`` on a
+#: difference, :func:`analysis.rounding_margin`) plus SMSR's TOL.
 JITTER_MARGIN = 1e-6
 
 
@@ -98,7 +101,7 @@ def _jitter_frames(rng: np.random.Generator, base: np.ndarray, reach: int, gap: 
 
 
 def _jitter_values(rng: np.random.Generator, base: np.ndarray, string: str, eps: float,
-                   reach: float) -> np.ndarray | None:
+                   reach: float, decimals: int | None = None) -> np.ndarray | None:
     """Boundary values after the first moved by up to ``reach``, keeping every symbol.
 
     Each value is drawn uniformly from ``[base_i - reach, base_i + reach]`` intersected
@@ -109,7 +112,8 @@ def _jitter_values(rng: np.random.Generator, base: np.ndarray, string: str, eps:
     None when no such chain exists.
     """
     n = base.shape[0] - 1
-    steps = _steps(string, eps, JITTER_MARGIN, original_values=base, s_tilt=0.0)
+    margin = max(JITTER_MARGIN, (rounding_margin(decimals) + TOL) / eps) if eps > 0 else JITTER_MARGIN
+    steps = _steps(string, eps, margin, original_values=base, s_tilt=0.0)
     boxes = np.stack([base - reach, base + reach], axis=1)
     boxes[0] = base[0]
     bwd = _backward((boxes[n, 0], boxes[n, 1]), steps, boxes)
@@ -145,7 +149,7 @@ def _channel_variant(rng: np.random.Generator, x: np.ndarray, t: np.ndarray,
         if selected and reach_t > 0 and np.all(np.diff(f) >= gap):
             f = _jitter_frames(rng, f, reach_t, gap)
         if selected and jit_a > 0:
-            jittered = _jitter_values(rng, beta, ch.string, eps, jit_a)
+            jittered = _jitter_values(rng, beta, ch.string, eps, jit_a, decimals)
             if jittered is not None:
                 beta = jittered
         if np.any(np.diff(f) <= 0):

@@ -28,6 +28,8 @@ boundary value (SLSQP, analytic gradients).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from scipy.optimize import linprog, minimize
 
@@ -36,13 +38,44 @@ from analysis import SAFETY_MARGIN, TOL, ChannelStructure, SMSRParams, smsr_step
 _BISECT_STEPS = 200
 
 
+@dataclass(frozen=True, eq=False)
+class Tail:
+    """A channel structure that is the tail of a longer trajectory (a stance window).
+
+    The window's first segment is the end of the whole trajectory's segment that
+    straddles the window start, so its symbol is judged from that segment's recorded,
+    frozen start value ``first_from`` (not from the value at the window start), and
+    the pieces whose symbols must survive are the whole trajectory's pre-merge pieces
+    (``pre_frames``, window frame indices; pieces that begin before the window are
+    left to the verification)."""
+
+    first_from: float
+    pre_frames: np.ndarray
+
+
+def _symbol_margin(eps: float, margin: float, round_margin: float) -> float:
+    """Distance kept from the symbol threshold ``eps``: the relative safety margin, and
+    at least what the writer's rounding can move a difference (plus SMSR's TOL)."""
+    return max(eps * margin, round_margin + TOL)
+
+
 def segment_step_bounds(structure: ChannelStructure, eps: float,
-                        margin: float = SAFETY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
-    """Bounds ``(lo, hi)`` on each segment's change ``delta_i``, shapes (n,)."""
-    db = np.diff(np.asarray(structure.boundary_values, dtype=np.float64))
+                        margin: float = SAFETY_MARGIN, round_margin: float = 0.0,
+                        tail: Tail | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds ``(lo, hi)`` on each segment's change ``delta_i``, shapes (n,).
+
+    ``round_margin``: how much the output's rounding can move a difference of two
+    samples (:func:`analysis.rounding_margin`); the symbol bounds keep at least that.
+    ``tail``: the first segment's symbol is measured from ``tail.first_from``."""
+    bv = np.asarray(structure.boundary_values, dtype=np.float64)
+    if tail is not None:
+        bv = bv.copy()
+        bv[0] = tail.first_from
+    db = np.diff(bv)
     sym = np.frombuffer(structure.string.encode("ascii"), dtype=np.uint8)
-    big = eps * (1.0 + margin)
-    small = eps * (1.0 - margin)
+    keep = _symbol_margin(eps, margin, round_margin)
+    big = eps + keep
+    small = eps - keep
     lo = np.full(db.shape, -np.inf)
     hi = np.full(db.shape, np.inf)
     u, d, s = sym == ord("U"), sym == ord("D"), sym == ord("S")
@@ -55,7 +88,8 @@ def segment_step_bounds(structure: ChannelStructure, eps: float,
 
 
 def landmark_safe_bounds(x: np.ndarray, times: np.ndarray, structure: ChannelStructure, eps: float,
-                         params: SMSRParams, margin: float = SAFETY_MARGIN) -> tuple[np.ndarray, np.ndarray]:
+                         params: SMSRParams, margin: float = SAFETY_MARGIN, round_margin: float = 0.0,
+                         tail: Tail | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Bounds on each segment's change that keep SMSR's landmarks and symbols exactly.
 
     SMSR's boundary points are chosen among the landmarks by their times alone, so a
@@ -73,40 +107,55 @@ def landmark_safe_bounds(x: np.ndarray, times: np.ndarray, structure: ChannelStr
       pairs, ``c > thr - s`` for rising and ``c < -thr - s`` for falling steep
       pairs), and every pre-merge piece must stay below ``eps_dx (1 - margin)``.
 
+    With ``round_margin`` ``m`` (what the writer's rounding can move a difference,
+    :func:`analysis.rounding_margin`) every pair keeps ``m`` from the flat threshold
+    (``|dx| <= thr dt - m`` stays flat, ``|dx| > thr dt + m`` stays steep, as slopes
+    ``thr -+ m / dt``) and every piece keeps at least ``m`` from ``eps_dx``, so the
+    string also survives the file.
+
     Returns ``(lo, hi)`` per segment (n,), intersected with :func:`segment_step_bounds`.
     """
-    lo, hi = segment_step_bounds(structure, eps, margin)
+    lo, hi = segment_step_bounds(structure, eps, margin, round_margin, tail)
     f = np.asarray(structure.boundary_frames)
     bv = np.asarray(structure.boundary_values, dtype=np.float64)
-    pre = np.asarray(smsr_steps(x, times, params=params, eps_dx=eps).boundary_frames)
+    pre = (np.asarray(smsr_steps(x, times, params=params, eps_dx=eps).boundary_frames) if tail is None
+           else np.asarray(tail.pre_frames))
     thr = params.eps_slope + TOL
-    slope = np.diff(x) / np.diff(times)
+    dts = np.diff(times)
+    slope = np.diff(x) / dts
+    # the flat threshold as seen through the writer's rounding: a pair whose slope is
+    # within m / dt of thr may land on either side once both samples are rounded
+    band = round_margin / dts
     shrink = 1.0 - 1e-6
+    keep = _symbol_margin(eps, margin, round_margin)
     for i, sym in enumerate(structure.string):
         s = slope[f[i]:f[i + 1]]
         a = np.abs(s)
+        thr_lo = thr - band[f[i]:f[i + 1]]   # a flat pair must stay at or below this slope
+        thr_hi = thr + band[f[i]:f[i + 1]]   # a steep pair must stay above this one
         db = bv[i + 1] - bv[i]
         pieces = pre[(pre >= f[i]) & (pre <= f[i + 1])]
         d_piece = np.diff(x[pieces])
         if sym != "S" and db != 0:
-            flat = a[(a <= thr) & (a > 0)]
-            steep = a[a > thr]
-            k_hi = thr / flat.max() * shrink if flat.size else np.inf
-            k_lo = thr / steep.min() / shrink if steep.size else 0.0
+            is_flat = (a <= thr) & (a > 0)
+            is_steep = a > thr
+            k_hi = float(np.min(np.maximum(thr_lo[is_flat], 0.0) / a[is_flat])) * shrink if is_flat.any() else np.inf
+            k_lo = float(np.max(thr_hi[is_steep] / a[is_steep])) / shrink if is_steep.any() else 0.0
             if d_piece.size:
-                k_lo = max(k_lo, eps * (1.0 + margin) / np.abs(d_piece).min())
+                k_lo = max(k_lo, (eps + keep) / np.abs(d_piece).min())
             d_a, d_b = (k_lo - 1.0) * db, (k_hi - 1.0) * db
             lo[i] = max(lo[i], min(d_a, d_b))
             hi[i] = min(hi[i], max(d_a, d_b))
         else:
-            flat = s[a <= thr]
-            c_lo = max(float(np.max(-thr - flat)) if flat.size else -np.inf,
-                       float(np.max(thr - s[s > thr])) if np.any(s > thr) else -np.inf)
-            c_hi = min(float(np.min(thr - flat)) if flat.size else np.inf,
-                       float(np.min(-thr - s[s < -thr])) if np.any(s < -thr) else np.inf)
+            fl = a <= thr
+            rise, fall = s > thr, s < -thr
+            c_lo = max(float(np.max(-thr_lo[fl] - s[fl])) if fl.any() else -np.inf,
+                       float(np.max(thr_hi[rise] - s[rise])) if rise.any() else -np.inf)
+            c_hi = min(float(np.min(thr_lo[fl] - s[fl])) if fl.any() else np.inf,
+                       float(np.min(-thr_hi[fall] - s[fall])) if fall.any() else np.inf)
             if d_piece.size:
                 dur = np.diff(times[pieces])
-                e = eps * (1.0 - margin)
+                e = eps - keep
                 c_lo = max(c_lo, float(np.max((-e - d_piece) / dur)))
                 c_hi = min(c_hi, float(np.min((e - d_piece) / dur)))
             dur_seg = float(structure.boundary_times[i + 1] - structure.boundary_times[i])
@@ -265,7 +314,8 @@ def _qp_with_rom(w: np.ndarray, lo: np.ndarray, hi: np.ndarray, total: float,
 
 def reachable_interval(x: np.ndarray, times: np.ndarray, structure: ChannelStructure, eps: float,
                        lower: float, upper: float, *, safe: bool = False,
-                       params: SMSRParams | None = None) -> tuple[float, float] | None:
+                       params: SMSRParams | None = None, round_margin: float = 0.0,
+                       tail: Tail | None = None) -> tuple[float, float] | None:
     """Exact interval of final values Eq. 7 can realise with the ROM on *every* sample.
 
     Two linear programmes over the boundary offsets ``c_1..c_n`` (``c_0 = 0``): the
@@ -275,9 +325,9 @@ def reachable_interval(x: np.ndarray, times: np.ndarray, structure: ChannelStruc
     """
     n = len(structure.string)
     if safe:
-        lo, hi = landmark_safe_bounds(x, times, structure, eps, params)
+        lo, hi = landmark_safe_bounds(x, times, structure, eps, params, round_margin=round_margin, tail=tail)
     else:
-        lo, hi = segment_step_bounds(structure, eps)
+        lo, hi = segment_step_bounds(structure, eps, round_margin=round_margin, tail=tail)
     vals, r, seg = _rom_rows(x, structure)
     e = np.zeros((n + 1, n))
     e[1:] = np.eye(n)
@@ -304,13 +354,14 @@ def reachable_interval(x: np.ndarray, times: np.ndarray, structure: ChannelStruc
 
 
 def final_capacity(structure: ChannelStructure, eps: float,
-                   safe: tuple[np.ndarray, np.ndarray, SMSRParams] | None = None) -> tuple[float, float]:
+                   safe: tuple[np.ndarray, np.ndarray, SMSRParams] | None = None,
+                   round_margin: float = 0.0, tail: Tail | None = None) -> tuple[float, float]:
     """Final values reachable by the segments' step bounds (no ROM).
 
     ``safe``: the landmark-preserving ``(x, times, eps_slope)`` bounds instead of the
     plain step bounds."""
-    lo, hi = segment_step_bounds(structure, eps) if safe is None else landmark_safe_bounds(
-        safe[0], safe[1], structure, eps, safe[2])
+    lo, hi = segment_step_bounds(structure, eps, round_margin=round_margin, tail=tail) if safe is None else \
+        landmark_safe_bounds(safe[0], safe[1], structure, eps, safe[2], round_margin=round_margin, tail=tail)
     b_n = float(structure.boundary_values[-1])
     return b_n + float(lo.sum()), b_n + float(hi.sum())
 
@@ -318,7 +369,8 @@ def final_capacity(structure: ChannelStructure, eps: float,
 def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list[ChannelStructure],
                          columns: np.ndarray, finals: np.ndarray, eps: np.ndarray,
                          lower: np.ndarray, upper: np.ndarray,
-                         safe: np.ndarray | None = None, params: SMSRParams | None = None
+                         safe: np.ndarray | None = None, params: SMSRParams | None = None,
+                         round_margin: float = 0.0, tails: list[Tail | None] | None = None,
                          ) -> tuple[list[np.ndarray], np.ndarray, list[int]]:
     """New boundary values of the chosen channels (Eq. 7 with tau = T).
 
@@ -339,6 +391,11 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
         Channels that use :func:`landmark_safe_bounds` (structure repair).
     params : SMSRParams
         SMSR thresholds (for ``safe``).
+    round_margin : float
+        What the output's rounding can move a difference of two samples
+        (:func:`analysis.rounding_margin`), kept from every threshold.
+    tails : list of Tail or None, optional
+        Per channel: its structure is the tail of a longer trajectory (stance window).
 
     Returns
     -------
@@ -359,11 +416,13 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
     failed: list[int] = []
     for i, (st, c) in enumerate(zip(structures, columns)):
         n = len(st.string)
+        tail = tails[i] if tails is not None else None
         w[i, :n] = segment_weights(values[:, c], times, st)
         if safe is not None and safe[i]:
-            lo[i, :n], hi[i, :n] = landmark_safe_bounds(values[:, c], times, st, float(eps[i]), params)
+            lo[i, :n], hi[i, :n] = landmark_safe_bounds(values[:, c], times, st, float(eps[i]), params,
+                                                        round_margin=round_margin, tail=tail)
         else:
-            lo[i, :n], hi[i, :n] = segment_step_bounds(st, float(eps[i]))
+            lo[i, :n], hi[i, :n] = segment_step_bounds(st, float(eps[i]), round_margin=round_margin, tail=tail)
         total[i] = finals[i] - st.boundary_values[-1]
         if not (lo[i, :n].sum() - 1e-9 <= total[i] <= hi[i, :n].sum() + 1e-9):
             failed.append(i)

@@ -31,15 +31,20 @@ from typing import Any
 import numpy as np
 
 from analysis import (
+    BVH_DECIMALS,
     DEFAULT_PARAMS,
     DEFAULT_POSITION_EPS_M,
     AnalysisError,
+    ChannelStructure,
     MotionStructure,
     RetargetError,
     SMSRParams,
     generalize_motion,
     reachable_final_interval,
+    rounding_margin,
+    smsr_steps,
     structures_from_motion,
+    written_values,
 )
 
 from ._balance import BalanceModel, out_of_balance, polygon_half_planes
@@ -50,12 +55,13 @@ from ._eq6 import (
     closest_reachable,
     solve_final_posture,
 )
-from ._eq7 import final_capacity, plan_boundary_values, reachable_interval
+from ._eq7 import Tail, final_capacity, plan_boundary_values, reachable_interval
 from ._fk import END_SITE_SUFFIX as END_SITE
 from ._fk import forward_kinematics
 from ._kinbase import KinematicBase, can_derive_root, derive_root, support_path
 from ._model import POSITION, ROTATION, Motion
 from ._rom import RomLimits, rom_limits
+from ._stance import StanceWindow, find_stance_window
 from ._threads import single_blas_thread
 
 MODES = ("support", "fixed-root")
@@ -88,6 +94,13 @@ class MoMSettings:
         bounds (one repair round) rather than only the channels whose string changed.
     maxiter : int
         SLSQP iterations.
+    output_decimals : int or None
+        Decimals of the writer the output is meant for (BVH: 6; None: an exact writer,
+        CSV/Parquet).  The output *is* the values at that precision and is verified as
+        such; every structure bound keeps the rounding margin ``10**-d`` (docs/mom.md).
+    stance_window : bool
+        When no foot is still over the whole motion, run support mode in the final
+        stance window (else fixed-root at once).
     """
 
     hand_tolerance_m: float = 1e-3
@@ -97,9 +110,11 @@ class MoMSettings:
     max_repairs: int = 8
     maxiter: int = 300
     safe_all: bool = True
+    output_decimals: int | None = BVH_DECIMALS
+    stance_window: bool = True
 
-    def as_dict(self) -> dict[str, float]:
-        return {k: float(v) for k, v in self.__dict__.items()}
+    def as_dict(self) -> dict[str, float | None]:
+        return {k: (None if v is None else float(v)) for k, v in self.__dict__.items()}
 
 
 DEFAULT_SETTINGS = MoMSettings()
@@ -128,6 +143,32 @@ class MoMResult:
     structure: MotionStructure
     final_posture: np.ndarray
     boundary_points: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class _Whole:
+    """The whole motion around a final stance window (support mode runs on the window).
+
+    Frames before ``start`` are kept as recorded; the structure, the balance and the
+    strings are judged on the whole trajectory (the window's output stitched after
+    the recorded prefix)."""
+
+    motion: Motion
+    window: StanceWindow
+    structure: MotionStructure
+    eps: np.ndarray
+    balance: BalanceModel
+    margins: np.ndarray
+    notes: tuple[str, ...]
+    feet_moved: dict[str, float]
+
+    @property
+    def start(self) -> int:
+        return self.window.start
+
+    def stitch(self, window_values: np.ndarray) -> np.ndarray:
+        """The recorded frames before the window followed by the window's output."""
+        return np.concatenate([self.motion.values[:self.start], window_values], axis=0)
 
 
 # ---------------------------------------------------------------------- set-up
@@ -201,6 +242,54 @@ def _final_intervals(structure: MotionStructure, motion: Motion, columns: list[i
     return lo, hi
 
 
+def _window_structure(whole: _Whole, window: Motion, own: MotionStructure, columns: list[int],
+                      params: SMSRParams) -> tuple[MotionStructure, dict[int, Tail]]:
+    """The structure MoM plans the window with: each constrained channel's boundary
+    points are the whole trajectory's from the window start on (window frames), the
+    first one at the window start itself; the other channels keep the window's own SMSR.
+
+    The first segment is the tail of the whole segment that straddles the window start
+    (its symbol judged from that segment's frozen start value, :class:`Tail`)."""
+    w = whole.start
+    chans = list(own.channels)
+    tails: dict[int, Tail] = {}
+    for c in columns:
+        st = whole.structure[c]
+        bf = np.asarray(st.boundary_frames)
+        j = min(int(np.searchsorted(bf, w, side="right")) - 1, len(st.string) - 1)
+        frames = np.concatenate([[0], bf[j + 1:] - w]).astype(np.int64)
+        x = window.values[:, c]
+        chans[c] = ChannelStructure(name=st.name, string=st.string[j:], boundary_frames=frames,
+                                    boundary_times=window.times[frames], boundary_values=x[frames],
+                                    eps_dx=st.eps_dx)
+        pre = np.asarray(smsr_steps(whole.motion.values[:, c], whole.motion.times, params=params,
+                                    eps_dx=float(whole.eps[c])).boundary_frames)
+        tails[c] = Tail(first_from=float(st.boundary_values[j]), pre_frames=pre[pre >= w] - w)
+    return MotionStructure(channels=tuple(chans), params=own.params), tails
+
+
+def _window_intervals(whole: _Whole, columns: list[int], rom: RomLimits, params: SMSRParams,
+                      lo: np.ndarray, hi: np.ndarray) -> None:
+    """Intersect the window's final intervals with the whole trajectory's (in place).
+
+    Boundary points before the window are frozen, so each channel's reachable final
+    values chain from its last boundary point at or before the window start through
+    the rest of the *whole* string: the segment that straddles the window start keeps
+    its symbol measured from its recorded (frozen) start value."""
+    last = whole.motion.values[-1]
+    for i, c in enumerate(columns):
+        st = whole.structure[c]
+        j = min(int(np.searchsorted(st.boundary_frames, whole.start, side="right")) - 1, len(st.string) - 1)
+        try:
+            a, b = reachable_final_interval(st.string[j:], float(st.boundary_values[j]), params=params,
+                                            eps_dx=float(whole.eps[c]), lower=float(rom.lower[c]),
+                                            upper=float(rom.upper[c]))
+        except AnalysisError:
+            a = b = float(last[c])
+        lo[i] = max(lo[i], min(a, last[c]))
+        hi[i] = min(hi[i], max(b, last[c]))
+
+
 # ---------------------------------------------------------------------- verification
 def _strings(values: np.ndarray, motion: Motion, columns: list[int], params: SMSRParams,
              eps: np.ndarray) -> MotionStructure:
@@ -261,7 +350,7 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
 
 def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, support: str, mode: str,
          rom: RomLimits | None, params: SMSRParams, settings: MoMSettings, s_mode: str, strict: bool,
-         body: Any) -> MoMResult:
+         body: Any, whole: _Whole | None = None) -> MoMResult:
     t_start = time.perf_counter()
     if motion.skeleton is None:
         raise RetargetError(f"{motion.source or motion.name}: MoM needs a skeleton (BVH or ASF/AMC)")
@@ -298,6 +387,18 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
             cands = [balance.foot_joint(f) for f in feet.values()]
             support_idx, why, feet_moved = _choose_support(motion, pose_in, cands, support, settings)
             notes.append(why)
+            if support_idx is None and support == "auto" and whole is None and settings.stance_window:
+                window, why = _find_window(motion, pose_in, balance, feet, settings, params)
+                notes.append(why)
+                if window is not None:
+                    try:
+                        return _stance_window_mom(motion, target, window, effector=effector, rom=rom,
+                                                  params=params, settings=settings, s_mode=s_mode,
+                                                  strict=strict, balance=balance, pose_in=pose_in,
+                                                  notes=notes, feet_moved=feet_moved)
+                    except RetargetError as e:
+                        notes.append(f"support mode in the stance window could not carry the change "
+                                     f"({e.args[0].split(': ', 1)[-1][:300]}); MoM uses the fixed-root mode")
     used_mode = "support" if support_idx is not None else "fixed-root"
     joints = _ancestors_of(sk, eff_joint)
     free_points: list[str] = []
@@ -323,8 +424,19 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
     structure = structures_from_motion(motion.values, motion.times, names=motion.channel_names,
                                        params=params, eps_dx=eps)
     rom = rom if rom is not None else rom_limits(motion)
-    lo, hi = _final_intervals(structure, motion, columns, rom, params, eps)
+    tails: dict[int, Tail] = {}
+    if whole is None:
+        lo, hi = _final_intervals(structure, motion, columns, rom, params, eps)
+    else:
+        # the window's boundary points are the whole trajectory's, from the window start on
+        structure, tails = _window_structure(whole, motion, structure, columns, params)
+        lo = np.full(len(columns), -np.inf)
+        hi = np.full(len(columns), np.inf)
+        _window_intervals(whole, columns, rom, params, lo, hi)
     x_ref = motion.values[-1, columns].copy()
+    # the output is verified at the writer's precision; every bound keeps its margin
+    decimals = settings.output_decimals
+    round_m = rounding_margin(decimals)
 
     # the fixed parts of Eq. 6
     last = motion.n_frames - 1
@@ -369,7 +481,7 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
         sol = solve_final_posture(prob, x_ref, maxiter=settings.maxiter)
         eq6_iters += sol.iterations
         feasible = _feasible(sol, unit, settings)
-        if not feasible:
+        if not feasible and whole is None:
             # SLSQP may stall far from a feasible point: start again from the closest
             # reachable posture, which is feasible whenever the target is reachable
             closest = closest_reachable(prob, x_ref, maxiter=settings.maxiter)
@@ -388,8 +500,15 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
             # no final posture meets the target under the constraints the repairs have
             # uncovered (ROM on every frame, kept strings, balance of the lost frames):
             # the target is infeasible, and the diagnosis names the closest reachable point
+            if whole is not None:
+                # a stance window that cannot carry the change falls back to fixed-root:
+                # the closest-point diagnosis (two more SLSQP runs) is not needed for that
+                raise RetargetError(f"{motion.source or motion.name}: no final posture in the stance window "
+                                    f"reaches the target under its constraints (Eq. 6 ended "
+                                    f"{sol.hand_error * unit * 100:.1f} cm away after {len(repairs)} repairs)")
             _raise_infeasible(motion, prob, x_ref, sol, columns, rom, effector, repairs)
-        values, points, failed = _trajectories(motion, structure, columns, sol.x, eps, rom, s_mode, safe, params)
+        values, points, failed = _trajectories(motion, structure, columns, sol.x, eps, rom, s_mode, safe, params,
+                                               round_m, tails)
         if failed:
             if round_ == settings.max_repairs:
                 repairs.append(f"round {round_ + 1}: Eq. 7 infeasible for "
@@ -399,7 +518,7 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
                 c = columns[i]
                 exact = reachable_interval(motion.values[:, c], motion.times, structure[c], float(eps[c]),
                                            float(rom.lower[c]), float(rom.upper[c]), safe=bool(safe[i]),
-                                           params=params)
+                                           params=params, round_margin=round_m, tail=tails.get(c))
                 if exact is not None and exact[0] - 1e-9 <= x_ref[i] <= exact[1] + 1e-9:
                     # stay inside the LP's optimum so that the QP is strictly feasible; ten
                     # times further inside each time the same channel fails again
@@ -414,8 +533,10 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
             continue
         if support_idx is not None:
             values = derive_root(sk, values, support_idx, support_rot, pose_in.positions[:, support_idx])
+        # what the writer stores is what is verified (and returned)
+        values = written_values(values, decimals)
         check = _verify(motion, values, pose_in, columns, structure, rom, balance, margins_in, params,
-                        eps, effector, target, free_points, settings)
+                        eps, effector, target, free_points, settings, whole)
         best = (sol, values, points, check)
         com_out = check["com"]
         edges = _near_edges(all_edges, [com_in[last, balance.floor_axes], com_out[last, balance.floor_axes]], edge_range)
@@ -429,7 +550,8 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
                 if not safe[i]:
                     safe[i] = True
                     a, b = final_capacity(structure[c], float(eps[c]),
-                                          safe=(motion.values[:, c], motion.times, params))
+                                          safe=(motion.values[:, c], motion.times, params),
+                                          round_margin=round_m, tail=tails.get(c))
                     lo[i], hi[i] = max(lo[i], min(a, x_ref[i])), min(hi[i], max(b, x_ref[i]))
             repairs.append(f"round {round_ + 1}: strings changed ("
                            + ", ".join(f"{motion.channels[c].name} {check['why'][c]}" for c in bad
@@ -443,7 +565,8 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
                 # construction); Eq. 6 must stay inside what that allows
                 safe[i] = True
                 a, b = final_capacity(structure[c], float(eps[c]),
-                                      safe=(motion.values[:, c], motion.times, params))
+                                      safe=(motion.values[:, c], motion.times, params),
+                                      round_margin=round_m, tail=tails.get(c))
                 lo[i], hi[i] = max(lo[i], min(a, x_ref[i])), min(hi[i], max(b, x_ref[i]))
                 action = "landmark-preserving bounds from now on, final interval"
             else:
@@ -455,7 +578,8 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
             new = _watch_frames(check, watched, margins_in, settings, unit, last)
             if last in new:
                 com_margin = com_margin + max(check["balance_deficit"], 0.002 / unit)
-            probe = _probe_values(motion, structure, columns, sol.x, x_ref, eps, rom, s_mode, safe, params)
+            probe = _probe_values(motion, structure, columns, sol.x, x_ref, eps, rom, s_mode, safe, params,
+                                  round_m, tails)
             frames = _frame_constraints(motion, values, probe, columns, sol.x, x_ref, watched, pose_in,
                                         support_idx, balance, last, com_in, com_out, edge_range)
             repairs.append(f"round {round_ + 1}: {check['frames_out_of_balance']} frames out of balance "
@@ -523,11 +647,78 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
         "params": params.as_dict(),
         "settings": settings.as_dict(),
         "s_mode": s_mode,
+        "output_precision": {
+            "decimals": decimals, "rounding_margin": round_m,
+            "verified_on": ("the values as written: rounded to " + (f"{decimals} decimals (BVH)" if decimals
+                            is not None else "full precision (CSV/Parquet)")),
+        },
         "time_s": time.perf_counter() - t_start,
         "output": None,
     }
+    if whole is not None:
+        return _window_result(whole, report, values, points, check, structure)
     return MoMResult(motion=out, report=report, structure=structure, final_posture=values[-1].copy(),
                      boundary_points=points)
+
+
+# ---------------------------------------------------------------------- stance window
+def _find_window(motion: Motion, pose_in, balance: BalanceModel, feet: dict[str, Any],
+                 settings: MoMSettings, params: SMSRParams) -> tuple[StanceWindow | None, str]:
+    """The final stance window of the feet (base-of-support contact phases), or why none."""
+    bos = balance.base(pose_in)
+    contact = {side: np.asarray(bos.foot_contact(side), dtype=bool) for side in feet}
+    return find_stance_window(motion, pose_in, feet, balance.foot_joint, contact,
+                              settings.support_motion_m, float(params.eps_time))
+
+
+def _stance_window_mom(motion: Motion, target: np.ndarray, window: StanceWindow, *, effector: str,
+                       rom: RomLimits | None, params: SMSRParams, settings: MoMSettings, s_mode: str,
+                       strict: bool, balance: BalanceModel, pose_in, notes: list[str],
+                       feet_moved: dict[str, float]) -> MoMResult:
+    """Support-mode MoM inside the final stance window, the frames before it as recorded.
+
+    The window is a motion of its own (frames ``w..K``, so Eq. 7's fixed start gives
+    ``xhat(t_w) = x(t_w)``); support mode runs on it from the stance foot, with the
+    whole trajectory's structure bounding the final values (:func:`_window_intervals`)
+    and verifying every string, and the whole motion's balance."""
+    eps = _eps_per_channel(motion, params)
+    structure = structures_from_motion(motion.values, motion.times, names=motion.channel_names,
+                                       params=params, eps_dx=eps)
+    whole = _Whole(motion=motion, window=window, structure=structure, eps=eps, balance=balance,
+                   margins=balance.margins(pose_in), notes=tuple(notes), feet_moved=dict(feet_moved))
+    rom = rom if rom is not None else rom_limits(motion)
+    sub = motion.drop_frames(window.start)
+    return _mom(sub, target, effector=effector, support=window.joint, mode="support", rom=rom, params=params,
+                settings=settings, s_mode=s_mode, strict=strict, body=balance.body, whole=whole)
+
+
+def _window_result(whole: _Whole, report: dict[str, Any], values: np.ndarray,
+                   points: dict[str, tuple[np.ndarray, np.ndarray]], check: dict[str, Any],
+                   window_structure: MotionStructure) -> MoMResult:
+    """The whole motion's result from the window's: stitched output, report in file frames."""
+    motion, w = whole.motion, whole.start
+    full = whole.stitch(values)
+    out = motion.with_values(full, meta={**motion.meta, "mom_source": motion.source or motion.name})
+    pose = forward_kinematics(motion.skeleton, full)
+    p = pose.position(whole.window.joint)[w:]
+    drift = float(np.linalg.norm(p - p[0], axis=1).max() * motion.unit_m)
+    t_w = float(motion.times[w])
+    rep = dict(report)
+    rep.update({
+        "source": motion.source or motion.name,
+        "mode": "stance-window",
+        "requested_mode": "support",
+        "support": whole.window.joint,
+        "mode_reason": "; ".join(whole.notes),
+        "feet_movement_m": whole.feet_moved,
+        "stance_window": whole.window.as_report(motion, drift),
+        "com_margin_min_original_m": float(whole.margins.min()) * float(motion.unit_m),
+        "com_margin_min_frame": int(check["com_margin_min_frame"]),
+        "window_strings": window_structure.strings(),
+    })
+    shifted = {name: (tau + t_w, beta) for name, (tau, beta) in points.items()}
+    return MoMResult(motion=out, report=rep, structure=whole.structure, final_posture=full[-1].copy(),
+                     boundary_points=shifted)
 
 
 def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: np.ndarray,
@@ -557,7 +748,7 @@ PROBE_DEG = 0.5
 
 def _probe_values(motion: Motion, structure: MotionStructure, columns: list[int], x_sol: np.ndarray,
                   x_ref: np.ndarray, eps: np.ndarray, rom: RomLimits, s_mode: str, safe: np.ndarray,
-                  params: SMSRParams) -> np.ndarray:
+                  params: SMSRParams, round_m: float, tails: dict[int, Tail]) -> np.ndarray:
     """Output of Eq. 7 when every channel that did not move changes by ``PROBE_DEG``.
 
     The balance constraints of intermediate frames need each channel's response to a
@@ -566,7 +757,7 @@ def _probe_values(motion: Motion, structure: MotionStructure, columns: list[int]
     still = np.abs(x_sol - x_ref) <= 1e-9
     up = x_ref + PROBE_DEG <= rom.upper[columns]
     finals[still] = np.where(up, x_ref + PROBE_DEG, x_ref - PROBE_DEG)[still]
-    values, _, _ = _trajectories(motion, structure, columns, finals, eps, rom, s_mode, safe, params)
+    values, _, _ = _trajectories(motion, structure, columns, finals, eps, rom, s_mode, safe, params, round_m, tails)
     return values
 
 
@@ -627,13 +818,15 @@ def _feasible(sol: PostureSolution, unit: float, settings: MoMSettings) -> bool:
 
 
 def _trajectories(motion: Motion, structure: MotionStructure, columns: list[int], finals: np.ndarray,
-                  eps: np.ndarray, rom: RomLimits, s_mode: str, safe: np.ndarray, params: SMSRParams
+                  eps: np.ndarray, rom: RomLimits, s_mode: str, safe: np.ndarray, params: SMSRParams,
+                  round_m: float = 0.0, tails: dict[int, Tail] | None = None,
                   ) -> tuple[np.ndarray, dict[str, tuple[np.ndarray, np.ndarray]], list[int]]:
     sts = [structure[c] for c in columns]
     cols = np.array(columns)
     betas, _, failed = plan_boundary_values(motion.values, motion.times, sts, cols, finals, eps[cols],
                                             rom.lower[cols], rom.upper[cols],
-                                            safe=safe, params=params)
+                                            safe=safe, params=params, round_margin=round_m,
+                                            tails=[(tails or {}).get(c) for c in columns])
     points = {st.name: (np.asarray(st.boundary_times, dtype=np.float64), b) for st, b in zip(sts, betas)}
     return generalize_motion(motion.values, motion.times, structure, points, s_mode=s_mode), points, failed
 
@@ -641,8 +834,13 @@ def _trajectories(motion: Motion, structure: MotionStructure, columns: list[int]
 def _verify(motion: Motion, values: np.ndarray, pose_in, columns: list[int], structure: MotionStructure,
             rom: RomLimits, balance: BalanceModel, margins_in: np.ndarray, params: SMSRParams,
             eps: np.ndarray, effector: str, target: np.ndarray, free_points: list[str],
-            settings: MoMSettings) -> dict[str, Any]:
-    """Every constraint checked on the output with the project's FK and body model."""
+            settings: MoMSettings, whole: _Whole | None = None) -> dict[str, Any]:
+    """Every constraint checked on the output with the project's FK and body model.
+
+    ``values`` are the output at the writer's precision.  With ``whole`` (a stance
+    window) the strings and the balance are judged on the whole trajectory: the
+    recorded frames before the window followed by ``values``; per-frame arrays used by
+    the repairs (``balance_short``, ``balance_worst_frame``) stay window frames."""
     unit = float(motion.unit_m)
     pose = forward_kinematics(motion.skeleton, values)
     hand = pose.position(effector)[-1]
@@ -651,7 +849,17 @@ def _verify(motion: Motion, values: np.ndarray, pose_in, columns: list[int], str
                 if ch.kind == ROTATION and ch.joint != motion.skeleton.root.name]
     ex = excess[rot_cols]
     worst = int(np.argmax(ex)) if len(ex) else 0
-    out_struct = _strings(values, motion, columns, params, eps)
+    offset = 0
+    if whole is None:
+        out_struct = _strings(values, motion, columns, params, eps)
+        margins_out = balance.margins(pose)
+    else:
+        full = whole.stitch(values)
+        out_struct = _strings(full, whole.motion, columns, params, whole.eps)
+        structure = whole.structure
+        margins_in = whole.margins
+        margins_out = whole.balance.margins(forward_kinematics(motion.skeleton, full))
+        offset = whole.start
     equal = {}
     failing, why = [], {}
     for c, st in zip(columns, out_struct):
@@ -663,12 +871,12 @@ def _verify(motion: Motion, values: np.ndarray, pose_in, columns: list[int], str
         elif excess[c] > ROM_TOL_DEG:
             failing.append(c)
             why[c] = f"leaves its ROM by {excess[c]:.3f} deg"
-    margins_out = balance.margins(pose)
     bad = out_of_balance(margins_in, margins_out, settings.balance_slack_m / unit)
     with np.errstate(invalid="ignore"):
         short = np.where(bad, np.where(margins_in >= 0, -margins_out,
                                        (margins_in - settings.balance_slack_m / unit) - margins_out), 0.0)
     deficit = float(short.max()) if bad.any() else 0.0
+    short = short[offset:]
     drift = 0.0
     if free_points:
         idx = [pose.index(n) for n in free_points]
@@ -679,7 +887,7 @@ def _verify(motion: Motion, values: np.ndarray, pose_in, columns: list[int], str
         "rom_worst_channel": motion.channels[rot_cols[worst]].name if len(ex) else None,
         "strings_equal": equal, "failing_columns": failing, "why": why,
         "frames_out_of_balance": int(bad.sum()), "balance_deficit": deficit, "com": balance.com(pose),
-        "balance_worst_frame": int(np.argmax(short)) if bad.any() else None,
+        "balance_worst_frame": int(np.argmax(short)) if short.size and short.max() > 0 else None,
         "balance_short": short,
         "com_margin_min": float(margins_out.min()), "com_margin_min_frame": int(np.argmin(margins_out)),
         "com_margin_min_original": float(margins_in.min()),

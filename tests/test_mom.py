@@ -63,6 +63,18 @@ def six(m0206, frame, final_task):
     return out
 
 
+def _file_strings_kept(motion, result, tmp_path):
+    """The BVH as written, read back by the naive reader: naive SMSR of every constrained
+    channel equals the source's (strings and boundary frames)."""
+    from naive import naive_smsr, read_bvh_motion
+
+    path = tmp_path / "out.bvh"
+    bvh.save(result.motion, path)
+    cols, values, _ = read_bvh_motion(path)
+    for n in result.report["constrained_channels"]:
+        assert naive_smsr(values[:, cols.index(n)], motion.times) == naive_smsr(motion.column(n), motion.times), n
+
+
 def _independent_checks(motion, result, goal):
     """Every constraint recomputed from the output alone."""
     out = result.motion
@@ -93,7 +105,7 @@ def _independent_checks(motion, result, goal):
 
 
 @pytest.mark.parametrize("label", list(DIRS))
-def test_paper_experiment_six_targets(six, m0206, label):
+def test_paper_experiment_six_targets(six, m0206, label, tmp_path):
     goal, result = six[label]
     if isinstance(result, RetargetError):
         # an infeasible target: the error gives the reason and the closest point ...
@@ -108,12 +120,13 @@ def test_paper_experiment_six_targets(six, m0206, label):
         free = RomLimits(names=r.names, lower=np.full(len(r.names), -1e6),
                          upper=np.full(len(r.names), 1e6), origin=r.origin)
         unbounded = mom(m0206, goal, rom=free)
-        assert unbounded.report["hand_error_m"] < 1e-3
-        assert max(unbounded.report["rom_max_excess_deg"], 0) >= 0
+        hand = forward_kinematics(m0206.skeleton, unbounded.motion.values[-1:]).position("RightHand")[0]
+        assert np.linalg.norm(hand - goal) * m0206.unit_m < 1e-3
         excess = r.excess(unbounded.motion.values)
         assert excess.max() > 1e-3, "the unbounded solution must leave the normal ROM"
     else:
         _independent_checks(m0206, result, goal)
+        _file_strings_kept(m0206, result, tmp_path)
 
 
 def test_most_targets_succeed(six):
@@ -191,6 +204,37 @@ def test_far_target_is_out_of_reach_with_closest_point(m0206, frame, final_task)
     assert 1.0 < e.closest_distance_m < 2.0
     closer = frame.to_task(e.closest_world)
     assert closer[0] > final_task[0]  # it did move towards the target
+
+
+def _chain_reach(skeleton, base, tip):
+    """Longest distance ``tip`` can be from joint ``base`` (sum of the bone lengths between)."""
+    total, j = 0.0, skeleton.index(tip)
+    b = skeleton.index(base)
+    path = []
+    while j != b:
+        path.append(j)
+        j = skeleton.joints[j].parent
+        assert j >= 0, f"{base} is not an ancestor of {tip}"
+    return sum(float(np.linalg.norm(skeleton.joints[k].offset)) for k in path)
+
+
+def test_refused_far_target_is_beyond_every_chain(m0206, frame, final_task):
+    """3 m from the hand: the test shows it infeasible itself.  Fixed-root keeps the
+    root and legs as recorded, so the hand is at most the LowerBack->RightHand bone
+    lengths from LowerBack's final position; support modes keep a toe on its recorded
+    pose, so the hand is at most the toe->root->hand bone lengths from that toe."""
+    sk = m0206.skeleton
+    goal = frame.to_world(final_task + [3.0, 0.0, 0.0])
+    pose = forward_kinematics(sk, m0206.values[-1:])
+    unit = m0206.unit_m
+    arm = _chain_reach(sk, "LowerBack", "RightHand")
+    assert np.linalg.norm(goal - pose.position("LowerBack")[0]) > arm + 1e-6
+    for toe in ("LeftToeBase", "RightToeBase"):
+        legs = _chain_reach(sk, "Hips", toe) + _chain_reach(sk, "Hips", "RightHand")
+        assert np.linalg.norm(goal - pose.position(toe)[0]) > legs + 1e-6
+    with pytest.raises(RetargetError, match="infeasible") as info:
+        mom(m0206, goal)
+    assert info.value.closest_distance_m > (np.linalg.norm(goal - pose.position("LowerBack")[0]) - arm) * unit - 1e-6
 
 
 def test_bad_input_is_one_clear_error(m0206):

@@ -24,7 +24,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from numba import njit
 
-from analysis import MotionLibError, ParseError
+from analysis import MotionLibError, ParseError, written_values
 from retarget import BVH_CHANNELS, POSITION, ROTATION, Joint, Motion, Skeleton
 
 from ._common import apply_skip, decode_utf8, read_bytes
@@ -629,8 +629,7 @@ def dumps(motion: Motion, precision: int = 6) -> str:
     # %-formatting of whole rows is C code per row.  A tiny negative that rounds to zero
     # prints as 0 (files diff cleanly), but an exact -0.0 (a parsed "-0.0000") keeps its
     # sign, so that a parsed file exports bit for bit
-    rounded = np.round(values, precision) + 0.0
-    rounded[(values == 0) & np.signbit(values)] = -0.0
+    rounded = written_values(values, precision)
     line = " ".join([f"%.{precision}f"] * values.shape[1])
     out += [line % tuple(row) for row in rounded.tolist()]
     return "\n".join(out) + "\n"
