@@ -101,6 +101,11 @@ class MoMSettings:
     stance_window : bool
         When no foot is still over the whole motion, run support mode in the final
         stance window (else fixed-root at once).
+    window_maxiter : int
+        SLSQP iterations of Eq. 6 inside a stance window before the window counts as
+        unable to carry the change (fixed-root follows).  The window solves that
+        succeed on the CMU data converge in 15-30 iterations; one that runs to 300
+        costs up to a minute and still fails.
     """
 
     hand_tolerance_m: float = 1e-3
@@ -112,6 +117,7 @@ class MoMSettings:
     safe_all: bool = True
     output_decimals: int | None = BVH_DECIMALS
     stance_window: bool = True
+    window_maxiter: int = 60
 
     def as_dict(self) -> dict[str, float | None]:
         return {k: (None if v is None else float(v)) for k, v in self.__dict__.items()}
@@ -159,6 +165,7 @@ class _Whole:
     eps: np.ndarray
     balance: BalanceModel
     margins: np.ndarray
+    pose: Any
     notes: tuple[str, ...]
     feet_moved: dict[str, float]
 
@@ -449,12 +456,16 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
     if len(closure):
         closure_mask[[0, -1]] = True
         closure_mask[1:-1, "XYZ".index(motion.up_axis)] = True
-    margins_in = balance.margins(pose_in)
+    # in a stance window the input's base of support is the whole motion's (the contact
+    # rule looks at the whole recording), the same one the verification judges by
+    margins_in = balance.margins(pose_in) if whole is None else whole.margins[whole.start:]
     m_last = float(margins_in[last])
     base_margin = (min(settings.balance_margin_m / unit, 0.5 * m_last) if m_last >= 0
                    else m_last - 0.5 * settings.balance_slack_m / unit)
     # no foot on the floor at the final frame (flight): no balance constraint to impose
-    all_edges = balance.edges(pose_in, last) if np.isfinite(m_last) else np.zeros((0, 3))
+    all_edges = ((balance.edges(pose_in, last) if whole is None else
+                  whole.balance.edges(whole.pose, whole.start + last))
+                 if np.isfinite(m_last) else np.zeros((0, 3)))
     com_in = balance.com(pose_in)
     edge_range = EDGE_RANGE_M / unit
     edges = _near_edges(all_edges, [com_in[last, balance.floor_axes]], edge_range)
@@ -478,7 +489,8 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
     for round_ in range(settings.max_repairs + 1):
         prob = PostureProblem(com_margin=com_margin, lower=lo.copy(), upper=hi.copy(), frames=frames,
                               edges=edges, **prob_kw)
-        sol = solve_final_posture(prob, x_ref, maxiter=settings.maxiter)
+        sol = solve_final_posture(prob, x_ref, maxiter=settings.maxiter if whole is None
+                                  else settings.window_maxiter)
         eq6_iters += sol.iterations
         feasible = _feasible(sol, unit, settings)
         if not feasible and whole is None:
@@ -505,7 +517,8 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
                 # the closest-point diagnosis (two more SLSQP runs) is not needed for that
                 raise RetargetError(f"{motion.source or motion.name}: no final posture in the stance window "
                                     f"reaches the target under its constraints (Eq. 6 ended "
-                                    f"{sol.hand_error * unit * 100:.1f} cm away after {len(repairs)} repairs)")
+                                    f"{sol.hand_error * unit * 100:.1f} cm away after {len(repairs)} repairs"
+                                    + (f", the last: {repairs[-1]}" if repairs else "") + ")")
             _raise_infeasible(motion, prob, x_ref, sol, columns, rom, effector, repairs)
         values, points, failed = _trajectories(motion, structure, columns, sol.x, eps, rom, s_mode, safe, params,
                                                round_m, tails)
@@ -581,7 +594,7 @@ def _mom(motion: Motion, target_world: np.ndarray, *, effector: str | None, supp
             probe = _probe_values(motion, structure, columns, sol.x, x_ref, eps, rom, s_mode, safe, params,
                                   round_m, tails)
             frames = _frame_constraints(motion, values, probe, columns, sol.x, x_ref, watched, pose_in,
-                                        support_idx, balance, last, com_in, com_out, edge_range)
+                                        support_idx, balance, last, com_in, com_out, edge_range, whole)
             repairs.append(f"round {round_ + 1}: {check['frames_out_of_balance']} frames out of balance "
                            f"(worst at frame {check['balance_worst_frame']}); Eq. 6 now also keeps the COM "
                            f"of frames {', '.join(str(f) for f in sorted(new))} inside their base of support")
@@ -685,7 +698,8 @@ def _stance_window_mom(motion: Motion, target: np.ndarray, window: StanceWindow,
     structure = structures_from_motion(motion.values, motion.times, names=motion.channel_names,
                                        params=params, eps_dx=eps)
     whole = _Whole(motion=motion, window=window, structure=structure, eps=eps, balance=balance,
-                   margins=balance.margins(pose_in), notes=tuple(notes), feet_moved=dict(feet_moved))
+                   margins=balance.margins(pose_in), pose=pose_in, notes=tuple(notes),
+                   feet_moved=dict(feet_moved))
     rom = rom if rom is not None else rom_limits(motion)
     sub = motion.drop_frames(window.start)
     return _mom(sub, target, effector=effector, support=window.joint, mode="support", rom=rom, params=params,
@@ -765,12 +779,14 @@ def _frame_constraints(motion: Motion, values: np.ndarray, probe: np.ndarray, co
                        x_sol: np.ndarray, x_ref: np.ndarray, watched: dict[int, float], pose_in,
                        support_idx: int | None,
                        balance: BalanceModel, last: int, com_in: np.ndarray, com_out: np.ndarray,
-                       near: float) -> tuple[FrameBalance, ...]:
-    """Balance constraints of the watched frames, linearised around the latest output."""
+                       near: float, whole: _Whole | None = None) -> tuple[FrameBalance, ...]:
+    """Balance constraints of the watched frames, linearised around the latest output
+    (in a stance window, on the whole motion's base of support)."""
     change = x_sol - x_ref
     moved = np.abs(change) > 1e-9
     out = []
-    base = balance.base(pose_in)
+    base = balance.base(pose_in) if whole is None else whole.balance.base(whole.pose)
+    offset = 0 if whole is None else whole.start
     for f, margin in sorted(watched.items()):
         if f == last:
             continue
@@ -783,7 +799,7 @@ def _frame_constraints(motion: Motion, values: np.ndarray, probe: np.ndarray, co
         sp = ((pose_in.rotation(support_idx)[f], pose_in.positions[f, support_idx])
               if support_idx is not None else None)
         out.append(FrameBalance(frame=f, base_values=motion.values[f].copy(), gain=gain, support_pose=sp,
-                                edges=_near_edges(polygon_half_planes(balance.polygon(base, f)),
+                                edges=_near_edges(polygon_half_planes(balance.polygon(base, f + offset)),
                                                   [com_in[f, balance.floor_axes], com_out[f, balance.floor_axes]],
                                                   near),
                                 margin=float(margin)))

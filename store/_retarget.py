@@ -85,6 +85,37 @@ def world_target(motion: Any, effector: str, *, target: tuple[float, float, floa
             "given": {"target" if target is not None else "offset": vec.tolist()}}
 
 
+def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, Any]:
+    """The written file read back by the project's reader and re-analysed by SMSR.
+
+    MoM verifies its output at the writer's precision and returns exactly those values,
+    so the file must give the source's string on every constrained channel; this is the
+    end-to-end check of that (docs/mom.md, "Exact in the file").  Returns
+    ``{"file", "strings_equal", "changed", "not_in_file"}``; ``not_in_file`` lists
+    channels the format re-parameterises (an ASF joint with an ``axis`` is written to
+    BVH as axis-folded Euler angles, whose strings are not the source channel's).
+    """
+    from analysis import SMSRParams, structures_from_motion
+
+    from ._analyse import channel_eps_dx
+    from .formats import load
+
+    params = SMSRParams(**{k: report["params"][k] for k in ("eps_slope", "eps_time", "eps_dx")})
+    back = load(path)
+    back = back.with_values(back.values, unit_m=source.unit_m)
+    names = [n for n in report["constrained_channels"] if n in back.channel_names]
+    cols_src = [source.channel_index(n) for n in names]
+    cols_back = [back.channel_index(n) for n in names]
+    eps_src = channel_eps_dx(source, params)[cols_src]
+    want = structures_from_motion(source.values[:, cols_src], source.times, names=names, params=params,
+                                  eps_dx=eps_src)
+    got = structures_from_motion(back.values[:, cols_back], back.times, names=names, params=params,
+                                 eps_dx=channel_eps_dx(back, params)[cols_back])
+    changed = [a.name for a, b in zip(want, got) if a.string != b.string]
+    return {"file": str(path), "strings_equal": not changed, "changed": changed,
+            "not_in_file": [n for n in report["constrained_channels"] if n not in back.channel_names]}
+
+
 def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = None,
                     offset: tuple[float, float, float] | None = None, frame: str = "task",
                     effector: str | None = None, support: str = "auto", mode: str = "support",
@@ -138,6 +169,12 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
             raise MotionLibError(f"{output}: retarget writes BVH; use a .bvh file name")
         output.parent.mkdir(parents=True, exist_ok=True)
         bvh.save(result.motion, output)
+        report["file_check"] = check_written(output, motion, report)
+        if report["file_check"]["changed"]:
+            # never ship a file whose strings differ from what the report says
+            output.unlink()
+            raise RetargetError(f"{output}: the written file changes the strings of "
+                                f"{', '.join(report['file_check']['changed'][:5])}; not written")
         report["output"] = str(output)
     report["variant_id"] = None
     if store:

@@ -328,6 +328,15 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         from .formats import save
 
         save(result.motion, str(output))
+        from ._retarget import check_written
+
+        check = check_written(Path(output), _source, result.report)
+        result.report["file_check"] = check
+        if check["changed"]:
+            # never ship a file whose strings differ from what the report says
+            Path(output).unlink()
+            raise RetargetError(f"{output}: the written file changes the strings of "
+                                f"{', '.join(check['changed'][:5])}; not written")
         out_path = str(output)
     variant_id = None
     if store is None:

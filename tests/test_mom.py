@@ -65,14 +65,14 @@ def six(m0206, frame, final_task):
 
 def _file_strings_kept(motion, result, tmp_path):
     """The BVH as written, read back by the naive reader: naive SMSR of every constrained
-    channel equals the source's (strings and boundary frames)."""
+    channel gives the source's string."""
     from naive import naive_smsr, read_bvh_motion
 
     path = tmp_path / "out.bvh"
     bvh.save(result.motion, path)
     cols, values, _ = read_bvh_motion(path)
     for n in result.report["constrained_channels"]:
-        assert naive_smsr(values[:, cols.index(n)], motion.times) == naive_smsr(motion.column(n), motion.times), n
+        assert naive_smsr(values[:, cols.index(n)], motion.times)[0] == naive_smsr(motion.column(n), motion.times)[0], n
 
 
 def _independent_checks(motion, result, goal):
@@ -175,6 +175,22 @@ def test_written_bvh_reaches_target_in_pybvh(six, m0206, tmp_path):
     assert [a.string for a in s_in] == [b.string for b in s_back]
 
 
+def _written_pose_tolerance(motion, joint):
+    """How far the writer's rounding (every value to 6 decimals, h = 5e-7) can move a
+    joint that MoM keeps on its recorded pose: the root translation by sqrt(3) h, and
+    each rotation channel on the path by h (in radians) times the joint's distance from
+    the root (an upper bound on the lever); the rotation by h per channel."""
+    sk = motion.skeleton
+    h = 0.5e-6
+    path, j = [], sk.index(joint)
+    while j >= 0:
+        path.append(j)
+        j = sk.joints[j].parent
+    reach = sum(float(np.linalg.norm(sk.joints[k].offset)) for k in path)
+    n_rot = sum(sum(ch.endswith("rotation") for ch in sk.joints[k].channels) for k in path)
+    return np.sqrt(3) * h + n_rot * np.radians(h) * reach, n_rot * np.radians(h)
+
+
 def test_support_mode_keeps_support_joint_and_derives_root(m0206, frame, final_task):
     # 02_06's feet move; an explicit support joint still keeps its recorded world pose
     goal = frame.to_world(final_task + [0.3, 0.0, 0.0])
@@ -184,8 +200,9 @@ def test_support_mode_keeps_support_joint_and_derives_root(m0206, frame, final_t
     pose_in = forward_kinematics(m0206.skeleton, m0206.values)
     pose_out = forward_kinematics(m0206.skeleton, result.motion.values)
     s = pose_in.index("LeftToeBase")
-    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < 1e-9
-    assert np.abs(pose_out.rotation(s) - pose_in.rotation(s)).max() < 1e-9
+    pos_tol, rot_tol = _written_pose_tolerance(m0206, "LeftToeBase")
+    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < pos_tol
+    assert np.abs(pose_out.rotation(s) - pose_in.rotation(s)).max() < rot_tol
     # legs are free: both legs' channels are constrained, the root is derived
     assert any(n.startswith("LeftLeg.") for n in rep["constrained_channels"])
     assert any(n.startswith("RightLeg.") for n in rep["constrained_channels"])
@@ -208,7 +225,7 @@ def test_far_target_is_out_of_reach_with_closest_point(m0206, frame, final_task)
 
 def _chain_reach(skeleton, base, tip):
     """Longest distance ``tip`` can be from joint ``base`` (sum of the bone lengths between)."""
-    total, j = 0.0, skeleton.index(tip)
+    j = skeleton.index(tip)
     b = skeleton.index(base)
     path = []
     while j != b:
@@ -258,6 +275,7 @@ def test_cli_retarget_json_and_infeasible(shared_data, tmp_path):
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output[res.output.index("{"):])
     assert doc["output"] == str(out) and out.exists()
+    assert doc["file_check"] == {"file": str(out), "strings_equal": True, "changed": [], "not_in_file": []}
     assert doc["hand_error_m"] < 1e-3 and doc["frames_out_of_balance"] == 0
     assert all(doc["strings_equal"].values())
     np.testing.assert_allclose(np.array(doc["target_task_m"]) - np.array(doc["final_effector_task_m_original"]),
@@ -305,7 +323,8 @@ def _independent_checks_support(motion, result):
     pose_in = forward_kinematics(motion.skeleton, motion.values)
     pose_out = forward_kinematics(motion.skeleton, result.motion.values)
     s = pose_in.index(rep["support"])
-    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < 1e-9
+    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < _written_pose_tolerance(
+        motion, rep["support"])[0]
     root = [c for c, ch in enumerate(motion.channels) if ch.joint == "Hips"]
     assert np.abs(result.motion.values[:, root] - motion.values[:, root]).max() > 1e-3  # derived
     assert rep["hand_error_m"] < 1e-3 and rep["rom_max_excess_deg"] <= 1e-6

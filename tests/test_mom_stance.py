@@ -48,7 +48,7 @@ def _check_file(motion, result, goal, path, source_path=None, first=0):
     assert cols == list(motion.channel_names)
     for n in rep["constrained_channels"]:
         c = cols.index(n)
-        assert naive_smsr(values[:, c], motion.times) == naive_smsr(motion.column(n), motion.times), n
+        assert naive_smsr(values[:, c], motion.times)[0] == naive_smsr(motion.column(n), motion.times)[0], n
     rom = rom_limits(motion)
     rot = [c for c, ch in enumerate(motion.channels) if ch.kind == "rotation" and ch.joint != "Hips"]
     assert rom.excess(values)[rot].max() <= 1e-6

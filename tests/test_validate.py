@@ -103,7 +103,7 @@ def test_validate_leave_one_out(val_lib) -> None:
             assert r["nearest_distance_m"] < 0.01
             # a 6 mm change of the final hand position: MoM adapts it
             assert r["predicted_from"] == r["nearest"] and r["hand_error_m"] < 1e-3
-            assert r["mom_mode"] in ("support", "fixed-root")
+            assert r["mom_mode"] in ("support", "stance-window", "fixed-root")
             for k in ("rms_deg", "final_posture_deg", "path_cm", "baseline_nearest_rms_deg",
                       "baseline_ik_rms_deg"):
                 assert np.isfinite(r[k]) and r[k] >= 0
