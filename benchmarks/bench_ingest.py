@@ -4,7 +4,7 @@ parse-only throughput on the same files in the same run.
 Usage: ``python benchmarks/bench_ingest.py [--repeats N] [--jobs N] [DATA_DIR]``
 
 Every BVH under ``DATA_DIR`` (default ``../shared/data``) is ingested into a fresh
-library per repeat by :func:`store._ingest.ingest` (worker processes parse and analyse,
+library per repeat by :func:`store.ingest.ingest` (worker processes parse and analyse,
 the calling process commits).  The time covers the whole call: starting the workers,
 hashing, parsing, dropping T-pose frames, unit guesses, SMSR of every channel, final
 hand positions in the task frame (forward kinematics), Parquet frames and the DuckDB
@@ -29,8 +29,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from store._ingest import default_jobs, ingest
-from store._library import Library
+from store import Library
+from store.ingest import default_jobs, ingest
 
 
 def _pybvh_parse(files: list[Path], repeats: int) -> tuple[float, list[Path]]:

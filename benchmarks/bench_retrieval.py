@@ -37,7 +37,13 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 SHARED = Path(os.environ.get("MOTIONLIB_SHARED_DATA", REPO.parent / "shared" / "data"))
 
-from store._retrieval import build_index, library_fingerprint, open_index, rank, rank_full_scan
+from store.simulate._retrieval import (
+    build_index,
+    library_fingerprint,
+    open_index,
+    rank,
+    rank_full_scan,
+)
 
 
 def real_positions() -> tuple[np.ndarray, list[str]]:
@@ -152,8 +158,8 @@ def bench_lifecycle(rows: dict) -> None:
 
 
 def bench_simulate(repeats: int) -> None:
-    from store._library import Library
-    from store._simulate import simulate
+    from store import Library
+    from store.simulate._simulate import simulate
 
     samples = REPO / "store" / "data" / "samples"
     tmp = Path(tempfile.mkdtemp(prefix="bench-simulate-"))

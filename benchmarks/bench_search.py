@@ -1,6 +1,6 @@
 """Structure-search benchmark on a synthetic 1,000,000-motion x 60-channel library (issue 5).
 
-The library is built directly in the catalog schema of ``store/_models.py`` (DuckDB
+The library is built directly in the catalog schema of ``store/library/_models.py`` (DuckDB
 tables created from the SQLAlchemy models, rows bulk-loaded from Arrow):
 
 * the strings come from the real distribution: every CMU BVH trial in
@@ -15,7 +15,7 @@ tables created from the SQLAlchemy models, rows bulk-loaded from Arrow):
 * metadata (subject, description, category) comes from the real CMU trial index.
 
 Then, in the same run, it times (p50/p95 over repeated runs, query values rotated):
-a 2-term query, a glob query and a count query through ``store._search.search``
+a 2-term query, a glob query and a count query through ``store.search.search``
 (dictionary-first evaluation over the string-id matrix), the same search without the
 matrix (over the sorted search index: it must return the identical table, checked for
 every query value), the same queries through ``compile_filter`` over the plain
@@ -155,7 +155,7 @@ def build_library(root: Path, n_motions: int, rng: np.random.Generator, n_window
     import duckdb
     import sqlalchemy as sa
 
-    from store._models import SEQUENCES, metadata
+    from store.library._models import SEQUENCES, metadata
 
     t0 = time.perf_counter()
     real = real_structures()
@@ -359,15 +359,15 @@ def main() -> None:
 
     import duckdb
 
-    from store._search import (
+    from store.search._matrix import build_matrix
+    from store.search._query import compile_filter
+    from store.search._search import (
         INDEX_DB,
         ensure_search_index,
         forget_patterns,
         rebuild_search_index,
         search,
     )
-    from store._search_matrix import build_matrix
-    from store.query import compile_filter
 
     con = duckdb.connect(str(root / "catalog.duckdb"))
     lib = _BenchLib(con, root)
@@ -380,7 +380,7 @@ def main() -> None:
         source = ensure_search_index(lib)
     print(f"search index ({source}) and string-id matrix: built in {time.perf_counter() - t:.1f} s")
     if args.rebuild_index:
-        from store._search import _fingerprint
+        from store.search._search import _fingerprint
 
         t = time.perf_counter()
         build_matrix(con, f"{INDEX_DB}.search_index", root, _fingerprint(con))
@@ -457,7 +457,7 @@ def main() -> None:
     load = os.getloadavg()
     print(f"\ntarget p50 <= 100 ms and >= 10x the naive scan: {'met' if ok else 'NOT met'} "
           f"(load average {load[0]:.1f} / {load[1]:.1f} on {os.cpu_count()} cores)")
-    print("(p50/p95 = store._search.search, limit 20, over the string-id matrix, each pattern "
+    print("(p50/p95 = store.search.search, limit 20, over the string-id matrix, each pattern "
           "evaluated afresh (cold: the library state and dictionaries cached, the per-pattern "
           "results not);\n warm = the same with the per-pattern results cached; no-cache = the "
           "state read again on every search, as after a write;\n index = the same "
@@ -470,7 +470,7 @@ def main() -> None:
           f"{resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB")
 
     if not args.no_report:
-        from store._report import report
+        from store.report import report
 
         t = time.perf_counter()
         rep = report(lib)
@@ -484,7 +484,7 @@ def main() -> None:
 
 class _BenchLib:
     """What search needs from a Library: the connection, the directory and the write
-    generation (the per-library cache of ``store._search``)."""
+    generation (the per-library cache of ``store.search``)."""
 
     def __init__(self, con, path: Path) -> None:
         self.con = con

@@ -42,7 +42,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from analysis import DEFAULT_PARAMS, check_boundary_points, generalize_motion
-from store._ingest import (
+from store import Library
+from store.ingest import (
     _STATE,
     _results,
     analyse,
@@ -50,7 +51,6 @@ from store._ingest import (
     ingest,
     prepare_motion,
 )
-from store._library import Library
 
 BATCH = 256
 CHUNK = 32
@@ -86,7 +86,7 @@ def _init(bases, base_ids, param_set_id, seed, lib_path) -> None:
 
 
 def _make(i: int):
-    from store._analyse import channel_eps_dx
+    from store.ingest import channel_eps_dx
 
     t0 = time.perf_counter()
     rng = np.random.default_rng((_STATE["seed"], i))
@@ -120,7 +120,7 @@ def _make(i: int):
 def _make_chunk(chunk: list[tuple[int, int]]):
     """Generate and prepare a chunk; its frames go to one Parquet file written here, in
     the worker, as ``ingest`` does (the writer then only commits catalog rows)."""
-    from store._frames import motion_table, write_batch
+    from store.library._frames import motion_table, write_batch
 
     made = [_make(i) for i, _ in chunk]
     t0 = time.perf_counter()

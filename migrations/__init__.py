@@ -1,5 +1,5 @@
 """Alembic migrations of the library catalog (hand-written: DuckDB cannot be reflected).
 
-Run them through :mod:`store._migrate` (``motionlib db upgrade``); the scripts are found
+Run them through :mod:`store.library._migrate` (``motionlib db upgrade``); the scripts are found
 next to this file, so they work from an installed package as well as from a checkout.
 """

@@ -3,11 +3,9 @@
 from ._body import (
     LANDMARKS,
     SCHEME_NAMES,
-    BaseOfSupport,
     BodyModel,
     Foot,
     Segment,
-    base_of_support,
     body_model,
     center_of_mass,
     find_effector,
@@ -17,6 +15,7 @@ from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, euler_to_matrix, forw
 from ._ik import IKResult, chain_channels, interpolate_postures, solve_ik
 from ._model import AXES, BVH_CHANNELS, KINDS, POSITION, ROTATION, Channel, Joint, Motion, Skeleton
 from ._rom import ROM_TABLE, RomLimits, read_rom_file, rom_limits
+from ._support import BaseOfSupport, base_of_support
 from ._taskframe import TaskFrame, final_effector_task_m, frame_nodes, task_frame
 from ._units import UNITS, guess_unit_m, guess_up_axis, with_units
 

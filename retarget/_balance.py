@@ -80,8 +80,9 @@ class BalanceModel:
     """COM, base of support and effector/feet lookup for one motion's skeleton."""
 
     def __init__(self, motion: Motion, body: Any = None) -> None:
-        from . import _body
+        from . import _body, _support
         self._b = _body
+        self._support = _support
         self.motion = motion
         self.skeleton = motion.skeleton
         mass = motion.meta.get("mass_kg") or motion.meta.get("subject_mass_kg")
@@ -127,7 +128,7 @@ class BalanceModel:
         for p, bos in cache:
             if p is pose:
                 return bos
-        bos = self._b.base_of_support(self.body, pose, self.up_axis, unit_m=self.motion.unit_m,
+        bos = self._support.base_of_support(self.body, pose, self.up_axis, unit_m=self.motion.unit_m,
                                        fps=self.motion.fps)
         cache.append((pose, bos))
         del cache[:-3]

@@ -1,5 +1,10 @@
 """Formats, DuckDB/Parquet persistence, ingest, queries, reports and the CLI.
 
+Subpackages, bottom to top: ``formats`` (file formats), ``library`` (catalog, schema,
+migrations, frames, writer), ``ingest``, ``search``, ``simulate`` (retrieval,
+simulation, validation, retargeting), ``report`` (report and plots), ``cli``.
+:class:`Library` (``store._api``) is the one door over all of them.
+
 The public names are loaded on first use, so that ``import store`` (and every CLI
 start) does not pay for DuckDB, SQLAlchemy and matplotlib until they are needed.
 """
@@ -10,43 +15,38 @@ import importlib
 from typing import Any
 
 _EXPORTS = {
-    "Library": "._library",
-    "ingest": "._ingest",
-    "analyze": "._ingest",
-    "IngestResult": "._ingest",
-    "search": "._search",
-    "search_rows": "._search",
-    "similar": "._search",
-    "structure_groups": "._search",
-    "parse": ".query",
-    "compile_query": ".query",
-    "compile_filter": ".query",
-    "report": "._report",
-    "write_report_html": "._report",
-    "simulate": "._simulate",
-    "validate": "._validate",
-    "load_source": "._source",
-    "analyse_motion": "._analyse",
-    "channel_eps_dx": "._analyse",
-    "structure_of_file": "._analyse",
+    "Library": "._api",
+    "analyze": ".ingest",
+    "IngestResult": ".ingest",
+    "search_rows": ".search",
+    "similar": ".search",
+    "structure_groups": ".search",
+    "parse": ".search",
+    "compile_query": ".search",
+    "compile_filter": ".search",
+    "write_report_html": ".report",
+    "validate": ".simulate",
+    "load_source": ".simulate",
+    "analyse_motion": ".ingest",
+    "channel_eps_dx": ".ingest",
+    "structure_of_file": ".ingest",
     "run_demo": "._demo",
 }
 
+#: The subpackages (``store.ingest``, ``store.search``, ...) are modules, so the
+#: functions of the same name are reached through them (``store.search.search``) or,
+#: better, through :class:`Library`.
 __all__ = [  # noqa: RUF022 (same order as _EXPORTS)
     "Library",
-    "ingest",
     "analyze",
     "IngestResult",
-    "search",
     "search_rows",
     "similar",
     "structure_groups",
     "parse",
     "compile_query",
     "compile_filter",
-    "report",
     "write_report_html",
-    "simulate",
     "validate",
     "load_source",
     "analyse_motion",

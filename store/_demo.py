@@ -60,13 +60,11 @@ def _fresh_dir(out: Path) -> Path:
 def run_demo(out: str | Path, *, jobs: int | None = None,
              say: Callable[[str], None] = lambda s: None) -> DemoResult:
     """Run the demo into the folder ``out`` (wiped and rebuilt each time)."""
-    from ._ingest import ingest
-    from ._library import Library
-    from ._report import write_report_html
-    from ._search import search, search_rows
-    from ._simulate import simulate
-    from .plots import structure_figure, variant_figure
-    from .plots_retarget import retarget_figure
+    from ._api import Library
+    from .ingest import ingest
+    from .report import retarget_figure, structure_figure, variant_figure, write_report_html
+    from .search import search, search_rows
+    from .simulate import simulate
 
     t0 = time.perf_counter()
     out = _fresh_dir(Path(out).expanduser().resolve())

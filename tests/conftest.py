@@ -52,6 +52,28 @@ def samples_dir() -> Path:
     return _require(SAMPLES)
 
 
+@pytest.fixture(scope="session")
+def cmu_lib_dir(tmp_path_factory, shared_data):
+    """A library of the 23 CMU BVH trials with their metadata (ingested once per run)."""
+    from store import Library
+    from store.ingest import ingest
+
+    d = tmp_path_factory.mktemp("cmu_search") / "lib"
+    with Library.open(d, create=True) as lib:
+        result = ingest(lib, [shared_data / "cmu" / "bvh"],
+                        metadata=shared_data / "cmu" / "trials.csv", jobs=1)
+        assert result.ingested == 23 and not result.failed
+    return d
+
+
+@pytest.fixture()
+def cmu_lib(cmu_lib_dir):
+    from store import Library
+
+    with Library.open(cmu_lib_dir) as lib:
+        yield lib
+
+
 # The suite must pass on a clone with nothing beside it: any attempt to open a file in a
 # ``shared`` folder next to the checkout (where developers keep the larger corpora the
 # benchmarks read) is recorded by an audit hook and fails the run at the end.
@@ -72,7 +94,7 @@ def _audit(event: str, args: tuple) -> None:
 sys.addaudithook(_audit)
 
 
-def pytest_sessionfinish(session, exitstatus):  # noqa: ARG001 (pytest hook signature)
+def pytest_sessionfinish(session, exitstatus):
     if _outside_reads:
         session.exitstatus = 1
         print(f"\nERROR: the tests read {len(_outside_reads)} file(s) outside the checkout, "

@@ -81,7 +81,7 @@ def upgrade() -> None:
         sa.Column("axis", sa.String, nullable=False),
         sa.UniqueConstraint("name", "joint", "kind", "axis"),
     )
-    # channels and structures: no keys on purpose (see store/_models.py).
+    # channels and structures: no keys on purpose (see store/library/_models.py).
     op.create_table(
         "channels",
         sa.Column("motion_id", sa.BigInteger, nullable=False),

@@ -19,7 +19,7 @@ from ._common import echo_csv, echo_json, echo_table, is_tty, lib_option, main, 
 
 
 def _open(lib: Path, *, read_only: bool = False):
-    from .._library import Library
+    from .._api import Library
 
     library = Library.open(lib, read_only=read_only)
     if library.migrated:
@@ -62,7 +62,8 @@ def init_cmd(lib: Path) -> None:
 
     Example: motionlib init --lib ./library
     """
-    from .._library import CATALOG, Library
+    from .._api import Library
+    from ..library import CATALOG
 
     existed = (lib / CATALOG).exists()
     with Library.open(lib, create=True) as library:
@@ -89,7 +90,7 @@ def db_upgrade(lib: Path, revision: str) -> None:
 
     Example: motionlib db upgrade --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     with _open_unmigrated(lib) as library:
         applied = _migrate.upgrade(library.engine, revision)
@@ -107,7 +108,7 @@ def db_downgrade(lib: Path, revision: str) -> None:
 
     Example: motionlib db downgrade 0001 --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     with _open_unmigrated(lib) as library:
         reverted = _migrate.downgrade(library.engine, revision)
@@ -120,7 +121,9 @@ def _open_unmigrated(lib: Path):
     """The library as it is, without applying migrations (for ``db`` commands)."""
     from analysis import NotFound
 
-    from .._library import CATALOG, Library, _connect
+    from .._api import Library
+    from ..library import CATALOG
+    from ..library._catalog import _connect
 
     path = lib.expanduser().resolve()
     if not (path / CATALOG).exists():
@@ -135,7 +138,7 @@ def db_current(lib: Path) -> None:
 
     Example: motionlib db current --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     path = lib.expanduser().resolve()
     with _open_unmigrated(lib) as library:
@@ -167,7 +170,7 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
 
     Example: motionlib ingest ../shared/data/cmu/bvh --metadata ../shared/data/cmu/trials.csv
     """
-    from .._ingest import collect_paths, ingest
+    from ..ingest import collect_paths, ingest
 
     with _open(lib) as library:
         files, _ = collect_paths(paths, exclude=[metadata] if metadata else [])
@@ -217,7 +220,7 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
 
     Example: motionlib analyze --eps-time 0.2
     """
-    from .._ingest import analyze
+    from ..ingest import analyze
 
     with _open(lib) as library:
         _, cur, cur_pos = library.param_set()

@@ -53,7 +53,7 @@ def retarget_cmd(ctx: click.Context, ref: str, target, offset, frame: str, effec
 
     Example: motionlib retarget 02_06.bvh --offset 0 0 0.3 -o up.bvh --json
     """
-    from .._retarget import retarget_motion
+    from ..simulate import retarget_motion
 
     report = retarget_motion(ref, target=target, offset=offset, frame=frame, effector=effector,
                              support=support, mode=mode, rom_file=rom_file, lib=lib,
@@ -103,7 +103,7 @@ def plot_retarget_cmd(ref: str, distance: float, slices: int, effector: str | No
 
     Example: motionlib plot retarget 02_06.bvh -o fig6.png
     """
-    from ..plots_retarget import retarget_figure
+    from ..report import retarget_figure
 
     info = retarget_figure(ref, output, lib=lib, distance_m=distance, slices=slices,
                            effector=effector, mode=mode, skip_frames=skip_frames)

@@ -14,7 +14,7 @@ from ._common import echo_csv, echo_json, echo_table, lib_option, main, note, ou
 
 
 def _open(lib: Path):
-    from .._library import Library
+    from .._api import Library
 
     library = Library.open(lib)
     if library.migrated:
@@ -47,7 +47,7 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
 
     Example: motionlib search 'all *UpLeg.Xrotation ~ "UDU" and category = "walk"' --json
     """
-    from .._search import search, search_rows
+    from ..search import search, search_rows
 
     with _open(lib) as library:
         table = search(library, query, limit=limit or None, param_set=param_set,
@@ -92,7 +92,7 @@ def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, g
 
     Example: motionlib similar 02_06 --channels 'Right*' --limit 5 --groups
     """
-    from .._search import similar, structure_groups
+    from ..search import similar, structure_groups
 
     with _open(lib) as library:
         table = similar(library, ref, channels=channels, limit=limit or None)
@@ -128,7 +128,7 @@ def report_cmd(lib: Path, output: Path | None, as_json: bool, param_set: int | N
 
     Example: motionlib report -o report.html
     """
-    from .._report import report, write_report_html
+    from ..report import report, write_report_html
 
     with _open(lib) as library:
         doc = report(library, param_set=param_set)
@@ -155,7 +155,7 @@ def plot_structure_cmd(ref: str, channel: str, output: Path, lib: Path) -> None:
 
     Example: motionlib plot structure 02_06 --channel LeftForeArm.Xrotation -o fig1.png
     """
-    from ..plots import structure_figure
+    from ..report import structure_figure
 
     with _open(lib) as library:
         info = structure_figure(library, ref, channel, output)
@@ -181,7 +181,7 @@ def plot_variant_cmd(ref: str, channel: str, output: Path, source: str | None, t
 
     Example: motionlib plot variant 02_06 --channel LeftForeArm.Xrotation -o fig2.svg
     """
-    from ..plots import variant_figure
+    from ..report import variant_figure
 
     with _open(lib) as library:
         info = variant_figure(library, ref, channel, output, source=source,

@@ -12,7 +12,7 @@ from ._common import echo_csv, echo_json, echo_table, lib_option, main, note, ou
 
 def _open(lib: Path, *, write: bool):
     """Open the library for writing when asked and possible, else read-only."""
-    from store._library import Library
+    from .._api import Library
 
     if write and os.access(lib, os.W_OK):
         return Library.open(lib)
@@ -57,7 +57,7 @@ def simulate_cmd(target, effector, where, like, stature, top, no_store, output, 
 
     Example: motionlib simulate --target 0.45 -0.2 1.1 -o reach.bvh
     """
-    from store._simulate import simulate
+    from ..simulate import simulate
 
     with _open(lib, write=not no_store) as library:
         sim = simulate(library, target, effector=effector, where=where, like=like, stature=stature,
@@ -97,7 +97,7 @@ def validate_cmd(where, effector, top, lib, fmt) -> None:
 
     Example: motionlib validate --where 'description ~ "walk"'
     """
-    from store._validate import validate
+    from ..simulate import validate
 
     with _open(lib, write=False) as library:
         doc = validate(library, where, effector=effector, top=top)

@@ -8,7 +8,6 @@ import click
 
 from analysis import DEFAULT_PARAMS, SMSRParams
 
-from .._analyse import structure_of_file
 from ._common import echo_json, echo_table, main, note
 
 
@@ -39,6 +38,8 @@ def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None
 
     Example: motionlib structure 02_06.bvh --json
     """
+    from ..ingest import structure_of_file
+
     params = SMSRParams(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx)
     doc, notes = structure_of_file(file, skip_frames=skip_frames, params=params, units=units,
                                    up=up.upper() if up else None)

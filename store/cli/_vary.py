@@ -20,7 +20,7 @@ from ._common import echo_json, echo_table, lib_option, main, note
 def _load(ref: str, lib: Path, skip_frames: str,
           ) -> tuple[Any, SMSRParams, float, str, int | None, list[str]]:
     """The motion, SMSR parameters, position threshold (m), origin, library id, notes."""
-    from .._source import load_source
+    from ..simulate import load_source
 
     src = load_source(ref, lib, skip_frames=skip_frames, require_skeleton=False)
     return (src.motion, src.params, src.position_eps_m, src.origin, src.motion_id,
@@ -46,7 +46,7 @@ def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, durat
     from analysis import structures_from_motion, vary
     from retarget import ROTATION
 
-    from .._analyse import channel_eps_dx
+    from ..ingest import channel_eps_dx
 
     if motion.n_frames < 2:
         raise MotionLibError(f"{motion.source or motion.name}: need at least 2 frames to vary")
@@ -99,8 +99,8 @@ def _changed_when_written(path: Path, motion: Any, params: SMSRParams, position_
     precision), read back with the project's reader; empty when all are equal."""
     from analysis import structures_from_motion
 
-    from .._analyse import channel_eps_dx
     from ..formats import load
+    from ..ingest import channel_eps_dx
 
     back = load(path)
     back = back.with_values(back.values, unit_m=motion.unit_m)
@@ -171,7 +171,7 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
            "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed,
            "channels": list(patterns) or ["all rotation channels"]}
     if add and written:
-        from .._library import Library
+        from .._api import Library
 
         with Library.open(lib) as library:
             for row, (variant, ok, _) in zip(rows, results):

@@ -1,0 +1,535 @@
+"""The motion library: a directory with a DuckDB catalog and Parquet frames.
+
+``Catalog.open(path)`` takes DuckDB's one-writer lock (a second process gets
+:class:`~analysis.LibraryLocked`), applies pending migrations and, as the writer,
+deletes frames files a crash left unreferenced.  Motions are written in batches by
+:meth:`Catalog.commit_batch`: frames file first (durable, renamed into place), then one
+catalog transaction with every row of every motion of the batch, so a motion is
+either fully present or absent.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Self
+
+import duckdb
+import numpy as np
+import pyarrow as pa
+
+from analysis import (
+    ANALYSIS_VERSION,
+    DEFAULT_PARAMS,
+    DEFAULT_POSITION_EPS_M,
+    LibraryLocked,
+    MotionLibError,
+    NotFound,
+    SchemaError,
+    SMSRParams,
+)
+from retarget import Channel, Motion, Skeleton
+
+from . import _frames, _migrate
+from ._encode import _MOTION_COLUMNS, _utcnow, skeleton_from_json
+
+if TYPE_CHECKING:
+    from analysis import MotionStructure
+
+    from ..ingest import PreparedMotion
+
+CATALOG = "catalog.duckdb"
+
+#: ``ls`` rows: the human id is the name where one current motion has it, else name@version.
+_LIST_SQL = """
+WITH cur AS (
+    SELECT name, count(*) AS n FROM motions WHERE superseded_by IS NULL GROUP BY name
+)
+SELECT CASE WHEN m.superseded_by IS NULL AND cur.n = 1 THEN m.name
+            ELSE m.name || '@' || m.version END AS id,
+       m.id AS motion_id, m.name, m.version, m.origin, m.source_path, m.format, m.fps,
+       m.n_frames, m.duration_s, m.n_channels, m.first_frame, m.subject, m.trial,
+       m.description, m.category, m.unit_m, m.up_axis, m.skeleton_id, m.content_hash,
+       m.superseded_by, m.ingested_at
+FROM motions m LEFT JOIN cur ON cur.name = m.name
+"""
+
+
+def _connect(catalog: Path, read_only: bool) -> duckdb.DuckDBPyConnection:
+    try:
+        return duckdb.connect(str(catalog), read_only=read_only)
+    except duckdb.IOException as e:
+        text = str(e)
+        if "lock" in text.lower():
+            pid = re.search(r"PID (\d+)", text)
+            who = f" (process {pid.group(1)})" if pid else ""
+            raise LibraryLocked(
+                f"library {catalog.parent} is in use by another motionlib process{who}; "
+                "try again when it has finished") from None
+        raise SchemaError(f"cannot open library catalog {catalog}: {text}") from e
+
+
+class Catalog:
+    """An open motion library's catalog and frames; use :meth:`open` and close it (or use
+    ``with``).
+
+    This is the storage layer: :class:`store.Library` extends it with the operations
+    (ingest, search, retarget, ...) that live in the packages above it.
+
+    Attributes
+    ----------
+    path : Path
+        The library directory.
+    con : duckdb.DuckDBPyConnection
+        Raw DuckDB connection (bulk inserts, Arrow queries).
+    engine : sqlalchemy.Engine
+        SQLAlchemy engine on the same database (migrations, ORM use), made on first use.
+    read_only : bool
+    """
+
+    def __init__(self, path: Path, con: duckdb.DuckDBPyConnection, read_only: bool) -> None:
+        self.path = path
+        self.con = con
+        self.read_only = read_only
+        self._engine: Any = None
+        self.frames = _frames.FrameReader(path)
+        self._caches: dict[str, Any] | None = None
+        #: Bumped by every write made through this object (batches, structures, parameter
+        #: sets, migrations and other SQLAlchemy statements): ``store.search`` caches the
+        #: library state per generation (DuckDB lets no other process write meanwhile).
+        self.generation = 0
+        #: Frames files removed at open (left by an interrupted writer).
+        self.removed_orphans: list[str] = []
+        #: Migrations applied at open.
+        self.migrated: list[str] = []
+
+    @property
+    def engine(self) -> Any:
+        """The SQLAlchemy engine, created (and SQLAlchemy imported, ~0.2 s) on first use:
+        commands on an up-to-date library never need it."""
+        if self._engine is None:
+            import sqlalchemy as sa
+            from duckdb_engine import ConnectionWrapper
+            from sqlalchemy.pool import StaticPool
+
+            con = self.con
+            self._engine = sa.create_engine(
+                "duckdb://", creator=lambda: ConnectionWrapper(con.cursor()), poolclass=StaticPool)
+            sa.event.listen(self._engine, "before_cursor_execute",
+                            lambda *_: self.bump_generation())
+        return self._engine
+
+    # ---------------------------------------------------------------- opening
+    @classmethod
+    def open(cls, path: str | Path, *, create: bool = False, read_only: bool = False,
+             migrate: bool = True) -> Self:
+        """Open (or with ``create`` make) the library at ``path``.
+
+        Raises
+        ------
+        LibraryLocked
+            Another process has the library open for writing.
+        NotFound
+            No library at ``path`` and ``create`` is False.
+        SchemaError
+            Migrations are pending and ``migrate`` is False, or the catalog is damaged.
+        """
+        path = Path(path).expanduser().resolve()
+        catalog = path / CATALOG
+        if not catalog.exists():
+            if not create:
+                raise NotFound(f"no library at {path}; create one with `motionlib init --lib {path}`")
+            if read_only:
+                raise MotionLibError("cannot create a library read-only")
+            path.mkdir(parents=True, exist_ok=True)
+        if not read_only:
+            _frames.frames_dir(path).mkdir(parents=True, exist_ok=True)
+        lib = cls(path, _connect(catalog, read_only), read_only)
+        try:
+            # the common case, a library at the head revision, is told without Alembic
+            head = _migrate.quick_head()
+            at_head = head is not None and _migrate.quick_current(lib.con) == head
+            todo = [] if at_head else _migrate.pending(lib.engine)
+            if todo:
+                if not migrate:
+                    raise SchemaError(f"library {path} needs migrations {', '.join(todo)}; run "
+                                      f"`motionlib db upgrade --lib {path}`")
+                if read_only:
+                    # Migrating needs the write lock: do it, then reopen read-only.
+                    lib.close()
+                    with cls.open(path, migrate=True) as writer:
+                        migrated = writer.migrated
+                    lib = cls(path, _connect(catalog, True), True)
+                    lib.migrated = migrated
+                else:
+                    lib.migrated = _migrate.upgrade(lib.engine)
+            if not read_only and (at_head or _migrate.current(lib.engine) == _migrate.head()):
+                lib._ensure_param_set()
+                referenced = [r[0] for r in lib.con.execute(
+                    "SELECT DISTINCT frames_file FROM motions").fetchall()]
+                lib.removed_orphans = _frames.remove_orphans(path, referenced)
+        except BaseException:
+            lib.close()
+            raise
+        return lib
+
+    def close(self) -> None:
+        self.frames.close()
+        if self._engine is not None:
+            self._engine.dispose()
+        try:
+            self.con.close()
+        except duckdb.Error:
+            pass
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def bump_generation(self) -> None:
+        """Mark the catalog as changed (call after writing through ``con`` directly)."""
+        self.generation += 1
+
+    def revision(self) -> str | None:
+        return _migrate.current(self.engine)
+
+    def _require_writer(self) -> None:
+        if self.read_only:
+            raise MotionLibError(f"library {self.path} is open read-only")
+
+    def _ensure_param_set(self) -> None:
+        if not self.con.execute("SELECT count(*) FROM param_sets").fetchone()[0]:
+            self.create_param_set(DEFAULT_PARAMS, complete=True, note="default (paper) thresholds")
+
+    # ---------------------------------------------------------- parameter sets
+    def create_param_set(self, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
+                         complete: bool = False, note: str | None = None) -> int:
+        self._require_writer()
+        self.bump_generation()
+        return int(self.con.execute(
+            "INSERT INTO param_sets (eps_slope, eps_time, eps_dx, eps_dx_position_m, "
+            "analysis_version, complete, created_at, note) VALUES (?, ?, ?, ?, ?, ?, ?, ?) "
+            "RETURNING id",
+            [params.eps_slope, params.eps_time, params.eps_dx, eps_dx_position_m, ANALYSIS_VERSION,
+             complete, _utcnow(), note]).fetchone()[0])
+
+    def param_sets(self) -> list[dict[str, Any]]:
+        rows = self.con.execute(
+            "SELECT id, eps_slope, eps_time, eps_dx, eps_dx_position_m, analysis_version, complete, "
+            "created_at, note, (SELECT count(DISTINCT motion_id) FROM structures s "
+            "WHERE s.param_set_id = p.id) AS n_motions FROM param_sets p ORDER BY id").fetchall()
+        keys = ("id", "eps_slope", "eps_time", "eps_dx", "eps_dx_position_m", "analysis_version",
+                "complete", "created_at", "note", "n_motions")
+        return [dict(zip(keys, r)) for r in rows]
+
+    def param_set(self, param_set: int | None = None) -> tuple[int, SMSRParams, float]:
+        """``(id, params, eps_dx_position_m)`` of a set (default: the newest complete one)."""
+        if param_set is None:
+            row = self.con.execute(
+                "SELECT id, eps_slope, eps_time, eps_dx, eps_dx_position_m FROM param_sets "
+                "WHERE complete ORDER BY id DESC LIMIT 1").fetchone()
+            if row is None:
+                raise SchemaError(f"library {self.path} has no complete parameter set")
+        else:
+            row = self.con.execute(
+                "SELECT id, eps_slope, eps_time, eps_dx, eps_dx_position_m FROM param_sets "
+                "WHERE id = ?", [int(param_set)]).fetchone()
+            if row is None:
+                known = ", ".join(str(p["id"]) for p in self.param_sets())
+                raise NotFound(f"no parameter set {param_set} (known: {known})")
+        return int(row[0]), SMSRParams(float(row[1]), float(row[2]), float(row[3])), float(row[4])
+
+    def current_param_set(self) -> tuple[int, SMSRParams]:
+        """The parameter set queries use unless told otherwise: the newest complete one."""
+        pid, params, _ = self.param_set()
+        return pid, params
+
+    # ------------------------------------------------------------------- refs
+    def resolve(self, ref: str | int) -> int:
+        """Numeric motion id of ``ref``: a numeric id, ``name@version`` or a name.
+
+        A bare name means the current (not superseded) motion of that name; when several
+        current motions share it, the error lists their ids.
+        """
+        text = str(ref).strip()
+        if re.fullmatch(r"\d+", text):
+            if self.con.execute("SELECT 1 FROM motions WHERE id = ?", [int(text)]).fetchone():
+                return int(text)
+            raise NotFound(f"no motion with id {text}")
+        m = re.fullmatch(r"(.+)@(\d+)", text)
+        if m:
+            row = self.con.execute("SELECT id FROM motions WHERE name = ? AND version = ?",
+                                   [m.group(1), int(m.group(2))]).fetchone()
+            if row is None:
+                raise NotFound(f"no motion {text}")
+            return int(row[0])
+        rows = self.con.execute(
+            "SELECT id, version, superseded_by IS NULL AS current, source_path FROM motions "
+            "WHERE name = ? ORDER BY version", [text]).fetchall()
+        if not rows:
+            raise NotFound(f"no motion named {text!r} (see `motionlib ls`)")
+        current = [r for r in rows if r[2]]
+        if len(current) == 1:
+            return int(current[0][0])
+        if not current:
+            return int(rows[-1][0])
+        listing = ", ".join(f"{text}@{r[1]} (id {r[0]}, {r[3]})" for r in current)
+        raise NotFound(f"{text!r} is ambiguous: {listing}; use one of these ids")
+
+    def list_motions(self, *, include_superseded: bool = False, ids: Sequence[int] | None = None,
+                     where: str | None = None, param_set: int | None = None) -> list[dict[str, Any]]:
+        """Rows for ``motionlib ls``, ordered by name and version.
+
+        ``where`` is a structure query handed to ``store.query`` (the search part);
+        ``ids`` restricts to given motion ids.
+        """
+        sql = _LIST_SQL
+        conds, args = [], []
+        if not include_superseded:
+            conds.append("m.superseded_by IS NULL")
+        view = None
+        if ids is not None:
+            ids = [int(i) for i in ids]
+            if not ids:
+                return []
+            if len(ids) <= 256:
+                conds.append(f"m.id IN ({', '.join('?' * len(ids))})")
+                args.extend(ids)
+            else:  # thousands of ids (an ingest report): a registered table, not parameters
+                view = "_list_ids"
+                self.con.register(view, pa.table({"id": pa.array(ids, pa.int64())}))
+                conds.append(f"m.id IN (SELECT id FROM {view})")
+        if where:
+            conds.append(self._where_sql(where, param_set, args))
+        if conds:
+            sql += " WHERE " + " AND ".join(conds)
+        sql += " ORDER BY m.name, m.version"
+        try:
+            cur = self.con.execute(sql, args)
+            keys = [d[0] for d in cur.description]
+            return [dict(zip(keys, r)) for r in cur.fetchall()]
+        finally:
+            if view is not None:
+                self.con.unregister(view)
+
+    def _where_sql(self, where: str, param_set: int | None, args: list[Any]) -> str:
+        """SQL condition on ``motions m`` for a ``--where`` query (the search language's filter).
+
+        ``store.search.compile_filter(text, param_set_id, alias="m")`` returns a
+        parameterised WHERE expression over ``motions``; its parameters are appended to
+        ``args``.
+        """
+        from ..search._query import compile_filter
+
+        pid = self.param_set(param_set)[0]
+        sql, params = compile_filter(where, pid, alias="m")
+        args.extend(params or [])
+        return f"({sql})"
+
+    def motion_info(self, ref: str | int) -> dict[str, Any]:
+        """Every catalog field of a motion, with metadata, notes, effectors and variant info."""
+        mid = self.resolve(ref)
+        row = self.list_motions(include_superseded=True, ids=[mid])[0]
+        full = self.con.execute(f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?",
+                                [mid]).fetchone()
+        info = dict(zip(_MOTION_COLUMNS, full))
+        info.update(row)
+        info["motion_id"] = mid
+        info["meta"] = json.loads(info["meta"])
+        info["notes"] = json.loads(info["notes"])
+        info["effectors"] = {r[0]: {"joint": r[1], "position_task_m": [r[2], r[3], r[4]]}
+                             for r in self.con.execute(
+                                 "SELECT effector, joint, x_m, y_m, z_m FROM effectors "
+                                 "WHERE motion_id = ? ORDER BY effector", [mid]).fetchall()}
+        var = self.con.execute("SELECT source_motion_id, kind, target, params, report FROM variants "
+                               "WHERE motion_id = ?", [mid]).fetchone()
+        info["variant_of"] = None if var is None else {
+            "source_motion_id": var[0], "kind": var[1], "target": json.loads(var[2]),
+            "params": json.loads(var[3]), "report": json.loads(var[4])}
+        info["ingested_at"] = str(info["ingested_at"])
+        return info
+
+    # ------------------------------------------------------------------ reads
+    def _skeleton(self, skeleton_id: int | None) -> Skeleton | None:
+        if skeleton_id is None:
+            return None
+        row = self.con.execute("SELECT joints FROM skeletons WHERE id = ?", [skeleton_id]).fetchone()
+        if row is None:
+            raise SchemaError(f"skeleton {skeleton_id} is missing from the catalog")
+        return skeleton_from_json(json.loads(row[0]))
+
+    def _channels(self, mid: int) -> list[Channel]:
+        rows = self.con.execute(
+            "SELECT n.name, n.joint, n.kind, n.axis FROM channels c JOIN channel_names n "
+            "ON n.id = c.name_id WHERE c.motion_id = ? ORDER BY c.idx", [mid]).fetchall()
+        return [Channel(name=r[0], joint=r[1], kind=r[2], axis=r[3]) for r in rows]
+
+    def load_motion(self, ref: str | int) -> Motion:
+        """The stored motion (frames from Parquet, skeleton and metadata from the catalog)."""
+        mid = self.resolve(ref)
+        r = dict(zip(_MOTION_COLUMNS, self.con.execute(
+            f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?", [mid]).fetchone()))
+        times, values = self.frames.read(r["frames_file"], r["frames_row_group"], mid)
+        meta = json.loads(r["meta"])
+        for key in ("subject", "trial", "description", "category"):
+            if r[key] is not None:
+                meta.setdefault(key, r[key])
+        meta["library_id"] = mid
+        return Motion(
+            name=r["name"], channels=tuple(self._channels(mid)), values=values, times=times,
+            fps=r["fps"], skeleton=self._skeleton(r["skeleton_id"]), source=r["source_path"],
+            format=r["format"], first_frame=r["first_frame"], unit_m=r["unit_m"],
+            up_axis=r["up_axis"], meta=meta)
+
+    def structure(self, ref: str | int, param_set: int | None = None) -> MotionStructure:
+        """SMSR of every channel of a stored motion under a parameter set (default current)."""
+        from analysis import ChannelStructure, MotionStructure
+
+        mid = self.resolve(ref)
+        pid, params, _ = self.param_set(param_set)
+        rows = self.con.execute(
+            "SELECT n.name, d.string, s.boundary_frames, s.boundary_times, s.boundary_values "
+            "FROM structures s JOIN channel_names n ON n.id = s.name_id "
+            "JOIN strings d ON d.id = s.string_id "
+            "WHERE s.param_set_id = ? AND s.motion_id = ? ORDER BY s.channel_idx",
+            [pid, mid]).fetchall()
+        if not rows:
+            raise NotFound(f"motion {ref} has no structures under parameter set {pid}; run "
+                           f"`motionlib analyze --lib {self.path}` with that set's thresholds")
+        channels = tuple(ChannelStructure(
+            name=r[0], string=r[1], boundary_frames=np.asarray(r[2], dtype=np.int64),
+            boundary_times=np.asarray(r[3], dtype=np.float64),
+            boundary_values=np.asarray(r[4], dtype=np.float64)) for r in rows)
+        return MotionStructure(channels=channels, params=params)
+
+    def known_hashes(self) -> set[str]:
+        """Content hashes of current file motions (what ingest skips)."""
+        return {r[0] for r in self.con.execute(
+            "SELECT content_hash FROM motions WHERE superseded_by IS NULL AND origin = 'file'"
+        ).fetchall()}
+
+    def motion_for_hash(self, content_hash: str) -> int | None:
+        row = self.con.execute("SELECT min(id) FROM motions WHERE content_hash = ? AND "
+                               "superseded_by IS NULL", [content_hash]).fetchone()
+        return None if row[0] is None else int(row[0])
+
+    def counts(self) -> dict[str, int]:
+        from ._models import TABLES
+
+        return {t: int(self.con.execute(f"SELECT count(*) FROM {t}").fetchone()[0]) for t in TABLES}
+
+    def display_ids(self, mids: Sequence[int]) -> list[str]:
+        rows = {r["motion_id"]: r["id"] for r in self.list_motions(include_superseded=True, ids=mids)}
+        return [rows[int(m)] for m in mids]
+
+    # ---------------------------------------------------------------- writes
+    def _load_caches(self) -> dict[str, Any]:
+        if self._caches is None:
+            q = self.con.execute
+            self._caches = {
+                "skeleton": dict(q("SELECT hash, id FROM skeletons").fetchall()),
+                "channel": {(r[0], r[1], r[2], r[3]): r[4] for r in q(
+                    "SELECT name, joint, kind, axis, id FROM channel_names").fetchall()},
+                "string": dict(q("SELECT string, id FROM strings").fetchall()),
+                "version": dict(q("SELECT name, max(version) FROM motions GROUP BY name").fetchall()),
+                "path": {r[0]: (r[1], r[2]) for r in q(
+                    "SELECT source_path, id, content_hash FROM motions WHERE superseded_by IS NULL "
+                    "AND origin = 'file' AND source_path IS NOT NULL").fetchall()},
+            }
+        return self._caches
+
+    def _next_ids(self, sequence: str, n: int) -> list[int]:
+        return self._next_id_blocks({sequence: n})[sequence]
+
+    def _next_id_blocks(self, counts: dict[str, int]) -> dict[str, list[int]]:
+        """``n`` new ids from each sequence, in one statement (a statement costs ~1 ms)."""
+        out: dict[str, list[int]] = {seq: [] for seq in counts}
+        wanted = [(seq, n) for seq, n in counts.items() if n > 0]
+        if not wanted:
+            return out
+        sql = " UNION ALL ".join(f"SELECT {k} AS k, nextval('{seq}') AS v FROM range(?)"
+                                 for k, (seq, _) in enumerate(wanted))
+        for k, v in self.con.execute(sql, [n for _, n in wanted]).fetchall():
+            out[wanted[k][0]].append(int(v))
+        return out
+
+    def commit_batch(self, batch: Sequence[PreparedMotion]) -> list[int]:
+        """Store prepared motions atomically (all or none); returns their motion ids."""
+        from ._writer import commit_batch
+
+        self._require_writer()
+        try:
+            return commit_batch(self, batch)
+        finally:
+            self.bump_generation()
+
+    def add_structures(self, param_set_id: int, items: Sequence[tuple[int, MotionStructure]]) -> None:
+        """Store re-analysed structures of existing motions, atomically (``analyze``)."""
+        from ._writer import _insert, _list_array, _strings_columns
+
+        self._require_writer()
+        if not items:
+            return
+        self.bump_generation()
+        caches = self._load_caches()
+        mids = [int(m) for m, _ in items]
+        name_ids: dict[int, list[int]] = {}
+        for mid, idx, nid in self.con.execute(
+                f"SELECT motion_id, idx, name_id FROM channels WHERE motion_id IN "
+                f"({', '.join('?' * len(mids))}) ORDER BY motion_id, idx", mids).fetchall():
+            name_ids.setdefault(mid, []).append(nid)
+        new_str = sorted({cs.string for _, s in items for cs in s.channels} - set(caches["string"]))
+        str_ids = dict(zip(new_str, self._next_ids("strings_id_seq", len(new_str))))
+        cols: dict[str, list[Any]] = {k: [] for k in ("param_set_id", "motion_id", "channel_idx",
+                                                     "name_id", "string_id")}
+        bf, bt, bv = [], [], []
+        for mid, structure in items:
+            nids = name_ids.get(int(mid), [])
+            if len(nids) != len(structure.channels):
+                raise SchemaError(f"motion {mid}: {len(structure.channels)} structures for "
+                                  f"{len(nids)} channels")
+            for idx, (nid, cs) in enumerate(zip(nids, structure.channels)):
+                for k, v in zip(cols, (param_set_id, int(mid), idx, nid,
+                                       caches["string"].get(cs.string) or str_ids[cs.string])):
+                    cols[k].append(v)
+                bf.append(np.asarray(cs.boundary_frames, dtype=np.int64))
+                bt.append(np.asarray(cs.boundary_times, dtype=np.float64))
+                bv.append(np.asarray(cs.boundary_values, dtype=np.float64))
+        self.con.execute("BEGIN TRANSACTION")
+        try:
+            _insert(self.con, "strings", _strings_columns(new_str, str_ids))
+            _insert(self.con, "structures", {
+                "param_set_id": pa.array(cols["param_set_id"], pa.int32()),
+                "motion_id": pa.array(cols["motion_id"], pa.int64()),
+                "channel_idx": pa.array(cols["channel_idx"], pa.int32()),
+                "name_id": pa.array(cols["name_id"], pa.int32()),
+                "string_id": pa.array(cols["string_id"], pa.int64()),
+                "boundary_frames": _list_array(bf, pa.int64()),
+                "boundary_times": _list_array(bt, pa.float64()),
+                "boundary_values": _list_array(bv, pa.float64()),
+            })
+            self.con.execute("COMMIT")
+        except BaseException:
+            self.con.execute("ROLLBACK")
+            raise
+        finally:
+            self.bump_generation()
+        caches["string"].update(str_ids)
+
+    def export(self, ref: str | int, out: str | Path) -> Path:
+        """Write a stored motion to ``out`` (.bvh needs a skeleton; .csv/.parquet any)."""
+        from .. import formats
+
+        motion = self.load_motion(ref)
+        out = Path(out)
+        ext = out.suffix.lower()
+        if ext == ".bvh" and motion.skeleton is None:
+            raise MotionLibError(f"motion {ref} has no skeleton; export it as .csv or .parquet")
+        if ext not in (".bvh", ".csv", ".parquet"):
+            raise MotionLibError(f"cannot export to {out.name}: use .bvh, .csv or .parquet")
+        formats.save(motion, out)
+        return out

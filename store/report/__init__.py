@@ -1,0 +1,24 @@
+"""Showing a library: the report (numbers, HTML) and every plot.
+
+* ``_report``: :func:`report` (size, parameters, string statistics, segment durations)
+  and its self-contained HTML page.
+* ``_plots``: the structure figure (Fig. 1) and the variant figure (Fig. 2).
+* ``_plots_retarget``: the six-target retargeting figure.
+"""
+
+from ._plots import plot_structure, plot_variant, structure_figure, variant_figure
+from ._plots_retarget import draw_retarget_figure, retarget_figure, six_targets
+from ._report import render_report_html, report, write_report_html
+
+__all__ = [
+    "draw_retarget_figure",
+    "plot_structure",
+    "plot_variant",
+    "render_report_html",
+    "report",
+    "retarget_figure",
+    "six_targets",
+    "structure_figure",
+    "variant_figure",
+    "write_report_html",
+]

@@ -1,0 +1,35 @@
+"""Finding motions by structure: the query language, the search engine and its index.
+
+* ``_query``: the language (``all *UpLeg.Xrotation ~ "UDU" and category = "walk"``):
+  tokenizer, parser to an AST, compilation of metadata filters to SQL.
+* ``_search``: :func:`search` over the ``motion_strings`` view and the sorted search
+  index, :func:`similar` (edit distance between structure strings) and
+  :func:`structure_groups`.
+* ``_matrix``: the string-id matrix the engine evaluates boolean queries on.
+
+See docs/search.md.
+"""
+
+from ._query import compile_filter, compile_query, parse
+from ._search import (
+    ensure_search_index,
+    ensure_views,
+    rebuild_search_index,
+    search,
+    search_rows,
+    similar,
+    structure_groups,
+)
+
+__all__ = [
+    "compile_filter",
+    "compile_query",
+    "ensure_search_index",
+    "ensure_views",
+    "parse",
+    "rebuild_search_index",
+    "search",
+    "search_rows",
+    "similar",
+    "structure_groups",
+]

@@ -1,0 +1,46 @@
+"""Making new motions from the library: retrieval, simulation, validation, retargeting.
+
+* ``_retrieval``: the effector index (k-d trees over final effector positions) and
+  nearest-sample ranking.
+* ``_simulate``: :func:`simulate` (rank the library for a target, adapt the first
+  feasible candidate with MoM).
+* ``_validate``: :func:`validate` (leave-one-out: predict real motions from the others).
+* ``_retarget`` / ``_source``: one motion retargeted to a target, and loading a motion
+  from a file or a library.
+
+See docs/simulate.md.
+"""
+
+from ._retarget import retarget_motion, world_target
+from ._retrieval import (
+    Candidate,
+    EffectorIndex,
+    allowed_ids,
+    build_index,
+    library_fingerprint,
+    open_index,
+    rank,
+    rank_full_scan,
+)
+from ._simulate import NoFeasibleCandidate, Simulation, simulate
+from ._source import Source, load_source
+from ._validate import validate
+
+__all__ = [
+    "Candidate",
+    "EffectorIndex",
+    "NoFeasibleCandidate",
+    "Simulation",
+    "Source",
+    "allowed_ids",
+    "build_index",
+    "library_fingerprint",
+    "load_source",
+    "open_index",
+    "rank",
+    "rank_full_scan",
+    "retarget_motion",
+    "simulate",
+    "validate",
+    "world_target",
+]

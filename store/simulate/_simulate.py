@@ -1,0 +1,351 @@
+"""Memory-based motion simulation: retrieve the nearest stored sample, adapt it with MoM.
+
+Park's memory-based simulation (SPEC section 4 then section 3): rank the library's
+motions for the new target (:mod:`store.simulate._retrieval`), hand the best candidate to
+MoM, and when MoM reports the target infeasible for that sample (out of its reach,
+or reachable only by changing its structure) try the next one, up to ``top``.  The
+result carries the ranking with every term of each score, the attempts that failed
+with MoM's reason, and MoM's verification report of the chosen one.
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from analysis import NotFound, QueryError, RetargetError
+
+from ._retrieval import STRUCT_WEIGHT, Candidate, EffectorIndex, allowed_ids, open_index, rank
+
+
+@dataclass(frozen=True, eq=False)
+class Attempt:
+    """One candidate handed to MoM and what came of it."""
+
+    candidate: Candidate
+    id: str
+    ok: bool
+    reason: str = ""
+    time_s: float = 0.0
+    #: Distance from the target to the closest point MoM could reach (m), when it said.
+    shortfall_m: float | None = None
+
+
+class NoFeasibleCandidate(RetargetError):
+    """MoM rejected every candidate; ``attempts`` holds each one's reason."""
+
+    def __init__(self, message: str, attempts: list[Attempt]) -> None:
+        super().__init__(message)
+        self.attempts = attempts
+
+
+def failure_kind(reason: str) -> str:
+    """A short class of a MoM failure message, for tables."""
+    text = reason.lower()
+    for pattern, kind in ((r"structure change|strings changed", "structure change"),
+                          (r"out of reach", "out of reach"), (r"out of balance", "balance"),
+                          (r"\brom\b", "ROM")):
+        if re.search(pattern, text):
+            return kind
+    return "other"
+
+
+@dataclass(frozen=True, eq=False)
+class Simulation:
+    """Result of :func:`simulate`.
+
+    Attributes
+    ----------
+    chosen : str
+        Human id of the motion MoM adapted.
+    chosen_motion_id : int
+    motion : retarget.Motion
+        The adapted motion (source skeleton and frame rate).
+    report : dict
+        MoM's verification report.
+    ranking : list of dict
+        Candidates best first, each with ``id`` and every score term.
+    attempts : list of Attempt
+    target_task_m : ndarray, shape (3,)
+    target_world : ndarray, shape (3,)
+        The target in the chosen motion's world frame, file units.
+    """
+
+    chosen: str
+    chosen_motion_id: int
+    motion: Any
+    report: dict
+    ranking: list[dict]
+    attempts: list[Attempt]
+    target_task_m: np.ndarray
+    target_world: np.ndarray
+    index_status: str = ""
+    retrieval_s: float = 0.0
+    output: str | None = None
+    variant_id: int | None = None
+    extra: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """The ``simulate --json`` document (issue 7's interface)."""
+        return {
+            "chosen": self.chosen,
+            "chosen_motion_id": self.chosen_motion_id,
+            "ranking": self.ranking,
+            "attempts": [{"id": a.id, "ok": a.ok, "reason": a.reason, "time_s": a.time_s,
+                          "shortfall_m": a.shortfall_m}
+                         for a in self.attempts],
+            "target_task_m": [float(v) for v in self.target_task_m],
+            "target_world": [float(v) for v in self.target_world],
+            "verification": self.report,
+            "output": self.output,
+            "variant_id": self.variant_id,
+            "index": self.index_status,
+            "retrieval_s": self.retrieval_s,
+            "structural_weight": STRUCT_WEIGHT,
+        }
+
+
+def human_id(lib: Any, motion_id: int) -> str:
+    """The stable human-usable id of a motion (file stem where unique)."""
+    try:
+        return str(lib.display_ids([int(motion_id)])[0])
+    except (NotFound, KeyError, IndexError):
+        return str(motion_id)
+
+
+def _like_distances(lib: Any, like: str) -> dict[int, float]:
+    """Structural distance of every motion to the reference (``store.search.similar``)."""
+    from ..search import similar
+
+    ref_id = lib.resolve(like)
+    table = similar(lib, like, limit=None)
+    rows = table.to_pylist() if hasattr(table, "to_pylist") else list(table)
+    dist: dict[int, float] = {ref_id: 0.0}
+    for r in rows:
+        mid = r.get("motion_id", r.get("id"))
+        try:
+            mid = int(mid)
+        except (TypeError, ValueError):
+            mid = lib.resolve(mid)
+        dist[mid] = float(r.get("distance", 1.0))
+    return dist
+
+
+def pattern_terms(where: str | None) -> list[Any]:
+    """The query's structure-pattern terms (``CHANNELS ~ REGEX`` / ``= STRING``) not under ``not``."""
+    if not where:
+        return []
+    from ..search._query import And, Match, Not, Or, parse
+
+    out: list[Any] = []
+
+    def walk(node: Any) -> None:
+        if isinstance(node, Match):
+            out.append(node)
+        elif isinstance(node, (And, Or)):
+            for item in node.items:
+                walk(item)
+        elif isinstance(node, Not):
+            return  # a negated pattern says what the motion must not be, not what it is like
+    walk(parse(where))
+    return out
+
+
+def _pattern_distances(lib: Any, terms: list[Any], motion_ids: np.ndarray) -> np.ndarray:
+    """Mean over the pattern terms of each motion's distance to the term, in [0, 1].
+
+    ``CHANNELS = STRING``: normalised edit distance ``lev / max(len)`` of the channel's
+    string to STRING (best channel for ``any``, worst for ``all``).  ``CHANNELS ~ REGEX``:
+    0 when satisfied, else 1 (a regex has no natural graded distance).  A motion without
+    a channel matching the glob gets 1 for that term.
+    """
+    pid, _ = lib.current_param_set()
+    ids = [int(m) for m in motion_ids]
+    total = np.zeros(len(ids))
+    pos = {m: i for i, m in enumerate(ids)}
+    for t in terms:
+        if t.op == "=":
+            expr = "levenshtein(st.string, ?) / greatest(length(st.string), length(?), 1)"
+            agg = "min" if t.quant == "any" else "max"
+            args = [t.value, t.value]
+        else:
+            expr = "CASE WHEN regexp_matches(st.string, ?) THEN 0.0 ELSE 1.0 END"
+            agg = "min" if t.quant == "any" else "max"
+            args = [t.value]
+        rows = lib.con.execute(
+            f"SELECT s.motion_id, {agg}({expr}) FROM structures s "
+            "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
+            "WHERE s.param_set_id = ? AND cn.name GLOB ? AND s.motion_id IN (SELECT unnest(?)) "
+            "GROUP BY s.motion_id", [*args, pid, t.selector.pattern, ids]).fetchall()
+        term = np.ones(len(ids))
+        for mid, d in rows:
+            term[pos[int(mid)]] = float(d)
+        total += term
+    return total / max(len(terms), 1)
+
+
+def structural_fn(lib: Any, like: str | None, where: str | None = None):
+    """``motion_ids -> structural distance`` in [0, 1], or None when there is no structural cue.
+
+    The cues: the ``--like`` reference (the structure search's ``similar`` distance: mean
+    over the reference's channels of the normalised edit distance; a motion it does not
+    rank gets 1) and the pattern terms of ``--where`` (:func:`_pattern_distances`; zero
+    for a motion satisfying all of them, so it only separates candidates admitted by an
+    ``or``).  With both, the term is their mean.
+    """
+    like_d = _like_distances(lib, like) if like else None
+    terms = pattern_terms(where)
+    if like_d is None and not terms:
+        return None
+    cache: dict[int, float] = {}
+
+    def fn(motion_ids: np.ndarray) -> np.ndarray:
+        todo = np.asarray([m for m in motion_ids if int(m) not in cache], dtype=np.int64)
+        if todo.size:
+            parts = []
+            if like_d is not None:
+                parts.append(np.asarray([like_d.get(int(m), 1.0) for m in todo]))
+            if terms:
+                parts.append(_pattern_distances(lib, terms, todo))
+            for m, v in zip(todo, np.mean(parts, axis=0)):
+                cache[int(m)] = float(v)
+        return np.asarray([cache[int(m)] for m in motion_ids], dtype=np.float64)
+
+    return fn
+
+
+def ranking_rows(lib: Any, cands: Iterable[Candidate]) -> list[dict]:
+    rows = []
+    for c in cands:
+        row = {"id": human_id(lib, c.motion_id)}
+        row.update(c.as_dict())
+        rows.append(row)
+    return rows
+
+
+def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.ndarray,
+                         mom_options: dict | None = None) -> tuple[Candidate, Any, Any, np.ndarray, list[Attempt]]:
+    """Run MoM on each candidate in order until one succeeds.
+
+    Returns
+    -------
+    candidate, source_motion, MoMResult, target_world (3,), attempts
+
+    Raises
+    ------
+    RetargetError
+        When every candidate failed; the message lists each one's reason.
+    """
+    import retarget
+
+    mom = retarget.mom  # looked up at call time, so that tests can stand in for MoM
+
+    attempts: list[Attempt] = []
+    for c in cands:
+        t0 = time.perf_counter()
+        label = human_id(lib, c.motion_id)
+        motion = lib.load_motion(c.motion_id)
+        try:
+            frame = retarget.task_frame(motion)
+            target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
+                                      dtype=np.float64).reshape(3)
+            result = mom(motion, target_world, effector=c.joint, **(mom_options or {}))
+        except RetargetError as e:
+            closest = getattr(e, "closest_world", None)
+            shortfall = None
+            if closest is not None and motion.unit_m:
+                shortfall = float(np.linalg.norm(np.asarray(closest, dtype=np.float64).reshape(3)
+                                                 - target_world) * motion.unit_m)
+            attempts.append(Attempt(c, label, False, str(e), time.perf_counter() - t0, shortfall))
+            continue
+        attempts.append(Attempt(c, label, True, "", time.perf_counter() - t0))
+        return c, motion, result, target_world, attempts
+    reasons = "; ".join(f"{a.id}: {a.reason}" for a in attempts)
+    raise NoFeasibleCandidate(f"no candidate could be adapted to the target ({len(attempts)} tried): {reasons}",
+                              attempts)
+
+
+def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None = None,
+             where: str | None = None, like: str | None = None, stature: float | None = None,
+             top: int = 5, output: str | Path | None = None, store: bool | None = None,
+             index: EffectorIndex | None = None, mom_options: dict | None = None) -> Simulation:
+    """Memory-based simulation of a reach to ``target_task_m``.
+
+    Parameters
+    ----------
+    lib : store.Library
+    target_task_m : array_like, shape (3,)
+        Target in the task frame (origin at the support toe at frame 0, X forward,
+        Y left, Z up), metres.
+    effector : str, optional
+        Effector or joint name (default the right hand).
+    where : str, optional
+        Search-language filter on the candidates.
+    like : str, optional
+        Reference motion for the structural term.
+    stature : float, optional
+        Stature (m) used to normalise distances of candidates whose subject has none.
+    top : int
+        Candidates ranked and tried in turn by MoM.
+    output : path, optional
+        Write the adapted motion there (format by extension).
+    store : bool, optional
+        Store the result as a variant; default: when the library is writable.
+    index : EffectorIndex, optional
+        A pre-opened index (else :func:`store.simulate.open_index`).
+
+    Returns
+    -------
+    Simulation
+    """
+    target = np.asarray(list(target_task_m), dtype=np.float64)
+    if target.shape != (3,) or not np.all(np.isfinite(target)):
+        raise QueryError(f"--target must be 3 finite numbers in metres, got {list(target_task_m)!r}")
+    if stature is not None and not (np.isfinite(stature) and 0.3 < stature < 3.0):
+        raise QueryError(f"--stature must be a body height in metres (0.3-3), got {stature!r}")
+    t0 = time.perf_counter()
+    status = "given"
+    if index is None:
+        index, status = open_index(lib)
+    allowed = allowed_ids(lib, where)
+    cands = rank(index, target, effector=effector, allowed=allowed, stature=stature,
+                 structural=structural_fn(lib, like, where), top=top)
+    retrieval_s = time.perf_counter() - t0
+    if not cands:
+        what = f"matching {where!r} and " if where else ""
+        raise NotFound(f"no stored motion {what}having the effector {effector or 'right_hand'!r}")
+    ranking = ranking_rows(lib, cands)
+    chosen, _source, result, target_world, attempts = adapt_first_feasible(lib, cands, target, mom_options)
+    chosen_id = human_id(lib, chosen.motion_id)
+    out_path = None
+    if output is not None:
+        from ..formats import save
+
+        save(result.motion, str(output))
+        out_path = str(output)
+    variant_id = None
+    if store is None:
+        store = not getattr(lib, "read_only", False)
+    if store:
+        from ..ingest import add_variant
+
+        # the library names it after its source (``02_06+simulate1``)
+        variant_id = add_variant(
+            lib, chosen.motion_id, result.motion, "simulate",
+            [float(v) for v in target],
+            {"effector": chosen.effector, "joint": chosen.joint, "where": where, "like": like,
+             "stature": stature, "top": top, "structural_weight": STRUCT_WEIGHT},
+            result.report,
+        )
+    return Simulation(
+        chosen=chosen_id, chosen_motion_id=chosen.motion_id, motion=result.motion,
+        report=dict(result.report), ranking=ranking, attempts=attempts, target_task_m=target,
+        target_world=target_world, index_status=status, retrieval_s=retrieval_s,
+        output=out_path, variant_id=variant_id,
+    )

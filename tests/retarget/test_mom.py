@@ -1,0 +1,339 @@
+"""MoM (SPEC section 3) on the paper's experiment: 02_06 and six targets 30 cm away.
+
+Each of the six targets (up, down, forward, backward, left, right in the task frame)
+must succeed with every constraint verified independently here (hand error by
+pybvh's FK of the written BVH, ROM from the limits, balance from the body model,
+strings by re-running SMSR) or fail with a reason that is shown to be right.
+The six runs are computed once per module.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pybvh
+import pytest
+from click.testing import CliRunner
+
+from analysis import DEFAULT_PARAMS, RetargetError, structures_from_motion
+from retarget import (
+    RomLimits,
+    base_of_support,
+    body_model,
+    center_of_mass,
+    forward_kinematics,
+    mom,
+    rom_limits,
+    task_frame,
+    with_units,
+)
+from retarget._balance import out_of_balance
+from store.formats import bvh, load
+
+DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (-1, 0, 0),
+        "left": (0, 1, 0), "right": (0, -1, 0)}
+
+
+@pytest.fixture(scope="module")
+def m0206(shared_data):
+    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"))
+    return motion.drop_frames(1)  # the converter's T-pose
+
+
+@pytest.fixture(scope="module")
+def frame(m0206):
+    return task_frame(m0206)
+
+
+@pytest.fixture(scope="module")
+def final_task(m0206, frame):
+    return frame.to_task(forward_kinematics(m0206.skeleton, m0206.values[-1:]).position("RightHand")[0])
+
+
+@pytest.fixture(scope="module")
+def six(m0206, frame, final_task):
+    out = {}
+    for label, d in DIRS.items():
+        goal = frame.to_world(final_task + 0.3 * np.array(d, dtype=float))
+        try:
+            out[label] = (goal, mom(m0206, goal))
+        except RetargetError as e:
+            out[label] = (goal, e)
+    return out
+
+
+def _independent_checks(motion, result, goal):
+    """Every constraint recomputed from the output alone."""
+    out = result.motion
+    rep = result.report
+    unit = motion.unit_m
+    assert out.values.shape == motion.values.shape and out.fps == motion.fps
+    assert out.skeleton is motion.skeleton
+    pose_out = forward_kinematics(out.skeleton, out.values)
+    assert np.linalg.norm(pose_out.position("RightHand")[-1] - goal) * unit < 1e-3
+    rom = rom_limits(motion)
+    rot = [c for c, ch in enumerate(motion.channels) if ch.kind == "rotation" and ch.joint != "Hips"]
+    assert rom.excess(out.values)[rot].max() <= 1e-6
+    body = body_model(motion.skeleton)
+    pose_in = forward_kinematics(motion.skeleton, motion.values)
+    m_in = base_of_support(body, pose_in, "Y", unit_m=unit).margin(center_of_mass(body, pose_in))
+    m_out = base_of_support(body, pose_out, "Y", unit_m=unit).margin(center_of_mass(body, pose_out))
+    assert not out_of_balance(m_in, m_out, 0.01 / unit).any()
+    cols = [motion.channel_index(n) for n in rep["constrained_channels"]]
+    s_in = structures_from_motion(motion.values[:, cols], motion.times, params=DEFAULT_PARAMS)
+    s_out = structures_from_motion(out.values[:, cols], motion.times, params=DEFAULT_PARAMS)
+    assert [a.string for a in s_in] == [b.string for b in s_out]
+    # channels MoM does not constrain are untouched (fixed-root: the root too)
+    other = [c for c in range(motion.n_channels) if c not in cols]
+    np.testing.assert_array_equal(out.values[:, other], motion.values[:, other])
+    # the report says the same
+    assert rep["hand_error_m"] < 1e-3 and rep["rom_max_excess_deg"] <= 1e-6
+    assert rep["frames_out_of_balance"] == 0 and all(rep["strings_equal"].values())
+
+
+@pytest.mark.parametrize("label", list(DIRS))
+def test_paper_experiment_six_targets(six, m0206, label):
+    goal, result = six[label]
+    if isinstance(result, RetargetError):
+        # an infeasible target: the error gives the reason and the closest point ...
+        assert result.closest_distance_m > 1e-3
+        assert np.linalg.norm(result.closest_world - goal) * m0206.unit_m == pytest.approx(
+            result.closest_distance_m)
+        assert result.limits, "the diagnosis names the binding constraints"
+        assert any("ROM" in lim for lim in result.limits)
+        # ... and the reason is right: without the ROM limits the same target is reached
+        # with every other constraint (balance, strings) satisfied
+        r = rom_limits(m0206)
+        free = RomLimits(names=r.names, lower=np.full(len(r.names), -1e6),
+                         upper=np.full(len(r.names), 1e6), origin=r.origin)
+        unbounded = mom(m0206, goal, rom=free)
+        assert unbounded.report["hand_error_m"] < 1e-3
+        assert max(unbounded.report["rom_max_excess_deg"], 0) >= 0
+        excess = r.excess(unbounded.motion.values)
+        assert excess.max() > 1e-3, "the unbounded solution must leave the normal ROM"
+    else:
+        _independent_checks(m0206, result, goal)
+
+
+def test_most_targets_succeed(six):
+    ok = [k for k, (_, r) in six.items() if not isinstance(r, RetargetError)]
+    assert len(ok) >= 5, ok
+
+
+def test_0206_has_no_still_foot_so_fixed_root(six):
+    _, result = six["forward"]
+    rep = result.report
+    assert rep["mode"] == "fixed-root" and rep["requested_mode"] == "support"
+    assert "moves 6.0 cm" in rep["mode_reason"] and "fixed-root" in rep["mode_reason"]
+    assert rep["feet_movement_m"]["LeftToeBase"] == pytest.approx(0.0598, abs=1e-3)
+
+
+def test_report_interface(six):
+    _, result = six["forward"]
+    rep = result.report
+    for key in ("source", "effector", "unit_m", "target_world", "target_world_m", "hand_error_m",
+                "rom_max_excess_deg", "rom_worst_channel", "frames_out_of_balance", "com_margin_min_m",
+                "constrained_channels", "strings_equal", "solver", "time_s", "output"):
+        assert key in rep
+    assert set(rep["strings_equal"]) == set(rep["constrained_channels"])
+    assert {"status", "iterations", "eq6_objective", "eq7_objective"} <= set(rep["solver"])
+    assert rep["solver"]["eq6_objective"] > 0 and rep["solver"]["eq7_objective"] > 0
+    assert rep["effector"] == "RightHand"
+    np.testing.assert_allclose(np.array(rep["target_world_m"]), np.array(rep["target_world"]) * rep["unit_m"])
+    json.dumps(rep, default=float)
+
+
+def test_written_bvh_reaches_target_in_pybvh(six, m0206, tmp_path):
+    goal, result = six["left"]
+    path = tmp_path / "left.bvh"
+    bvh.save(result.motion, path)
+    ref = pybvh.read_bvh_file(str(path))
+    names = [n.name for n in ref.nodes]
+    hand = ref.node_positions()[-1, names.index("RightHand")]
+    assert np.linalg.norm(hand - goal) * m0206.unit_m < 1e-3
+    assert ref.frame_time == pytest.approx(1.0 / m0206.fps, rel=1e-4)
+    back = bvh.load(path)
+    assert back.channel_names == m0206.channel_names and back.n_frames == m0206.n_frames
+    # the strings survive the file's 6-decimal rounding too
+    cols = [m0206.channel_index(n) for n in result.report["constrained_channels"]]
+    s_in = structures_from_motion(m0206.values[:, cols], m0206.times)
+    s_back = structures_from_motion(back.values[:, cols], back.times)
+    assert [a.string for a in s_in] == [b.string for b in s_back]
+
+
+def test_support_mode_keeps_support_joint_and_derives_root(m0206, frame, final_task):
+    # 02_06's feet move; an explicit support joint still keeps its recorded world pose
+    goal = frame.to_world(final_task + [0.3, 0.0, 0.0])
+    result = mom(m0206, goal, support="LeftToeBase")
+    rep = result.report
+    assert rep["mode"] == "support" and rep["support"] == "LeftToeBase"
+    pose_in = forward_kinematics(m0206.skeleton, m0206.values)
+    pose_out = forward_kinematics(m0206.skeleton, result.motion.values)
+    s = pose_in.index("LeftToeBase")
+    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < 1e-9
+    assert np.abs(pose_out.rotation(s) - pose_in.rotation(s)).max() < 1e-9
+    # legs are free: both legs' channels are constrained, the root is derived
+    assert any(n.startswith("LeftLeg.") for n in rep["constrained_channels"])
+    assert any(n.startswith("RightLeg.") for n in rep["constrained_channels"])
+    assert not any(n.startswith("Hips.") for n in rep["constrained_channels"])
+    assert rep["hand_error_m"] < 1e-3 and all(rep["strings_equal"].values())
+    assert rep["frames_out_of_balance"] == 0
+    assert rep["free_foot_drift_m"] is not None
+
+
+def test_far_target_is_out_of_reach_with_closest_point(m0206, frame, final_task):
+    goal = frame.to_world(final_task + [2.0, 0.0, 0.0])
+    with pytest.raises(RetargetError, match="infeasible: out of reach") as info:
+        mom(m0206, goal)
+    e = info.value
+    assert e.reason == "reach"
+    assert 1.0 < e.closest_distance_m < 2.0
+    closer = frame.to_task(e.closest_world)
+    assert closer[0] > final_task[0]  # it did move towards the target
+
+
+def test_bad_input_is_one_clear_error(m0206):
+    with pytest.raises(RetargetError, match="3 finite numbers"):
+        mom(m0206, [1.0, 2.0])
+    with pytest.raises(RetargetError, match="not a joint or End Site"):
+        mom(m0206, [0.0, 0.0, 0.0], effector="Tail")
+    with pytest.raises(RetargetError, match="mode must be"):
+        mom(m0206, [0.0, 0.0, 0.0], mode="floating")
+    bare = m0206.with_values(m0206.values, skeleton=None, channels=m0206.channels)
+    with pytest.raises(RetargetError, match="needs a skeleton"):
+        mom(bare, [0.0, 0.0, 0.0])
+
+
+def test_cli_retarget_json_and_infeasible(shared_data, tmp_path):
+    from store.cli import main
+
+    src = str(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh")
+    out = tmp_path / "fwd.bvh"
+    res = CliRunner().invoke(main, ["retarget", src, "--offset", "0.3", "0", "0", "-o", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output[res.output.index("{"):])
+    assert doc["output"] == str(out) and out.exists()
+    assert doc["hand_error_m"] < 1e-3 and doc["frames_out_of_balance"] == 0
+    assert all(doc["strings_equal"].values())
+    np.testing.assert_allclose(np.array(doc["target_task_m"]) - np.array(doc["final_effector_task_m_original"]),
+                               [0.3, 0, 0], atol=1e-9)
+    res = CliRunner().invoke(main, ["retarget", src, "--offset", "3", "0", "0", "-o", str(tmp_path / "x.bvh")])
+    assert res.exit_code == 1
+    assert "closest reachable point" in res.output and "task frame" in res.output
+    res = CliRunner().invoke(main, ["retarget", src, "-o", str(tmp_path / "y.bvh")])
+    assert res.exit_code == 1 and "exactly one of --target" in res.output
+
+
+def test_figure_6_of_the_six_variants(six, m0206, frame, final_task, tmp_path):
+    from store.report import draw_retarget_figure, six_targets
+
+    goals = six_targets(final_task, 0.3)
+    rows = []
+    for label, (_, r) in six.items():
+        np.testing.assert_allclose(frame.to_world(goals[label]), six[label][0])
+        ok = not isinstance(r, RetargetError)
+        rows.append({"label": label, "target_task_m": goals[label], "result": r if ok else None,
+                     "error": None if ok else r})
+    for suffix in ("png", "svg"):
+        out = draw_retarget_figure(m0206, frame, "RightHand", rows, tmp_path / f"fig6.{suffix}", slices=3)
+        assert out.stat().st_size > 20_000
+    assert (tmp_path / "fig6.png").read_bytes()[:4] == b"\x89PNG"
+    assert "(c) down" in (tmp_path / "fig6.svg").read_text() or "down" in (tmp_path / "fig6.svg").read_text()
+
+
+def test_auto_support_on_a_window_with_a_still_foot(m0206):
+    from dataclasses import replace
+
+    # 02_06 frames 720-1079 (3 s): the left toe stays within 2 cm, so support mode engages
+    win = replace(m0206, values=m0206.values[720:1080].copy(), times=m0206.times[:360].copy())
+    tf = task_frame(win)
+    start = tf.to_task(forward_kinematics(win.skeleton, win.values[-1:]).position("RightHand")[0])
+    result = mom(win, tf.to_world(start + [0.0, 0.0, 0.1]))
+    rep = result.report
+    assert rep["mode"] == "support" and rep["support"] == "LeftToeBase"
+    assert rep["feet_movement_m"]["LeftToeBase"] < 0.02
+    _independent_checks_support(win, result)
+
+
+def _independent_checks_support(motion, result):
+    rep = result.report
+    pose_in = forward_kinematics(motion.skeleton, motion.values)
+    pose_out = forward_kinematics(motion.skeleton, result.motion.values)
+    s = pose_in.index(rep["support"])
+    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < 1e-9
+    root = [c for c, ch in enumerate(motion.channels) if ch.joint == "Hips"]
+    assert np.abs(result.motion.values[:, root] - motion.values[:, root]).max() > 1e-3  # derived
+    assert rep["hand_error_m"] < 1e-3 and rep["rom_max_excess_deg"] <= 1e-6
+    assert rep["frames_out_of_balance"] == 0 and all(rep["strings_equal"].values())
+    cols = [motion.channel_index(n) for n in rep["constrained_channels"]]
+    s_in = structures_from_motion(motion.values[:, cols], motion.times)
+    s_out = structures_from_motion(result.motion.values[:, cols], motion.times)
+    assert [a.string for a in s_in] == [b.string for b in s_out]
+    assert rep["free_foot_drift_m"] < 0.05
+
+
+def test_cli_stores_a_variant_with_lib(samples_dir, tmp_path):
+    from store import Library
+    from store.cli import main
+
+    lib = tmp_path / "lib"
+    runner = CliRunner()
+    assert runner.invoke(main, ["init", "--lib", str(lib)]).exit_code == 0
+    res = runner.invoke(main, ["ingest", str(samples_dir / "02_06.bvh"), str(samples_dir / "02_01.bvh"),
+                               "--lib", str(lib)])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["retarget", "02_06", "--offset", "0.3", "0", "0", "--lib", str(lib),
+                               "-o", str(tmp_path / "v.bvh"), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output[res.output.index("{"):])
+    assert doc["variant_id"] is not None and "library percentiles" in doc["rom_source"]
+    with Library.open(lib, read_only=True) as library:
+        stored = library.load_motion(doc["variant_id"])
+    assert stored.n_frames == 2235 and stored.channel_names[0] == "Hips.Xposition"
+
+
+def test_world_target_frames_and_offsets(m0206, frame, final_task):
+    from store.simulate._retarget import world_target
+
+    hand = forward_kinematics(m0206.skeleton, m0206.values[-1:]).position("RightHand")[0]
+    unit = m0206.unit_m
+    g = world_target(m0206, "RightHand", target=None, offset=(0.0, 0.0, 0.3), frame="task")
+    np.testing.assert_allclose(g["target_task_m"], final_task + [0, 0, 0.3], atol=1e-12)
+    np.testing.assert_allclose(g["target_world"], frame.to_world(final_task + [0, 0, 0.3]), atol=1e-9)
+    g = world_target(m0206, "RightHand", target=None, offset=(0.0, 0.3, 0.0), frame="world")
+    np.testing.assert_allclose(g["target_world"], hand + [0, 0.3 / unit, 0], atol=1e-9)  # Y is up in the file
+    assert g["target_task_m"][2] == pytest.approx(final_task[2] + 0.3, abs=1e-6)
+    g = world_target(m0206, "RightHand", target=(1.0, 2.0, 3.0), offset=None, frame="world")
+    np.testing.assert_allclose(g["target_world"] * unit, [1.0, 2.0, 3.0])
+    with pytest.raises(Exception, match="exactly one"):
+        world_target(m0206, "RightHand", target=(1, 2, 3), offset=(0, 0, 0), frame="task")
+
+
+def test_cli_rom_file_is_enforced(shared_data, tmp_path):
+    """A user ROM that forbids the move: the target becomes infeasible, naming the limit."""
+    from store.cli import main
+
+    src = str(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh")
+    rom = tmp_path / "rom.csv"
+    names = ["LowerBack", "Spine", "Spine1", "RightShoulder", "RightArm", "RightForeArm", "RightHand"]
+    recorded = load(src).drop_frames(1)
+    rows = ["channel,lower_deg,upper_deg"]
+    for j in names:
+        for a in "ZYX":
+            col = recorded.column(f"{j}.{a}rotation")
+            rows.append(f"{j}.{a}rotation,{col.min() - 0.5},{col.max() + 0.5}")
+    rom.write_text("\n".join(rows) + "\n")
+    res = CliRunner().invoke(main, ["retarget", src, "--offset", "0", "0.3", "0", "--rom", str(rom),
+                                    "-o", str(tmp_path / "x.bvh")])
+    # without --rom this target succeeds (test_paper_experiment_six_targets[left]); with the
+    # recorded ranges + 0.5 deg it cannot, and the limits quoted are the file's
+    assert res.exit_code == 1 and "infeasible" in res.output
+    import re
+
+    quoted = re.findall(r"(\w+\.[XYZ]rotation) at its (lower|upper) ROM limit (-?[\d.]+) deg", res.output)
+    assert quoted
+    for name, side, value in quoted:
+        col = recorded.column(name)
+        assert float(value) == pytest.approx(col.min() - 0.5 if side == "lower" else col.max() + 0.5, abs=0.006)
+    assert not (tmp_path / "x.bvh").exists()

@@ -1,0 +1,325 @@
+"""Ingest: idempotency, versions, bad files, metadata, the writer lock and kill -9."""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from conftest import REPO
+
+from analysis import LibraryLocked, NotFound
+from store import Library
+from store.cli import main
+from store.ingest import ingest, read_metadata
+from store.library._frames import FrameReader, frames_dir
+
+
+def _check_consistent(lib: Library) -> int:
+    """No partial motion: every motion has all its rows and its frames; returns the count."""
+    con = lib.con
+    motions = con.execute("SELECT id, n_channels, n_frames, frames_file, frames_row_group "
+                          "FROM motions").fetchall()
+    pid = lib.current_param_set()[0]
+    per = dict(con.execute("SELECT motion_id, count(*) FROM channels GROUP BY 1").fetchall())
+    st = dict(con.execute("SELECT motion_id, count(*) FROM structures WHERE param_set_id = ? "
+                          "GROUP BY 1", [pid]).fetchall())
+    for table in ("channels", "structures", "effectors"):
+        orphans = con.execute(f"SELECT count(*) FROM {table} t WHERE NOT EXISTS "
+                              "(SELECT 1 FROM motions m WHERE m.id = t.motion_id)").fetchone()[0]
+        assert orphans == 0, f"{table} has rows of a motion that is not stored"
+    reader = FrameReader(lib.path)
+    for mid, n_channels, n_frames, name, rg in motions:
+        assert per.get(mid) == n_channels and st.get(mid) == n_channels
+        times, values = reader.read(name, rg, mid)
+        assert values.shape == (n_frames, n_channels) and times.shape == (n_frames,)
+    reader.close()
+    referenced = {m[3] for m in motions}
+    on_disk = {p.name for p in frames_dir(lib.path).iterdir()}
+    assert on_disk == referenced, "unreferenced frames files after a writer opened the library"
+    return len(motions)
+
+
+def test_idempotent_and_superseded_versions(tmp_path, samples_dir):
+    src = tmp_path / "src"
+    src.mkdir()
+    shutil.copy(samples_dir / "02_01.bvh", src)
+    shutil.copy(samples_dir / "06_03.bvh", src)
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        first = ingest(lib, [src], jobs=1)
+        assert (first.ingested, first.skipped, first.failed) == (2, 0, [])
+        counts = lib.counts()
+        again = ingest(lib, [src, src / "02_01.bvh"], jobs=1)
+        assert (again.ingested, again.skipped) == (0, 2)
+        assert lib.counts() == counts
+        # Same content at another path: already present.
+        shutil.copy(samples_dir / "02_01.bvh", tmp_path / "copy.bvh")
+        assert ingest(lib, [tmp_path / "copy.bvh"], jobs=1).skipped == 1
+
+        # Change the file: drop its last frame (a new, valid file at the same path).
+        path = src / "02_01.bvh"
+        lines = path.read_text().splitlines()
+        i = next(k for k, line in enumerate(lines) if line.startswith("Frames:"))
+        n = int(lines[i].split()[1])
+        lines[i] = f"Frames: {n - 1}"
+        path.write_text("\n".join(lines[:-1]) + "\n")
+        old_id = lib.resolve("02_01")
+        changed = ingest(lib, [src], jobs=1)
+        assert (changed.ingested, changed.skipped) == (1, 1)
+        new_id = lib.resolve("02_01")
+        assert new_id != old_id and lib.resolve("02_01@2") == new_id
+        assert lib.resolve("02_01@1") == old_id
+        assert lib.motion_info(old_id)["superseded_by"] == new_id
+        assert lib.motion_info(new_id)["superseded_by"] is None
+        assert lib.load_motion(new_id).n_frames == lib.load_motion(old_id).n_frames - 1
+        assert [r["id"] for r in lib.list_motions()] == ["02_01", "06_03"]
+        assert {r["id"] for r in lib.list_motions(include_superseded=True)} == {
+            "02_01", "02_01@1", "06_03"}
+        assert _check_consistent(lib) == 3
+
+
+def test_same_name_from_two_folders_is_ambiguous(tmp_path, samples_dir, cmu_bvh_files):
+    other = tmp_path / "other"
+    other.mkdir()
+    lines = (samples_dir / "02_01.bvh").read_text().splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith("Frames:"))
+    lines[i] = f"Frames: {int(lines[i].split()[1]) - 2}"
+    (other / "02_01.bvh").write_text("\n".join(lines[:-2]) + "\n")
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        res = ingest(lib, [samples_dir / "02_01.bvh", other / "02_01.bvh"], jobs=1)
+        assert res.ingested == 2
+        with pytest.raises(NotFound, match="ambiguous"):
+            lib.resolve("02_01")
+        rows = {r["id"]: r for r in lib.list_motions()}
+        assert sorted(rows) == ["02_01@1", "02_01@2"]
+        by_path = {Path(r["source_path"]).parent.name: r for r in rows.values()}
+        assert by_path["other"]["n_frames"] == by_path["samples"]["n_frames"] - 2
+        for r in rows.values():  # name@version and the numeric id name the same motion
+            assert lib.resolve(r["id"]) == r["motion_id"]
+
+
+def test_bad_files_fail_with_a_reason_and_leave_no_rows(tmp_path, samples_dir, shared_data):
+    src = tmp_path / "batch"
+    src.mkdir()
+    shutil.copy(samples_dir / "02_02.bvh", src / "good.bvh")
+    text = (samples_dir / "02_01.bvh").read_text()
+    (src / "truncated.bvh").write_text(text[: int(len(text) * 0.6)].rsplit(" ", 1)[0])
+    (src / "empty.bvh").write_text("")
+    shutil.copy(shared_data / "c3d" / "sample_static.c3d", src / "markers.c3d")
+    lib_dir = tmp_path / "lib"
+    CliRunner().invoke(main, ["init", "--lib", str(lib_dir)])
+    res = CliRunner().invoke(main, ["ingest", str(src), "--lib", str(lib_dir), "--json",
+                                    "--jobs", "1"])
+    assert res.exit_code == 1
+    doc = json.loads(res.stdout)
+    assert doc["ingested"] == 1 and doc["motions"] == ["good"]
+    failed = {Path(f["path"]).name: f["error"] for f in doc["failed"]}
+    assert set(failed) == {"truncated.bvh", "empty.bvh", "markers.c3d"}
+    for name, error in failed.items():
+        assert name in error  # every reason names its file
+    assert "line" in failed["truncated.bvh"] or ":" in failed["truncated.bvh"].split(name)[-1]
+    with Library.open(lib_dir) as lib:
+        assert _check_consistent(lib) == 1
+        assert lib.counts()["channels"] == 96
+    # usage error: exit 2
+    assert CliRunner().invoke(main, ["ingest", "--lib", str(lib_dir)]).exit_code == 2
+
+
+def test_metadata_fps_override(tmp_path, samples_dir):
+    csv = tmp_path / "trials.csv"
+    csv.write_text('Subject,Trial #,Motion Description,framerate\n'
+                   '2,1,"walk - slow",60\n2,2,walk,120\n')
+    meta = read_metadata(csv)
+    assert meta["02_01"] == {"subject": "2", "trial": "1", "description": "walk - slow",
+                             "category": "walk", "fps": 60.0}
+    lib_dir = tmp_path / "lib"
+    CliRunner().invoke(main, ["init", "--lib", str(lib_dir)])
+    res = CliRunner().invoke(main, ["ingest", str(samples_dir / "02_01.bvh"),
+                                    str(samples_dir / "02_02.bvh"), "--metadata", str(csv),
+                                    "--lib", str(lib_dir), "--jobs", "1"])
+    assert res.exit_code == 0, res.output
+    assert "02_01: frame rate 60 fps from the metadata CSV replaces the file's 120 fps" in res.stderr
+    assert "02_02: frame rate" not in res.stderr
+    with Library.open(lib_dir) as lib:
+        info = lib.motion_info("02_01")
+        assert info["fps"] == 60.0 and info["file_fps"] == pytest.approx(120.0, rel=1e-5)
+        assert info["duration_s"] == pytest.approx((info["n_frames"] - 1) / 60.0)
+        assert info["category"] == "walk" and info["description"] == "walk - slow"
+        times = lib.load_motion("02_01").times
+        np.testing.assert_allclose(np.diff(times), 1 / 60.0, rtol=1e-4)
+        s = lib.structure("02_01")
+        assert s["Hips.Xrotation"].boundary_times[-1] == pytest.approx(times[-1])
+
+
+def _python() -> list[str]:
+    return [sys.executable, "-c"]
+
+
+def _hold(lib_dir: Path, conn) -> None:
+    lib = Library.open(lib_dir)
+    conn.send("ready")
+    time.sleep(60)
+    lib.close()
+
+
+def test_second_writer_gets_library_in_use(tmp_path, samples_dir):
+    lib_dir = tmp_path / "lib"
+    with Library.open(lib_dir, create=True) as lib:
+        ingest(lib, [samples_dir / "02_01.bvh"], jobs=1)
+        before = lib.counts()
+    ctx = mp.get_context("fork")
+    here, there = ctx.Pipe()
+    holder = ctx.Process(target=_hold, args=(lib_dir, there), daemon=True)
+    holder.start()
+    try:
+        assert here.poll(30) and here.recv() == "ready"
+        with pytest.raises(LibraryLocked, match="in use by another motionlib process"):
+            Library.open(lib_dir)
+        # a real second motionlib process: one line, exit code 1, no traceback
+        second = subprocess.run(
+            [sys.executable, "-c", "from store.cli import main; main()", "ingest",
+             str(samples_dir / "02_02.bvh"), "--lib", str(lib_dir)],
+            check=False, cwd=REPO, capture_output=True, text=True, timeout=120)
+        assert second.returncode == 1
+        err = second.stderr.strip().splitlines()
+        assert len(err) == 1 and "in use" in err[0] and "Traceback" not in second.stderr
+        assert str(holder.pid) in err[0]
+        res = CliRunner().invoke(main, ["ls", "--lib", str(lib_dir)])
+        assert res.exit_code == 1 and "in use" in res.output
+    finally:
+        holder.kill()
+        holder.join()
+    with Library.open(lib_dir) as lib:
+        assert lib.counts() == before
+        _check_consistent(lib)
+
+
+def _ingest_child(lib_dir: Path, files: list[str], conn) -> None:
+    with Library.open(lib_dir, create=True) as lib:
+        t0 = time.monotonic()
+        conn.send(("open", 0, 0.0))
+        # batch_motions=1: a commit per file, so kills land before, between and inside commits
+        r = ingest(lib, files, jobs=1, batch_motions=1,
+                   on_progress=lambda n, b: conn.send(("file", n, time.monotonic() - t0)))
+        conn.send(("done", r.ingested, time.monotonic() - t0))
+
+
+def _start(lib_dir: Path, files: list[str]):
+    """An ingest in a forked process (already-imported code: no interpreter start-up)."""
+    ctx = mp.get_context("fork")
+    here, there = ctx.Pipe()
+    proc = ctx.Process(target=_ingest_child, args=(lib_dir, files, there))
+    proc.start()
+    assert here.poll(60) and here.recv()[0] == "open"
+    return proc, here
+
+
+def test_kill_9_leaves_no_partial_motion(tmp_path, samples_dir, cmu_bvh_files):
+    files = [str(samples_dir / f"{s}.bvh") for s in ("02_01", "02_02", "06_02", "06_03")]
+    files += [str(f) for f in cmu_bvh_files
+              if f.stem in ("02_03", "02_04", "05_03", "06_01", "06_04", "06_05")]
+    rng = random.Random(4)
+    # Calibrate: when the first file is committed and when the run ends, from "open".
+    proc, conn = _start(tmp_path / "calib", files)
+    msgs = []
+    while not msgs or msgs[-1][0] != "done":
+        msgs.append(conn.recv())
+    proc.join()
+    assert proc.exitcode == 0 and msgs[-1][1] == len(files)
+    first, end = msgs[0][2], msgs[-1][2]
+    seen: dict[Path, int] = {}
+    for i in range(6):
+        lib_dir = tmp_path / f"lib{i}"
+        proc, conn = _start(lib_dir, files)
+        time.sleep(rng.uniform(first * 0.5, end))
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.join()
+        with Library.open(lib_dir) as lib:  # opens, replays the WAL, drops orphan frames
+            seen[lib_dir] = _check_consistent(lib)
+    # some kill landed mid-run (motions committed, others not yet)
+    partial = [d for d, n in seen.items() if 0 < n < len(files)]
+    assert partial, seen
+    # a re-run finishes the job
+    for lib_dir in partial[:2]:
+        proc, conn = _start(lib_dir, files)
+        msgs = []
+        while not msgs or msgs[-1][0] != "done":
+            msgs.append(conn.recv())
+        proc.join()
+        assert proc.exitcode == 0 and msgs[-1][1] == len(files) - seen[lib_dir]
+        with Library.open(lib_dir) as lib:
+            assert _check_consistent(lib) == len(files)
+            assert sorted(r["name"] for r in lib.list_motions()) == sorted(Path(f).stem for f in files)
+
+
+def test_ingest_shortcuts_give_the_all_frames_answers(all_bvh_files):
+    """Ingest computes units, up axis, support foot and final hand positions from a
+    frame subsample and the few joint chains they read (retarget.frame_nodes); on every
+    BVH file here the answers equal the plain all-frames, all-joints computation."""
+    from analysis import DEFAULT_PARAMS
+    from retarget import final_effector_task_m, forward_kinematics, task_frame, with_units
+    from store.formats import bvh
+    from store.ingest import HAND_ROLES, IngestOptions, prepare_file, resolve_skip_frames
+
+    options = IngestOptions(params=DEFAULT_PARAMS, param_set_id=1)
+    checked = 0
+    for path in all_bvh_files:
+        status, prepared = prepare_file(path, options)
+        assert status == "ok"
+        motion = bvh.load(path)
+        motion = motion.drop_frames(resolve_skip_frames(motion, "auto")[0])
+        full, _ = with_units(motion)
+        assert (prepared.motion.unit_m, prepared.motion.up_axis) == (full.unit_m, full.up_axis), path
+        if full.unit_m is None:
+            continue
+        pose = forward_kinematics(full.skeleton, full.values)
+        try:
+            frame = task_frame(full, pose=pose)
+        except Exception:  # noqa: BLE001 - no task frame: ingest stores no hands either
+            assert prepared.effectors == (), path
+            continue
+        assert prepared.segment_map.get("support") == frame.support, path
+        stored = {role: np.array(xyz) for role, _, *xyz in prepared.effectors}
+        for role in HAND_ROLES:
+            expected = final_effector_task_m(full, role, frame=frame, pose=pose)
+            np.testing.assert_allclose(stored[role], expected, rtol=0, atol=1e-12, err_msg=str(path))
+        checked += 1
+    assert checked >= 23  # every CMU take at least
+
+
+def test_chunks_cover_every_file_once_and_shrink(tmp_path, monkeypatch):
+    """Worker tasks: the smallest file alone first, then every other file exactly once,
+    largest first, in chunks that shrink with the bytes left and respect the caps."""
+    import store.ingest._ingest as ingest_mod
+
+    rng = np.random.default_rng(3)
+    sizes = rng.integers(1_000, 400_000, 60)
+    items = []
+    for i, size in enumerate(sizes):
+        f = tmp_path / f"m{i:02d}.bvh"
+        f.write_bytes(b"x" * int(size))
+        items.append((f, i))
+    monkeypatch.setattr(ingest_mod, "MIN_CHUNK_BYTES", 100_000)
+    monkeypatch.setattr(ingest_mod, "MAX_CHUNK_BYTES", 2_000_000)
+    chunks = ingest_mod._chunks(items, 2, 8)
+    assert chunks[0] == [items[int(np.argmin(sizes))]]
+    flat = [it for c in chunks for it in c]
+    assert sorted(i for _, i in flat) == list(range(60))
+    order = [int(sizes[i]) for _, i in flat[1:]]
+    assert order == sorted(order, reverse=True)  # largest first
+    totals = [sum(int(sizes[i]) for _, i in c) for c in chunks[1:]]
+    assert all(len(c) <= 8 for c in chunks)
+    # a chunk closes at the first file that reaches its target, so it exceeds the cap by
+    # at most one file
+    assert all(t < 2_000_000 + 400_000 for t in totals)
+    assert totals[0] > 2 * totals[-2]  # guided: later chunks are smaller
