@@ -105,7 +105,7 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
                           "seconds": time.perf_counter() - t})
         res.files["simulated motion (BVH)"] = str(out / "simulated_reach.bvh")
         say(f"3. simulate a reach to {np.round(target, 3).tolist()} m (task frame): chose "
-            f"{doc['chosen']} of {len(doc['ranking'])} ranked; hand error "
+            f"{doc['chosen']['name']} of {len(doc['ranking'])} ranked; hand error "
             f"{rep['hand_error_m'] * 1000:.2f} mm, ROM excess {rep['rom_max_excess_deg']:.2f} deg, "
             f"{rep['frames_out_of_balance']} frames out of balance, strings equal: "
             f"{all(rep['strings_equal'].values())} ({time.perf_counter() - t:.1f} s)")
@@ -115,8 +115,8 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
         res.files["dataset report (HTML)"] = str(out / "report.html")
         structure_figure(lib, DEMO_SOURCE, DEMO_CHANNEL, out / "fig1_structure.png")
         res.files["Fig. 1 structure of 02_06 right elbow"] = str(out / "fig1_structure.png")
-        if doc.get("variant_id"):
-            variant_figure(lib, doc["variant_id"], DEMO_CHANNEL, out / "fig2_variant.png")
+        if doc["variant"]:
+            variant_figure(lib, doc["variant"]["id"], DEMO_CHANNEL, out / "fig2_variant.png")
             res.files["Fig. 2 original vs simulated variant"] = str(out / "fig2_variant.png")
         fig6 = retarget_figure(str(SAMPLES / f"{DEMO_SOURCE}.bvh"), out / "fig6_retarget.png")
         ok = sum(v["ok"] for v in fig6["variants"])

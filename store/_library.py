@@ -50,19 +50,29 @@ _MOTION_COLUMNS = (
     "frames_file", "frames_row_group", "ingested_at", "superseded_by",
 )
 
-#: ``ls`` rows: the human id is the name where one current motion has it, else name@version.
+#: ``ls`` rows: ``id`` is the integer motion id and ``name`` the motion's name
+#: (docs/json.md); a motion is reached by either (see :meth:`Library.resolve`).
 _LIST_SQL = """
-WITH cur AS (
-    SELECT name, count(*) AS n FROM motions WHERE superseded_by IS NULL GROUP BY name
-)
-SELECT CASE WHEN m.superseded_by IS NULL AND cur.n = 1 THEN m.name
-            ELSE m.name || '@' || m.version END AS id,
-       m.id AS motion_id, m.name, m.version, m.origin, m.source_path, m.format, m.fps,
+SELECT m.id, m.name, m.version, m.origin, m.source_path, m.format, m.fps,
        m.n_frames, m.duration_s, m.n_channels, m.first_frame, m.subject, m.trial,
        m.description, m.category, m.unit_m, m.up_axis, m.skeleton_id, m.content_hash,
        m.superseded_by, m.ingested_at
+FROM motions m
+"""
+
+#: The reference a person types for a motion: its name where one current motion has
+#: it, else ``name@version`` (for tables; JSON carries ``id`` and ``name``).
+_LABEL_SQL = """
+WITH cur AS (
+    SELECT name, count(*) AS n FROM motions WHERE superseded_by IS NULL GROUP BY name
+)
+SELECT m.id, CASE WHEN m.superseded_by IS NULL AND cur.n = 1 THEN m.name
+                  ELSE m.name || '@' || m.version END
 FROM motions m LEFT JOIN cur ON cur.name = m.name
 """
+
+#: Prefix that makes a motion reference a name even when it is all digits.
+NAME_PREFIX = "name:"
 
 
 def _plain(value: Any) -> Any:
@@ -302,16 +312,26 @@ class Library:
 
     # ------------------------------------------------------------------- refs
     def resolve(self, ref: str | int) -> int:
-        """Numeric motion id of ``ref``: a numeric id, ``name@version`` or a name.
+        """Integer motion id of a motion reference.
 
-        A bare name means the current (not superseded) motion of that name; when several
-        current motions share it, the error lists their ids.
+        ``ref`` is an integer id (an ``int``, or a string of digits), ``name@version``, a
+        name, or ``name:NAME`` -- the prefix makes the rest a name verbatim, which is how a
+        motion literally named ``123`` (or ``a@2``) is reached: ``name:123``.  A bare name
+        means the current (not superseded) motion of that name; when several current
+        motions share it, the error lists their ids.  docs/json.md.
+
+        Raises
+        ------
+        NotFound
+            No such motion, or a name several current motions share.
         """
+        if isinstance(ref, (int, np.integer)) and not isinstance(ref, bool):
+            return self._resolve_id(int(ref), str(ref))
         text = str(ref).strip()
+        if text.startswith(NAME_PREFIX):
+            return self._resolve_name(text[len(NAME_PREFIX):])
         if re.fullmatch(r"\d+", text):
-            if self.con.execute("SELECT 1 FROM motions WHERE id = ?", [int(text)]).fetchone():
-                return int(text)
-            raise NotFound(f"no motion with id {text}")
+            return self._resolve_id(int(text), text)
         m = re.fullmatch(r"(.+)@(\d+)", text)
         if m:
             row = self.con.execute("SELECT id FROM motions WHERE name = ? AND version = ?",
@@ -319,18 +339,57 @@ class Library:
             if row is None:
                 raise NotFound(f"no motion {text}")
             return int(row[0])
+        return self._resolve_name(text)
+
+    def _resolve_id(self, mid: int, text: str) -> int:
+        if self.con.execute("SELECT 1 FROM motions WHERE id = ?", [mid]).fetchone():
+            return mid
+        named = self.con.execute("SELECT 1 FROM motions WHERE name = ? LIMIT 1", [text]).fetchone()
+        hint = f"; the motion named {text!r} is {NAME_PREFIX}{text}" if named else ""
+        raise NotFound(f"no motion with id {text}{hint}")
+
+    def _resolve_name(self, name: str) -> int:
         rows = self.con.execute(
             "SELECT id, version, superseded_by IS NULL AS current, source_path FROM motions "
-            "WHERE name = ? ORDER BY version", [text]).fetchall()
+            "WHERE name = ? ORDER BY version", [name]).fetchall()
         if not rows:
-            raise NotFound(f"no motion named {text!r} (see `motionlib ls`)")
+            raise NotFound(f"no motion named {name!r} (see `motionlib ls`)")
         current = [r for r in rows if r[2]]
         if len(current) == 1:
             return int(current[0][0])
         if not current:
             return int(rows[-1][0])
-        listing = ", ".join(f"{text}@{r[1]} (id {r[0]}, {r[3]})" for r in current)
-        raise NotFound(f"{text!r} is ambiguous: {listing}; use one of these ids")
+        listing = ", ".join(f"{name}@{r[1]} (id {r[0]}, {r[3]})" for r in current)
+        raise NotFound(f"{name!r} is ambiguous: {listing}; use one of these ids")
+
+    def refs(self, mids: Sequence[int]) -> list[dict[str, Any]]:
+        """``{"id": int, "name": str}`` of each motion id, in order: how every JSON document
+        refers to a motion (docs/json.md).
+
+        Raises
+        ------
+        NotFound
+            An id no motion has.
+        """
+        names = self._names([int(m) for m in mids])
+        return [{"id": int(m), "name": names[int(m)]} for m in mids]
+
+    def ref(self, mid: int) -> dict[str, Any]:
+        """``{"id": int, "name": str}`` of one motion id."""
+        return self.refs([mid])[0]
+
+    def _names(self, mids: list[int]) -> dict[int, str]:
+        out: dict[int, str] = {}
+        uniq = sorted(set(mids))
+        for lo in range(0, len(uniq), 2048):
+            chunk = uniq[lo:lo + 2048]
+            out.update((int(i), n) for i, n in self.con.execute(
+                "SELECT id, name FROM motions WHERE id IN (SELECT unnest(?::BIGINT[]))",
+                [chunk]).fetchall())
+        missing = [m for m in uniq if m not in out]
+        if missing:
+            raise NotFound(f"no motion with id {missing[0]}")
+        return out
 
     def list_motions(self, *, include_superseded: bool = False, ids: Sequence[int] | None = None,
                      where: str | None = None, param_set: int | None = None) -> list[dict[str, Any]]:
@@ -388,12 +447,9 @@ class Library:
     def motion_info(self, ref: str | int) -> dict[str, Any]:
         """Every catalog field of a motion, with metadata, notes, effectors and variant info."""
         mid = self.resolve(ref)
-        row = self.list_motions(include_superseded=True, ids=[mid])[0]
         full = self.con.execute(f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?",
                                 [mid]).fetchone()
         info = dict(zip(_MOTION_COLUMNS, full))
-        info.update(row)
-        info["motion_id"] = mid
         info["meta"] = json.loads(info["meta"])
         info["notes"] = json.loads(info["notes"])
         info["effectors"] = {r[0]: {"joint": r[1], "position_task_m": [r[2], r[3], r[4]]}
@@ -403,7 +459,7 @@ class Library:
         var = self.con.execute("SELECT source_motion_id, kind, target, params, report FROM variants "
                                "WHERE motion_id = ?", [mid]).fetchone()
         info["variant_of"] = None if var is None else {
-            "source_motion_id": var[0], "kind": var[1], "target": json.loads(var[2]),
+            "source": self.ref(var[0]), "kind": var[1], "target": json.loads(var[2]),
             "params": json.loads(var[3]), "report": json.loads(var[4])}
         info["ingested_at"] = str(info["ingested_at"])
         return info
@@ -466,10 +522,10 @@ class Library:
         from ._analyse import structure_report
 
         info = self.motion_info(ref)
-        motion = self.load_motion(info["motion_id"])
+        motion = self.load_motion(info["id"])
         pid = self.param_set(param_set)[0]
-        doc = structure_report(motion, self.structure(info["motion_id"], pid),
-                               file=info["source_path"] or info["id"])
+        doc = structure_report(motion, self.structure(info["id"], pid),
+                               file=info["source_path"] or info["name"])
         doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
         doc["param_set"] = pid
         doc.update({k: v for k, v in info.items() if k not in doc})
@@ -492,8 +548,15 @@ class Library:
         return {t: int(self.con.execute(f"SELECT count(*) FROM {t}").fetchone()[0]) for t in TABLES}
 
     def display_ids(self, mids: Sequence[int]) -> list[str]:
-        rows = {r["motion_id"]: r["id"] for r in self.list_motions(include_superseded=True, ids=mids)}
-        return [rows[int(m)] for m in mids]
+        """What a person types for each motion id: the name where one current motion has
+        it, else ``name@version`` (for tables; JSON documents use :meth:`refs`)."""
+        uniq = sorted({int(m) for m in mids})
+        if not uniq:
+            return []
+        labels = dict(self.con.execute(
+            f"SELECT * FROM ({_LABEL_SQL}) WHERE id IN (SELECT unnest(?::BIGINT[]))",
+            [uniq]).fetchall())
+        return [labels[int(m)] for m in mids]
 
     # ---------------------------------------------------------------- writes
     def add_motion(self, motion: Motion, *, structure: MotionStructure | None = None,

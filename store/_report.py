@@ -102,8 +102,9 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
     prow = con.execute("SELECT * FROM param_sets WHERE id = ?", [ps])
     cols = [d[0] for d in prow.description]
     pvals = prow.fetchall()
+    # the set's id is ``param_set_id``: in JSON documents ``id`` is a motion id only
     params = {k: (v.isoformat() if isinstance(v, datetime) else v)
-              for k, v in zip(cols, pvals[0])} if pvals else {"id": ps}
+              for k, v in zip(cols, pvals[0]) if k != "id"} if pvals else {}
     eps_time = float(params.get("eps_time") or 1 / 6)
 
     # (channel, string) pair counts of current motions = all rows minus the rows of the
@@ -242,11 +243,11 @@ def _segments(con: Any, ps: int, eps_time: float) -> tuple[dict, list, int, bool
         mids = t.column("motion_id").to_numpy()
         nids = t.column("name_id").to_numpy()
         order = np.lexsort((nids[row_of], mids[row_of], dur))[:_OUTLIERS]
-        refs = dict(con.execute("SELECT id, name || '@' || version FROM motions WHERE id IN "
+        names = dict(con.execute("SELECT id, name FROM motions WHERE id IN "
                                 "(SELECT unnest(?::BIGINT[]))",
                                 [sorted({int(mids[row_of[i]]) for i in order})]).fetchall())
         cname = dict(con.execute("SELECT id, name FROM channel_names").fetchall())
-        short = [{"id": int(mids[row_of[i]]), "ref": refs[int(mids[row_of[i]])],
+        short = [{"id": int(mids[row_of[i]]), "name": names[int(mids[row_of[i]])],
                   "channel": cname[int(nids[row_of[i]])], "symbol": syms[i].decode(),
                   "duration_s": float(dur[i])} for i in order]
     for sym in "UDS":
@@ -273,12 +274,12 @@ def _long_strings(con: Any, ps: int, sample: str) -> list[dict]:
                    WHERE r.rate > q.q3 + 3 * (q.q3 - q.q1) AND r.n_segments >= 3
                    ORDER BY r.rate / nullif(q.q3 + 3 * (q.q3 - q.q1), 0) DESC, r.motion_id, r.name_id
                    LIMIT ?)
-        SELECT o.motion_id, m.name || '@' || m.version, cn.name, o.n_segments, o.rate, o.thr
+        SELECT o.motion_id, m.name, cn.name, o.n_segments, o.rate, o.thr
         FROM o JOIN motions m ON m.id = o.motion_id JOIN channel_names cn ON cn.id = o.name_id
         ORDER BY o.rate / nullif(o.thr, 0) DESC, o.motion_id, cn.name""", [ps, _OUTLIERS])
-    return [{"id": int(i), "ref": ref, "channel": ch, "n_segments": int(n),
+    return [{"id": int(i), "name": name, "channel": ch, "n_segments": int(n),
              "segments_per_s": float(rate), "threshold_per_s": float(thr)}
-            for i, ref, ch, n, rate, thr in rows]
+            for i, name, ch, n, rate, thr in rows]
 
 
 # --------------------------------------------------------------------------- HTML
@@ -379,10 +380,10 @@ def render_report_html(doc: dict, *, title: str = "motionlib library report") ->
                    for c in doc["categories"]])
     out = doc["outliers"]
     longs = _table(["motion", "channel", "segments", "segments/s", "threshold/s"],
-                   [[o["ref"], o["channel"], o["n_segments"], o["segments_per_s"], o["threshold_per_s"]]
+                   [[f'{o["name"]} (id {o["id"]})', o["channel"], o["n_segments"], o["segments_per_s"], o["threshold_per_s"]]
                     for o in out["long_strings"]])
     shorts = _table(["motion", "channel", "symbol", "duration (s)"],
-                    [[o["ref"], o["channel"], o["symbol"], o["duration_s"]] for o in out["short_segments"]])
+                    [[f'{o["name"]} (id {o["id"]})', o["channel"], o["symbol"], o["duration_s"]] for o in out["short_segments"]])
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
 <style>

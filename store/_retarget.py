@@ -45,7 +45,7 @@ def library_samples(lib: Path, motion: Any, exclude: int | None = None) -> dict[
         for row in library.list_motions():
             if count >= ROM_SAMPLE_MOTIONS:
                 break
-            mid = int(row["motion_id"])
+            mid = int(row["id"])
             if mid == exclude or row.get("n_channels") != len(names):
                 continue
             other = library.load_motion(mid)
@@ -94,7 +94,7 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
     """Run MoM on a motion file or library motion and write/store the result.
 
     Returns the verification report of :func:`retarget.mom` plus ``target_task_m``,
-    ``output`` and ``variant_id``.  Raises :class:`analysis.RetargetError` for an
+    ``output`` and ``variant`` (``{"id", "name"}`` of the stored variant, or None).  Raises :class:`analysis.RetargetError` for an
     infeasible target (with the closest reachable point, world and task frame).
     """
     from retarget import find_effector, mom, rom_limits
@@ -121,6 +121,7 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
         raise
     report = dict(result.report)
     report["source"] = src.origin
+    report["source_motion"] = src.ref
     report["target_task_m"] = goal["target_task_m"].tolist()
     report["final_effector_task_m_original"] = goal["final_effector_task_m"].tolist()
     report["frame"] = frame
@@ -139,7 +140,7 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
         output.parent.mkdir(parents=True, exist_ok=True)
         bvh.save(result.motion, output)
         report["output"] = str(output)
-    report["variant_id"] = None
+    report["variant"] = None
     if store:
         if src.motion_id is None:
             raise MotionLibError("storing a variant needs a library source: give a library ID "
@@ -147,9 +148,10 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
         from ._library import Library
 
         with Library.open(lib) as library:
-            report["variant_id"] = library.add_variant(
+            vid = library.add_variant(
                 src.motion_id, result.motion, "mom", target=report["target_world_m"],
                 params=report["params"], report={k: v for k, v in report.items() if k != "given"})
+            report["variant"] = library.ref(vid)
     report["time_s"] = time.perf_counter() - t0
     report["mom_time_s"] = result.report["time_s"]
     return report

@@ -785,10 +785,11 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
 
 
 def search_rows(table: pa.Table) -> list[dict]:
-    """The ``--json`` shape: ``[{"id", "name", "ref", "matches": {CHANNEL: STRING}, ...}]``."""
+    """The ``--json`` shape: ``[{"id", "name", "version", "matches": {CHANNEL: STRING}, ...}]``
+    (docs/json.md)."""
     out = []
     for r in table.to_pylist():
-        out.append({"id": r["id"], "name": r["name"], "ref": r["ref"], "score": r["score"],
+        out.append({"id": r["id"], "name": r["name"], "version": r["version"], "score": r["score"],
                     "n_matched": r["n_matched"],
                     "matches": {m["channel"]: m["string"] for m in r["matches"]},
                     "category": r["category"], "description": r["description"],
@@ -925,8 +926,8 @@ def structure_groups(lib: Any, refs: list[Any], *, channels: str = "*", threshol
     Returns
     -------
     list of dict
-        ``{"group": k, "members": [ref, ...], "signature": {channel: most common string}}``,
-        largest group first.
+        ``{"group": k, "members": [{"id": int, "name": str}, ...], "signature": {channel:
+        most common string}}``, largest group first.
     """
     from scipy.cluster.hierarchy import fcluster, linkage
     from scipy.spatial.distance import squareform
@@ -939,16 +940,16 @@ def structure_groups(lib: Any, refs: list[Any], *, channels: str = "*", threshol
     sel = Selector(channels)
     op = "GLOB" if sel.is_glob else "="
     rows = con.execute(
-        f"SELECT s.motion_id, cn.name, st.string, m.name || '@' || m.version FROM structures s "
+        f"SELECT s.motion_id, cn.name, st.string, m.name FROM structures s "
         f"JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
         f"JOIN motions m ON m.id = s.motion_id "
         f"WHERE s.param_set_id = ? AND cn.name {op} ? AND s.motion_id IN (SELECT unnest(?::BIGINT[]))",
         [ps, channels, ids]).fetchall()
     strings: dict[int, dict[str, str]] = {i: {} for i in ids}
-    label: dict[int, str] = {i: str(i) for i in ids}
-    for m, ch, s, r in rows:
+    name: dict[int, str] = dict(con.execute(
+        "SELECT id, name FROM motions WHERE id IN (SELECT unnest(?::BIGINT[]))", [ids]).fetchall())
+    for m, ch, s, _ in rows:
         strings[m][ch] = s
-        label[m] = r
     n = len(ids)
     dist = np.zeros((n, n))
     for i in range(n):
@@ -971,6 +972,7 @@ def structure_groups(lib: Any, refs: list[Any], *, channels: str = "*", threshol
         for ch in chans:
             vals = [strings[mm][ch] for mm in members if ch in strings[mm]]
             sig[ch] = max(sorted(set(vals)), key=vals.count)
-        groups.append({"group": len(groups) + 1, "members": [label[mm] for mm in members],
-                       "ids": members, "signature": sig})
+        groups.append({"group": len(groups) + 1,
+                       "members": [{"id": mm, "name": name[mm]} for mm in members],
+                       "signature": sig})
     return groups

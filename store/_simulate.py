@@ -29,12 +29,21 @@ class Attempt:
     """One candidate handed to MoM and what came of it."""
 
     candidate: Candidate
-    id: str
+    name: str
     ok: bool
     reason: str = ""
     time_s: float = 0.0
     #: Distance from the target to the closest point MoM could reach (m), when it said.
     shortfall_m: float | None = None
+
+    @property
+    def id(self) -> int:
+        """The candidate's integer motion id."""
+        return self.candidate.motion_id
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"id": self.id, "name": self.name, "ok": self.ok, "reason": self.reason,
+                "time_s": self.time_s, "shortfall_m": self.shortfall_m}
 
 
 class NoFeasibleCandidate(RetargetError):
@@ -63,14 +72,15 @@ class Simulation:
     Attributes
     ----------
     chosen : str
-        Human id of the motion MoM adapted.
+        Name of the motion MoM adapted.
     chosen_motion_id : int
+        Its integer motion id.
     motion : retarget.Motion
         The adapted motion (source skeleton and frame rate).
     report : dict
         MoM's verification report.
     ranking : list of dict
-        Candidates best first, each with ``id`` and every score term.
+        Candidates best first, each with ``id``, ``name`` and every score term.
     attempts : list of Attempt
     target_task_m : ndarray, shape (3,)
     target_world : ndarray, shape (3,)
@@ -89,34 +99,30 @@ class Simulation:
     retrieval_s: float = 0.0
     output: str | None = None
     variant_id: int | None = None
+    variant_name: str | None = None
     extra: dict = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
-        """The ``simulate --json`` document (issue 7's interface)."""
+        """The ``simulate --json`` document (docs/json.md)."""
         return {
-            "chosen": self.chosen,
-            "chosen_motion_id": self.chosen_motion_id,
+            "chosen": {"id": self.chosen_motion_id, "name": self.chosen},
             "ranking": self.ranking,
-            "attempts": [{"id": a.id, "ok": a.ok, "reason": a.reason, "time_s": a.time_s,
-                          "shortfall_m": a.shortfall_m}
-                         for a in self.attempts],
+            "attempts": [a.as_dict() for a in self.attempts],
             "target_task_m": [float(v) for v in self.target_task_m],
             "target_world": [float(v) for v in self.target_world],
             "verification": self.report,
             "output": self.output,
-            "variant_id": self.variant_id,
+            "variant": None if self.variant_id is None else {"id": self.variant_id,
+                                                             "name": self.variant_name},
             "index": self.index_status,
             "retrieval_s": self.retrieval_s,
             "structural_weight": STRUCT_WEIGHT,
         }
 
 
-def human_id(lib: Any, motion_id: int) -> str:
-    """The stable human-usable id of a motion (file stem where unique)."""
-    try:
-        return str(lib.display_ids([int(motion_id)])[0])
-    except (NotFound, KeyError, IndexError):
-        return str(motion_id)
+def motion_name(lib: Any, motion_id: int) -> str:
+    """The name of a stored motion (JSON documents pair it with the integer id)."""
+    return str(lib.ref(int(motion_id))["name"])
 
 
 def _like_distances(lib: Any, like: str) -> dict[int, float]:
@@ -128,12 +134,7 @@ def _like_distances(lib: Any, like: str) -> dict[int, float]:
     rows = table.to_pylist() if hasattr(table, "to_pylist") else list(table)
     dist: dict[int, float] = {ref_id: 0.0}
     for r in rows:
-        mid = r.get("motion_id", r.get("id"))
-        try:
-            mid = int(mid)
-        except (TypeError, ValueError):
-            mid = lib.resolve(mid)
-        dist[mid] = float(r.get("distance", 1.0))
+        dist[int(r["id"])] = float(r["distance"])
     return dist
 
 
@@ -223,8 +224,8 @@ def structural_fn(lib: Any, like: str | None, where: str | None = None):
 def ranking_rows(lib: Any, cands: Iterable[Candidate]) -> list[dict]:
     rows = []
     for c in cands:
-        row = {"id": human_id(lib, c.motion_id)}
-        row.update(c.as_dict())
+        row = {"id": c.motion_id, "name": motion_name(lib, c.motion_id)}
+        row.update((k, v) for k, v in c.as_dict().items() if k != "motion_id")
         rows.append(row)
     return rows
 
@@ -249,7 +250,7 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
     attempts: list[Attempt] = []
     for c in cands:
         t0 = time.perf_counter()
-        label = human_id(lib, c.motion_id)
+        label = motion_name(lib, c.motion_id)
         motion = lib.load_motion(c.motion_id)
         try:
             frame = retarget.task_frame(motion)
@@ -266,7 +267,7 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
             continue
         attempts.append(Attempt(c, label, True, "", time.perf_counter() - t0))
         return c, motion, result, target_world, attempts
-    reasons = "; ".join(f"{a.id}: {a.reason}" for a in attempts)
+    reasons = "; ".join(f"{a.name} (id {a.id}): {a.reason}" for a in attempts)
     raise NoFeasibleCandidate(f"no candidate could be adapted to the target ({len(attempts)} tried): {reasons}",
                               attempts)
 
@@ -322,14 +323,14 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         raise NotFound(f"no stored motion {what}having the effector {effector or 'right_hand'!r}")
     ranking = ranking_rows(lib, cands)
     chosen, _source, result, target_world, attempts = adapt_first_feasible(lib, cands, target, mom_options)
-    chosen_id = human_id(lib, chosen.motion_id)
+    chosen_name = motion_name(lib, chosen.motion_id)
     out_path = None
     if output is not None:
         from .formats import save
 
         save(result.motion, str(output))
         out_path = str(output)
-    variant_id = None
+    variant_id = variant_name = None
     if store is None:
         store = not getattr(lib, "read_only", False)
     if store:
@@ -341,9 +342,10 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
              "stature": stature, "top": top, "structural_weight": STRUCT_WEIGHT},
             result.report,
         )
+        variant_name = motion_name(lib, variant_id)
     return Simulation(
-        chosen=chosen_id, chosen_motion_id=chosen.motion_id, motion=result.motion,
+        chosen=chosen_name, chosen_motion_id=chosen.motion_id, motion=result.motion,
         report=dict(result.report), ranking=ranking, attempts=attempts, target_task_m=target,
         target_world=target_world, index_status=status, retrieval_s=retrieval_s,
-        output=out_path, variant_id=variant_id,
+        output=out_path, variant_id=variant_id, variant_name=variant_name,
     )

@@ -25,6 +25,11 @@ class Source:
     params: SMSRParams = DEFAULT_PARAMS
     position_eps_m: float = DEFAULT_POSITION_EPS_M
 
+    @property
+    def ref(self) -> dict[str, Any] | None:
+        """``{"id", "name"}`` of a library motion (docs/json.md); None for a file."""
+        return None if self.motion_id is None else {"id": self.motion_id, "name": self.motion.name}
+
 
 def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
                 require_skeleton: bool = True) -> Source:
@@ -63,7 +68,7 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
             motion_id = library.resolve(ref)
             motion = library.load_motion(motion_id)
             _, params, pos_m = library.param_set()
-            origin = f"{library.path}:{library.motion_info(motion_id)['id']}"
+            origin = f"{library.path}:{library.display_ids([motion_id])[0]}"
     if require_skeleton and motion.skeleton is None:
         raise RetargetError(f"{origin}: MoM needs a skeleton (BVH or ASF/AMC), this motion has none")
     if motion.skeleton is not None and (motion.unit_m is None or motion.up_axis is None):

@@ -32,7 +32,7 @@ import numpy as np
 from analysis import NotFound, QueryError, RetargetError
 
 from ._retrieval import allowed_ids, open_index, rank
-from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind, human_id
+from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind
 
 #: Points of the common normalised time base.
 N_SAMPLES = 101
@@ -214,12 +214,12 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         real_path = effector_path_task_m(real, real_joint, task_frame(real))
         cands = rank(index, target, effector=name, allowed=group_ids, exclude=[mid],
                      stature=stature, top=top)
-        row: dict[str, Any] = {"id": human_id(lib, mid), "motion_id": mid,
+        row: dict[str, Any] = {**lib.ref(mid),
                                "target_task_m": [float(v) for v in target]}
         nearest = cands[0]
         sample = lib.load_motion(nearest.motion_id)
         sample_frame = task_frame(sample)
-        row["nearest"] = human_id(lib, nearest.motion_id)
+        row["nearest"] = lib.ref(nearest.motion_id)
         row["nearest_distance_m"] = nearest.distance_m
         base_a = compare(sample, effector_path_task_m(sample, nearest.joint, sample_frame), real, real_path)
         target_world = np.asarray(sample_frame.to_world(target[None, :]), dtype=np.float64).reshape(3)
@@ -235,7 +235,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             frame = sample_frame if chosen.motion_id == nearest.motion_id else task_frame(source)
             pred = compare(result.motion, effector_path_task_m(result.motion, chosen.joint, frame),
                            real, real_path)
-            row.update(predicted_from=human_id(lib, chosen.motion_id), rms_deg=pred.rms_deg,
+            row.update(predicted_from=lib.ref(chosen.motion_id), rms_deg=pred.rms_deg,
                        final_posture_deg=pred.final_posture_deg, path_cm=pred.path_cm,
                        mom_mode=result.report.get("mode"),
                        hand_error_m=result.report.get("hand_error_m"),
@@ -243,7 +243,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         except NoFeasibleCandidate as e:
             row.update(predicted_from=None, rms_deg=None, final_posture_deg=None, path_cm=None,
                        mom_mode=None, mom_error=str(e),
-                       mom_failures=[{"id": a.id, "kind": failure_kind(a.reason), "reason": a.reason,
+                       mom_failures=[{"id": a.id, "name": a.name, "kind": failure_kind(a.reason), "reason": a.reason,
                                       "shortfall_m": a.shortfall_m} for a in e.attempts])
             short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
             row["mom_shortfall_cm"] = 100.0 * min(short) if short else None

@@ -28,7 +28,7 @@ def test_demo_builds_searches_simulates_and_reports(demo):
     assert set(steps["search"]["hits"]) == {"06_02", "06_03", "02_06"}
     sim = steps["simulate"]
     rep = sim["verification"]
-    assert sim["chosen"] == "02_06"
+    assert sim["chosen"]["name"] == "02_06" and isinstance(sim["chosen"]["id"], int)
     assert rep["hand_error_m"] < 1e-3 and rep["rom_max_excess_deg"] <= 1e-9
     assert rep["frames_out_of_balance"] == 0 and all(rep["strings_equal"].values())
     for path in doc["files"].values():

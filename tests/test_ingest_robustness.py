@@ -83,9 +83,11 @@ def test_idempotent_and_superseded_versions(tmp_path, samples_dir):
         assert lib.motion_info(old_id)["superseded_by"] == new_id
         assert lib.motion_info(new_id)["superseded_by"] is None
         assert lib.load_motion(new_id).n_frames == lib.load_motion(old_id).n_frames - 1
-        assert [r["id"] for r in lib.list_motions()] == ["02_01", "06_03"]
+        assert [(r["id"], r["name"]) for r in lib.list_motions()] == [
+            (new_id, "02_01"), (lib.resolve("06_03"), "06_03")]
         assert {r["id"] for r in lib.list_motions(include_superseded=True)} == {
-            "02_01", "02_01@1", "06_03"}
+            old_id, new_id, lib.resolve("06_03")}
+        assert lib.display_ids([old_id, new_id]) == ["02_01@1", "02_01"]
         assert _check_consistent(lib) == 3
 
 
@@ -101,12 +103,13 @@ def test_same_name_from_two_folders_is_ambiguous(tmp_path, samples_dir, cmu_bvh_
         assert res.ingested == 2
         with pytest.raises(NotFound, match="ambiguous"):
             lib.resolve("02_01")
-        rows = {r["id"]: r for r in lib.list_motions()}
+        rows = dict(zip(lib.display_ids([r["id"] for r in lib.list_motions()]),
+                        lib.list_motions()))
         assert sorted(rows) == ["02_01@1", "02_01@2"]
         by_path = {Path(r["source_path"]).parent.name: r for r in rows.values()}
         assert by_path["other"]["n_frames"] == by_path["samples"]["n_frames"] - 2
-        for r in rows.values():  # name@version and the numeric id name the same motion
-            assert lib.resolve(r["id"]) == r["motion_id"]
+        for label, r in rows.items():  # name@version and the numeric id name the same motion
+            assert lib.resolve(label) == r["id"] == lib.resolve(str(r["id"]))
 
 
 def test_bad_files_fail_with_a_reason_and_leave_no_rows(tmp_path, samples_dir, shared_data):
@@ -123,7 +126,7 @@ def test_bad_files_fail_with_a_reason_and_leave_no_rows(tmp_path, samples_dir, s
                                     "--jobs", "1"])
     assert res.exit_code == 1
     doc = json.loads(res.stdout)
-    assert doc["ingested"] == 1 and doc["motions"] == ["good"]
+    assert doc["ingested"] == 1 and [m["name"] for m in doc["motions"]] == ["good"]
     failed = {Path(f["path"]).name: f["error"] for f in doc["failed"]}
     assert set(failed) == {"truncated.bvh", "empty.bvh", "markers.c3d"}
     for name, error in failed.items():

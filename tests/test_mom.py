@@ -287,9 +287,9 @@ def test_cli_stores_a_variant_with_lib(samples_dir, tmp_path):
                                "-o", str(tmp_path / "v.bvh"), "--json"])
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output[res.output.index("{"):])
-    assert doc["variant_id"] is not None and "library percentiles" in doc["rom_source"]
+    assert doc["variant"] is not None and "library percentiles" in doc["rom_source"]
     with Library.open(lib, read_only=True) as library:
-        stored = library.load_motion(doc["variant_id"])
+        stored = library.load_motion(doc["variant"]["id"])
     assert stored.n_frames == 2235 and stored.channel_names[0] == "Hips.Xposition"
 
 

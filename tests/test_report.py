@@ -36,7 +36,7 @@ def test_size_numbers(doc, cmu_lib):  # noqa: F811
     assert doc["structures"] == _q(cmu_lib, "SELECT count(*) FROM structures")[0][0]
     assert doc["distinct_strings"] == _q(cmu_lib, "SELECT count(DISTINCT string_id) FROM structures")[0][0]
     ps, params = cmu_lib.current_param_set()
-    assert doc["params"]["id"] == ps
+    assert doc["param_set_id"] == ps and "id" not in doc["params"]
     assert doc["params"]["eps_time"] == pytest.approx(params.eps_time)
     assert doc["params"]["eps_dx"] == pytest.approx(params.eps_dx)
 

@@ -262,16 +262,17 @@ def test_structure_groups_partition_and_keep_identical_together(cmu_lib):
     refs = ["02_01", "02_02", "05_01", "06_01", "06_02", "06_03", "06_04", "06_05"]
     groups = structure_groups(cmu_lib, refs, channels="*UpLeg.Xrotation", threshold=0.35)
     members = [m for g in groups for m in g["members"]]
-    assert sorted(members) == sorted(f"{r}@1" for r in refs)
+    assert sorted(m["name"] for m in members) == sorted(refs)
+    assert all(m["id"] == cmu_lib.resolve(m["name"]) for m in members)
     strings, _ = library_rows(cmu_lib)
     # motions whose two UpLeg.Xrotation strings are identical are at distance 0
     sig = {r: (strings[cmu_lib.resolve(r)]["LeftUpLeg.Xrotation"],
                strings[cmu_lib.resolve(r)]["RightUpLeg.Xrotation"]) for r in refs}
-    where = {m: g["group"] for g in groups for m in g["members"]}
+    where = {m["name"]: g["group"] for g in groups for m in g["members"]}
     for a in refs:
         for b in refs:
             if sig[a] == sig[b]:
-                assert where[f"{a}@1"] == where[f"{b}@1"]
+                assert where[a] == where[b]
 
 
 # --------------------------------------------------------------------------- CLI
@@ -286,7 +287,7 @@ def test_cli_search_json_and_csv(cmu_lib_dir):
     res = CliRunner().invoke(main, ["search", q, "--csv", "--limit", "2", "--lib", str(cmu_lib_dir)])
     assert res.exit_code == 0
     lines = res.stdout.strip().splitlines()
-    assert lines[0].startswith("id,name,ref,score") and len(lines) == 1 + min(2, len(doc))
+    assert lines[0].startswith("id,name,version,score") and len(lines) == 1 + min(2, len(doc))
 
 
 def test_cli_search_error_points_at_the_column(cmu_lib_dir):
@@ -302,8 +303,9 @@ def test_cli_similar_json_with_groups(cmu_lib_dir):
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
     assert len(doc["results"]) == 4
-    assert sorted(m for g in doc["groups"] for m in g["members"]) == \
-        sorted(["02_06@1"] + [r["ref"] for r in doc["results"]])
+    assert doc["reference"]["name"] == "02_06"
+    assert sorted(m["id"] for g in doc["groups"] for m in g["members"]) == \
+        sorted([doc["reference"]["id"]] + [r["id"] for r in doc["results"]])
 
 
 def test_library_where_uses_compile_query(cmu_lib):

@@ -46,7 +46,7 @@ def test_reach_near_02_06_is_adapted_from_it(lib_dir, tmp_path) -> None:
         n_variants = lib.con.execute("SELECT count(*) FROM variants").fetchone()[0]
         sim = simulate(lib, target, output=tmp_path / "reach.bvh")
         doc = sim.as_dict()
-        assert doc["chosen"] == "02_06"
+        assert doc["chosen"] == {"id": lib.resolve("02_06"), "name": "02_06"}
         ranking = doc["ranking"]
         assert [r["score"] for r in ranking] == sorted(r["score"] for r in ranking)
         finals = {r["id"]: np.asarray(r["final_task_m"]) for r in ranking}
@@ -67,22 +67,24 @@ def test_reach_near_02_06_is_adapted_from_it(lib_dir, tmp_path) -> None:
         # stored as a variant of 02_06, and variants never become candidates
         assert lib.con.execute("SELECT count(*) FROM variants").fetchone()[0] == n_variants + 1
         src = lib.con.execute("SELECT source_motion_id FROM variants WHERE motion_id = ?",
-                              [doc["variant_id"]]).fetchone()[0]
-        assert src == sim.chosen_motion_id
+                              [doc["variant"]["id"]]).fetchone()[0]
+        assert src == sim.chosen_motion_id == doc["chosen"]["id"]
         # under its own name, so that "02_06" still names the recorded take
-        assert lib.motion_info(doc["variant_id"])["name"].startswith("02_06+simulate")
+        assert lib.motion_info(doc["variant"]["id"])["name"] == doc["variant"]["name"]
+        assert doc["variant"]["name"].startswith("02_06+simulate")
         assert lib.resolve("02_06") == sim.chosen_motion_id
         index, _ = open_index(lib)
-        assert doc["variant_id"] not in index.motion_ids
+        assert doc["variant"]["id"] not in index.motion_ids
 
 
 def test_where_filter_and_top(lib_dir) -> None:
     with Library.open(lib_dir, read_only=True) as lib:
         target = _final(lib, "06_02")
         sim = simulate(lib, target, where='description ~ "dribble"', top=5, store=False)
-        ids = [r["id"] for r in sim.as_dict()["ranking"]]
-        assert sorted(i.split("@")[0] for i in ids) == ["06_02", "06_03"]
-        assert ids[0].startswith("06_02") and sim.as_dict()["ranking"][0]["distance_m"] == pytest.approx(0.0)
+        names = [r["name"] for r in sim.as_dict()["ranking"]]
+        assert sorted(names) == ["06_02", "06_03"]
+        assert [r["id"] for r in sim.as_dict()["ranking"]] == [lib.resolve(n) for n in names]
+        assert names[0] == "06_02" and sim.as_dict()["ranking"][0]["distance_m"] == pytest.approx(0.0)
         with pytest.raises(NotFound, match="matching"):
             simulate(lib, target, where='description ~ "no such task"', store=False)
 
@@ -111,9 +113,10 @@ def test_next_candidate_when_mom_fails(lib_dir, monkeypatch) -> None:
         doc = sim.as_dict()
         assert len(calls) == 2 and doc["attempts"][0]["ok"] is False
         assert "out of reach (test)" in doc["attempts"][0]["reason"]
-        assert doc["ranking"][0]["id"].startswith("02_06")
-        assert doc["chosen"] == doc["ranking"][1]["id"] == doc["attempts"][1]["id"]
-        assert sim.chosen_motion_id == doc["ranking"][1]["motion_id"]
+        assert doc["ranking"][0]["name"] == "02_06"
+        assert doc["chosen"]["id"] == doc["ranking"][1]["id"] == doc["attempts"][1]["id"]
+        assert doc["chosen"]["name"] == doc["ranking"][1]["name"] == doc["attempts"][1]["name"]
+        assert sim.chosen_motion_id == doc["ranking"][1]["id"]
 
     monkeypatch.undo()
     with Library.open(lib_dir, read_only=True) as lib:
@@ -129,7 +132,7 @@ def test_like_adds_structural_term(lib_dir) -> None:
         target = _final(lib, "02_01")
         sim = simulate(lib, target, like="02_02", top=5, store=False)
         rows = sim.as_dict()["ranking"]
-        by_id = {r["id"].split("@")[0]: r for r in rows}
+        by_id = {r["name"]: r for r in rows}
         assert by_id["02_02"]["structural"] == 0.0
         assert all(0.0 <= r["structural"] <= 1.0 for r in rows)
         assert any(r["structural"] > 0 for r in rows)
@@ -204,5 +207,5 @@ def test_pattern_terms_of_where_give_the_structural_term(lib_dir) -> None:
         for c in cands:
             assert c.score == pytest.approx(c.distance_term + c.structural_weight * c.structural)
         sim = simulate(lib, _final(lib, "02_06"), where=where, store=False)
-        assert {r["id"] for r in sim.ranking} <= {n for n, s in strings.items() if s in (a, b)}
+        assert {r["name"] for r in sim.ranking} <= {n for n, s in strings.items() if s in (a, b)}
         assert all(0 <= r["structural"] <= 0.5 for r in sim.ranking)

@@ -32,14 +32,16 @@ def lib_dir(tmp_path_factory, samples_dir, cmu_bvh_files) -> Path:
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
     assert doc["ingested"] == 7 and doc["skipped"] == 0 and doc["failed"] == []
-    assert sorted(doc["motions"]) == ["02_01", "02_02", "02_03", "02_04", "02_06", "06_02", "06_03"]
+    assert sorted(m["name"] for m in doc["motions"]) == [
+        "02_01", "02_02", "02_03", "02_04", "02_06", "06_02", "06_03"]
+    assert all(isinstance(m["id"], int) for m in doc["motions"])
     return path
 
 
 def test_ls_json_fields(lib_dir):
     res = CliRunner().invoke(main, ["ls", "--lib", str(lib_dir), "--json"])
     assert res.exit_code == 0, res.output
-    rows = {r["id"]: r for r in json.loads(res.stdout)}
+    rows = {r["name"]: r for r in json.loads(res.stdout)}
     assert set(rows) == {"02_01", "02_02", "02_03", "02_04", "02_06", "06_02", "06_03"}
     r = rows["02_06"]
     for key in ("id", "name", "source_path", "fps", "n_frames", "duration_s", "n_channels"):
@@ -59,7 +61,7 @@ def test_ls_where_uses_the_structure_query(lib_dir):
     res = CliRunner().invoke(main, ["ls", "--lib", str(lib_dir), "--json", "--where",
                                     'category = "walk"'])
     assert res.exit_code == 0, res.output
-    assert sorted(r["id"] for r in json.loads(res.stdout)) == ["02_01", "02_02"]
+    assert sorted(r["name"] for r in json.loads(res.stdout)) == ["02_01", "02_02"]
 
 
 def test_show_json_matches_structure_of_the_file(lib_dir, samples_dir):
@@ -99,7 +101,9 @@ def test_refs_numeric_name_and_version(lib_dir):
         with pytest.raises(NotFound):
             lib.resolve("999999")
         info = lib.motion_info(mid)
-        assert info["id"] == "02_06" and info["motion_id"] == mid
+        assert info["id"] == mid and info["name"] == "02_06"
+        assert lib.refs([mid, mid]) == [{"id": mid, "name": "02_06"}] * 2
+        assert lib.resolve("name:02_06") == mid
 
 
 def test_effectors_table(lib_dir):
@@ -175,9 +179,9 @@ def test_add_variant_is_stored_like_a_motion(tmp_path, samples_dir):
         back = lib.load_motion(vid)
         np.testing.assert_array_equal(back.values, values)
         info = lib.motion_info(vid)
-        assert info["origin"] == "variant" and info["id"] == "02_01+mom1"
+        assert info["origin"] == "variant" and info["name"] == "02_01+mom1" and info["id"] == vid
         assert lib.resolve("02_01") != vid  # the source stem stays unambiguous
-        assert info["variant_of"]["source_motion_id"] == lib.resolve("02_01")
+        assert info["variant_of"]["source"] == {"id": lib.resolve("02_01"), "name": "02_01"}
         assert info["variant_of"]["target"] == [0.4, -0.2, 1.1]
         assert info["variant_of"]["report"]["hand_error_m"] == 0.0004
         assert info["description"] == lib.motion_info("02_01")["description"]

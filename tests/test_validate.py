@@ -97,8 +97,11 @@ def test_validate_leave_one_out(val_lib) -> None:
     with Library.open(val_lib, read_only=True) as lib:
         doc = validate(lib, 'description ~ "scoop"', top=1)
         rows = doc["rows"]
-        assert sorted(r["id"] for r in rows) == ["02_06", "02_06_cut"]
-        assert {r["id"]: r["nearest"] for r in rows} == {"02_06": "02_06_cut", "02_06_cut": "02_06"}
+        assert sorted(r["name"] for r in rows) == ["02_06", "02_06_cut"]
+        assert all(r["id"] == lib.resolve(r["name"]) for r in rows)
+        assert {r["name"]: r["nearest"]["name"] for r in rows} == {"02_06": "02_06_cut",
+                                                                   "02_06_cut": "02_06"}
+        assert all(r["nearest"]["id"] == lib.resolve(r["nearest"]["name"]) for r in rows)
         for r in rows:
             assert r["nearest_distance_m"] < 0.01
             # a 6 mm change of the final hand position: MoM adapts it
@@ -108,7 +111,7 @@ def test_validate_leave_one_out(val_lib) -> None:
                       "baseline_ik_rms_deg"):
                 assert np.isfinite(r[k]) and r[k] >= 0
             # baseline (a) recomputed here from the two stored motions
-            real, sample = lib.load_motion(r["motion_id"]), lib.load_motion(r["nearest"])
+            real, sample = lib.load_motion(r["id"]), lib.load_motion(r["nearest"]["id"])
             again = compare(sample, effector_path_task_m(sample, "RightHand", task_frame(sample)),
                             real, effector_path_task_m(real, "RightHand", task_frame(real)))
             assert r["baseline_nearest_rms_deg"] == pytest.approx(again.rms_deg)
@@ -130,13 +133,13 @@ def test_cli_validate_json_and_errors(val_lib) -> None:
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
     rows = doc["rows"]
-    assert sorted(r["id"] for r in rows) == ["06_03", "06_05"]
+    assert sorted(r["name"] for r in rows) == ["06_03", "06_05"]
     assert {"id", "predicted_from", "rms_deg", "final_posture_deg", "path_cm",
             "baseline_nearest_rms_deg", "baseline_ik_rms_deg"} <= set(rows[0])
     for r in rows:
         assert 0.3 < r["nearest_distance_m"] < 0.6
         if r["rms_deg"] is None:           # MoM said why, per candidate
-            assert r["mom_failures"] and r["mom_failures"][0]["id"] == r["nearest"]
+            assert r["mom_failures"] and r["mom_failures"][0]["id"] == r["nearest"]["id"]
             assert r["mom_failures"][0]["kind"] in ("structure change", "out of reach", "balance", "ROM", "other")
     table = CliRunner().invoke(main, ["validate", "--where", 'description ~ "scoop"', "--lib", str(val_lib),
                                       "--top", "1"])

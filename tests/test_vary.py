@@ -227,7 +227,7 @@ def test_cli_vary_library_id_and_add(tmp_path, samples_dir):
     assert res.exit_code == 0, res.output
     doc = json.loads(res.stdout)
     assert doc["written"] == 2
-    ids = [v["library_motion_id"] for v in doc["variants"]]
+    ids = [v["variant"]["id"] for v in doc["variants"]]
     with Library.open(lib, read_only=True) as library:
         source = library.structure("02_06").strings()
         for mid in ids:

@@ -177,8 +177,8 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
                             up=up.upper() if up else None, on_progress=progress)
         finally:
             progress.close()
-        ids = library.display_ids(result.motions)
-        skipped_ids = library.display_ids(result.skipped_motions)
+        motions = library.refs(result.motions)
+        skipped_motions = library.refs(result.skipped_motions)
     for n in result.notes:
         note(n)
     mb = result.bytes / 1e6
@@ -188,8 +188,8 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
                f"{(result.ingested + result.skipped + len(result.failed)) / secs:.1f} files/s)")
     if as_json:
         echo_json({"ingested": result.ingested, "skipped": result.skipped, "failed": result.failed,
-                   "motions": ids, "skipped_motions": skipped_ids,
-                   "motion_ids": result.motions, "notes": result.notes,
+                   "motions": motions, "skipped_motions": skipped_motions,
+                   "notes": result.notes,
                    "seconds": result.seconds, "bytes": result.bytes})
     else:
         for f in result.failed:
@@ -242,7 +242,7 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
                + (" (resumed)" if report["resumed"] else "") + "; it is now the current set")
 
 
-_LS_COLUMNS = ["id", "motion_id", "name", "fps", "n_frames", "duration_s", "n_channels",
+_LS_COLUMNS = ["id", "motion", "fps", "n_frames", "duration_s", "n_channels",
                "category", "description", "source_path"]
 
 
@@ -262,6 +262,7 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
     with _open(lib, read_only=True) as library:
         rows = library.list_motions(include_superseded=include_superseded, where=where,
                                     param_set=param_set)
+        labels = library.display_ids([r["id"] for r in rows])
     for r in rows:
         r["ingested_at"] = str(r["ingested_at"])
         r["duration_s"] = round(float(r["duration_s"]), 4)
@@ -270,9 +271,9 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
     elif fmt == "csv":
         echo_csv(rows)
     else:
-        echo_table([{**{k: ("" if v is None else v) for k, v in r.items()},
+        echo_table([{**{k: ("" if v is None else v) for k, v in r.items()}, "motion": label,
                      "duration_s": f"{r['duration_s']:.2f}", "fps": f"{r['fps']:g}"}
-                    for r in rows], _LS_COLUMNS)
+                    for r, label in zip(rows, labels)], _LS_COLUMNS)
 
 
 @main.command("show")
@@ -284,7 +285,8 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
 def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
     """Show a motion's metadata and each channel's SMSR string.
 
-    REF is the motion's name (e.g. 02_06), name@version or numeric id.
+    REF is the motion's id (all digits), name (e.g. 02_06), name@version, or
+    name:NAME for a name that is all digits.
 
     Example: motionlib show 02_06 --json
     """
@@ -293,7 +295,7 @@ def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
     if as_json:
         echo_json(doc)
         return
-    click.echo(f"{doc['id']} (id {doc['motion_id']}): {doc['file']}")
+    click.echo(f"{doc['name']} (id {doc['id']}): {doc['file']}")
     click.echo(f"  {doc['n_frames']} frames at {doc['fps']:g} fps, {doc['duration_s']:.2f} s, "
                f"first frame {doc['first_frame']}, {len(doc['channels'])} channels")
     for key in ("subject", "trial", "category", "description"):
@@ -325,4 +327,4 @@ def export_cmd(ref: str, lib: Path, out: Path) -> None:
         mid = library.resolve(ref)
         path = library.export(mid, out)
         info = library.motion_info(mid)
-    click.echo(f"wrote {info['id']} ({info['n_frames']} frames) to {path}")
+    click.echo(f"wrote {info['name']} (id {info['id']}, {info['n_frames']} frames) to {path}")

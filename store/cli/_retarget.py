@@ -80,8 +80,8 @@ def retarget_cmd(ctx: click.Context, ref: str, target, offset, frame: str, effec
                f"{report['time_s']:.2f} s")
     if report["mode_reason"]:
         note(f"  kinematic base: {report['mode_reason']}")
-    if report.get("variant_id") is not None:
-        click.echo(f"  stored as variant {report['variant_id']}")
+    if report.get("variant") is not None:
+        click.echo(f"  stored as variant {report['variant']['name']} (id {report['variant']['id']})")
 
 
 @plot.command("retarget")

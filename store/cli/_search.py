@@ -53,9 +53,8 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
         table = search(library, query, limit=limit or None, param_set=param_set,
                        current_only=not all_versions)
         rows = search_rows(table)
-        # the ID users type: the bare stem where unique, else name@version (as `ls`)
-        for r, label in zip(rows, library.display_ids([r["id"] for r in rows])):
-            r["label"] = label
+        # what a person types, for the table: the bare name where unique, else name@version
+        labels = library.display_ids([r["id"] for r in rows])
     total = int(table.schema.metadata[b"total_matches"])
     if fmt == "json":
         echo_json(rows)
@@ -64,10 +63,10 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
         echo_csv(rows)
         return
     note(f"{total} motion(s) matched" + (f", showing {len(rows)}" if len(rows) < total else ""))
-    echo_table([{"id": r["id"], "motion": r["label"], "score": f"{r['score']:.3f}",
+    echo_table([{"id": r["id"], "motion": label, "score": f"{r['score']:.3f}",
                  "category": r["category"] or "",
                  "matches": _short("; ".join(f"{c}={s}" for c, s in r["matches"].items()), 70)}
-                for r in rows])
+                for r, label in zip(rows, labels)])
 
 
 @main.command("similar")
@@ -96,23 +95,25 @@ def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, g
 
     with _open(lib) as library:
         table = similar(library, ref, channels=channels, limit=limit or None)
-        rows = table.to_pylist()
-        for r, label in zip(rows, library.display_ids([r["id"] for r in rows])):
-            r["label"] = label
+        rows = [{k: v for k, v in r.items() if k != "ref"} for r in table.to_pylist()]
+        labels = library.display_ids([r["id"] for r in rows])
+        reference = library.ref(library.resolve(ref))
         clusters = None
         if groups:
-            refs = [library.resolve(ref)] + [r["id"] for r in rows]
+            refs = [reference["id"]] + [r["id"] for r in rows]
             clusters = structure_groups(library, refs, channels=channels, threshold=threshold) \
                 if len(refs) > 1 else []
+            shown = dict(zip(refs, [library.display_ids([reference["id"]])[0], *labels]))
     if as_json:
-        echo_json({"reference": ref, "channels": channels, "results": rows,
+        echo_json({"reference": reference, "channels": channels, "results": rows,
                    **({"groups": clusters} if clusters is not None else {})})
         return
-    echo_table([{"id": r["id"], "motion": r["label"], "distance": f"{r['distance']:.3f}",
+    echo_table([{"id": r["id"], "motion": label, "distance": f"{r['distance']:.3f}",
                  "compared": r["n_compared"], "missing": r["n_missing"],
-                 "category": r["category"] or ""} for r in rows])
+                 "category": r["category"] or ""} for r, label in zip(rows, labels)])
     for g in clusters or []:
-        click.echo(f"group {g['group']} ({len(g['members'])}): {', '.join(g['members'])}")
+        names = ", ".join(shown[m["id"]] for m in g["members"])
+        click.echo(f"group {g['group']} ({len(g['members'])}): {names}")
 
 
 @main.command("report")

@@ -1,4 +1,4 @@
-"""``motionlib simulate`` and ``motionlib validate`` (memory-based simulation, issue 7)."""
+"""``motionlib simulate`` and ``motionlib validate`` (memory-based simulation)."""
 
 from __future__ import annotations
 
@@ -39,7 +39,8 @@ def _fmt(v, digits: int = 3) -> str:
               help="Target in metres, task frame (X forward, Y left, Z up; origin at the support toe).")
 @click.option("--effector", default=None, metavar="JOINT", help="Effector or joint (default: right hand).")
 @click.option("--where", default=None, metavar="QUERY", help="Search-language filter on the candidates.")
-@click.option("--like", default=None, metavar="ID", help="Reference motion for the structural term.")
+@click.option("--like", default=None, metavar="MOTION",
+              help="Reference motion (id or name) for the structural term.")
 @click.option("--stature", type=float, default=None, metavar="M",
               help="Stature (m) normalising the distance of candidates without one in metadata.")
 @click.option("--top", type=click.IntRange(min=1), default=5, show_default=True,
@@ -65,18 +66,20 @@ def simulate_cmd(target, effector, where, like, stature, top, no_store, output, 
     doc = sim.as_dict()
     if _machine_output(doc, fmt, doc["ranking"]):
         return
-    echo_table([{"rank": i + 1, "id": r["id"], "distance_m": _fmt(r["distance_m"]),
+    echo_table([{"rank": i + 1, "id": r["id"], "motion": r["name"], "distance_m": _fmt(r["distance_m"]),
                  "normalised_by": r["normalised_by"], "distance_term": _fmt(r["distance_term"]),
                  "structural": _fmt(r["structural"]), "score": _fmt(r["score"])}
                 for i, r in enumerate(doc["ranking"])])
     for a in doc["attempts"]:
         if not a["ok"]:
-            note(f"MoM could not adapt {a['id']}: {a['reason']}")
+            note(f"MoM could not adapt {a['name']} (id {a['id']}): {a['reason']}")
     rep = doc["verification"]
-    click.echo(f"chosen: {doc['chosen']}  hand error {_fmt(rep.get('hand_error_m'), 4)} m, "
+    click.echo(f"chosen: {doc['chosen']['name']} (id {doc['chosen']['id']})  hand error {_fmt(rep.get('hand_error_m'), 4)} m, "
                f"ROM excess {_fmt(rep.get('rom_max_excess_deg'), 2)} deg, "
                f"frames out of balance {rep.get('frames_out_of_balance')}, mode {rep.get('mode')}")
-    click.echo(f"wrote {doc['output']}" + (f" (variant {doc['variant_id']})" if doc["variant_id"] else ""))
+    variant = doc["variant"]
+    click.echo(f"wrote {doc['output']}"
+               + (f" (stored as {variant['name']}, id {variant['id']})" if variant else ""))
 
 
 @main.command("validate")
@@ -128,8 +131,11 @@ def validation_table(rows: list[dict]) -> list[dict]:
         miss = f"; {short:.0f} cm short" if short is not None else ""
         return f"failed ({', '.join(kinds)}{miss})" if kinds else "failed"
 
-    return [{"id": r["id"], "nearest": r.get("nearest") or "-", "mom": mom(r),
-             "from": r.get("predicted_from") or "-",
+    def name(ref: dict | None) -> str:
+        return ref["name"] if ref else "-"
+
+    return [{"id": r["id"], "motion": r["name"], "nearest": name(r.get("nearest")), "mom": mom(r),
+             "from": name(r.get("predicted_from")),
              "rms_deg": _fmt(r.get("rms_deg"), 2), "final_deg": _fmt(r.get("final_posture_deg"), 2),
              "path_cm": _fmt(r.get("path_cm"), 1),
              "nearest_rms": _fmt(r.get("baseline_nearest_rms_deg"), 2),

@@ -176,10 +176,11 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
         with Library.open(lib) as library:
             for row, (variant, ok, _) in zip(rows, results):
                 if ok:
-                    row["library_motion_id"] = library.add_variant(
+                    row["variant"] = library.ref(library.add_variant(
                         motion_id, variant, "gmp", None, dict(gmp, index=row["index"]),
-                        {"strings_equal": True, "file": row["file"]})
-    doc = {"source": origin, "n": n, "written": written, "broken": n - written,
+                        {"strings_equal": True, "file": row["file"]}))
+    doc = {"source": origin, "source_motion": None if motion_id is None else
+           {"id": motion_id, "name": motion.name}, "n": n, "written": written, "broken": n - written,
            "out_dir": str(out_dir), "params": params.as_dict(),
            "gmp": gmp,
            "notes": notes, "variants": rows}
