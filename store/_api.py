@@ -36,10 +36,10 @@ class Library(Catalog):
     def show(self, ref: str | int, param_set: int | None = None) -> dict[str, Any]:
         """The ``show --json`` document: ``structure --json``'s shape plus the metadata."""
         info = self.motion_info(ref)
-        motion = self.load_motion(info["motion_id"])
+        motion = self.load_motion(info["id"])
         pid = self.param_set(param_set)[0]
-        doc = structure_report(motion, self.structure(info["motion_id"], pid),
-                               file=info["source_path"] or info["id"])
+        doc = structure_report(motion, self.structure(info["id"], pid),
+                               file=info["source_path"] or info["name"])
         doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
         doc["param_set"] = pid
         doc.update({k: v for k, v in info.items() if k not in doc})
