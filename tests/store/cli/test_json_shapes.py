@@ -174,7 +174,7 @@ def test_a_motion_named_with_digits_is_reached_with_the_name_prefix(tmp_path, sa
     lines[i] = f"Frames: {int(lines[i].split()[1]) - 1}"
     (tmp_path / "1.bvh").write_text("\n".join(lines[:-1]) + "\n")
     with Library.open(tmp_path / "lib", create=True) as lib:
-        from store._ingest import ingest
+        from store.ingest import ingest
 
         ingest(lib, [samples_dir / "02_06.bvh", tmp_path / "1.bvh"], jobs=1)
         first, named_1 = lib.resolve("02_06"), lib.resolve("name:1")
