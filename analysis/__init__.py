@@ -30,6 +30,7 @@ from ._smsr import (
     structures_from_motion,
     validate_trajectory,
 )
+from ._variability import LocalFit, kernel_weights, local_linear_fit
 from ._vary import Variant, vary
 
 __all__ = [
@@ -41,6 +42,7 @@ __all__ = [
     "AnalysisError",
     "ChannelStructure",
     "LibraryLocked",
+    "LocalFit",
     "MotionLibError",
     "MotionStructure",
     "NotFound",
@@ -56,6 +58,8 @@ __all__ = [
     "check_boundary_points",
     "generalize_motion",
     "generalize_trajectory",
+    "kernel_weights",
+    "local_linear_fit",
     "reachable_final_interval",
     "smsr_steps",
     "structure_from_trajectory",

@@ -90,6 +90,10 @@ class Simulation:
     output: str | None = None
     variant_id: int | None = None
     extra: dict = field(default_factory=dict)
+    #: What blend + MoM did (``simulate --blend K``), else None.
+    blend: Any = None
+    #: The ``--like`` reference (id, name, joint, channels, strings), else None.
+    like_reference: dict | None = None
 
     def as_dict(self) -> dict[str, Any]:
         """The ``simulate --json`` document (issue 7's interface)."""
@@ -108,6 +112,9 @@ class Simulation:
             "index": self.index_status,
             "retrieval_s": self.retrieval_s,
             "structural_weight": STRUCT_WEIGHT,
+            "structural_reference": self.like_reference,
+            "mode": self.report.get("mode"),
+            "blend": self.blend.as_dict() if self.blend is not None else None,
         }
 
 
@@ -119,22 +126,66 @@ def human_id(lib: Any, motion_id: int) -> str:
         return str(motion_id)
 
 
-def _like_distances(lib: Any, like: str) -> dict[int, float]:
-    """Structural distance of every motion to the reference (``store._search.similar``)."""
-    from ._search import similar
+def like_reference(lib: Any, like: str, index: EffectorIndex | None = None,
+                   effector: str | None = None) -> dict[str, Any]:
+    """The ``--like`` reference: its motion, effector joint and the strings of the channels MoM constrains.
+
+    *Decision*: the channels are the rotation channels from the root's child to the
+    effector (:func:`retarget._ik.chain_channels`), which MoM constrains in every mode;
+    the legs, constrained only when MoM runs in support mode, are decided per candidate
+    by MoM and so cannot enter a ranking made before it.  Strings are the stored ones
+    (the library's current parameter set), for the reference and the candidates alike.
+    """
+    from retarget._ik import chain_channels
 
     ref_id = lib.resolve(like)
-    table = similar(lib, like, limit=None)
-    rows = table.to_pylist() if hasattr(table, "to_pylist") else list(table)
-    dist: dict[int, float] = {ref_id: 0.0}
-    for r in rows:
-        mid = r.get("motion_id", r.get("id"))
-        try:
-            mid = int(mid)
-        except (TypeError, ValueError):
-            mid = lib.resolve(mid)
-        dist[mid] = float(r.get("distance", 1.0))
-    return dist
+    motion = lib.load_motion(ref_id)
+    joint = None
+    if index is not None:
+        name = index.resolve_effector(effector)
+        lo, hi = index.span(name)
+        ids = index.motion_ids[lo:hi]
+        pos = int(np.searchsorted(ids, ref_id))
+        if pos < ids.size and ids[pos] == ref_id:
+            joint = index.joint(lo + pos)
+    if motion.skeleton is None:
+        raise QueryError(f"--like {like}: the motion has no skeleton, so it has no effector chain")
+    if joint is None:
+        from retarget._body import find_effector
+
+        joint = find_effector(motion.skeleton, effector or "right_hand")
+    cols = chain_channels(motion.skeleton, joint)
+    names = [motion.channel_names[c] for c in cols]
+    pid, _ = lib.current_param_set()
+    rows = lib.con.execute(
+        "SELECT cn.name, st.string FROM structures s JOIN channel_names cn ON cn.id = s.name_id "
+        "JOIN strings st ON st.id = s.string_id WHERE s.param_set_id = ? AND s.motion_id = ? "
+        "AND cn.name IN (SELECT unnest(?::VARCHAR[]))", [pid, ref_id, names]).fetchall()
+    strings = dict(rows)
+    names = [n for n in names if n in strings]
+    if not names:
+        raise QueryError(f"--like {like}: no stored structure for its effector chain ({joint})")
+    return {"id": ref_id, "name": human_id(lib, ref_id), "joint": joint, "channels": names,
+            "strings": [strings[n] for n in names]}
+
+
+def _like_distances(lib: Any, ref: dict[str, Any], motion_ids: np.ndarray) -> np.ndarray:
+    """Mean over the reference's channels of ``levenshtein / max length`` (a missing channel counts 1)."""
+    pid, _ = lib.current_param_set()
+    ids = [int(m) for m in motion_ids]
+    rows = lib.con.execute(
+        "WITH ref AS (SELECT unnest(?::VARCHAR[]) AS name, unnest(?::VARCHAR[]) AS string) "
+        "SELECT s.motion_id, sum(levenshtein(st.string, ref.string) "
+        "/ greatest(length(st.string), length(ref.string), 1)), count(*) FROM structures s "
+        "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
+        "JOIN ref ON ref.name = cn.name WHERE s.param_set_id = ? AND s.motion_id IN (SELECT unnest(?)) "
+        "GROUP BY s.motion_id", [ref["channels"], ref["strings"], pid, ids]).fetchall()
+    n = len(ref["channels"])
+    out = np.ones(len(ids))
+    pos = {m: i for i, m in enumerate(ids)}
+    for mid, total, count in rows:
+        out[pos[int(mid)]] = (float(total) + (n - int(count))) / n
+    return out
 
 
 def pattern_terms(where: str | None) -> list[Any]:
@@ -190,18 +241,21 @@ def _pattern_distances(lib: Any, terms: list[Any], motion_ids: np.ndarray) -> np
     return total / max(len(terms), 1)
 
 
-def structural_fn(lib: Any, like: str | None, where: str | None = None):
+def structural_fn(lib: Any, like: str | None, where: str | None = None, *,
+                  index: EffectorIndex | None = None, effector: str | None = None,
+                  reference: dict[str, Any] | None = None):
     """``motion_ids -> structural distance`` in [0, 1], or None when there is no structural cue.
 
-    The cues: the ``--like`` reference (the structure search's ``similar`` distance: mean
-    over the reference's channels of the normalised edit distance; a motion it does not
-    rank gets 1) and the pattern terms of ``--where`` (:func:`_pattern_distances`; zero
-    for a motion satisfying all of them, so it only separates candidates admitted by an
-    ``or``).  With both, the term is their mean.
+    The cues: the ``--like`` reference (:func:`like_reference`: mean over the channels
+    MoM constrains of the normalised edit distance of the candidate's string to the
+    reference's; a missing channel counts 1) and the pattern terms of ``--where``
+    (:func:`_pattern_distances`; zero for a motion satisfying all of them, so it only
+    separates candidates admitted by an ``or``).  With both, the term is their mean.
     """
-    like_d = _like_distances(lib, like) if like else None
+    if like and reference is None:
+        reference = like_reference(lib, like, index, effector)
     terms = pattern_terms(where)
-    if like_d is None and not terms:
+    if reference is None and not terms:
         return None
     cache: dict[int, float] = {}
 
@@ -209,8 +263,8 @@ def structural_fn(lib: Any, like: str | None, where: str | None = None):
         todo = np.asarray([m for m in motion_ids if int(m) not in cache], dtype=np.int64)
         if todo.size:
             parts = []
-            if like_d is not None:
-                parts.append(np.asarray([like_d.get(int(m), 1.0) for m in todo]))
+            if reference is not None:
+                parts.append(_like_distances(lib, reference, todo))
             if terms:
                 parts.append(_pattern_distances(lib, terms, todo))
             for m, v in zip(todo, np.mean(parts, axis=0)):
@@ -274,7 +328,8 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
 def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None = None,
              where: str | None = None, like: str | None = None, stature: float | None = None,
              top: int = 5, output: str | Path | None = None, store: bool | None = None,
-             index: EffectorIndex | None = None, mom_options: dict | None = None) -> Simulation:
+             index: EffectorIndex | None = None, mom_options: dict | None = None,
+             blend: int | None = None) -> Simulation:
     """Memory-based simulation of a reach to ``target_task_m``.
 
     Parameters
@@ -299,6 +354,10 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         Store the result as a variant; default: when the library is writable.
     index : EffectorIndex, optional
         A pre-opened index (else :func:`store._retrieval.open_index`).
+    blend : int, optional
+        K of blend + MoM (:mod:`store._blend`): the boundary points of the K nearest
+        samples sharing the adapted sample's structure, fitted as a locally weighted
+        linear function of the target, drive the motion MoM adapts.  None: plain MoM.
 
     Returns
     -------
@@ -309,25 +368,36 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         raise QueryError(f"--target must be 3 finite numbers in metres, got {list(target_task_m)!r}")
     if stature is not None and not (np.isfinite(stature) and 0.3 < stature < 3.0):
         raise QueryError(f"--stature must be a body height in metres (0.3-3), got {stature!r}")
+    if blend is not None and blend < 2:
+        raise QueryError(f"--blend needs K >= 2 samples, got {blend}")
     t0 = time.perf_counter()
     status = "given"
     if index is None:
         index, status = open_index(lib)
     allowed = allowed_ids(lib, where)
+    reference = like_reference(lib, like, index, effector) if like else None
     cands = rank(index, target, effector=effector, allowed=allowed, stature=stature,
-                 structural=structural_fn(lib, like, where), top=top)
+                 structural=structural_fn(lib, like, where, reference=reference), top=top)
     retrieval_s = time.perf_counter() - t0
     if not cands:
         what = f"matching {where!r} and " if where else ""
         raise NotFound(f"no stored motion {what}having the effector {effector or 'right_hand'!r}")
     ranking = ranking_rows(lib, cands)
-    chosen, _source, result, target_world, attempts = adapt_first_feasible(lib, cands, target, mom_options)
+    chosen, source, result, target_world, attempts = adapt_first_feasible(lib, cands, target, mom_options)
     chosen_id = human_id(lib, chosen.motion_id)
+    blended = None
+    if blend is not None:
+        from ._blend import blend_and_adapt
+
+        blended = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
+                                  allowed=allowed, mom_options=mom_options)
+    motion_out = blended.motion if blended is not None and blended.used else result.motion
+    report = blended.report if blended is not None and blended.used else dict(result.report)
     out_path = None
     if output is not None:
         from .formats import save
 
-        save(result.motion, str(output))
+        save(motion_out, str(output))
         out_path = str(output)
     variant_id = None
     if store is None:
@@ -335,15 +405,22 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
     if store:
         # the library names it after its source (``02_06+simulate1``)
         variant_id = lib.add_variant(
-            chosen.motion_id, result.motion, "simulate",
+            chosen.motion_id, motion_out, "simulate",
             [float(v) for v in target],
             {"effector": chosen.effector, "joint": chosen.joint, "where": where, "like": like,
-             "stature": stature, "top": top, "structural_weight": STRUCT_WEIGHT},
-            result.report,
+             "stature": stature, "top": top, "structural_weight": STRUCT_WEIGHT,
+             "blend": blended.as_dict() if blended is not None else None},
+            report,
         )
+    if blended is not None and blended.used:
+        # the blended motion has its own task frame (its frame-0 posture may differ)
+        import retarget
+
+        target_world = np.asarray(retarget.task_frame(blended.blended).to_world(target[None, :]),
+                                  dtype=np.float64).reshape(3)
     return Simulation(
-        chosen=chosen_id, chosen_motion_id=chosen.motion_id, motion=result.motion,
-        report=dict(result.report), ranking=ranking, attempts=attempts, target_task_m=target,
+        chosen=chosen_id, chosen_motion_id=chosen.motion_id, motion=motion_out,
+        report=report, ranking=ranking, attempts=attempts, target_task_m=target,
         target_world=target_world, index_status=status, retrieval_s=retrieval_s,
-        output=out_path, variant_id=variant_id,
+        output=out_path, variant_id=variant_id, blend=blended, like_reference=reference,
     )

@@ -14,11 +14,16 @@ candidate on failure), and compare the prediction with the hidden real motion:
 - ``path_cm``: RMS over normalised time of the distance between the effector paths,
   each in its motion's task frame (the prediction in its source sample's frame,
   where the target was expressed), centimetres.
+- ``end_cm``: distance between the final effector positions, same frames.
 
-Two baselines in the same rows: (a) the nearest sample unmodified, time-normalised;
-(b) the nearest sample's final posture moved onto the target by damped
-least-squares IK (:mod:`retarget._ik`; chain from the root's child to the effector,
-root fixed) with every channel interpolated linearly from the sample's start posture.
+Four predictors on the same rows: the nearest sample unmodified
+(``baseline_nearest_*``); the nearest sample's final posture moved onto the target by
+damped least-squares IK (:mod:`retarget._ik`; chain from the root's child to the
+effector, root fixed) with every channel interpolated linearly from the sample's start
+posture (``baseline_ik_*``); nearest + MoM (no prefix: MoM adapts the first candidate it
+can, trying every other member of the group before giving up); blend + MoM
+(``blend_*``, :mod:`store._blend`, from the sample MoM adapted; when it falls back, the
+row says why and its ``blend_*`` are the nearest + MoM figures).
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ import numpy as np
 
 from analysis import NotFound, QueryError, RetargetError
 
+from ._blend import DEFAULT_BLEND_K, blend_and_adapt
 from ._retrieval import allowed_ids, open_index, rank
 from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind, human_id
 
@@ -45,6 +51,8 @@ class Errors:
     rms_deg: float
     final_posture_deg: float
     path_cm: float
+    #: Distance between the final effector positions (cm).
+    end_cm: float = 0.0
 
 
 def joint_angle_columns(motion: Any) -> list[int]:
@@ -118,9 +126,10 @@ def compare(pred: Any, pred_path_m: np.ndarray, real: Any, real_path_m: np.ndarr
     pa = resample_normalised(pred_path_m, pred.times, angles=False)
     pb = resample_normalised(real_path_m, real.times, angles=False)
     path = np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1)))
+    end = np.linalg.norm(np.asarray(pred_path_m)[-1] - np.asarray(real_path_m)[-1])
     return Errors(rms_deg=float(np.sqrt(np.mean(d ** 2))),
                   final_posture_deg=float(np.sqrt(np.mean(final ** 2))),
-                  path_cm=float(100.0 * path))
+                  path_cm=float(100.0 * path), end_cm=float(100.0 * end))
 
 
 def ik_baseline(sample: Any, joint: str, target_world: np.ndarray) -> tuple[Any, Any]:
@@ -140,17 +149,49 @@ def ik_baseline(sample: Any, joint: str, target_world: np.ndarray) -> tuple[Any,
     return sample.with_values(values, name=f"{sample.name}-ik"), ik
 
 
+#: Predictor -> the row keys of its four errors (rms, final posture, path, end).
+PREDICTORS: dict[str, tuple[str, str, str, str]] = {
+    "nearest": ("baseline_nearest_rms_deg", "baseline_nearest_final_deg", "baseline_nearest_path_cm",
+                "baseline_nearest_end_cm"),
+    "ik": ("baseline_ik_rms_deg", "baseline_ik_final_deg", "baseline_ik_path_cm", "baseline_ik_end_cm"),
+    "mom": ("rms_deg", "final_posture_deg", "path_cm", "end_cm"),
+    "blend": ("blend_rms_deg", "blend_final_deg", "blend_path_cm", "blend_end_cm"),
+}
+METRICS = ("rms_deg", "final_deg", "path_cm", "end_cm")
+
+
+def paired_summary(rows: list[dict]) -> dict[str, Any]:
+    """Means of every predictor's errors over the rows all four simulated, and the winner per metric.
+
+    A tie (equal means, e.g. blend falling back to nearest + MoM on every row) names
+    every tied predictor, joined by ``=``.
+    """
+    paired = [r for r in rows if all(r.get(k) is not None for keys in PREDICTORS.values() for k in keys)]
+    means = {p: {m: (float(np.mean([r[k] for r in paired])) if paired else None)
+                 for m, k in zip(METRICS, keys)} for p, keys in PREDICTORS.items()}
+    winner: dict[str, str | None] = {}
+    for m in METRICS:
+        if not paired:
+            winner[m] = None
+            continue
+        best = min(means[p][m] for p in PREDICTORS)
+        winner[m] = "=".join(p for p in PREDICTORS if means[p][m] <= best + 1e-9 * max(1.0, abs(best)))
+    return {"n": len(paired), "ids": [r["id"] for r in paired], "means": means, "winner": winner,
+            "blend_used": sum(bool(r.get("blend_used")) for r in paired)}
+
+
 def _summary(rows: list[dict]) -> dict[str, Any]:
     keys = ("rms_deg", "final_posture_deg", "path_cm", "baseline_nearest_rms_deg",
             "baseline_nearest_final_posture_deg", "baseline_nearest_path_cm", "baseline_ik_rms_deg",
-            "baseline_ik_final_posture_deg", "baseline_ik_path_cm")
+            "baseline_ik_final_posture_deg", "baseline_ik_path_cm", "blend_rms_deg", "blend_final_deg",
+            "blend_path_cm")
     ok = [r for r in rows if r.get("rms_deg") is not None]
     out: dict[str, Any] = {"n": len(rows), "n_simulated": len(ok), "n_failed": len(rows) - len(ok)}
     for k in keys:
         vals = np.asarray([r[k] for r in rows if r.get(k) is not None], dtype=np.float64)
         out[f"mean_{k}"] = float(vals.mean()) if vals.size else None
         out[f"median_{k}"] = float(np.median(vals)) if vals.size else None
-    # the same statistics over the rows MoM could simulate, so the three methods are
+    # the same statistics over the rows MoM could simulate, so the methods are
     # compared on the same motions
     for k in ("rms_deg", "final_posture_deg", "path_cm", "baseline_nearest_rms_deg",
               "baseline_nearest_path_cm", "baseline_ik_rms_deg", "baseline_ik_path_cm"):
@@ -168,12 +209,21 @@ def _summary(rows: list[dict]) -> dict[str, Any]:
     for r in ok:
         modes[str(r.get("mom_mode"))] = modes.get(str(r.get("mom_mode")), 0) + 1
     out["mom_modes"] = modes
+    out["blend_used"] = sum(bool(r.get("blend_used")) for r in rows)
+    out["paired"] = paired_summary(rows)
     out["time_normalised_samples"] = N_SAMPLES
     return out
 
 
-def validate(lib: Any, where: str | None = None, *, effector: str | None = None, top: int = 3,
-             stature: float | None = None, mom_options: dict | None = None) -> dict[str, Any]:
+def _put(row: dict[str, Any], predictor: str, e: Errors | None) -> None:
+    for key, v in zip(PREDICTORS[predictor], (e.rms_deg, e.final_posture_deg, e.path_cm, e.end_cm)
+                      if e is not None else (None,) * 4):
+        row[key] = v
+
+
+def validate(lib: Any, where: str | None = None, *, effector: str | None = None, top: int | None = None,
+             stature: float | None = None, mom_options: dict | None = None,
+             blend: int = DEFAULT_BLEND_K) -> dict[str, Any]:
     """Leave-one-out validation over the motions matching ``where``.
 
     Parameters
@@ -183,8 +233,11 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         Search-language filter selecting the group (motions of one task).
     effector : str, optional
         Effector or joint (default the right hand).
-    top : int
-        Candidates MoM may try per hidden motion.
+    top : int, optional
+        Candidates MoM may try per hidden motion (default: every other member of the
+        group, so a hidden motion goes without a prediction only when MoM refuses all).
+    blend : int
+        K of blend + MoM.
 
     Returns
     -------
@@ -193,6 +246,8 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
     """
     from retarget import task_frame
 
+    if blend < 2:
+        raise QueryError(f"--blend needs K >= 2 samples, got {blend}")
     index, _ = open_index(lib)
     name = index.resolve_effector(effector)
     rows_idx = index.rows_of(name)
@@ -204,6 +259,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
     if group_ids.size < 2:
         raise NotFound(f"validation needs at least 2 motions with the effector {name!r}"
                        f"{' matching ' + repr(where) if where else ''}; found {group_ids.size}")
+    n_try = group_ids.size - 1 if top is None else top
     rows: list[dict[str, Any]] = []
     for r, mid in zip(rows_idx, group_ids):
         t0 = time.perf_counter()
@@ -213,7 +269,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         real_joint = index.joint(r)
         real_path = effector_path_task_m(real, real_joint, task_frame(real))
         cands = rank(index, target, effector=name, allowed=group_ids, exclude=[mid],
-                     stature=stature, top=top)
+                     stature=stature, top=n_try)
         row: dict[str, Any] = {"id": human_id(lib, mid), "motion_id": mid,
                                "target_task_m": [float(v) for v in target]}
         nearest = cands[0]
@@ -230,29 +286,39 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             row["baseline_ik_error_m"] = ik.error_m
         except RetargetError as e:
             base_b, row["baseline_ik_error"] = None, str(e)
+        pred = blended = None
         try:
             chosen, source, result, _tw, attempts = adapt_first_feasible(lib, cands, target, mom_options)
             frame = sample_frame if chosen.motion_id == nearest.motion_id else task_frame(source)
             pred = compare(result.motion, effector_path_task_m(result.motion, chosen.joint, frame),
                            real, real_path)
-            row.update(predicted_from=human_id(lib, chosen.motion_id), rms_deg=pred.rms_deg,
-                       final_posture_deg=pred.final_posture_deg, path_cm=pred.path_cm,
-                       mom_mode=result.report.get("mode"),
-                       hand_error_m=result.report.get("hand_error_m"),
+            row.update(predicted_from=human_id(lib, chosen.motion_id), mode=result.report.get("mode"),
+                       mom_mode=result.report.get("mode"), hand_error_m=result.report.get("hand_error_m"),
                        mom_attempts=len(attempts))
+            b = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
+                                allowed=group_ids, exclude=[mid], mom_options=mom_options)
+            row.update(blend_used=b.used, blend_reason=b.reason, blend=b.as_dict())
+            if b.used:
+                blended = compare(b.motion, effector_path_task_m(b.motion, chosen.joint, task_frame(b.blended)),
+                                  real, real_path)
+                row.update(blend_mode=b.report.get("mode"), blend_hand_error_m=b.report.get("hand_error_m"))
+            else:
+                blended = pred  # the fallback: plain nearest-sample MoM
+                row.update(blend_mode=row["mode"], blend_hand_error_m=row["hand_error_m"])
         except NoFeasibleCandidate as e:
-            row.update(predicted_from=None, rms_deg=None, final_posture_deg=None, path_cm=None,
-                       mom_mode=None, mom_error=str(e),
+            row.update(predicted_from=None, mode=None, mom_mode=None, mom_error=str(e), blend_used=False,
+                       blend_reason="no candidate could be adapted by MoM",
                        mom_failures=[{"id": a.id, "kind": failure_kind(a.reason), "reason": a.reason,
                                       "shortfall_m": a.shortfall_m} for a in e.attempts])
             short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
             row["mom_shortfall_cm"] = 100.0 * min(short) if short else None
-        row.update(baseline_nearest_rms_deg=base_a.rms_deg,
-                   baseline_nearest_final_posture_deg=base_a.final_posture_deg,
-                   baseline_nearest_path_cm=base_a.path_cm,
-                   baseline_ik_rms_deg=base_b.rms_deg if base_b else None,
-                   baseline_ik_final_posture_deg=base_b.final_posture_deg if base_b else None,
-                   baseline_ik_path_cm=base_b.path_cm if base_b else None,
+        _put(row, "mom", pred)
+        _put(row, "blend", blended)
+        _put(row, "nearest", base_a)
+        _put(row, "ik", base_b)
+        # the names these errors had before every predictor got all four
+        row.update(baseline_nearest_final_posture_deg=row["baseline_nearest_final_deg"],
+                   baseline_ik_final_posture_deg=row["baseline_ik_final_deg"],
                    time_s=time.perf_counter() - t0)
         rows.append(row)
     return {"rows": rows, "summary": _summary(rows)}

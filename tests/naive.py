@@ -122,3 +122,80 @@ def read_bvh_motion(path):
         frame_time = float(fh.readline().split(":")[1])
         data = np.array(fh.read().split(), dtype=np.float64)
     return names, data[: n_frames * len(names)].reshape(n_frames, len(names)), frame_time
+
+
+def naive_gaussian_weights(distances):
+    """``exp(-d^2 / (2 h^2))`` with ``h`` the largest distance, one sample at a time."""
+    import math
+
+    h = max(distances)
+    if h == 0:
+        return [1.0 for _ in distances]
+    return [math.exp(-0.5 * (d / h) ** 2) for d in distances]
+
+
+def naive_local_linear(x, y, query, weights, min_spread=None):
+    """Weighted least squares ``y ~ a + b (x - query)`` by plain ``numpy.linalg.lstsq``.
+
+    The rows are scaled by sqrt(w); the intercept is the prediction at ``query``.  With
+    ``min_spread``, the inputs are first expressed in the eigenvectors of their weighted
+    covariance whose standard deviation exceeds it (numpy.linalg.eigh), the others dropped.
+    """
+    import numpy as np
+
+    X = np.asarray(x, dtype=float)
+    q = np.asarray(query, dtype=float)
+    w = np.asarray(weights, dtype=float)
+    coords = X - q
+    if min_spread is not None:
+        xm = (w[:, None] * X).sum(axis=0) / w.sum()
+        cov = ((X - xm).T * w) @ (X - xm) / w.sum()
+        lam, vec = np.linalg.eigh(cov)
+        coords = coords @ vec[:, lam > min_spread ** 2]
+    design = np.column_stack([np.ones(len(X)), coords])
+    sw = np.sqrt(np.asarray(weights, dtype=float))[:, None]
+    coef, *_ = np.linalg.lstsq(sw * design, sw * np.asarray(y, dtype=float), rcond=None)
+    return coef[0], coef[1:], design @ coef
+
+
+def naive_levenshtein(a, b):
+    """Edit distance by the textbook dynamic programme."""
+    prev = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        cur = [i]
+        for j, cb in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
+        prev = cur
+    return prev[-1]
+
+
+def naive_errors(pred_values, pred_times, pred_path, real_values, real_times, real_path, n=101):
+    """RMS joint angle over normalised time, final posture, path and end error (deg, deg, cm, cm).
+
+    Values are the joint-angle columns of both motions in the same order.  Each column
+    is unwrapped (period 360) and interpolated onto ``n`` points of ``t / T``.
+    """
+    import numpy as np
+
+    def resample(v, t):
+        v = np.unwrap(np.asarray(v, dtype=float), period=360.0, axis=0)
+        u = (np.asarray(t) - t[0]) / (t[-1] - t[0])
+        g = np.linspace(0, 1, n)
+        return np.array([[np.interp(gi, u, v[:, c]) for c in range(v.shape[1])] for gi in g])
+
+    def wrap(d):
+        return (d + 180.0) % 360.0 - 180.0
+
+    a, b = resample(pred_values, pred_times), resample(real_values, real_times)
+    rms = float(np.sqrt(np.mean(wrap(a - b) ** 2)))
+    final = float(np.sqrt(np.mean(wrap(np.asarray(pred_values)[-1] - np.asarray(real_values)[-1]) ** 2)))
+
+    def resample_path(p, t):
+        u = (np.asarray(t) - t[0]) / (t[-1] - t[0])
+        g = np.linspace(0, 1, n)
+        return np.column_stack([np.interp(g, u, np.asarray(p)[:, k]) for k in range(3)])
+
+    pa, pb = resample_path(pred_path, pred_times), resample_path(real_path, real_times)
+    path = 100.0 * float(np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1))))
+    end = 100.0 * float(np.linalg.norm(np.asarray(pred_path)[-1] - np.asarray(real_path)[-1]))
+    return rms, final, path, end

@@ -44,12 +44,15 @@ def _fmt(v, digits: int = 3) -> str:
               help="Stature (m) normalising the distance of candidates without one in metadata.")
 @click.option("--top", type=click.IntRange(min=1), default=5, show_default=True,
               help="Candidates ranked and tried by MoM in turn.")
+@click.option("--blend", type=click.IntRange(min=2), default=None, metavar="K",
+              help="Blend + MoM: fit the boundary points of the K nearest samples sharing the "
+                   "structure to the target (fallback: plain MoM, said why).")
 @click.option("--no-store", is_flag=True, help="Do not store the result as a variant.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Output motion file (.bvh, .csv, .parquet).")
 @lib_option
 @output_options
-def simulate_cmd(target, effector, where, like, stature, top, no_store, output, lib, fmt) -> None:
+def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, output, lib, fmt) -> None:
     """Simulate a motion for a new target: nearest stored sample, adapted by MoM.
 
     Candidates are the library's recorded motions matching --where that have the
@@ -61,7 +64,7 @@ def simulate_cmd(target, effector, where, like, stature, top, no_store, output, 
 
     with _open(lib, write=not no_store) as library:
         sim = simulate(library, target, effector=effector, where=where, like=like, stature=stature,
-                       top=top, output=output, store=None if not no_store else False)
+                       top=top, output=output, store=None if not no_store else False, blend=blend)
     doc = sim.as_dict()
     if _machine_output(doc, fmt, doc["ranking"]):
         return
@@ -72,6 +75,20 @@ def simulate_cmd(target, effector, where, like, stature, top, no_store, output, 
     for a in doc["attempts"]:
         if not a["ok"]:
             note(f"MoM could not adapt {a['id']}: {a['reason']}")
+    if doc["structural_reference"]:
+        ref = doc["structural_reference"]
+        note(f"structural term: edit distance to {ref['name']} on {len(ref['channels'])} channels "
+             f"({ref['joint']} chain)")
+    b = doc["blend"]
+    if b is not None:
+        if b["used"]:
+            click.echo(f"blend of {len(b['samples'])} samples (bandwidth {_fmt(b['bandwidth_m'])} m, fit rank "
+                       f"{b['fit_rank']}; value residuals {_fmt(b['residuals']['values_wrms_deg'], 2)} deg wRMS):")
+            echo_table([{"id": s["id"], "name": s["name"], "distance_m": _fmt(s["distance_m"]),
+                         "weight": _fmt(s["weight"]), "residual_deg": _fmt(s["residual_rms_deg"], 2),
+                         "residual_s": _fmt(s["residual_rms_s"], 3)} for s in b["samples"]])
+        else:
+            note(f"blend not used: {b['reason']}")
     rep = doc["verification"]
     click.echo(f"chosen: {doc['chosen']}  hand error {_fmt(rep.get('hand_error_m'), 4)} m, "
                f"ROM excess {_fmt(rep.get('rom_max_excess_deg'), 2)} deg, "
@@ -83,39 +100,38 @@ def simulate_cmd(target, effector, where, like, stature, top, no_store, output, 
 @click.option("--where", default=None, metavar="QUERY",
               help="The group: motions of one task (search language).")
 @click.option("--effector", default=None, metavar="JOINT", help="Effector or joint (default: right hand).")
-@click.option("--top", type=click.IntRange(min=1), default=3, show_default=True,
-              help="Candidates MoM may try per hidden motion.")
+@click.option("--top", type=click.IntRange(min=1), default=None,
+              help="Candidates MoM may try per hidden motion (default: every other member).")
+@click.option("--blend", type=click.IntRange(min=2), default=4, show_default=True, metavar="K",
+              help="Samples of blend + MoM.")
 @lib_option
 @output_options
-def validate_cmd(where, effector, top, lib, fmt) -> None:
+def validate_cmd(where, effector, top, blend, lib, fmt) -> None:
     """Leave-one-out validation of memory-based simulation on a group of motions.
 
     Each motion is hidden, its final effector position simulated from the others,
-    and the prediction compared with it (RMS joint angle over normalised time, final
-    posture, effector path), beside the nearest sample unmodified and DLS IK + linear
-    interpolation.
+    and four predictions compared with it (RMS joint angle over normalised time, final
+    posture, effector path, effector end): the nearest sample unmodified, DLS IK +
+    linear interpolation, nearest + MoM and blend + MoM.
 
     Example: motionlib validate --where 'description ~ "walk"'
     """
     from store._validate import validate
 
     with _open(lib, write=False) as library:
-        doc = validate(library, where, effector=effector, top=top)
+        doc = validate(library, where, effector=effector, top=top, blend=blend)
     if _machine_output(doc, fmt, doc["rows"]):
         return
     echo_table(validation_table(doc["rows"]))
     s = doc["summary"]
     click.echo(f"{s['n_simulated']}/{s['n']} simulated by MoM (modes {s['mom_modes']}; "
-               f"failures by kind {s['mom_failure_kinds']})")
-    click.echo(f"mean RMS joint angle over all rows: nearest {_fmt(s['mean_baseline_nearest_rms_deg'], 2)} deg, "
-               f"IK {_fmt(s['mean_baseline_ik_rms_deg'], 2)} deg")
-    if s["n_simulated"]:
-        click.echo(f"over the {s['n_simulated']} simulated rows: MoM {_fmt(s['paired_mean_rms_deg'], 2)} deg / "
-                   f"{_fmt(s['paired_mean_path_cm'], 1)} cm, nearest "
-                   f"{_fmt(s['paired_mean_baseline_nearest_rms_deg'], 2)} deg / "
-                   f"{_fmt(s['paired_mean_baseline_nearest_path_cm'], 1)} cm, IK "
-                   f"{_fmt(s['paired_mean_baseline_ik_rms_deg'], 2)} deg / "
-                   f"{_fmt(s['paired_mean_baseline_ik_path_cm'], 1)} cm")
+               f"failures by kind {s['mom_failure_kinds']}; blend used on {s['blend_used']})")
+    p = s["paired"]
+    if p["n"]:
+        click.echo(f"means over the {p['n']} rows every predictor simulated:")
+        echo_table([{"predictor": name, **{m: _fmt(v, 2) for m, v in means.items()}}
+                    for name, means in p["means"].items()]
+                   + [{"predictor": "winner", **{m: w or "-" for m, w in p["winner"].items()}}])
 
 
 def validation_table(rows: list[dict]) -> list[dict]:
@@ -135,7 +151,10 @@ def validation_table(rows: list[dict]) -> list[dict]:
              "nearest_rms": _fmt(r.get("baseline_nearest_rms_deg"), 2),
              "nearest_path_cm": _fmt(r.get("baseline_nearest_path_cm"), 1),
              "ik_rms": _fmt(r.get("baseline_ik_rms_deg"), 2),
-             "ik_path_cm": _fmt(r.get("baseline_ik_path_cm"), 1)} for r in rows]
+             "ik_path_cm": _fmt(r.get("baseline_ik_path_cm"), 1),
+             "blend": "yes" if r.get("blend_used") else "no",
+             "blend_rms": _fmt(r.get("blend_rms_deg"), 2),
+             "blend_path_cm": _fmt(r.get("blend_path_cm"), 1)} for r in rows]
 
 
 # ---------------------------------------------------------------------------

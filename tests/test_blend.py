@@ -1,0 +1,327 @@
+"""Blend + MoM (the motion variability analyzer), the structural term and the four-way validation.
+
+Oracles: ``tests/naive.py`` (plain lstsq / eigh fit, Gaussian weights by loop, SMSR by
+loop, Levenshtein by dynamic programme, the validation errors recomputed), the library's
+stored effector positions, and the project FK (itself checked against pybvh).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from analysis import AnalysisError
+from analysis._variability import (
+    boundary_vector,
+    kernel_weights,
+    local_linear_fit,
+    split_boundary_vector,
+)
+from tests.naive import (
+    naive_errors,
+    naive_gaussian_weights,
+    naive_levenshtein,
+    naive_local_linear,
+    naive_smsr,
+)
+
+# --------------------------------------------------------------------------- the fit
+
+
+def test_fit_equals_plain_lstsq_on_random_full_rank_data() -> None:
+    rng = np.random.default_rng(5)
+    for k in (4, 6, 9):
+        x = rng.normal(0.0, 0.2, (k, 3))
+        y = rng.normal(0.0, 10.0, (k, 7))
+        q = rng.normal(0.0, 0.2, 3)
+        d = np.linalg.norm(x - q, axis=1)
+        w, h = kernel_weights(d)
+        assert h == pytest.approx(d.max())
+        assert np.allclose(w, naive_gaussian_weights(list(d)), rtol=0, atol=1e-15)
+        fit = local_linear_fit(x, y, q, w)
+        a, b, fitted = naive_local_linear(x, y, q, w)
+        assert fit.rank == 3
+        assert np.allclose(fit.prediction, a, atol=1e-9)
+        assert np.allclose(fit.slope, b, atol=1e-8)
+        assert np.allclose(fit.fitted, fitted, atol=1e-9)
+        assert np.allclose(fit.residuals, y - fitted, atol=1e-9)
+
+
+def test_fit_recovers_a_linear_map_exactly() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.uniform(-0.3, 0.3, (5, 3))
+    M, c = rng.normal(size=(3, 4)), rng.normal(size=4)
+    q = np.array([0.05, -0.1, 0.2])
+    fit = local_linear_fit(x, x @ M + c, q, kernel_weights(np.linalg.norm(x - q, axis=1))[0])
+    assert np.allclose(fit.prediction, q @ M + c, atol=1e-10)
+    assert np.abs(fit.residuals).max() < 1e-10
+
+
+def test_two_samples_give_the_line_through_them() -> None:
+    x = np.array([[0.0, 0.0, 0.0], [0.2, 0.1, 0.0]])
+    y = np.array([[10.0, 1.0], [14.0, 2.0]])
+    q = np.array([0.3, 0.0, 0.1])
+    fit = local_linear_fit(x, y, q, [1.0, 0.5])
+    t = (q - x[0]) @ (x[1] - x[0]) / ((x[1] - x[0]) @ (x[1] - x[0]))
+    assert fit.rank == 1
+    assert np.allclose(fit.prediction, y[0] + t * (y[1] - y[0]))
+    assert np.abs(fit.residuals).max() < 1e-12
+
+
+def test_directions_with_less_than_1cm_spread_are_not_fitted() -> None:
+    rng = np.random.default_rng(2)
+    # spread 30 cm in x, 2 mm in y and z: one direction is fitted
+    x = np.column_stack([rng.uniform(-0.3, 0.3, 6), rng.normal(0, 0.002, 6), rng.normal(0, 0.002, 6)])
+    y = rng.normal(size=(6, 3))
+    q = np.array([0.1, 0.05, -0.05])
+    w = kernel_weights(np.linalg.norm(x - q, axis=1))[0]
+    fit = local_linear_fit(x, y, q, w)
+    a, _, _ = naive_local_linear(x, y, q, w, min_spread=0.01)
+    assert fit.rank == 1
+    assert np.allclose(fit.prediction, a, atol=1e-9)
+    # all within 1 cm: the weighted mean
+    tight = local_linear_fit(x * 0.01, y, q * 0.01, w)
+    assert tight.rank == 0 and np.allclose(tight.prediction, w @ y / w.sum())
+
+
+def test_fit_rejects_bad_input() -> None:
+    with pytest.raises(AnalysisError, match="finite"):
+        local_linear_fit([[0, 0, np.nan]], [[1.0]], [0, 0, 0], [1.0])
+    with pytest.raises(AnalysisError, match="not all zero"):
+        local_linear_fit([[0, 0, 0]], [[1.0]], [0, 0, 0], [0.0])
+    with pytest.raises(AnalysisError, match="shapes"):
+        local_linear_fit([[0, 0, 0]], [[1.0], [2.0]], [0, 0, 0], [1.0])
+    with pytest.raises(AnalysisError, match="distances"):
+        kernel_weights([0.1, -1.0])
+
+
+def test_boundary_vector_phases_and_angle_alignment() -> None:
+    v = boundary_vector([1.0, 2.0, 5.0], [179.0, -178.0, 10.0], reference_values=[-179.0, 179.0, 12.0],
+                        period=360.0)
+    # phase of the interior point, then values moved by whole turns next to the reference
+    assert np.allclose(v, [0.25, -181.0, 182.0, 10.0])
+    tau, beta = split_boundary_vector(v, 2, 0.0, 8.0)
+    assert np.allclose(tau, [0.0, 2.0, 8.0]) and np.allclose(beta, [-181.0, 182.0, 10.0])
+
+
+# --------------------------------------------------------------------------- a lift family
+
+
+def _first_lift_end(motion) -> int:
+    """First frame where the right hand is highest within +-1 s and above its mean height."""
+    from retarget import forward_kinematics, task_frame
+
+    z = task_frame(motion).to_task(forward_kinematics(motion.skeleton, motion.values).position("RightHand"))[:, 2]
+    w = round(motion.fps)
+    return next(i for i in range(w, motion.n_frames - 1)
+                if z[i] == z[i - w: i + w + 1].max() and z[i] > z.mean())
+
+
+@pytest.fixture(scope="module")
+def family(shared_data, tmp_path_factory):
+    """02_06 and a synthetic lift family: its first scoop-and-lift cycle and GMP variants
+    of it (spine and right arm scaled 0.9-1.1 about the start, 0.5 deg jitter), all of
+    one structure with the final hand in different places."""
+    from store._ingest import ingest
+    from store._library import Library
+    from store.cli._vary import vary_motion
+
+    path = tmp_path_factory.mktemp("blendlib") / "lib"
+    with Library.open(path, create=True) as lib:
+        res = ingest(lib, [shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"],
+                     metadata=shared_data / "cmu" / "trials.csv", jobs=1)
+        assert res.ingested == 1
+        m = lib.load_motion("02_06")
+        end = _first_lift_end(m)
+        cycle = replace(m, name="lift_v0", source=None, values=m.values[: end + 1], times=m.times[: end + 1])
+        meta = {"description": "vary lift", "subject": "2"}
+        lib.add_motion(cycle, metadata=meta)
+        _, params, pos_m = lib.param_set()
+        n = 0
+        for j, amp in enumerate((0.9, 0.95, 1.05, 1.1)):
+            out, _ = vary_motion(cycle, params, pos_m, duration_scale=1.0, amplitude_scale=amp,
+                                 jitter_time=0.0, jitter_angle=0.5, n=1, seed=j,
+                                 patterns=("Right*", "Spine*", "LowerBack"))
+            for v, ok, _ in out:
+                if ok:
+                    n += 1
+                    lib.add_motion(replace(v, name=f"lift_v{n}"), metadata=meta)
+        assert n >= 4
+    return path
+
+
+def _finals(lib, where=None):
+    from store._retrieval import allowed_ids, open_index
+
+    index, _ = open_index(lib)
+    rows = index.rows_of(index.resolve_effector(None))
+    ids = index.motion_ids[rows]
+    keep = np.ones(ids.size, bool) if where is None else np.isin(ids, allowed_ids(lib, where))
+    return {int(i): index.positions[r] for i, r in zip(ids[keep], rows[keep])}
+
+
+def _naive_strings(motion, names):
+    pos = {n: i for i, n in enumerate(motion.channel_names)}
+    return [naive_smsr(motion.values[:, pos[n]], motion.times)[0] for n in names]
+
+
+def test_simulate_blend_uses_the_k_nearest_sharing_samples(family) -> None:
+    from store._library import Library
+    from store._simulate import simulate
+
+    where = 'description ~ "vary lift"'
+    with Library.open(family, read_only=True) as lib:
+        finals = _finals(lib, where)
+        base_id = lib.resolve("lift_v0")
+        target = finals[base_id] + np.array([0.03, -0.02, 0.04])
+        sim = simulate(lib, target, where=where, blend=4, top=3, store=False)
+        b = sim.blend
+        assert b.used, b.reason
+        assert sim.report["hand_error_m"] < 1e-3
+        ids = [s["id"] for s in b.samples]
+        assert ids[0] == sim.chosen_motion_id
+        # the K nearest by target distance (recomputed from the stored final positions)
+        d = {m: float(np.linalg.norm(p - target)) for m, p in finals.items()}
+        assert ids[1:] == sorted((m for m in d if m != ids[0]), key=lambda m: (d[m], m))[:3]
+        assert [s["distance_m"] for s in b.samples] == pytest.approx([d[m] for m in ids])
+        assert [s["weight"] for s in b.samples] == pytest.approx(naive_gaussian_weights([d[m] for m in ids]))
+        # every sample has the base's strings on the channels MoM constrained (naive SMSR)
+        assert len(b.channels) >= 9 and "RightForeArm.Xrotation" in b.channels
+        motions = [lib.load_motion(m) for m in ids]
+        ref = _naive_strings(motions[0], b.channels)
+        for mo in motions[1:]:
+            assert _naive_strings(mo, b.channels) == ref
+        # the blended motion MoM adapted keeps them too
+        assert _naive_strings(b.blended, b.channels) == ref
+        doc = sim.as_dict()
+        assert doc["blend"]["used"] and doc["mode"] == sim.report["mode"]
+        assert set(doc["blend"]["residuals"]) >= {"values_wrms_deg", "times_wrms_s"}
+
+
+def test_blend_prediction_is_the_naive_weighted_fit(family) -> None:
+    from store._blend import blend_values, sharing_samples
+    from store._library import Library
+    from store._retrieval import open_index, rank
+
+    with Library.open(family, read_only=True) as lib:
+        index, _ = open_index(lib)
+        finals = _finals(lib)
+        base_id = lib.resolve("lift_v0")
+        target = finals[base_id] + np.array([0.02, 0.02, 0.03])
+        base = next(c for c in rank(index, finals[base_id], top=10) if c.motion_id == base_id)
+        base_motion = lib.load_motion(base_id)
+        channels = [f"{j}.{a}rotation" for j in ("Spine", "RightArm", "RightForeArm") for a in "ZYX"]
+        allowed = np.asarray(sorted(set(finals) - {lib.resolve("02_06")}))
+        samples, _ = sharing_samples(lib, index, base, base_motion, channels, target, 4, allowed=allowed)
+        assert len(samples) == 4
+        values, info = blend_values(samples, target, channels)
+        x = np.asarray([finals[c.motion_id] for c, _, _ in samples])
+        d = np.linalg.norm(x - target, axis=1)
+        w = naive_gaussian_weights(list(d))
+        # the test's own boundary vectors: phases, then values moved next to the base's
+        structs = [[st[n] for n in channels] for _, _, st in samples]
+        Y = []
+        for chans in structs:
+            row = []
+            for ch, b0 in zip(chans, structs[0]):
+                T, B, R = ch.boundary_times, ch.boundary_values, b0.boundary_values
+                row += list((T[1:-1] - T[0]) / (T[-1] - T[0]))
+                row += [r + ((v - r + 180.0) % 360.0 - 180.0) for v, r in zip(B, R)]
+            Y.append(row)
+        a, _, fitted = naive_local_linear(x, np.asarray(Y), target, w, min_spread=0.01)
+        got = np.concatenate([np.concatenate([tau[1:-1] - tau[0], beta]) for tau, beta in
+                              (info["predicted"][n] for n in channels)])
+        span = base_motion.times[-1] - base_motion.times[0]
+        want = np.concatenate([np.concatenate([a_[: len(st.string) - 1] * span, a_[len(st.string) - 1:]])
+                               for a_, st in zip(np.split(a, np.cumsum([2 * len(s.string) for s in structs[0]])[:-1]),
+                                                 structs[0])])
+        assert np.allclose(got, want, atol=1e-7)
+        assert np.allclose(info["fitted"], fitted, atol=1e-7)
+        # the other channels are the base's frames, untouched
+        other = [i for i, n in enumerate(base_motion.channel_names) if n not in channels]
+        assert np.array_equal(values[:, other], base_motion.values[:, other])
+
+
+def test_blend_falls_back_and_says_why(family) -> None:
+    from store._library import Library
+    from store._simulate import simulate
+
+    with Library.open(family, read_only=True) as lib:
+        finals = _finals(lib)
+        base_id = lib.resolve("lift_v0")
+        target = finals[base_id] + np.array([0.02, 0.0, 0.02])
+        n = len(finals)
+        sim = simulate(lib, target, where='description ~ "vary lift"', blend=n + 3, top=2, store=False)
+        assert not sim.blend.used
+        assert f"of the {n + 3} samples asked for" in sim.blend.reason and "plain nearest-sample MoM" in sim.blend.reason
+        # the result is plain MoM of the chosen sample
+        assert sim.report["hand_error_m"] < 1e-3 and sim.as_dict()["blend"]["mode"] is None
+
+
+def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
+    from store._library import Library
+    from store._simulate import simulate
+
+    with Library.open(family, read_only=True) as lib:
+        finals = _finals(lib)
+        m = lib.load_motion("lift_v0")
+        sk = m.skeleton
+        # the chain: RightHand up to (not including) the root, walked here by parent links
+        j, chain = sk.index("RightHand"), set()
+        while sk.joints[j].parent >= 0:
+            chain.add(sk.joints[j].name)
+            j = sk.joints[j].parent
+        names = [c.name for c in m.channels if c.joint in chain and c.kind == "rotation"]
+        sim = simulate(lib, finals[lib.resolve("lift_v0")], like="02_06", top=len(finals), store=False)
+        assert set(sim.like_reference["channels"]) == set(names)
+        ref = {ch.name: ch.string for ch in lib.structure("02_06").channels}
+        for row in sim.ranking:
+            st = {ch.name: ch.string for ch in lib.structure(row["motion_id"]).channels}
+            want = np.mean([naive_levenshtein(st[n], ref[n]) / max(len(st[n]), len(ref[n])) for n in names])
+            assert row["structural"] == pytest.approx(want)
+            assert row["score"] == pytest.approx(row["distance_term"] + row["structural_weight"] * row["structural"])
+        assert any(r["structural"] > 0 for r in sim.ranking)
+        assert {r["id"]: r["structural"] for r in sim.ranking}["02_06"] == 0.0
+        # without a reference the term is zero
+        plain = simulate(lib, finals[lib.resolve("lift_v0")], top=3, store=False)
+        assert all(r["structural"] == 0.0 for r in plain.ranking)
+
+
+def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
+    from retarget import forward_kinematics, task_frame
+    from store._library import Library
+    from store._validate import METRICS, PREDICTORS, joint_angle_columns, validate
+
+    with Library.open(family, read_only=True) as lib:
+        doc = validate(lib, 'description ~ "vary lift"', blend=3)
+        rows = doc["rows"]
+        assert len(rows) >= 5
+        for r in rows:
+            assert r["predicted_from"] is not None and r["mode"] == r["mom_mode"]
+            for keys in PREDICTORS.values():
+                assert all(r[k] is not None and np.isfinite(r[k]) for k in keys)
+            assert r["baseline_nearest_final_posture_deg"] == r["baseline_nearest_final_deg"]
+            # the nearest sample's errors, recomputed here
+            real, near = lib.load_motion(r["motion_id"]), lib.load_motion(r["nearest"])
+            cols = joint_angle_columns(real)
+
+            def path(mo):
+                return task_frame(mo).to_task(forward_kinematics(mo.skeleton, mo.values).position("RightHand"))
+            want = naive_errors(near.values[:, cols], near.times, path(near), real.values[:, cols],
+                                real.times, path(real))
+            got = [r[k] for k in PREDICTORS["nearest"]]
+            assert got == pytest.approx(want, rel=1e-6, abs=1e-6)
+            # MoM and blend end on the hidden motion's final hand (its target)
+            assert r["end_cm"] < 0.1 and r["blend_end_cm"] < 0.1
+        s = doc["summary"]["paired"]
+        assert s["n"] == len(rows)
+        for p, keys in PREDICTORS.items():
+            for m, k in zip(METRICS, keys):
+                assert s["means"][p][m] == pytest.approx(np.mean([r[k] for r in rows]))
+        for m in METRICS:
+            best = min(s["means"][p][m] for p in PREDICTORS)
+            assert set(s["winner"][m].split("=")) == {p for p in PREDICTORS
+                                                      if s["means"][p][m] <= best + 1e-9 * max(1, abs(best))}
+        assert s["blend_used"] == sum(r["blend_used"] for r in rows) > 0
