@@ -124,8 +124,9 @@ def main() -> None:
                                                                                   "path_cm", "end_cm")) + " |")
                 for r in doc["rows"]:
                     why = "" if r.get("blend_used") else f" (blend: {r.get('blend_reason', '')[:110]})"
-                    print(f"  {r['id']}: nearest {r['nearest']} {r['nearest_distance_m']:.3f} m, MoM from "
-                          f"{r.get('predicted_from')} ({r.get('mode')}){why}")
+                    src = (r.get("predicted_from") or {}).get("name")
+                    print(f"  {r['name']}: nearest {r['nearest']['name']} {r['nearest_distance_m']:.3f} m, MoM from "
+                          f"{src} ({r.get('mode')}){why}")
     if args.json:
         args.json.write_text(json.dumps(out, indent=1, default=lambda o: np.asarray(o).tolist()))
 

@@ -299,6 +299,6 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
 
 
 def _name(lib: Any, motion_id: int) -> str:
-    from ._simulate import human_id
+    from ._simulate import motion_name
 
-    return human_id(lib, motion_id)
+    return motion_name(lib, motion_id)

@@ -38,7 +38,7 @@ from analysis import NotFound, QueryError, RetargetError
 
 from ._blend import DEFAULT_BLEND_K, blend_and_adapt
 from ._retrieval import allowed_ids, open_index, rank
-from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind, human_id
+from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind
 
 #: Points of the common normalised time base.
 N_SAMPLES = 101
@@ -176,7 +176,7 @@ def paired_summary(rows: list[dict]) -> dict[str, Any]:
             continue
         best = min(means[p][m] for p in PREDICTORS)
         winner[m] = "=".join(p for p in PREDICTORS if means[p][m] <= best + 1e-9 * max(1.0, abs(best)))
-    return {"n": len(paired), "ids": [r["id"] for r in paired], "means": means, "winner": winner,
+    return {"n": len(paired), "rows": [{"id": r["id"], "name": r["name"]} for r in paired], "means": means, "winner": winner,
             "blend_used": sum(bool(r.get("blend_used")) for r in paired)}
 
 
@@ -270,12 +270,12 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         real_path = effector_path_task_m(real, real_joint, task_frame(real))
         cands = rank(index, target, effector=name, allowed=group_ids, exclude=[mid],
                      stature=stature, top=n_try)
-        row: dict[str, Any] = {"id": human_id(lib, mid), "motion_id": mid,
+        row: dict[str, Any] = {**lib.ref(mid),
                                "target_task_m": [float(v) for v in target]}
         nearest = cands[0]
         sample = lib.load_motion(nearest.motion_id)
         sample_frame = task_frame(sample)
-        row["nearest"] = human_id(lib, nearest.motion_id)
+        row["nearest"] = lib.ref(nearest.motion_id)
         row["nearest_distance_m"] = nearest.distance_m
         base_a = compare(sample, effector_path_task_m(sample, nearest.joint, sample_frame), real, real_path)
         target_world = np.asarray(sample_frame.to_world(target[None, :]), dtype=np.float64).reshape(3)
@@ -292,7 +292,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             frame = sample_frame if chosen.motion_id == nearest.motion_id else task_frame(source)
             pred = compare(result.motion, effector_path_task_m(result.motion, chosen.joint, frame),
                            real, real_path)
-            row.update(predicted_from=human_id(lib, chosen.motion_id), mode=result.report.get("mode"),
+            row.update(predicted_from=lib.ref(chosen.motion_id), mode=result.report.get("mode"),
                        mom_mode=result.report.get("mode"), hand_error_m=result.report.get("hand_error_m"),
                        mom_attempts=len(attempts))
             b = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
@@ -308,7 +308,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         except NoFeasibleCandidate as e:
             row.update(predicted_from=None, mode=None, mom_mode=None, mom_error=str(e), blend_used=False,
                        blend_reason="no candidate could be adapted by MoM",
-                       mom_failures=[{"id": a.id, "kind": failure_kind(a.reason), "reason": a.reason,
+                       mom_failures=[{"id": a.id, "name": a.name, "kind": failure_kind(a.reason), "reason": a.reason,
                                       "shortfall_m": a.shortfall_m} for a in e.attempts])
             short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
             row["mom_shortfall_cm"] = 100.0 * min(short) if short else None

@@ -278,12 +278,12 @@ def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
         assert set(sim.like_reference["channels"]) == set(names)
         ref = {ch.name: ch.string for ch in lib.structure("02_06").channels}
         for row in sim.ranking:
-            st = {ch.name: ch.string for ch in lib.structure(row["motion_id"]).channels}
+            st = {ch.name: ch.string for ch in lib.structure(row["id"]).channels}
             want = np.mean([naive_levenshtein(st[n], ref[n]) / max(len(st[n]), len(ref[n])) for n in names])
             assert row["structural"] == pytest.approx(want)
             assert row["score"] == pytest.approx(row["distance_term"] + row["structural_weight"] * row["structural"])
         assert any(r["structural"] > 0 for r in sim.ranking)
-        assert {r["id"]: r["structural"] for r in sim.ranking}["02_06"] == 0.0
+        assert {r["name"]: r["structural"] for r in sim.ranking}["02_06"] == 0.0
         # without a reference the term is zero
         plain = simulate(lib, finals[lib.resolve("lift_v0")], top=3, store=False)
         assert all(r["structural"] == 0.0 for r in plain.ranking)
@@ -304,7 +304,7 @@ def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
                 assert all(r[k] is not None and np.isfinite(r[k]) for k in keys)
             assert r["baseline_nearest_final_posture_deg"] == r["baseline_nearest_final_deg"]
             # the nearest sample's errors, recomputed here
-            real, near = lib.load_motion(r["motion_id"]), lib.load_motion(r["nearest"])
+            real, near = lib.load_motion(r["id"]), lib.load_motion(r["nearest"]["id"])
             cols = joint_angle_columns(real)
 
             def path(mo):
