@@ -9,7 +9,21 @@ from __future__ import annotations
 
 
 class MotionLibError(Exception):
-    """Base of every error motionlib raises on purpose."""
+    """Base of every error motionlib raises on purpose.
+
+    Parameters
+    ----------
+    *args
+        The message (one line).
+    params : tuple of str, optional
+        Names of the Python parameters the message speaks of, as written in it
+        (``"stature must be ..."``), so that a front end can put its own spelling in
+        their place: the CLI writes ``--stature``.
+    """
+
+    def __init__(self, *args: object, params: tuple[str, ...] = ()) -> None:
+        super().__init__(*args)
+        self.params = tuple(params)
 
 
 class AnalysisError(MotionLibError, ValueError):

@@ -103,7 +103,8 @@ class BalanceModel:
         try:
             return str(self._b.find_effector(self.skeleton, "right_hand"))
         except Exception as e:
-            raise RetargetError(f"cannot find the right hand of this skeleton ({e}); pass --effector") from e
+            raise RetargetError(f"cannot find the right hand of this skeleton ({e}); pass effector",
+                                params=("effector",)) from e
 
     def feet(self) -> dict[str, Any]:
         """``{"left": Foot, "right": Foot}`` (ankle, toe, toe tip, heel node names)."""

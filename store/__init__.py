@@ -16,6 +16,13 @@ from typing import Any
 
 _EXPORTS = {
     "Library": "._api",
+    "Match": ".search",
+    "Matches": ".search",
+    "Neighbours": ".search",
+    "Retargeted": ".simulate",
+    "Simulation": ".simulate",
+    "Validation": ".simulate",
+    "Report": ".report",
     "analyze": ".ingest",
     "IngestResult": ".ingest",
     "search_rows": ".search",
@@ -38,6 +45,13 @@ _EXPORTS = {
 #: better, through :class:`Library`.
 __all__ = [  # noqa: RUF022 (same order as _EXPORTS)
     "Library",
+    "Match",
+    "Matches",
+    "Neighbours",
+    "Retargeted",
+    "Simulation",
+    "Validation",
+    "Report",
     "analyze",
     "IngestResult",
     "search_rows",

@@ -2,18 +2,26 @@
 
 :class:`Library` is the storage layer (:class:`store.library.Catalog`: open, lock,
 migrate, read and write the catalog and frames) plus the operations of the packages
-above it, so that a Python user, the CLI and the web server all hold one object.
+above it, so that a Python user, the CLI and the web server all hold one object and
+every operation runs on the library already open (one DuckDB connection, one lock).
+A walk-through: docs/python-api.md.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from analysis import SMSRParams
 from retarget import Motion
 
-from .ingest import add_motion, add_variant, structure_report
+from .ingest import IngestResult, add_motion, add_variant, analyze, ingest, structure_report
 from .library import Catalog
+from .report import Report, report
+from .search import Matches, Neighbours, search, similar
+from .simulate import Retargeted, Simulation, Validation, retarget_stored, simulate, validate
+from .simulate._blend import DEFAULT_BLEND_K
 
 if TYPE_CHECKING:
     from analysis import MotionStructure
@@ -31,19 +39,46 @@ class Library(Catalog):
     engine : sqlalchemy.Engine
         SQLAlchemy engine on the same database (migrations, ORM use), made on first use.
     read_only : bool
+
+    Examples
+    --------
+    >>> with Library.open("lib", create=True) as lib:          # doctest: +SKIP
+    ...     lib.ingest(["cmu/"], metadata="trials.csv")
+    ...     hits = lib.search('all *UpLeg.Xrotation ~ "UDU"', limit=5)
+    ...     r = lib.retarget(hits[0].id, offset=(0, 0, 0.3))
     """
 
-    def show(self, ref: str | int, param_set: int | None = None) -> dict[str, Any]:
-        """The ``show --json`` document: ``structure --json``'s shape plus the metadata."""
-        info = self.motion_info(ref)
-        motion = self.load_motion(info["id"])
-        pid = self.param_set(param_set)[0]
-        doc = structure_report(motion, self.structure(info["id"], pid),
-                               file=info["source_path"] or info["name"])
-        doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
-        doc["param_set"] = pid
-        doc.update({k: v for k, v in info.items() if k not in doc})
-        return doc
+    # ---------------------------------------------------------------- getting motions in
+    def ingest(self, paths: Sequence[str | Path] | str | Path, *,
+               metadata: str | Path | None = None, jobs: int | None = None,
+               units: str | None = None, up: str | None = None,
+               on_progress: Callable[[int, int], None] | None = None) -> IngestResult:
+        """Ingest motion files and folders (BVH, ASF/AMC, .mot, CSV/Parquet, C3D).
+
+        Parameters
+        ----------
+        paths : path or sequence of paths
+            Files, or folders walked for every supported extension.
+        metadata : path, optional
+            CSV table of per-trial metadata (subject, trial, description, category, ...).
+        jobs : int, optional
+            Worker processes (default: the cores available).
+        units, up : str, optional
+            Length unit (``"m"``, ``"cm"``, ``"mm"``, ``"in"``, ``"cmu"``) and up axis
+            of every file (default: guessed per file).
+        on_progress : callable, optional
+            Called with ``(files done, bytes done)``.
+
+        Returns
+        -------
+        IngestResult
+            ``ingested``, ``skipped`` (already stored), ``failed`` (one line each),
+            ``motions`` (new ids), ``notes``.
+        """
+        if isinstance(paths, (str, Path)):
+            paths = [paths]
+        return ingest(self, list(paths), metadata=metadata, jobs=jobs, units=units, up=up,
+                      on_progress=on_progress)
 
     def add_motion(self, motion: Motion, *, structure: MotionStructure | None = None,
                    metadata: dict[str, Any] | None = None, origin: str = "file",
@@ -61,3 +96,216 @@ class Library(Catalog):
         any motion, so it can be searched and exported.
         """
         return add_variant(self, source, motion, kind, target, params, report)
+
+    def analyze(self, *, eps_slope: float | None = None, eps_time: float | None = None,
+                eps_dx: float | None = None, eps_dx_position_m: float | None = None,
+                jobs: int | None = None,
+                on_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+        """Re-analyse every stored motion from its stored frames into a new parameter set.
+
+        Thresholds not given are the current set's; the new set becomes current.
+
+        Returns
+        -------
+        dict
+            ``param_set``, ``params``, ``eps_dx_position_m``, ``analysed``, ``resumed``,
+            ``seconds``.
+        """
+        _, cur, cur_pos = self.param_set()
+        params = SMSRParams(eps_slope=cur.eps_slope if eps_slope is None else eps_slope,
+                            eps_time=cur.eps_time if eps_time is None else eps_time,
+                            eps_dx=cur.eps_dx if eps_dx is None else eps_dx)
+        return analyze(self, params, jobs=jobs, on_progress=on_progress,
+                       eps_dx_position_m=cur_pos if eps_dx_position_m is None
+                       else eps_dx_position_m)
+
+    # ---------------------------------------------------------------- reading
+    def motion(self, ref: str | int) -> Motion:
+        """A stored motion by integer id, name or ``name@version``.
+
+        Raises
+        ------
+        NotFound
+            No such motion, or a name several current motions share.
+        """
+        return self.load_motion(ref)
+
+    def show(self, ref: str | int, param_set: int | None = None) -> dict[str, Any]:
+        """The ``show --json`` document: ``structure --json``'s shape plus the metadata."""
+        info = self.motion_info(ref)
+        motion = self.load_motion(info["id"])
+        pid = self.param_set(param_set)[0]
+        doc = structure_report(motion, self.structure(info["id"], pid),
+                               file=info["source_path"] or info["name"])
+        doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
+        doc["param_set"] = pid
+        doc.update({k: v for k, v in info.items() if k not in doc})
+        return doc
+
+    # ---------------------------------------------------------------- finding motions
+    def search(self, query: str, *, limit: int | None = None, param_set: int | None = None,
+               all_versions: bool = False) -> Matches:
+        """Motions whose structure strings match a query, best first (docs/search.md).
+
+        Parameters
+        ----------
+        query : str
+            E.g. ``'all *UpLeg.Xrotation ~ "UDU" and category = "walk"'``.
+        limit : int, optional
+            At most this many (default: all).
+        param_set : int, optional
+            Parameter set whose strings are searched (default: the current one).
+        all_versions : bool
+            Include motions superseded by a newer version of their file.
+
+        Returns
+        -------
+        Matches
+            A list of :class:`~store.search.Match` (``.id .name .score .matches``);
+            ``.total`` counts the matches before ``limit``, ``.to_arrow()`` is the table.
+
+        Raises
+        ------
+        QueryError
+            The query does not parse; the message points at the column.
+        """
+        return Matches(search(self, query, limit=limit, param_set=param_set,
+                              current_only=not all_versions))
+
+    def similar(self, ref: str | int, *, channels: str = "*", limit: int | None = 20,
+                param_set: int | None = None) -> Neighbours:
+        """Motions ranked by structural distance to ``ref``, nearest first.
+
+        The distance is the mean over ``ref``'s channels matching ``channels`` (a name or
+        glob) of ``levenshtein(a, b) / max(|a|, |b|)``; a channel the other motion lacks
+        counts 1.  ``ref`` itself is left out.
+
+        Returns
+        -------
+        Neighbours
+            A list of :class:`~store.search.Neighbour` (``.id .name .distance``) with
+            ``.reference`` and ``.to_arrow()``.
+        """
+        table = similar(self, ref, channels=channels, limit=limit, param_set=param_set)
+        return Neighbours(table, self.ref(self.resolve(ref)), channels)
+
+    # ---------------------------------------------------------------- making motions
+    def retarget(self, ref: str | int, *, target: Iterable[float] | None = None,
+                 offset: Iterable[float] | None = None, frame: str = "task",
+                 effector: str | None = None, support: str = "auto", mode: str = "support",
+                 rom_file: str | Path | None = None, rom_margin_deg: float = 20.0,
+                 store: bool = False, output: str | Path | None = None) -> Retargeted:
+        """Adapt a stored motion so that the effector reaches a new target (MoM).
+
+        Keeps every constrained channel's structure string, the joints' normal range of
+        motion and static balance (docs/mom.md).
+
+        Parameters
+        ----------
+        ref : int or str
+            The motion (id, name or ``name@version``).
+        target, offset : (x, y, z), metres
+            Exactly one: the new target, or the target relative to the recorded final
+            effector position, in ``frame``.
+        frame : {"task", "world"}
+            Task frame (X forward, Y left, Z up from the support toe) or the file's axes.
+        effector : str, optional
+            Joint or End Site (default: the right hand).
+        support : str
+            Support joint, or ``"auto"`` (the foot joint that moves least).
+        mode : {"support", "fixed-root"}
+        rom_file : path, optional
+            CSV ``channel,lower_deg,upper_deg`` overriding the ROM table.
+        rom_margin_deg : float
+            Widening of the library percentile range of channels without an anatomical limit.
+        store : bool
+            Store the result as a variant of ``ref`` (the library must be writable).
+        output : path, optional
+            Also write the result as BVH here.
+
+        Returns
+        -------
+        Retargeted
+            ``.motion``, ``.report`` (MoM's verification), ``.save(path)``.
+
+        Raises
+        ------
+        RetargetError
+            An infeasible target, with the reason and the closest reachable point.
+        """
+        return retarget_stored(
+            self, ref, store=store, output=output,
+            target=None if target is None else _triple(target),
+            offset=None if offset is None else _triple(offset), frame=frame, effector=effector,
+            support=support, mode=mode, rom_file=None if rom_file is None else Path(rom_file),
+            margin_deg=rom_margin_deg)
+
+    def simulate(self, target: Iterable[float], *, effector: str | None = None,
+                 where: str | None = None, like: str | int | None = None,
+                 stature: float | None = None, top: int = 5, blend: int | None = None,
+                 store: bool | None = None, output: str | Path | None = None) -> Simulation:
+        """Memory-based simulation: the nearest stored sample for a target, adapted by MoM.
+
+        Parameters
+        ----------
+        target : (x, y, z), metres
+            The effector target in the task frame.
+        effector : str, optional
+            Effector role or joint (default: the right hand).
+        where : str, optional
+            Search-language filter on the candidates.
+        like : int or str, optional
+            Reference motion for the structural term of the ranking.
+        stature : float, optional
+            Body height (m) normalising the distance of candidates without one in metadata.
+        top : int
+            Candidates ranked and tried by MoM in turn.
+        blend : int, optional
+            K of blend + MoM (boundary points of the K nearest samples sharing the
+            structure, fitted to the target); None: plain MoM.
+        store : bool, optional
+            Store the result as a variant (default: when the library is writable).
+        output : path, optional
+            Also write the result (.bvh, .csv, .parquet).
+
+        Returns
+        -------
+        Simulation
+            ``.chosen`` (name), ``.chosen_motion_id``, ``.ranking``, ``.motion``,
+            ``.report``; ``.as_dict()`` is the ``simulate --json`` document.
+        """
+        return simulate(self, target, effector=effector, where=where, like=like,
+                        stature=stature, top=top, output=output, store=store, blend=blend)
+
+    def validate(self, where: str | None = None, *, effector: str | None = None,
+                 top: int | None = None, blend: int = DEFAULT_BLEND_K) -> Validation:
+        """Leave-one-out validation of memory-based simulation on a group of motions.
+
+        Each motion matching ``where`` is hidden, its final effector position simulated
+        from the others and the predictions (nearest sample, IK, nearest + MoM,
+        blend + MoM) compared with it (docs/simulate.md).
+
+        Returns
+        -------
+        Validation
+            ``.rows`` (one per hidden motion) and ``.summary``.
+        """
+        doc = validate(self, where, effector=effector, top=top, blend=blend)
+        return Validation(rows=doc["rows"], summary=doc["summary"])
+
+    # ---------------------------------------------------------------- showing
+    def report(self, *, param_set: int | None = None) -> Report:
+        """The numbers describing the library (size, strings, symbols, durations, outliers).
+
+        Returns
+        -------
+        Report
+            A dict of the numbers (the ``report --json`` document) with
+            ``.write_html(path)``.
+        """
+        return Report(report(self, param_set=param_set))
+
+
+def _triple(values: Iterable[float]) -> tuple[float, float, float]:
+    v = tuple(float(x) for x in values)
+    return v  # type: ignore[return-value]  # checked (3 finite numbers) by world_target

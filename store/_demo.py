@@ -61,10 +61,7 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
              say: Callable[[str], None] = lambda s: None) -> DemoResult:
     """Run the demo into the folder ``out`` (wiped and rebuilt each time)."""
     from ._api import Library
-    from .ingest import ingest
-    from .report import retarget_figure, structure_figure, variant_figure, write_report_html
-    from .search import search, search_rows
-    from .simulate import simulate
+    from .report import retarget_figure, structure_figure, variant_figure
 
     t0 = time.perf_counter()
     out = _fresh_dir(Path(out).expanduser().resolve())
@@ -73,7 +70,7 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
     files = sorted(SAMPLES.glob("*.bvh"))
     with Library.open(lib_dir, create=True) as lib:
         t = time.perf_counter()
-        ing = ingest(lib, files, metadata=SAMPLES / "trials.csv", jobs=jobs)
+        ing = lib.ingest(files, metadata=SAMPLES / "trials.csv", jobs=jobs)
         if ing.failed:
             raise MotionLibError(f"demo ingest failed: {ing.failed}")
         res.steps.append({"step": "ingest", "ingested": ing.ingested, "seconds": time.perf_counter() - t})
@@ -81,7 +78,7 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
             f"({time.perf_counter() - t:.1f} s)")
 
         t = time.perf_counter()
-        rows = search_rows(search(lib, DEMO_QUERY))
+        rows = [h.as_dict() for h in lib.search(DEMO_QUERY)]
         res.steps.append({"step": "search", "query": DEMO_QUERY, "hits": [r["name"] for r in rows],
                           "seconds": time.perf_counter() - t})
         say(f"2. search {DEMO_QUERY!r}: {len(rows)} motion(s): "
@@ -95,7 +92,7 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
         if not final:
             raise MotionLibError(f"demo: {DEMO_SOURCE} has no recorded right-hand position")
         target = np.asarray(final[0], dtype=np.float64) + np.asarray(DEMO_OFFSET_M)
-        sim = simulate(lib, target, output=out / "simulated_reach.bvh")
+        sim = lib.simulate(target, output=out / "simulated_reach.bvh")
         doc = sim.as_dict()
         rep = doc["verification"]
         res.steps.append({"step": "simulate", "target_task_m": target.tolist(), "chosen": doc["chosen"],
@@ -109,7 +106,7 @@ def run_demo(out: str | Path, *, jobs: int | None = None,
             f"{all(rep['strings_equal'].values())} ({time.perf_counter() - t:.1f} s)")
 
         t = time.perf_counter()
-        write_report_html(lib, out / "report.html")
+        lib.report().write_html(out / "report.html")
         res.files["dataset report (HTML)"] = str(out / "report.html")
         structure_figure(lib, DEMO_SOURCE, DEMO_CHANNEL, out / "fig1_structure.png")
         res.files["Fig. 1 structure of 02_06 right elbow"] = str(out / "fig1_structure.png")

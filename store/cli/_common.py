@@ -4,26 +4,50 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import os
+import re
 import sys
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
 import click
-import numpy as np
 
 from analysis import MotionLibError
 
 
-class _Group(click.Group):
-    """A group whose commands turn library errors into one line and exit code 1."""
+def cli_message(error: MotionLibError, command: click.Command) -> str:
+    """The error's message with each parameter it names (``error.params``) written as the
+    command's option (``stature`` -> ``--stature``, ``skip_frames`` -> ``--skip-frames``)."""
+    text = str(error)
+    for name in getattr(error, "params", ()):
+        opts = [o for p in command.params if p.name == name and isinstance(p, click.Option)
+                for o in p.opts if o.startswith("--")]
+        if opts:
+            text = re.sub(rf"(?<![\w-]){re.escape(name)}(?![\w-])", max(opts, key=len), text)
+    return text
+
+
+class _Command(click.Command):
+    """A command that turns library errors into one line and exit code 1."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
         except MotionLibError as e:
+            raise click.ClickException(cli_message(e, self)) from e
+
+
+class _Group(click.Group):
+    """A group whose commands (and sub-groups) are :class:`_Command` s."""
+
+    command_class = _Command
+    group_class = type
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except MotionLibError as e:  # raised by the group itself, not by a command
             raise click.ClickException(str(e)) from e
 
 
@@ -49,27 +73,16 @@ def lib_option(f: Callable) -> Callable:
     )(f)
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {str(k): _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.ndarray):
-        return _jsonable(value.tolist())
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, float) and not np.isfinite(value):
-        return None
-    return value
-
-
 def echo_json(value: Any) -> None:
-    click.echo(json.dumps(_jsonable(value), indent=2, allow_nan=False))
+    """``value`` as indented JSON (the library's one encoder: numpy to Python, NaN to null)."""
+    from ..library import to_json
+
+    click.echo(to_json(value, indent=2))
 
 
 def echo_csv(rows: Iterable[dict[str, Any]]) -> None:
+    from ..library import to_json
+
     rows = list(rows)
     if not rows:
         return
@@ -77,7 +90,7 @@ def echo_csv(rows: Iterable[dict[str, Any]]) -> None:
     writer = csv.DictWriter(buf, fieldnames=list(rows[0].keys()), extrasaction="ignore")
     writer.writeheader()
     for row in rows:
-        writer.writerow({k: (json.dumps(_jsonable(v)) if isinstance(v, (dict, list)) else v)
+        writer.writerow({k: (to_json(v) if isinstance(v, (dict, list)) else v)
                          for k, v in row.items()})
     click.echo(buf.getvalue(), nl=False)
 
@@ -101,6 +114,35 @@ def output_options(f: Callable) -> Callable:
     f = click.option("--json", "fmt", flag_value="json", help="Print JSON.")(f)
     f = click.option("--table", "fmt", flag_value="table", default=True, hidden=True)(f)
     return f
+
+
+def open_library(lib: Path, *, read_only: bool = False, write_if_possible: bool = False) -> Any:
+    """The library at ``lib`` as a :class:`store.Library`, telling the user what opening did.
+
+    ``write_if_possible`` opens it for writing when the directory is writable, else
+    read-only (``simulate`` stores its result only where it may).
+    """
+    from .._api import Library
+
+    if write_if_possible:
+        read_only = not os.access(lib, os.W_OK)
+    library = Library.open(lib, read_only=read_only)
+    if library.migrated:
+        note(f"applied migrations {', '.join(library.migrated)} to {library.path}")
+    if library.removed_orphans:
+        note(f"removed {len(library.removed_orphans)} frames file(s) left by an interrupted run")
+    return library
+
+
+def emit(fmt: str, doc: Any, rows: list[dict[str, Any]]) -> bool:
+    """Print ``doc`` as JSON or ``rows`` as CSV when ``fmt`` asks; False for the text table."""
+    if fmt == "json":
+        echo_json(doc)
+    elif fmt == "csv":
+        echo_csv(rows)
+    else:
+        return False
+    return True
 
 
 def note(message: str) -> None:

@@ -13,20 +13,17 @@ from pathlib import Path
 
 import click
 
-from analysis import SMSRParams
-
-from ._common import echo_csv, echo_json, echo_table, is_tty, lib_option, main, note, output_options
-
-
-def _open(lib: Path, *, read_only: bool = False):
-    from .._api import Library
-
-    library = Library.open(lib, read_only=read_only)
-    if library.migrated:
-        note(f"applied migrations {', '.join(library.migrated)} to {library.path}")
-    if library.removed_orphans:
-        note(f"removed {len(library.removed_orphans)} frames file(s) left by an interrupted run")
-    return library
+from ._common import (
+    echo_json,
+    echo_table,
+    emit,
+    is_tty,
+    lib_option,
+    main,
+    note,
+    open_library,
+    output_options,
+)
 
 
 class _Progress:
@@ -170,14 +167,14 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
 
     Example: motionlib ingest ../shared/data/cmu/bvh --metadata ../shared/data/cmu/trials.csv
     """
-    from ..ingest import collect_paths, ingest
+    from ..ingest import collect_paths
 
-    with _open(lib) as library:
+    with open_library(lib) as library:
         files, _ = collect_paths(paths, exclude=[metadata] if metadata else [])
         progress = _Progress(len(files), "file")
         try:
-            result = ingest(library, paths, metadata=metadata, jobs=jobs, units=units,
-                            up=up.upper() if up else None, on_progress=progress)
+            result = library.ingest(paths, metadata=metadata, jobs=jobs, units=units,
+                                    up=up.upper() if up else None, on_progress=progress)
         finally:
             progress.close()
         motions = library.refs(result.motions)
@@ -220,19 +217,12 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
 
     Example: motionlib analyze --eps-time 0.2
     """
-    from ..ingest import analyze
-
-    with _open(lib) as library:
-        _, cur, cur_pos = library.param_set()
-        params = SMSRParams(eps_slope=cur.eps_slope if eps_slope is None else eps_slope,
-                            eps_time=cur.eps_time if eps_time is None else eps_time,
-                            eps_dx=cur.eps_dx if eps_dx is None else eps_dx)
-        n = library.counts()["motions"]
-        progress = _Progress(n, "motion")
+    with open_library(lib) as library:
+        progress = _Progress(library.counts()["motions"], "motion")
         try:
-            report = analyze(library, params, jobs=jobs, on_progress=progress,
-                             eps_dx_position_m=cur_pos if eps_dx_position_m is None
-                             else eps_dx_position_m)
+            report = library.analyze(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx,
+                                     eps_dx_position_m=eps_dx_position_m, jobs=jobs,
+                                     on_progress=progress)
         finally:
             progress.close()
     if as_json:
@@ -262,18 +252,14 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
 
     Example: motionlib ls --json
     """
-    with _open(lib, read_only=True) as library:
+    with open_library(lib, read_only=True) as library:
         rows = library.list_motions(include_superseded=include_superseded, where=where,
                                     param_set=param_set)
         labels = library.display_ids([r["id"] for r in rows])
     for r in rows:
         r["ingested_at"] = str(r["ingested_at"])
         r["duration_s"] = round(float(r["duration_s"]), 4)
-    if fmt == "json":
-        echo_json(rows)
-    elif fmt == "csv":
-        echo_csv(rows)
-    else:
+    if not emit(fmt, rows, rows):
         echo_table([{**{k: ("" if v is None else v) for k, v in r.items()}, "motion": label,
                      "duration_s": f"{r['duration_s']:.2f}", "fps": f"{r['fps']:g}"}
                     for r, label in zip(rows, labels)], _LS_COLUMNS)
@@ -293,7 +279,7 @@ def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
 
     Example: motionlib show 02_06 --json
     """
-    with _open(lib, read_only=True) as library:
+    with open_library(lib, read_only=True) as library:
         doc = library.show(ref, param_set)
     if as_json:
         echo_json(doc)
@@ -326,7 +312,7 @@ def export_cmd(ref: str, lib: Path, out: Path) -> None:
 
     Example: motionlib export 02_06 -o 02_06.bvh
     """
-    with _open(lib, read_only=True) as library:
+    with open_library(lib, read_only=True) as library:
         mid = library.resolve(ref)
         path = library.export(mid, out)
         info = library.motion_info(mid)

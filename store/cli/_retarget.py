@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ._common import default_lib, echo_json, main, note
+from ._common import default_lib, echo_json, main, note, open_library
 from ._search import plot
 
 _TRIPLE = click.Tuple([float, float, float])
@@ -53,12 +53,28 @@ def retarget_cmd(ctx: click.Context, ref: str, target, offset, frame: str, effec
 
     Example: motionlib retarget 02_06.bvh --offset 0 0 0.3 -o up.bvh --json
     """
-    from ..simulate import retarget_motion
+    from analysis import MotionLibError, NotFound
 
-    report = retarget_motion(ref, target=target, offset=offset, frame=frame, effector=effector,
-                             support=support, mode=mode, rom_file=rom_file, lib=lib,
-                             store=_lib_given(ctx), output=output, skip_frames=skip_frames,
-                             margin_deg=rom_margin)
+    from ..library import CATALOG
+
+    options = {"target": target, "offset": offset, "frame": frame, "effector": effector,
+               "support": support, "mode": mode, "rom_file": rom_file}
+    store = _lib_given(ctx)
+    if Path(ref).is_file():
+        from ..simulate import retarget_file
+
+        if store:
+            raise MotionLibError("storing a variant needs a library source: give a library ID "
+                                 "(the file is not in the library)")
+        report = retarget_file(ref, skip_frames=skip_frames, output=output, margin_deg=rom_margin,
+                               **options).report
+    else:
+        if not (lib / CATALOG).exists():
+            raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
+                           "(give a motion file, or --lib DIR with a library ID)")
+        with open_library(lib, read_only=not store) as library:
+            report = library.retarget(ref, store=store, output=output, rom_margin_deg=rom_margin,
+                                      **options).report
     if as_json:
         echo_json(report)
         return

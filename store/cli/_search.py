@@ -10,16 +10,16 @@ from pathlib import Path
 
 import click
 
-from ._common import echo_csv, echo_json, echo_table, lib_option, main, note, output_options
-
-
-def _open(lib: Path):
-    from .._api import Library
-
-    library = Library.open(lib)
-    if library.migrated:
-        note(f"applied migrations {', '.join(library.migrated)} to {library.path}")
-    return library
+from ._common import (
+    echo_json,
+    echo_table,
+    emit,
+    lib_option,
+    main,
+    note,
+    open_library,
+    output_options,
+)
 
 
 def _short(s: str, n: int = 40) -> str:
@@ -47,20 +47,13 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
 
     Example: motionlib search 'all *UpLeg.Xrotation ~ "UDU" and category = "walk"' --json
     """
-    from ..search import search, search_rows
-
-    with _open(lib) as library:
-        table = search(library, query, limit=limit or None, param_set=param_set,
-                       current_only=not all_versions)
-        rows = search_rows(table)
+    with open_library(lib) as library:
+        hits = library.search(query, limit=limit or None, param_set=param_set,
+                              all_versions=all_versions)
         # what a person types, for the table: the bare name where unique, else name@version
-        labels = library.display_ids([r["id"] for r in rows])
-    total = int(table.schema.metadata[b"total_matches"])
-    if fmt == "json":
-        echo_json(rows)
-        return
-    if fmt == "csv":
-        echo_csv(rows)
+        labels = library.display_ids([h.id for h in hits])
+    rows, total = [h.as_dict() for h in hits], hits.total
+    if emit(fmt, rows, rows):
         return
     note(f"{total} motion(s) matched" + (f", showing {len(rows)}" if len(rows) < total else ""))
     echo_table([{"id": r["id"], "motion": label, "score": f"{r['score']:.3f}",
@@ -76,12 +69,12 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
               help="Channel name or glob of the reference's channels to compare.")
 @click.option("--limit", type=click.IntRange(min=0), default=20, show_default=True,
               help="Maximum number of motions (0: all).")
-@click.option("--json", "as_json", is_flag=True, help="Print JSON.")
+@output_options
 @click.option("--groups", is_flag=True,
               help="Also group the reference and the results by structure (average linkage).")
 @click.option("--threshold", type=click.FloatRange(0, 1), default=0.3, show_default=True,
               help="Distance at which --groups cuts the clustering.")
-def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, groups: bool,
+def similar_cmd(ref: str, lib: Path, channels: str, limit: int, fmt: str, groups: bool,
                 threshold: float) -> None:
     """Motions ranked by structural distance to REF.
 
@@ -91,22 +84,21 @@ def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, g
 
     Example: motionlib similar 02_06 --channels 'Right*' --limit 5 --groups
     """
-    from ..search import similar, structure_groups
+    from ..search import structure_groups
 
-    with _open(lib) as library:
-        table = similar(library, ref, channels=channels, limit=limit or None)
-        rows = [{k: v for k, v in r.items() if k != "ref"} for r in table.to_pylist()]
+    with open_library(lib) as library:
+        near = library.similar(ref, channels=channels, limit=limit or None)
+        rows = [n.as_dict() for n in near]
         labels = library.display_ids([r["id"] for r in rows])
-        reference = library.ref(library.resolve(ref))
+        reference = near.reference
         clusters = None
         if groups:
             refs = [reference["id"]] + [r["id"] for r in rows]
             clusters = structure_groups(library, refs, channels=channels, threshold=threshold) \
                 if len(refs) > 1 else []
             shown = dict(zip(refs, [library.display_ids([reference["id"]])[0], *labels]))
-    if as_json:
-        echo_json({"reference": reference, "channels": channels, "results": rows,
-                   **({"groups": clusters} if clusters is not None else {})})
+    if emit(fmt, {"reference": reference, "channels": channels, "results": rows,
+                  **({"groups": clusters} if clusters is not None else {})}, rows):
         return
     echo_table([{"id": r["id"], "motion": label, "distance": f"{r['distance']:.3f}",
                  "compared": r["n_compared"], "missing": r["n_missing"],
@@ -129,13 +121,10 @@ def report_cmd(lib: Path, output: Path | None, as_json: bool, param_set: int | N
 
     Example: motionlib report -o report.html
     """
-    from ..report import report, write_report_html
-
-    with _open(lib) as library:
-        doc = report(library, param_set=param_set)
+    with open_library(lib) as library:
+        doc = library.report(param_set=param_set)
     if output is not None or not as_json:
-        path = output or Path("report.html")
-        write_report_html(None, path, doc=doc)
+        path = doc.write_html(output or Path("report.html"))
         note(f"wrote {path} ({doc['motions']} motions, {doc['hours']:.2f} h)")
     if as_json:
         echo_json(doc)
@@ -158,7 +147,7 @@ def plot_structure_cmd(ref: str, channel: str, output: Path, lib: Path) -> None:
     """
     from ..report import structure_figure
 
-    with _open(lib) as library:
+    with open_library(lib) as library:
         info = structure_figure(library, ref, channel, output)
     note(f"wrote {output}: {info['title']}")
 
@@ -184,7 +173,7 @@ def plot_variant_cmd(ref: str, channel: str, output: Path, source: str | None, t
     """
     from ..report import variant_figure
 
-    with _open(lib) as library:
+    with open_library(lib) as library:
         info = variant_figure(library, ref, channel, output, source=source,
                               time_scale=time_scale, value_shift=value_shift)
     same = "same structure" if info["same_structure"] else "structure changed"

@@ -2,32 +2,11 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import click
 
-from ._common import echo_csv, echo_json, echo_table, lib_option, main, note, output_options
-
-
-def _open(lib: Path, *, write: bool):
-    """Open the library for writing when asked and possible, else read-only."""
-    from .._api import Library
-
-    if write and os.access(lib, os.W_OK):
-        return Library.open(lib)
-    return Library.open(lib, read_only=True)
-
-
-def _machine_output(doc: dict, fmt: str, rows: list[dict]) -> bool:
-    """Print ``doc`` as JSON or ``rows`` as CSV when asked; False for the text table."""
-    if fmt == "json":
-        echo_json(doc)
-    elif fmt == "csv":
-        echo_csv(rows)
-    else:
-        return False
-    return True
+from ._common import echo_table, emit, lib_option, main, note, open_library, output_options
 
 
 def _fmt(v, digits: int = 3) -> str:
@@ -61,13 +40,12 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, o
 
     Example: motionlib simulate --target 0.45 -0.2 1.1 -o reach.bvh
     """
-    from ..simulate import simulate
-
-    with _open(lib, write=not no_store) as library:
-        sim = simulate(library, target, effector=effector, where=where, like=like, stature=stature,
-                       top=top, output=output, store=None if not no_store else False, blend=blend)
+    with open_library(lib, read_only=no_store, write_if_possible=not no_store) as library:
+        sim = library.simulate(target, effector=effector, where=where, like=like, stature=stature,
+                               top=top, output=output, store=False if no_store else None,
+                               blend=blend)
     doc = sim.as_dict()
-    if _machine_output(doc, fmt, doc["ranking"]):
+    if emit(fmt, doc, doc["ranking"]):
         return
     echo_table([{"rank": i + 1, "id": r["id"], "motion": r["name"], "distance_m": _fmt(r["distance_m"]),
                  "normalised_by": r["normalised_by"], "distance_term": _fmt(r["distance_term"]),
@@ -119,11 +97,9 @@ def validate_cmd(where, effector, top, blend, lib, fmt) -> None:
 
     Example: motionlib validate --where 'description ~ "walk"'
     """
-    from ..simulate import validate
-
-    with _open(lib, write=False) as library:
-        doc = validate(library, where, effector=effector, top=top, blend=blend)
-    if _machine_output(doc, fmt, doc["rows"]):
+    with open_library(lib, read_only=True) as library:
+        doc = library.validate(where, effector=effector, top=top, blend=blend).as_dict()
+    if emit(fmt, doc, doc["rows"]):
         return
     echo_table(validation_table(doc["rows"]))
     s = doc["summary"]
@@ -161,8 +137,3 @@ def validation_table(rows: list[dict]) -> list[dict]:
              "blend": "yes" if r.get("blend_used") else "no",
              "blend_rms": _fmt(r.get("blend_rms_deg"), 2),
              "blend_path_cm": _fmt(r.get("blend_path_cm"), 1)} for r in rows]
-
-
-# ---------------------------------------------------------------------------
-# `motionlib demo` (issue 7) is written here by the lead, below this line.
-# ---------------------------------------------------------------------------

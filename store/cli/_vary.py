@@ -14,7 +14,7 @@ import click
 
 from analysis import MotionLibError, SMSRParams
 
-from ._common import echo_json, echo_table, lib_option, main, note
+from ._common import echo_json, echo_table, lib_option, main, note, open_library
 
 
 def _load(ref: str, lib: Path, skip_frames: str,
@@ -171,9 +171,7 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
            "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed,
            "channels": list(patterns) or ["all rotation channels"]}
     if add and written:
-        from .._api import Library
-
-        with Library.open(lib) as library:
+        with open_library(lib) as library:
             for row, (variant, ok, _) in zip(rows, results):
                 if ok:
                     row["variant"] = library.ref(library.add_variant(

@@ -57,7 +57,8 @@ def resolve_skip_frames(motion: Motion, skip: str | int) -> tuple[int, str | Non
             try:
                 skip = int(skip)
             except ValueError:
-                raise MotionLibError(f"--skip-frames must be a number or 'auto', got {skip!r}") from None
+                raise MotionLibError(f"skip_frames must be a number or 'auto', got {skip!r}",
+                                     params=("skip_frames",)) from None
         else:
             n = leading_tpose_frames(motion)
             if n:
@@ -65,7 +66,7 @@ def resolve_skip_frames(motion: Motion, skip: str | int) -> tuple[int, str | Non
                            "BVH converter (use --skip-frames 0 to keep it)")
             return 0, None
     if skip < 0:
-        raise MotionLibError(f"--skip-frames must be >= 0, got {skip}")
+        raise MotionLibError(f"skip_frames must be >= 0, got {skip}", params=("skip_frames",))
     if skip >= motion.n_frames - 1:
         raise MotionLibError(f"{motion.source}: cannot skip {skip} of {motion.n_frames} frames "
                              "(SMSR needs at least 2)")

@@ -42,8 +42,9 @@ def _plain(value: Any) -> Any:
     return str(value)
 
 
-def to_json(value: Any) -> str:
-    return json.dumps(_plain(value), allow_nan=False)
+def to_json(value: Any, *, indent: int | None = None) -> str:
+    """JSON text of ``value`` (see :func:`_plain`); the one encoder of the catalog and the CLI."""
+    return json.dumps(_plain(value), allow_nan=False, indent=indent)
 
 
 def _utcnow() -> datetime:

@@ -8,9 +8,10 @@
 
 from ._plots import plot_structure, plot_variant, structure_figure, variant_figure
 from ._plots_retarget import draw_retarget_figure, retarget_figure, six_targets
-from ._report import render_report_html, report, write_report_html
+from ._report import Report, render_report_html, report, write_report_html
 
 __all__ = [
+    "Report",
     "draw_retarget_figure",
     "plot_structure",
     "plot_variant",

@@ -416,3 +416,16 @@ def write_report_html(lib: Any, path: str | Path, *, param_set: int | None = Non
     doc = doc if doc is not None else report(lib, param_set=param_set)
     Path(path).write_text(render_report_html(doc), encoding="utf-8")
     return doc
+
+
+class Report(dict):
+    """The numbers describing a library (:func:`report`'s document), with its HTML page.
+
+    A ``dict`` (``rep["motions"]``, ``rep["symbols"]``, ...) that can write itself.
+    """
+
+    def write_html(self, path: str | Path, *, title: str = "motionlib library report") -> Path:
+        """Write the self-contained HTML report to ``path``; returns the path."""
+        path = Path(path)
+        path.write_text(render_report_html(dict(self), title=title), encoding="utf-8")
+        return path

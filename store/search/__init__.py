@@ -6,11 +6,14 @@
   index, :func:`similar` (edit distance between structure strings) and
   :func:`structure_groups`.
 * ``_matrix``: the string-id matrix the engine evaluates boolean queries on.
+* ``_results``: :class:`Match` / :class:`Neighbour` records (what :class:`store.Library`
+  returns; the functions return Arrow tables).
 
 See docs/search.md.
 """
 
 from ._query import compile_filter, compile_query, parse
+from ._results import Match, Matches, Neighbour, Neighbours
 from ._search import (
     ensure_search_index,
     ensure_views,
@@ -22,6 +25,10 @@ from ._search import (
 )
 
 __all__ = [
+    "Match",
+    "Matches",
+    "Neighbour",
+    "Neighbours",
     "compile_filter",
     "compile_query",
     "ensure_search_index",

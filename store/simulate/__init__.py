@@ -11,7 +11,7 @@
 See docs/simulate.md.
 """
 
-from ._retarget import retarget_motion, world_target
+from ._retarget import Retargeted, retarget_file, retarget_source, retarget_stored, world_target
 from ._retrieval import (
     Candidate,
     EffectorIndex,
@@ -23,15 +23,17 @@ from ._retrieval import (
     rank_full_scan,
 )
 from ._simulate import NoFeasibleCandidate, Simulation, simulate
-from ._source import Source, load_source
-from ._validate import validate
+from ._source import Source, load_source, source_from_file, source_from_library
+from ._validate import Validation, validate
 
 __all__ = [
     "Candidate",
     "EffectorIndex",
     "NoFeasibleCandidate",
+    "Retargeted",
     "Simulation",
     "Source",
+    "Validation",
     "allowed_ids",
     "build_index",
     "library_fingerprint",
@@ -39,8 +41,12 @@ __all__ = [
     "open_index",
     "rank",
     "rank_full_scan",
-    "retarget_motion",
+    "retarget_file",
+    "retarget_source",
+    "retarget_stored",
     "simulate",
+    "source_from_file",
+    "source_from_library",
     "validate",
     "world_target",
 ]

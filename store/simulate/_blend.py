@@ -265,7 +265,7 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
     import retarget
 
     if k < 2:
-        raise QueryError(f"--blend needs K >= 2 samples, got {k}")
+        raise QueryError(f"blend needs K >= 2 samples, got {k}", params=("blend",))
     opts = dict(mom_options or {})
     params = opts.get("params", DEFAULT_PARAMS)
     channels = list(base_report.get("constrained_channels") or [])

@@ -1,24 +1,32 @@
-"""Glue of ``motionlib retarget``: load a motion, run MoM, write the BVH, store a variant.
+"""One motion retargeted to a new effector target: load it, run MoM, write it, store it.
 
 The algorithm is :func:`retarget.mom` (arrays in, arrays out); this module only
-resolves the source (a motion file or a library ID), turns the user's target (task
-frame or world axes, absolute or an offset, metres) into world file units, gathers
-the library's channel ranges for the ROM of channels without an anatomical limit,
-writes the output and, with a library, stores it as a variant of its source.
+resolves the source (a motion file, or a motion of an open library), turns the user's
+target (task frame or world axes, absolute or an offset, metres) into world file
+units, gathers the library's channel ranges for the ROM of channels without an
+anatomical limit, writes the output and, in a library, stores it as a variant of its
+source.  :meth:`store.Library.retarget` is the door for library motions,
+:func:`retarget_file` for a file outside any library.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from analysis import MotionLibError, RetargetError
 
-from ._source import Source
+from ._source import Source, source_from_file, source_from_library
 from ._source import load_source as _load_source
+
+if TYPE_CHECKING:
+    from retarget import Motion
+
+    from ..library import Catalog
 
 #: Library motions sampled for the percentile ROM of channels without an anatomical
 #: limit, and the frame stride within each (percentiles need no more).
@@ -33,39 +41,67 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto") 
     return _load_source(ref, lib, skip_frames=skip_frames, require_skeleton=True)
 
 
-def library_samples(lib: Path, motion: Any, exclude: int | None = None) -> dict[str, np.ndarray]:
+@dataclass(frozen=True, eq=False)
+class Retargeted:
+    """A motion adapted by MoM to a new effector target.
+
+    Attributes
+    ----------
+    motion : retarget.Motion
+        The adapted motion (the source's skeleton, frame rate and units).
+    report : dict
+        MoM's verification report (hand error, ROM, balance, strings kept, solver)
+        plus ``source``, ``target_task_m``, ``frame``, ``notes``, ``rom_source``,
+        ``variant`` (``{"id", "name"}`` when stored, else None) and timings.
+    """
+
+    motion: Motion
+    report: dict[str, Any]
+
+    def save(self, path: str | Path) -> Path:
+        """Write the motion as BVH to ``path`` (parents created); returns the path."""
+        from ..formats import bvh
+
+        path = Path(path)
+        if path.suffix.lower() != ".bvh":
+            raise MotionLibError(f"{path}: retarget writes BVH; use a .bvh file name")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        bvh.save(self.motion, path)
+        return path
+
+
+def library_samples(lib: Catalog, motion: Any, exclude: int | None = None) -> dict[str, np.ndarray]:
     """Pooled values of each of ``motion``'s channels over the library's motions with the
     same channel layout (for the percentile ROM)."""
-    from ..library import Catalog
-
     names = motion.channel_names
     pools: dict[str, list[np.ndarray]] = {n: [] for n in names}
-    with Catalog.open(lib, read_only=True) as library:
-        count = 0
-        for row in library.list_motions():
-            if count >= ROM_SAMPLE_MOTIONS:
-                break
-            mid = int(row["id"])
-            if mid == exclude or row.get("n_channels") != len(names):
-                continue
-            other = library.load_motion(mid)
-            if other.channel_names != names:
-                continue
-            count += 1
-            for c, n in enumerate(names):
-                pools[n].append(other.values[::ROM_SAMPLE_STRIDE, c])
+    count = 0
+    for row in lib.list_motions():
+        if count >= ROM_SAMPLE_MOTIONS:
+            break
+        mid = int(row["id"])
+        if mid == exclude or row.get("n_channels") != len(names):
+            continue
+        other = lib.load_motion(mid)
+        if other.channel_names != names:
+            continue
+        count += 1
+        for c, n in enumerate(names):
+            pools[n].append(other.values[::ROM_SAMPLE_STRIDE, c])
     return {n: np.concatenate(v) for n, v in pools.items() if v}
 
 
 def world_target(motion: Any, effector: str, *, target: tuple[float, float, float] | None,
                  offset: tuple[float, float, float] | None, frame: str) -> dict[str, Any]:
-    """The target in world file units from ``--target``/``--offset`` (metres)."""
+    """The target in world file units from ``target`` or ``offset`` (metres)."""
     from retarget import forward_kinematics, task_frame
 
     if (target is None) == (offset is None):
-        raise MotionLibError("give exactly one of --target X Y Z or --offset DX DY DZ (metres)")
+        raise MotionLibError("give exactly one of target X Y Z or offset DX DY DZ (metres)",
+                             params=("target", "offset"))
     if frame not in FRAMES:
-        raise MotionLibError(f"--frame must be one of {', '.join(FRAMES)}, got {frame!r}")
+        raise MotionLibError(f"frame must be one of {', '.join(FRAMES)}, got {frame!r}",
+                             params=("frame",))
     pose = forward_kinematics(motion.skeleton, motion.values)
     final_world = pose.position(effector)[-1]
     unit = float(motion.unit_m)
@@ -85,28 +121,43 @@ def world_target(motion: Any, effector: str, *, target: tuple[float, float, floa
             "given": {"target" if target is not None else "offset": vec.tolist()}}
 
 
-def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = None,
+def retarget_source(src: Source, *, target: tuple[float, float, float] | None = None,
                     offset: tuple[float, float, float] | None = None, frame: str = "task",
                     effector: str | None = None, support: str = "auto", mode: str = "support",
-                    rom_file: Path | None = None, lib: Path | None = None, store: bool = False,
-                    output: Path | None = None, skip_frames: str | int = "auto",
-                    margin_deg: float = 20.0) -> dict[str, Any]:
-    """Run MoM on a motion file or library motion and write/store the result.
+                    rom_file: Path | None = None, margin_deg: float = 20.0,
+                    samples: dict[str, np.ndarray] | None = None) -> Retargeted:
+    """Run MoM on a loaded motion.
 
-    Returns the verification report of :func:`retarget.mom` plus ``target_task_m``,
-    ``output`` and ``variant`` (``{"id", "name"}`` of the stored variant, or None).  Raises :class:`analysis.RetargetError` for an
-    infeasible target (with the closest reachable point, world and task frame).
+    Parameters
+    ----------
+    src : Source
+        The motion (with a skeleton) and where it came from.
+    target, offset : (float, float, float), optional
+        Exactly one: the new effector target, or the target relative to the recorded
+        final effector position, metres, in ``frame``.
+    frame : {"task", "world"}
+        Task frame (X forward, Y left, Z up from the support toe) or the file's axes.
+    effector : str, optional
+        Joint or End Site (default: the right hand).
+    support, mode : str
+        MoM's support joint (``"auto"``: the foot that moves least) and mode.
+    rom_file : Path, optional
+        CSV ``channel,lower_deg,upper_deg`` overriding the ROM table.
+    margin_deg : float
+        Widening of the percentile range of channels without an anatomical limit.
+    samples : dict, optional
+        Library values per channel for those percentiles (else the motion's own).
+
+    Raises
+    ------
+    RetargetError
+        An infeasible target, with the closest reachable point (world and task frame).
     """
     from retarget import find_effector, mom, rom_limits
 
-    t0 = time.perf_counter()
-    src = load_source(ref, lib, skip_frames=skip_frames)
     motion = src.motion
     eff = find_effector(motion.skeleton, effector or "right_hand")
     goal = world_target(motion, eff, target=target, offset=offset, frame=frame)
-    samples = None
-    if lib is not None and src.motion_id is not None:
-        samples = library_samples(lib, motion, exclude=src.motion_id)
     rom = rom_limits(motion, samples=samples, overrides=rom_file, margin_deg=margin_deg)
     try:
         result = mom(motion, goal["target_world"], effector=eff, support=support, mode=mode, rom=rom)
@@ -131,28 +182,53 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
                             "rom.csv (AAOS 1965 / NASA-STD-3000) + " +
                             ("library percentiles" if samples else "the motion's own percentiles")
                             + f" widened by {margin_deg:g} deg")
+    return Retargeted(motion=result.motion, report=report)
+
+
+def _write(r: Retargeted, output: str | Path | None) -> None:
     if output is not None:
-        from ..formats import bvh
+        r.report["output"] = str(r.save(output))
+    r.report["variant"] = None
 
-        output = Path(output)
-        if output.suffix.lower() != ".bvh":
-            raise MotionLibError(f"{output}: retarget writes BVH; use a .bvh file name")
-        output.parent.mkdir(parents=True, exist_ok=True)
-        bvh.save(result.motion, output)
-        report["output"] = str(output)
-    report["variant"] = None
+
+def _timed(r: Retargeted, t0: float) -> Retargeted:
+    mom_s = r.report["time_s"]
+    r.report["time_s"] = time.perf_counter() - t0
+    r.report["mom_time_s"] = mom_s
+    return r
+
+
+def retarget_file(path: str | Path, *, skip_frames: str | int = "auto",
+                  output: str | Path | None = None, **options: Any) -> Retargeted:
+    """Retarget a motion file outside any library (converter T-pose dropped, units guessed).
+
+    ``options`` are those of :func:`retarget_source`; ``output`` a BVH path to write.
+    """
+    t0 = time.perf_counter()
+    src = source_from_file(Path(path), skip_frames=skip_frames, require_skeleton=True)
+    r = retarget_source(src, **options)
+    _write(r, output)
+    return _timed(r, t0)
+
+
+def retarget_stored(lib: Catalog, ref: str | int, *, store: bool = False,
+                    output: str | Path | None = None, **options: Any) -> Retargeted:
+    """Retarget a motion of the open library ``lib``; see :meth:`store.Library.retarget`.
+
+    The ROM percentiles pool the library's motions with the same channels; with
+    ``store`` the result is stored as a variant of its source (``lib`` writable).
+    """
+    t0 = time.perf_counter()
+    src = source_from_library(lib, ref, require_skeleton=True)
+    samples = library_samples(lib, src.motion, exclude=src.motion_id)
+    r = retarget_source(src, samples=samples, **options)
+    _write(r, output)
     if store:
-        if src.motion_id is None:
-            raise MotionLibError("storing a variant needs a library source: give a library ID "
-                                 "(the file is not in the library)")
         from ..ingest import add_variant
-        from ..library import Catalog
 
-        with Catalog.open(lib) as library:
-            vid = add_variant(
-                library, src.motion_id, result.motion, "mom", target=report["target_world_m"],
-                params=report["params"], report={k: v for k, v in report.items() if k != "given"})
-            report["variant"] = library.ref(vid)
-    report["time_s"] = time.perf_counter() - t0
-    report["mom_time_s"] = result.report["time_s"]
-    return report
+        report = r.report
+        vid = add_variant(lib, src.motion_id, r.motion, "mom", target=report["target_world_m"],
+                          params=report["params"],
+                          report={k: v for k, v in report.items() if k != "given"})
+        report["variant"] = lib.ref(vid)
+    return _timed(r, t0)

@@ -317,7 +317,7 @@ def rank(index: EffectorIndex, target: Iterable[float], *, effector: str | None 
     """
     e = _check_target(target)
     if top < 1:
-        raise QueryError(f"--top must be at least 1, got {top}")
+        raise QueryError(f"top must be at least 1, got {top}", params=("top",))
     name = index.resolve_effector(effector)
     lo, hi = index.span(name)
     ids = index.motion_ids[lo:hi]

@@ -155,7 +155,8 @@ def like_reference(lib: Any, like: str, index: EffectorIndex | None = None,
         if pos < ids.size and ids[pos] == ref_id:
             joint = index.joint(lo + pos)
     if motion.skeleton is None:
-        raise QueryError(f"--like {like}: the motion has no skeleton, so it has no effector chain")
+        raise QueryError(f"like {like}: the motion has no skeleton, so it has no effector chain",
+                         params=("like",))
     if joint is None:
         from retarget._body import find_effector
 
@@ -170,7 +171,8 @@ def like_reference(lib: Any, like: str, index: EffectorIndex | None = None,
     strings = dict(rows)
     names = [n for n in names if n in strings]
     if not names:
-        raise QueryError(f"--like {like}: no stored structure for its effector chain ({joint})")
+        raise QueryError(f"like {like}: no stored structure for its effector chain ({joint})",
+                         params=("like",))
     return {"id": ref_id, "name": motion_name(lib, ref_id), "joint": joint, "channels": names,
             "strings": [strings[n] for n in names]}
 
@@ -371,11 +373,13 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
     """
     target = np.asarray(list(target_task_m), dtype=np.float64)
     if target.shape != (3,) or not np.all(np.isfinite(target)):
-        raise QueryError(f"--target must be 3 finite numbers in metres, got {list(target_task_m)!r}")
+        raise QueryError(f"target must be 3 finite numbers in metres, got {list(target_task_m)!r}",
+                         params=("target",))
     if stature is not None and not (np.isfinite(stature) and 0.3 < stature < 3.0):
-        raise QueryError(f"--stature must be a body height in metres (0.3-3), got {stature!r}")
+        raise QueryError(f"stature must be a body height in metres (0.3-3), got {stature!r}",
+                         params=("stature",))
     if blend is not None and blend < 2:
-        raise QueryError(f"--blend needs K >= 2 samples, got {blend}")
+        raise QueryError(f"blend needs K >= 2 samples, got {blend}", params=("blend",))
     t0 = time.perf_counter()
     status = "given"
     if index is None:

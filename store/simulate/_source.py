@@ -35,6 +35,9 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
                 require_skeleton: bool = True) -> Source:
     """A motion file (units guessed, converter T-pose dropped) or a library motion by ID.
 
+    Opens the library at ``lib`` read-only for an ID; with a library already open use
+    :func:`source_from_library`.
+
     Raises
     ------
     NotFound
@@ -42,33 +45,47 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
     RetargetError
         ``require_skeleton`` and the motion is a bare angle table.
     """
-    from retarget import with_units
+    path = Path(ref)
+    if path.is_file():
+        return source_from_file(path, skip_frames=skip_frames, require_skeleton=require_skeleton)
+    from ..library import CATALOG, Catalog
 
+    if lib is None or not (Path(lib) / CATALOG).exists():
+        raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
+                       "(give a motion file, or a library with that ID)")
+    with Catalog.open(lib, read_only=True) as library:
+        return source_from_library(library, ref, require_skeleton=require_skeleton)
+
+
+def source_from_file(path: Path, *, skip_frames: str | int = "auto",
+                     require_skeleton: bool = True) -> Source:
+    """A motion file, its converter T-pose dropped and its units guessed."""
+    from ..formats import load
     from ..ingest import resolve_skip_frames
 
     notes: list[str] = []
-    params, pos_m = DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M
-    path = Path(ref)
-    if path.is_file():
-        from ..formats import load
+    motion = load(path)
+    n, msg = resolve_skip_frames(motion, skip_frames)
+    if msg:
+        notes.append(msg)
+    motion = motion.drop_frames(n)
+    return _finish(motion, str(path), None, notes, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M,
+                   require_skeleton)
 
-        motion = load(path)
-        n, msg = resolve_skip_frames(motion, skip_frames)
-        if msg:
-            notes.append(msg)
-        motion = motion.drop_frames(n)
-        origin, motion_id = str(path), None
-    else:
-        from ..library import CATALOG, Catalog
 
-        if lib is None or not (Path(lib) / CATALOG).exists():
-            raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
-                           "(give a motion file, or --lib DIR with a library ID)")
-        with Catalog.open(lib, read_only=True) as library:
-            motion_id = library.resolve(ref)
-            motion = library.load_motion(motion_id)
-            _, params, pos_m = library.param_set()
-            origin = f"{library.path}:{library.display_ids([motion_id])[0]}"
+def source_from_library(lib: Any, ref: str | int, *, require_skeleton: bool = True) -> Source:
+    """A motion of the open library ``lib`` (a :class:`~store.library.Catalog`), by reference."""
+    motion_id = lib.resolve(ref)
+    motion = lib.load_motion(motion_id)
+    _, params, pos_m = lib.param_set()
+    origin = f"{lib.path}:{lib.display_ids([motion_id])[0]}"
+    return _finish(motion, origin, motion_id, [], params, pos_m, require_skeleton)
+
+
+def _finish(motion: Any, origin: str, motion_id: int | None, notes: list[str],
+            params: SMSRParams, pos_m: float, require_skeleton: bool) -> Source:
+    from retarget import with_units
+
     if require_skeleton and motion.skeleton is None:
         raise RetargetError(f"{origin}: MoM needs a skeleton (BVH or ASF/AMC), this motion has none")
     if motion.skeleton is not None and (motion.unit_m is None or motion.up_axis is None):

@@ -221,6 +221,27 @@ def _put(row: dict[str, Any], predictor: str, e: Errors | None) -> None:
         row[key] = v
 
 
+@dataclass(frozen=True)
+class Validation:
+    """Result of leave-one-out validation (:func:`validate`).
+
+    Attributes
+    ----------
+    rows : list of dict
+        One row per hidden motion: ``id``, ``name``, the sample each predictor used and
+        the four errors of each (docs/simulate.md).
+    summary : dict
+        Counts (simulated, failure kinds, blend used) and the paired means and winners.
+    """
+
+    rows: list[dict[str, Any]]
+    summary: dict[str, Any]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The ``validate --json`` document."""
+        return {"rows": self.rows, "summary": self.summary}
+
+
 def validate(lib: Any, where: str | None = None, *, effector: str | None = None, top: int | None = None,
              stature: float | None = None, mom_options: dict | None = None,
              blend: int = DEFAULT_BLEND_K) -> dict[str, Any]:
@@ -247,7 +268,7 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
     from retarget import task_frame
 
     if blend < 2:
-        raise QueryError(f"--blend needs K >= 2 samples, got {blend}")
+        raise QueryError(f"blend needs K >= 2 samples, got {blend}", params=("blend",))
     index, _ = open_index(lib)
     name = index.resolve_effector(effector)
     rows_idx = index.rows_of(name)
