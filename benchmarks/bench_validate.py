@@ -92,6 +92,7 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=None)
     ap.add_argument("--blend", type=int, default=4)
     ap.add_argument("--only", default=None, help="run one group")
+    ap.add_argument("--scope", default="motion", choices=("motion", "channel"))
     args = ap.parse_args()
     from store._library import Library
     from store._validate import validate
@@ -107,7 +108,7 @@ def main() -> None:
                 if args.only and name != args.only:
                     continue
                 t0 = time.perf_counter()
-                doc = validate(lib, where, blend=args.blend)
+                doc = validate(lib, where, blend=args.blend, blend_scope=args.scope)
                 wall = time.perf_counter() - t0
                 s = doc["summary"]
                 p = s["paired"]

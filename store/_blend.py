@@ -44,6 +44,9 @@ DEFAULT_BLEND_K = 4
 #: Fractions of the predicted change tried on a channel whose blended trajectory would
 #: change its string or leave the range of motion (0 = the base's own trajectory).
 _SHRINK = (1.0, 0.5, 0.25, 0.125, 0.0)
+#: Which samples a channel is fitted from: those sharing every constrained channel's
+#: string, or those sharing that channel's.
+SCOPES = ("motion", "channel")
 #: ROM excess that counts as none (degrees; as in MoM's verification).
 _ROM_TOL_DEG = 1e-6
 
@@ -77,13 +80,16 @@ class Blend:
     residuals: dict = field(default_factory=dict)
     shrunk: dict = field(default_factory=dict)
     scanned: int = 0
+    channels_blended: tuple[str, ...] = ()
+    scope: str = "motion"
     motion: Any = None
     report: dict | None = None
     blended: Any = None
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "k": self.k, "used": self.used, "reason": self.reason, "channels": list(self.channels),
+            "k": self.k, "scope": self.scope, "used": self.used, "reason": self.reason,
+            "channels": list(self.channels), "channels_blended": list(self.channels_blended),
             "samples": self.samples, "kernel": "gaussian exp(-d^2 / (2 h^2)), h = largest sample distance",
             "bandwidth_m": self.bandwidth_m, "fit_rank": self.fit_rank, "residuals": self.residuals,
             "shrunk_channels": self.shrunk, "candidates_checked": self.scanned,
@@ -177,6 +183,28 @@ def _rom_ok(x: np.ndarray, lo: float, hi: float) -> bool:
     return bool(np.all(x >= lo - _ROM_TOL_DEG) and np.all(x <= hi + _ROM_TOL_DEG))
 
 
+def _apply(base_motion: Any, ch: Any, c: int, base_vec: np.ndarray, pred: np.ndarray, rom: Any,
+           params: SMSRParams) -> tuple[np.ndarray, float]:
+    """Column ``c`` by Eq. 1 with the predicted boundary points, and the fraction of the change kept.
+
+    The full prediction first; when the blended channel would re-analyse to another
+    string or leave the base's range of motion, the change is halved (down to 1/8, then
+    none: the base's own trajectory).
+    """
+    t = base_motion.times
+    for alpha in _SHRINK[:-1]:
+        vec = base_vec + alpha * (pred - base_vec)
+        try:
+            tau, beta = split_boundary_vector(vec, len(ch.string), float(t[0]), float(t[-1]))
+            new = generalize_trajectory(base_motion.values[:, c], t, ch, tau, beta)
+            again = structure_from_trajectory(new, t, params=params, name=ch.name)
+        except AnalysisError:
+            continue  # phases out of order or a segment shorter than eps_time
+        if again.string == ch.string and _rom_ok(new, rom.lower[c], rom.upper[c]):
+            return new, alpha
+    return base_motion.values[:, c].copy(), 0.0
+
+
 def blend_values(samples: list[tuple[Candidate, Any, Any]], target: np.ndarray, channels: list[str],
                  params: SMSRParams = DEFAULT_PARAMS) -> tuple[np.ndarray, dict[str, Any]]:
     """The base's frames with its constrained channels' boundary points moved to the fit.
@@ -215,22 +243,10 @@ def blend_values(samples: list[tuple[Candidate, Any, Any]], target: np.ndarray, 
         base_vec, pred = Y[0, sl], fit.prediction[sl]
         c = cols[channels.index(ch.name)]
         predicted[ch.name] = split_boundary_vector(pred, len(ch.string), float(t[0]), float(t[-1]))
-        for alpha in _SHRINK:
-            if alpha == 0.0:
-                shrunk[ch.name] = 0.0
-                break
-            vec = base_vec + alpha * (pred - base_vec)
-            try:
-                tau, beta = split_boundary_vector(vec, len(ch.string), float(t[0]), float(t[-1]))
-                new = generalize_trajectory(base_motion.values[:, c], t, ch, tau, beta)
-                again = structure_from_trajectory(new, t, params=params, name=ch.name)
-            except AnalysisError:
-                continue  # phases out of order or a segment shorter than eps_time
-            if again.string == ch.string and _rom_ok(new, rom.lower[c], rom.upper[c]):
-                values[:, c] = new
-                if alpha < 1.0:
-                    shrunk[ch.name] = alpha
-                break
+        new, alpha = _apply(base_motion, ch, c, base_vec, pred, rom, params)
+        values[:, c] = new
+        if alpha < 1.0:
+            shrunk[ch.name] = alpha
     span = float(t[-1] - t[0])
     res = fit.residuals
     per = []
@@ -256,21 +272,35 @@ def blend_values(samples: list[tuple[Candidate, Any, Any]], target: np.ndarray, 
 
 def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, base_report: dict,
                     target_task_m: np.ndarray, k: int, *, allowed: np.ndarray | None = None,
-                    exclude: list[int] | tuple = (), mom_options: dict | None = None) -> Blend:
+                    exclude: list[int] | tuple = (), mom_options: dict | None = None,
+                    scope: str = "motion") -> Blend:
     """Blend + MoM from ``base`` (which plain MoM adapted, with ``base_report``).
 
-    Never raises for an infeasible blend: the returned :class:`Blend` says why it fell
-    back (``used`` False).
+    ``scope``: ``"motion"`` (the samples share every constrained channel's string) or
+    ``"channel"`` (:func:`blend_per_channel`).  Never raises for an infeasible blend:
+    the returned :class:`Blend` says why it fell back (``used`` False).
     """
-    import retarget
-
     if k < 2:
         raise QueryError(f"--blend needs K >= 2 samples, got {k}")
+    if scope not in SCOPES:
+        raise QueryError(f"--blend-scope must be one of {', '.join(SCOPES)}, got {scope!r}")
     opts = dict(mom_options or {})
     params = opts.get("params", DEFAULT_PARAMS)
     channels = list(base_report.get("constrained_channels") or [])
     if not channels:
-        return Blend(k, False, "MoM reported no constrained channel", ())
+        return Blend(k, False, "MoM reported no constrained channel", (), scope=scope)
+    if scope == "channel":
+        values, info = blend_per_channel(lib, index, base, base_motion, channels,
+                                         np.asarray(target_task_m, dtype=np.float64), k,
+                                         allowed=allowed, exclude=exclude, params=params)
+        common = {"samples": info.get("samples", []), "residuals": info.get("residuals", {}),
+                  "shrunk": info.get("shrunk", {}), "scanned": info.get("checked", 0),
+                  "channels_blended": tuple(info.get("channels_blended", ())), "scope": scope}
+        if values is None:
+            why = info.get("reason") or (f"no constrained channel has {k} samples sharing its string "
+                                         f"({len(channels)} channels)")
+            return Blend(k, False, f"{why}: plain nearest-sample MoM", tuple(channels), **common)
+        return _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common)
     samples, checked = sharing_samples(lib, index, base, base_motion, channels, target_task_m, k,
                                        allowed=allowed, exclude=exclude, params=params)
     rows = [{"id": c.motion_id, "name": _name(lib, c.motion_id), "distance_m": c.distance_m,
@@ -284,7 +314,16 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
     for r, wgt, per in zip(rows, info["weights"], info["per_sample"]):
         r.update(weight=float(wgt), **per)
     common = {"samples": rows, "bandwidth_m": info["bandwidth_m"], "fit_rank": info["rank"],
-              "residuals": info["residuals"], "shrunk": info["shrunk"], "scanned": checked}
+              "residuals": info["residuals"], "shrunk": info["shrunk"], "scanned": checked,
+              "channels_blended": tuple(n for n in channels if info["shrunk"].get(n, 1.0) > 0)}
+    return _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common)
+
+
+def _adapt_blended(base: Candidate, base_motion: Any, values: np.ndarray, target_task_m: np.ndarray,
+                   opts: dict, k: int, channels: list[str], common: dict) -> Blend:
+    """MoM on the blended frames; a refusal falls back with the reason."""
+    import retarget
+
     blended = base_motion.with_values(values, name=f"{base_motion.name}+blend")
     try:
         frame = retarget.task_frame(blended)
@@ -302,3 +341,112 @@ def _name(lib: Any, motion_id: int) -> str:
     from ._simulate import motion_name
 
     return motion_name(lib, motion_id)
+
+
+# --------------------------------------------------------------------------- per-channel scope
+
+def _stored_per_channel(lib: Any, strings: dict[str, str], params: SMSRParams) -> dict[str, np.ndarray] | None:
+    """Channel -> ids whose stored string on it equals ``strings[channel]`` (None: other parameters)."""
+    try:
+        pid, lib_params = lib.current_param_set()
+    except (AttributeError, AnalysisError):
+        return None
+    if lib_params != params:
+        return None
+    rows = lib.con.execute(
+        "WITH ref AS (SELECT unnest(?::VARCHAR[]) AS name, unnest(?::VARCHAR[]) AS string) "
+        "SELECT cn.name, list(DISTINCT s.motion_id ORDER BY s.motion_id) FROM structures s "
+        "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
+        "JOIN ref ON ref.name = cn.name AND ref.string = st.string WHERE s.param_set_id = ? "
+        "GROUP BY cn.name", [list(strings), list(strings.values()), pid]).fetchall()
+    out = {n: np.zeros(0, dtype=np.int64) for n in strings}
+    out.update({n: np.asarray(ids, dtype=np.int64) for n, ids in rows})
+    return out
+
+
+def blend_per_channel(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, channels: list[str],
+                      target: np.ndarray, k: int, *, allowed: np.ndarray | None = None,
+                      exclude: list[int] | tuple = (), params: SMSRParams = DEFAULT_PARAMS,
+                      ) -> tuple[np.ndarray | None, dict[str, Any]]:
+    """Blend each constrained channel from the K nearest samples sharing *its* string.
+
+    The relaxed scope (``--blend-scope channel``): real takes of one task seldom agree
+    on every channel's string, but many agree on some.  Each channel is fitted as in
+    :func:`blend_values` from the base and the K-1 nearest other samples whose string on
+    that channel equals the base's; a channel with fewer keeps the base's trajectory.
+    The stored strings select the samples (so the library must have been analysed with
+    MoM's parameters); each selected sample's strings are recomputed from its frames.
+
+    Returns
+    -------
+    values : ndarray or None
+        The blended frames (None when no channel could be blended).
+    info : dict
+    """
+    from retarget import rom_limits
+
+    cols = _columns(base_motion, channels)
+    base_struct = _strings(base_motion, cols, params)
+    want = {ch.name: ch.string for ch in base_struct.channels}
+    stored = _stored_per_channel(lib, want, params)
+    if stored is None:
+        return None, {"reason": "the library's strings were computed with other parameters than MoM's"}
+    skip = np.asarray(sorted({int(m) for m in exclude} | {base.motion_id}), dtype=np.int64)
+    allow = None if allowed is None else np.asarray(allowed, dtype=np.int64)
+    chosen: dict[str, list[Candidate]] = {}
+    for name, ids in stored.items():
+        if allow is not None:
+            ids = np.intersect1d(ids, allow)
+        ids = np.setdiff1d(ids, skip)
+        chosen[name] = (rank(index, target, effector=base.effector, allowed=ids, top=k - 1)
+                        if ids.size >= k - 1 else [])
+    structs: dict[int, Any] = {}
+    by_id = {c.motion_id: c for cs in chosen.values() for c in cs}
+    by_id[base.motion_id] = base
+    for c in by_id.values():
+        if c.motion_id == base.motion_id:
+            continue
+        motion = lib.load_motion(c.motion_id)
+        try:
+            structs[c.motion_id] = _strings(motion, _columns(motion, channels), params)
+        except QueryError:
+            structs[c.motion_id] = None
+    rom = rom_limits(base_motion)
+    t = base_motion.times
+    span = float(t[-1] - t[0])
+    values = base_motion.values.copy()
+    blended, kept, shrunk, res_v, res_t, used = [], [], {}, [], [], {}
+    for ch, c in zip(base_struct.channels, cols):
+        others = [s for s in chosen[ch.name] if structs.get(s.motion_id) is not None
+                  and structs[s.motion_id][ch.name].string == ch.string]
+        if len(others) < k - 1:
+            kept.append(ch.name)
+            continue
+        group = [(base, ch)] + [(s, structs[s.motion_id][ch.name]) for s in others]
+        x = np.asarray([s.final_task_m for s, _ in group], dtype=np.float64)
+        w, _h = kernel_weights(np.sqrt(((x - target) ** 2).sum(axis=1)))
+        Y = np.vstack([boundary_vector(g.boundary_times, g.boundary_values,
+                                       reference_values=ch.boundary_values, period=360.0) for _, g in group])
+        fit = local_linear_fit(x, Y, target, w)
+        new, alpha = _apply(base_motion, ch, c, Y[0], fit.prediction, rom, params)
+        values[:, c] = new
+        if alpha < 1.0:
+            shrunk[ch.name] = alpha
+        if alpha > 0.0:
+            blended.append(ch.name)
+        m = len(ch.string) - 1
+        res_t.append(fit.residuals[:, :m].ravel() * span)
+        res_v.append(fit.residuals[:, m:].ravel())
+        for s, _ in group:
+            used[s.motion_id] = used.get(s.motion_id, 0) + 1
+    rv = np.concatenate(res_v) if res_v else np.zeros(0)
+    rt = np.concatenate(res_t) if res_t else np.zeros(0)
+    info = {
+        "channels_blended": blended, "channels_kept": kept, "shrunk": shrunk,
+        "samples": [{"id": mid, "name": _name(lib, mid), "distance_m": by_id[mid].distance_m, "channels": n}
+                    for mid, n in sorted(used.items(), key=lambda kv: (-kv[1], by_id[kv[0]].distance_m))],
+        "residuals": {"values_rms_deg": float(np.sqrt(np.mean(rv ** 2))) if rv.size else None,
+                      "times_rms_s": float(np.sqrt(np.mean(rt ** 2))) if rt.size else None},
+        "checked": len(structs),
+    }
+    return (values if blended else None), info

@@ -335,7 +335,7 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
              where: str | None = None, like: str | None = None, stature: float | None = None,
              top: int = 5, output: str | Path | None = None, store: bool | None = None,
              index: EffectorIndex | None = None, mom_options: dict | None = None,
-             blend: int | None = None) -> Simulation:
+             blend: int | None = None, blend_scope: str = "motion") -> Simulation:
     """Memory-based simulation of a reach to ``target_task_m``.
 
     Parameters
@@ -364,6 +364,8 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         K of blend + MoM (:mod:`store._blend`): the boundary points of the K nearest
         samples sharing the adapted sample's structure, fitted as a locally weighted
         linear function of the target, drive the motion MoM adapts.  None: plain MoM.
+    blend_scope : {"motion", "channel"}
+        Samples sharing every constrained channel's string, or each channel's own.
 
     Returns
     -------
@@ -396,7 +398,7 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         from ._blend import blend_and_adapt
 
         blended = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
-                                  allowed=allowed, mom_options=mom_options)
+                                  allowed=allowed, mom_options=mom_options, scope=blend_scope)
     motion_out = blended.motion if blended is not None and blended.used else result.motion
     report = blended.report if blended is not None and blended.used else dict(result.report)
     out_path = None

@@ -223,7 +223,7 @@ def _put(row: dict[str, Any], predictor: str, e: Errors | None) -> None:
 
 def validate(lib: Any, where: str | None = None, *, effector: str | None = None, top: int | None = None,
              stature: float | None = None, mom_options: dict | None = None,
-             blend: int = DEFAULT_BLEND_K) -> dict[str, Any]:
+             blend: int = DEFAULT_BLEND_K, blend_scope: str = "motion") -> dict[str, Any]:
     """Leave-one-out validation over the motions matching ``where``.
 
     Parameters
@@ -238,6 +238,8 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         group, so a hidden motion goes without a prediction only when MoM refuses all).
     blend : int
         K of blend + MoM.
+    blend_scope : {"motion", "channel"}
+        Which samples share the structure (:func:`store._blend.blend_and_adapt`).
 
     Returns
     -------
@@ -296,7 +298,8 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
                        mom_mode=result.report.get("mode"), hand_error_m=result.report.get("hand_error_m"),
                        mom_attempts=len(attempts))
             b = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
-                                allowed=group_ids, exclude=[mid], mom_options=mom_options)
+                                allowed=group_ids, exclude=[mid], mom_options=mom_options,
+                                scope=blend_scope)
             row.update(blend_used=b.used, blend_reason=b.reason, blend=b.as_dict())
             if b.used:
                 blended = compare(b.motion, effector_path_task_m(b.motion, chosen.joint, task_frame(b.blended)),

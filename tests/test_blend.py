@@ -325,3 +325,31 @@ def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
             assert set(s["winner"][m].split("=")) == {p for p in PREDICTORS
                                                       if s["means"][p][m] <= best + 1e-9 * max(1, abs(best))}
         assert s["blend_used"] == sum(r["blend_used"] for r in rows) > 0
+
+
+def test_channel_scope_equals_motion_scope_when_every_string_is_shared(family) -> None:
+    """In the family every channel's string is shared, so fitting each channel from the
+    samples sharing its own string picks the same samples and gives the same frames."""
+    from store._blend import blend_per_channel, blend_values, sharing_samples
+    from store._library import Library
+    from store._retrieval import allowed_ids, open_index, rank
+
+    with Library.open(family, read_only=True) as lib:
+        index, _ = open_index(lib)
+        finals = _finals(lib)
+        base_id = lib.resolve("lift_v0")
+        target = finals[base_id] + np.array([0.03, 0.0, 0.02])
+        base = next(c for c in rank(index, finals[base_id], top=10) if c.motion_id == base_id)
+        base_motion = lib.load_motion(base_id)
+        channels = [f"{j}.{a}rotation" for j in ("Spine1", "RightShoulder", "RightForeArm") for a in "ZYX"]
+        allowed = allowed_ids(lib, 'description ~ "vary lift"')
+        samples, _ = sharing_samples(lib, index, base, base_motion, channels, target, 3, allowed=allowed)
+        whole, _ = blend_values(samples, target, channels)
+        per, info = blend_per_channel(lib, index, base, base_motion, channels, target, 3, allowed=allowed)
+        assert info["channels_kept"] == []
+        assert np.allclose(per, whole, atol=1e-9)
+        assert {s["id"] for s in info["samples"]} == {c.motion_id for c, _, _ in samples}
+        # asking for more samples than share a string keeps every channel as the base's
+        none, info = blend_per_channel(lib, index, base, base_motion, channels, target, len(finals) + 1,
+                                       allowed=allowed)
+        assert none is None and len(info["channels_kept"]) == len(channels)

@@ -48,12 +48,15 @@ def _fmt(v, digits: int = 3) -> str:
 @click.option("--blend", type=click.IntRange(min=2), default=None, metavar="K",
               help="Blend + MoM: fit the boundary points of the K nearest samples sharing the "
                    "structure to the target (fallback: plain MoM, said why).")
+@click.option("--blend-scope", type=click.Choice(["motion", "channel"]), default="motion", show_default=True,
+              help="Samples must share every constrained channel's string (motion) or each channel's own (channel).")
 @click.option("--no-store", is_flag=True, help="Do not store the result as a variant.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Output motion file (.bvh, .csv, .parquet).")
 @lib_option
 @output_options
-def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, output, lib, fmt) -> None:
+def simulate_cmd(target, effector, where, like, stature, top, blend, blend_scope, no_store, output, lib,
+                 fmt) -> None:
     """Simulate a motion for a new target: nearest stored sample, adapted by MoM.
 
     Candidates are the library's recorded motions matching --where that have the
@@ -65,7 +68,8 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, o
 
     with _open(lib, write=not no_store) as library:
         sim = simulate(library, target, effector=effector, where=where, like=like, stature=stature,
-                       top=top, output=output, store=None if not no_store else False, blend=blend)
+                       top=top, output=output, store=None if not no_store else False, blend=blend,
+                       blend_scope=blend_scope)
     doc = sim.as_dict()
     if _machine_output(doc, fmt, doc["ranking"]):
         return
@@ -107,9 +111,11 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, o
               help="Candidates MoM may try per hidden motion (default: every other member).")
 @click.option("--blend", type=click.IntRange(min=2), default=4, show_default=True, metavar="K",
               help="Samples of blend + MoM.")
+@click.option("--blend-scope", type=click.Choice(["motion", "channel"]), default="motion", show_default=True,
+              help="Samples must share every constrained channel's string (motion) or each channel's own (channel).")
 @lib_option
 @output_options
-def validate_cmd(where, effector, top, blend, lib, fmt) -> None:
+def validate_cmd(where, effector, top, blend, blend_scope, lib, fmt) -> None:
     """Leave-one-out validation of memory-based simulation on a group of motions.
 
     Each motion is hidden, its final effector position simulated from the others,
@@ -122,7 +128,7 @@ def validate_cmd(where, effector, top, blend, lib, fmt) -> None:
     from store._validate import validate
 
     with _open(lib, write=False) as library:
-        doc = validate(library, where, effector=effector, top=top, blend=blend)
+        doc = validate(library, where, effector=effector, top=top, blend=blend, blend_scope=blend_scope)
     if _machine_output(doc, fmt, doc["rows"]):
         return
     echo_table(validation_table(doc["rows"]))
