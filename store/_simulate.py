@@ -35,6 +35,8 @@ class Attempt:
     time_s: float = 0.0
     #: Distance from the target to the closest point MoM could reach (m), when it said.
     shortfall_m: float | None = None
+    #: The kinematic base asked of MoM ("fixed-root" in the fallback pass), None: MoM's default.
+    requested_mode: str | None = None
 
     @property
     def id(self) -> int:
@@ -43,7 +45,8 @@ class Attempt:
 
     def as_dict(self) -> dict[str, Any]:
         return {"id": self.id, "name": self.name, "ok": self.ok, "reason": self.reason,
-                "time_s": self.time_s, "shortfall_m": self.shortfall_m}
+                "time_s": self.time_s, "shortfall_m": self.shortfall_m,
+                "requested_mode": self.requested_mode}
 
 
 class NoFeasibleCandidate(RetargetError):
@@ -290,8 +293,16 @@ def ranking_rows(lib: Any, cands: Iterable[Candidate]) -> list[dict]:
 
 
 def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.ndarray,
-                         mom_options: dict | None = None) -> tuple[Candidate, Any, Any, np.ndarray, list[Attempt]]:
+                         mom_options: dict | None = None, *, fixed_root_fallback: bool = False,
+                         ) -> tuple[Candidate, Any, Any, np.ndarray, list[Attempt]]:
     """Run MoM on each candidate in order until one succeeds.
+
+    With ``fixed_root_fallback``, when every candidate failed in MoM's own choice of
+    kinematic base, each is tried once more in fixed-root mode (root and legs as
+    recorded, only the effector chain moves).  *Decision*: a support-mode solution must
+    keep the legs' strings too, so a target can be infeasible there and feasible with
+    the legs left alone; the fallback result is a full MoM result (every constraint
+    verified), and its report says ``"mode": "fixed-root"``.
 
     Returns
     -------
@@ -306,27 +317,36 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
 
     mom = retarget.mom  # looked up at call time, so that tests can stand in for MoM
 
+    passes: list[dict] = [dict(mom_options or {})]
+    if fixed_root_fallback and "mode" not in passes[0]:
+        passes.append({**passes[0], "mode": "fixed-root"})
     attempts: list[Attempt] = []
-    for c in cands:
-        t0 = time.perf_counter()
-        label = motion_name(lib, c.motion_id)
-        motion = lib.load_motion(c.motion_id)
-        try:
-            frame = retarget.task_frame(motion)
-            target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
-                                      dtype=np.float64).reshape(3)
-            result = mom(motion, target_world, effector=c.joint, **(mom_options or {}))
-        except RetargetError as e:
-            closest = getattr(e, "closest_world", None)
-            shortfall = None
-            if closest is not None and motion.unit_m:
-                shortfall = float(np.linalg.norm(np.asarray(closest, dtype=np.float64).reshape(3)
-                                                 - target_world) * motion.unit_m)
-            attempts.append(Attempt(c, label, False, str(e), time.perf_counter() - t0, shortfall))
-            continue
-        attempts.append(Attempt(c, label, True, "", time.perf_counter() - t0))
-        return c, motion, result, target_world, attempts
-    reasons = "; ".join(f"{a.name} (id {a.id}): {a.reason}" for a in attempts)
+    motions: dict[int, Any] = {}
+    for opts in passes:
+        for c in cands:
+            t0 = time.perf_counter()
+            label = motion_name(lib, c.motion_id)
+            if c.motion_id not in motions:
+                motions[c.motion_id] = lib.load_motion(c.motion_id)
+            motion = motions[c.motion_id]
+            asked = opts.get("mode")
+            try:
+                frame = retarget.task_frame(motion)
+                target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
+                                          dtype=np.float64).reshape(3)
+                result = mom(motion, target_world, effector=c.joint, **opts)
+            except RetargetError as e:
+                closest = getattr(e, "closest_world", None)
+                shortfall = None
+                if closest is not None and motion.unit_m:
+                    shortfall = float(np.linalg.norm(np.asarray(closest, dtype=np.float64).reshape(3)
+                                                     - target_world) * motion.unit_m)
+                attempts.append(Attempt(c, label, False, str(e), time.perf_counter() - t0, shortfall, asked))
+                continue
+            attempts.append(Attempt(c, label, True, "", time.perf_counter() - t0, requested_mode=asked))
+            return c, motion, result, target_world, attempts
+    reasons = "; ".join(f"{a.name} (id {a.id}{', ' + a.requested_mode if a.requested_mode else ''}): {a.reason}"
+                        for a in attempts)
     raise NoFeasibleCandidate(f"no candidate could be adapted to the target ({len(attempts)} tried): {reasons}",
                               attempts)
 

@@ -290,15 +290,19 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             base_b, row["baseline_ik_error"] = None, str(e)
         pred = blended = None
         try:
-            chosen, source, result, _tw, attempts = adapt_first_feasible(lib, cands, target, mom_options)
+            chosen, source, result, _tw, attempts = adapt_first_feasible(lib, cands, target, mom_options,
+                                                                         fixed_root_fallback=True)
             frame = sample_frame if chosen.motion_id == nearest.motion_id else task_frame(source)
             pred = compare(result.motion, effector_path_task_m(result.motion, chosen.joint, frame),
                            real, real_path)
             row.update(predicted_from=lib.ref(chosen.motion_id), mode=result.report.get("mode"),
                        mom_mode=result.report.get("mode"), hand_error_m=result.report.get("hand_error_m"),
                        mom_attempts=len(attempts))
+            # the blended motion gets the kinematic base the sample was adapted with
+            opts = {**(mom_options or {}), **({"mode": attempts[-1].requested_mode}
+                                              if attempts[-1].requested_mode else {})}
             b = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
-                                allowed=group_ids, exclude=[mid], mom_options=mom_options,
+                                allowed=group_ids, exclude=[mid], mom_options=opts,
                                 scope=blend_scope)
             row.update(blend_used=b.used, blend_reason=b.reason, blend=b.as_dict())
             if b.used:
@@ -312,7 +316,8 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             row.update(predicted_from=None, mode=None, mom_mode=None, mom_error=str(e), blend_used=False,
                        blend_reason="no candidate could be adapted by MoM",
                        mom_failures=[{"id": a.id, "name": a.name, "kind": failure_kind(a.reason), "reason": a.reason,
-                                      "shortfall_m": a.shortfall_m} for a in e.attempts])
+                                      "shortfall_m": a.shortfall_m, "requested_mode": a.requested_mode}
+                                     for a in e.attempts])
             short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
             row["mom_shortfall_cm"] = 100.0 * min(short) if short else None
         _put(row, "mom", pred)

@@ -353,3 +353,71 @@ def test_channel_scope_equals_motion_scope_when_every_string_is_shared(family) -
         none, info = blend_per_channel(lib, index, base, base_motion, channels, target, len(finals) + 1,
                                        allowed=allowed)
         assert none is None and len(info["channels_kept"]) == len(channels)
+
+
+def test_cli_simulate_blend_and_validate_table(family, tmp_path) -> None:
+    import json
+
+    from click.testing import CliRunner
+
+    from store._library import Library
+    from store.cli import main
+    from store.formats import load
+
+    with Library.open(family, read_only=True) as lib:
+        finals = _finals(lib)
+        target = finals[lib.resolve("lift_v0")] + np.array([0.02, -0.03, 0.03])
+    out = tmp_path / "blend.bvh"
+    args = ["simulate", "--target", *map(str, target), "--where", 'description ~ "vary lift"', "--blend", "3",
+            "--no-store", "-o", str(out), "--lib", str(family)]
+    res = CliRunner().invoke(main, [*args, "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.stdout)
+    b = doc["blend"]
+    assert b["used"] and len(b["samples"]) == 3 and b["samples"][0]["id"] == doc["chosen"]["id"]
+    # the file as written keeps the chosen sample's strings on the blended channels
+    written = load(out)
+    with Library.open(family, read_only=True) as lib:
+        src = lib.load_motion(doc["chosen"]["id"])
+    assert _naive_strings(written, b["channels"]) == _naive_strings(src, b["channels"])
+    text = CliRunner().invoke(main, args)
+    assert text.exit_code == 0 and "blend of 3 samples" in text.output
+    val = CliRunner().invoke(main, ["validate", "--where", 'description ~ "vary lift"', "--blend", "3",
+                                    "--top", "2", "--lib", str(family)])
+    assert val.exit_code == 0, val.output
+    assert "rows every predictor simulated" in val.output and "winner" in val.output
+    bad = CliRunner().invoke(main, [*args[:-2], "--blend", "1", "--lib", str(family)])
+    assert bad.exit_code != 0 and "--blend" in bad.output
+
+
+def test_fixed_root_fallback_after_every_candidate_failed(family, monkeypatch) -> None:
+    import retarget
+    from analysis import RetargetError
+    from store._library import Library
+    from store._retrieval import open_index, rank
+    from store._simulate import NoFeasibleCandidate, adapt_first_feasible
+
+    real_mom = retarget.mom
+    calls = []
+
+    def support_fails(motion, target_world, **kw):
+        calls.append((motion.name, kw.get("mode")))
+        if kw.get("mode") != "fixed-root":
+            raise RetargetError(f"{motion.name}: needs a structure change (test)")
+        return real_mom(motion, target_world, **kw)
+
+    with Library.open(family, read_only=True) as lib:
+        index, _ = open_index(lib)
+        finals = _finals(lib)
+        target = finals[lib.resolve("lift_v0")] + np.array([0.02, 0.0, 0.02])
+        cands = rank(index, target, top=3)
+        monkeypatch.setattr(retarget, "mom", support_fails)
+        with pytest.raises(NoFeasibleCandidate, match=r"\(3 tried\)"):
+            adapt_first_feasible(lib, cands, target)
+        calls.clear()
+        chosen, _, result, _, attempts = adapt_first_feasible(lib, cands, target, fixed_root_fallback=True)
+        # every candidate in MoM's own mode first, then the first one again in fixed-root
+        assert [m for _, m in calls] == [None, None, None, "fixed-root"]
+        assert chosen.motion_id == cands[0].motion_id and result.report["mode"] == "fixed-root"
+        assert [a.requested_mode for a in attempts] == [None, None, None, "fixed-root"]
+        assert attempts[-1].as_dict()["requested_mode"] == "fixed-root" and attempts[-1].ok
