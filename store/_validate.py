@@ -158,13 +158,16 @@ PREDICTORS: dict[str, tuple[str, str, str, str]] = {
     "blend": ("blend_rms_deg", "blend_final_deg", "blend_path_cm", "blend_end_cm"),
 }
 METRICS = ("rms_deg", "final_deg", "path_cm", "end_cm")
+#: Decimals the winner is decided on (the precision the tables print).
+WINNER_DIGITS = {"rms_deg": 2, "final_deg": 2, "path_cm": 1, "end_cm": 1}
 
 
 def paired_summary(rows: list[dict]) -> dict[str, Any]:
     """Means of every predictor's errors over the rows all four simulated, and the winner per metric.
 
-    A tie (equal means, e.g. blend falling back to nearest + MoM on every row) names
-    every tied predictor, joined by ``=``.
+    The winner is decided on the means rounded to the tables' precision (0.01 deg,
+    0.1 cm): a difference below it (two hand errors of a few micrometres) is a tie, and
+    tied predictors are named together, joined by ``=``.
     """
     paired = [r for r in rows if all(r.get(k) is not None for keys in PREDICTORS.values() for k in keys)]
     means = {p: {m: (float(np.mean([r[k] for r in paired])) if paired else None)
@@ -174,8 +177,9 @@ def paired_summary(rows: list[dict]) -> dict[str, Any]:
         if not paired:
             winner[m] = None
             continue
-        best = min(means[p][m] for p in PREDICTORS)
-        winner[m] = "=".join(p for p in PREDICTORS if means[p][m] <= best + 1e-9 * max(1.0, abs(best)))
+        digits = WINNER_DIGITS[m]
+        best = min(round(means[p][m], digits) for p in PREDICTORS)
+        winner[m] = "=".join(p for p in PREDICTORS if round(means[p][m], digits) == best)
     return {"n": len(paired), "rows": [{"id": r["id"], "name": r["name"]} for r in paired], "means": means, "winner": winner,
             "blend_used": sum(bool(r.get("blend_used")) for r in paired)}
 

@@ -321,9 +321,11 @@ def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
             for m, k in zip(METRICS, keys):
                 assert s["means"][p][m] == pytest.approx(np.mean([r[k] for r in rows]))
         for m in METRICS:
-            best = min(s["means"][p][m] for p in PREDICTORS)
-            assert set(s["winner"][m].split("=")) == {p for p in PREDICTORS
-                                                      if s["means"][p][m] <= best + 1e-9 * max(1, abs(best))}
+            digits = 2 if m.endswith("deg") else 1
+            shown = {p: f"{s['means'][p][m]:.{digits}f}" for p in PREDICTORS}
+            best = min(shown.values(), key=float)
+            assert set(s["winner"][m].split("=")) == {p for p in PREDICTORS if shown[p] == best}
+        assert {"mom", "blend"} <= set(s["winner"]["end_cm"].split("="))   # both end on the target
         assert s["blend_used"] == sum(r["blend_used"] for r in rows) > 0
 
 
