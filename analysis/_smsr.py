@@ -9,7 +9,7 @@ the channel and what is wrong) and hand clean float64 arrays to the numba kernel
 from __future__ import annotations
 
 import math
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,7 +40,9 @@ class ChannelStructure:
     name : str
         Channel name (``"RightForeArm.Xrotation"``).
     string : str
-        Symbols ``U``/``D``/``S``, no two adjacent equal, length ``n >= 1``.
+        Symbols ``U``/``D``/``S``, no two adjacent equal, length ``n >= 1``; or the
+        empty string with no boundary points: the channel of a pose (a one-frame motion,
+        see :func:`pose_structure`), which has no segments.
     boundary_frames : ndarray, shape (n+1,), int64
         Boundary points as indices into the analysed array (first 0, last K).
     boundary_times : ndarray, shape (n+1,), float64
@@ -63,12 +65,12 @@ class ChannelStructure:
 
     def __post_init__(self) -> None:
         where = f"channel {self.name}"
-        if not isinstance(self.string, str) or not self.string or not set(self.string) <= SYMBOLS:
-            raise AnalysisError(f"{where}: string must be a non-empty string of U/D/S, got {self.string!r}")
+        if not isinstance(self.string, str) or not set(self.string) <= SYMBOLS:
+            raise AnalysisError(f"{where}: string must be a string of U/D/S, got {self.string!r}")
         if any(a == b for a, b in zip(self.string, self.string[1:])):
             raise AnalysisError(f"{where}: string {self.string!r} has equal adjacent symbols "
                                 "(SMSR step 4 merges them)")
-        n = len(self.string) + 1
+        n = len(self.string) + 1 if self.string else 0  # a pose's channel: no boundary points
         frames = np.array(self.boundary_frames, dtype=np.int64)
         times = np.array(self.boundary_times, dtype=np.float64)
         values = np.array(self.boundary_values, dtype=np.float64)
@@ -77,7 +79,7 @@ class ChannelStructure:
             if arr.shape != (n,):
                 raise AnalysisError(f"{where}: {label} must have shape ({n},) for string "
                                     f"{self.string!r}, got {arr.shape}")
-        if np.any(np.diff(frames) <= 0) or frames[0] < 0:
+        if n and (np.any(np.diff(frames) <= 0) or frames[0] < 0):
             raise AnalysisError(f"{where}: boundary_frames must be increasing and >= 0")
         if not (np.all(np.isfinite(times)) and np.all(np.diff(times) > 0)):
             raise AnalysisError(f"{where}: boundary_times must be finite and increasing")
@@ -122,10 +124,11 @@ def _structure_from_flat(names: tuple[str, ...], strings: str, n: np.ndarray, fr
     chans, pos, k = [], 0, 0
     for name, m, e in zip(names, n.tolist(), eps.tolist()):
         sl = slice(pos, pos + m)
+        n_symbols = max(m - 1, 0)  # m == 0: a pose's channel, no boundary points
         chans.append(ChannelStructure._trusted(
-            name, strings[k:k + m - 1], _readonly(frames[sl].copy()), _readonly(times[sl].copy()),
+            name, strings[k:k + n_symbols], _readonly(frames[sl].copy()), _readonly(times[sl].copy()),
             _readonly(values[sl].copy()), None if np.isnan(e) else e))
-        pos, k = pos + m, k + m - 1
+        pos, k = pos + m, k + n_symbols
     return MotionStructure(channels=tuple(chans), params=params)
 
 
@@ -161,7 +164,7 @@ class MotionStructure:
         """Pickle as a few flat arrays (ingest workers send structures to the writer:
         the default form, ~400 small objects per motion, cost 10 % of ingest)."""
         chans = self.channels
-        n = np.fromiter((len(c.string) + 1 for c in chans), dtype=np.int64, count=len(chans))
+        n = np.fromiter((len(c.boundary_frames) for c in chans), dtype=np.int64, count=len(chans))
         cat = (lambda attr, dt: np.concatenate([getattr(c, attr) for c in chans]).astype(dt)
                if chans else np.zeros(0, dt))
         eps = np.array([np.nan if c.eps_dx is None else c.eps_dx for c in chans], dtype=np.float64)
@@ -194,6 +197,11 @@ class MotionStructure:
     def strings(self) -> dict[str, str]:
         return {c.name: c.string for c in self.channels}
 
+    @property
+    def is_pose(self) -> bool:
+        """True for the structure of a pose (every channel without segments)."""
+        return bool(self.channels) and not any(c.string for c in self.channels)
+
     def eps_dx_of(self, key: str | int) -> float:
         """Displacement threshold of one channel (its own, else ``params.eps_dx``)."""
         ch = self[key]
@@ -205,6 +213,30 @@ class MotionStructure:
         return self.params == other.params and self.channels == other.channels
 
     __hash__ = None  # type: ignore[assignment]
+
+
+def pose_structure(names: Iterable[str], params: SMSRParams = DEFAULT_PARAMS) -> MotionStructure:
+    """The structure of a pose (a one-frame motion: a rest or calibration posture).
+
+    One sample has no slope, so SMSR finds no segment: every channel gets the empty
+    string and no boundary points.  Callers decide that a one-frame motion is a pose;
+    :func:`structures_from_motion` itself still needs two samples.
+
+    Parameters
+    ----------
+    names : iterable of str
+        Channel names, in column order.
+    params : SMSRParams
+        Recorded with the structure (they do not change it).
+
+    Returns
+    -------
+    MotionStructure
+    """
+    empty_i, empty_f = _readonly(np.zeros(0, np.int64)), _readonly(np.zeros(0, np.float64))
+    return MotionStructure(channels=tuple(
+        ChannelStructure._trusted(str(n), "", empty_i, empty_f, empty_f, None) for n in names),
+        params=_check_params(params))
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,6 +17,7 @@ from analysis import (
     MotionLibError,
     MotionStructure,
     SMSRParams,
+    pose_structure,
     structures_from_motion,
 )
 from retarget import POSITION, Motion
@@ -41,7 +42,15 @@ def channel_eps_dx(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
 
 def analyse_motion(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
                    position_eps_m: float = DEFAULT_POSITION_EPS_M) -> MotionStructure:
-    """SMSR of every channel of ``motion`` with per-kind thresholds (see :func:`channel_eps_dx`)."""
+    """SMSR of every channel of ``motion`` with per-kind thresholds (see :func:`channel_eps_dx`).
+
+    A one-frame motion is a pose: its channels have no segments (empty strings, no
+    boundary points; docs/store.md).  A motion without frames is an error.
+    """
+    if motion.n_frames == 1:
+        return pose_structure(motion.channel_names, params)
+    if motion.n_frames < 1:
+        raise MotionLibError(f"{motion.source or motion.name}: the motion has no frames")
     return structures_from_motion(
         motion.values, motion.times, names=list(motion.channel_names), params=params,
         eps_dx=channel_eps_dx(motion, params, position_eps_m),
@@ -66,9 +75,9 @@ def resolve_skip_frames(motion: Motion, skip: str | int) -> tuple[int, str | Non
             return 0, None
     if skip < 0:
         raise MotionLibError(f"--skip-frames must be >= 0, got {skip}")
-    if skip >= motion.n_frames - 1:
+    if skip >= motion.n_frames:
         raise MotionLibError(f"{motion.source}: cannot skip {skip} of {motion.n_frames} frames "
-                             "(SMSR needs at least 2)")
+                             "(at least one must remain)")
     return skip, (f"skipped {skip} leading frame{'s' if skip != 1 else ''}" if skip else None)
 
 
@@ -96,6 +105,7 @@ def structure_report(motion: Motion, structure: MotionStructure, *, file: str | 
         "fps": float(motion.fps),
         "n_frames": motion.n_frames,
         "first_frame": first,
+        "pose": motion.n_frames == 1,
         "params": structure.params.as_dict(),
         "channels": channels,
     }
@@ -119,8 +129,6 @@ def structure_of_file(path: str | Path, *, skip_frames: str | int = "auto",
         motion, unit_report = with_units(motion, units=units, up=up)
         if isinstance(unit_report, dict) and unit_report.get("summary"):
             notes.append(str(unit_report["summary"]))
-    if motion.n_frames < 2:
-        raise MotionLibError(f"{path}: SMSR needs at least 2 frames, the file has {motion.n_frames}")
     structure = analyse_motion(motion, params)
     doc = structure_report(motion, structure, file=str(path))
     doc["notes"] = notes

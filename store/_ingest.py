@@ -413,8 +413,10 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
         sub = subsample_pose(motion)
         motion, note = resolve_units(motion, options.units, options.up, sub)
         notes.append(note)
-    if motion.n_frames < 2:
-        raise MotionLibError(f"{path}: SMSR needs at least 2 frames, the file has {motion.n_frames}")
+    if motion.n_frames < 1:
+        raise MotionLibError(f"{path}: the file has no frames")
+    if motion.n_frames == 1:
+        notes.append("a pose: one frame, so its channels have no segments")
     prepared = prepare_motion(
         motion, params=options.params, param_set_id=options.param_set_id,
         eps_dx_position_m=options.eps_dx_position_m, metadata=meta, content_hash=content_hash,

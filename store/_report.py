@@ -8,6 +8,9 @@ into a lab notebook.
 
 Definitions
 -----------
+* ``motions``: current motions with at least two frames; ``poses``: current one-frame
+  motions (a rest or calibration pose), whose channels have no segments, so the string,
+  symbol and segment statistics leave their structure rows out (``structures`` too).
 * ``hours``: sum of ``motions.duration_s`` / 3600.
 * ``channels``: rows of ``channels`` of the current motions.
 * Segment durations: ``boundary_times[i+1] - boundary_times[i]`` with the symbol
@@ -85,7 +88,7 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
     Returns
     -------
     dict
-        ``motions, variants, subjects, skeletons, frames, hours, channels, params,
+        ``motions, poses, variants, subjects, skeletons, frames, hours, channels, params,
         structures, distinct_strings, symbols, joints, segment_durations, categories,
         outliers``; see the module docstring for the definitions.
     """
@@ -93,9 +96,10 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
     ps = _param_set(lib, param_set)
     ensure_views(lib)
     size = _rows(con, f"""
-        SELECT count(*), count(*) FILTER (WHERE m.origin = 'variant'),
+        SELECT count(*) FILTER (WHERE m.n_frames > 1), count(*) FILTER (WHERE m.origin = 'variant'),
                count(DISTINCT m.subject), count(DISTINCT m.skeleton_id),
-               coalesce(sum(m.n_frames), 0), coalesce(sum(m.duration_s), 0) / 3600.0
+               coalesce(sum(m.n_frames), 0), coalesce(sum(m.duration_s), 0) / 3600.0,
+               count(*) FILTER (WHERE m.n_frames = 1)
         FROM motions m WHERE {_CUR}""")[0]
     channels = _rows(con, f"SELECT count(*) FROM channels c JOIN motions m ON m.id = c.motion_id "
                           f"WHERE {_CUR}")[0][0]
@@ -115,7 +119,10 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
         for nid, sid, n in con.execute(f"SELECT name_id, string_id, count(*) FROM structures "
                                        f"WHERE param_set_id = ? {cond} GROUP BY 1, 2", [ps]).fetchall():
             counts[(nid, sid)] = counts.get((nid, sid), 0) + sign * n
-    counts = {k: v for k, v in counts.items() if v > 0}
+    # a pose's channels have the empty string (no segments): not a structure to count
+    no_segments = {int(r[0]) for r in con.execute(
+        "SELECT id FROM strings WHERE n_segments = 0").fetchall()}
+    counts = {k: v for k, v in counts.items() if v > 0 and k[1] not in no_segments}
     p_name = np.asarray([k[0] for k in counts], dtype=np.int64)
     p_sid = np.asarray([k[1] for k in counts], dtype=np.int64)
     p_n = np.asarray(list(counts.values()), dtype=np.int64)
@@ -181,7 +188,7 @@ def report(lib: Any, *, param_set: int | None = None, top: int = _TOP) -> dict:
     long_strings = _long_strings(con, ps, seg_doc.pop("_sample_clause"))
     outliers = {"long_strings": long_strings, "short_segments": short,
                 "n_below_eps_time": n_below}
-    return {"motions": int(size[0]), "variants": int(size[1]), "subjects": int(size[2]),
+    return {"motions": int(size[0]), "poses": int(size[6]), "variants": int(size[1]), "subjects": int(size[2]),
             "skeletons": int(size[3]), "frames": int(size[4]), "hours": float(size[5]),
             "channels": int(channels), "params": params, "param_set_id": ps,
             "structures": int(p_n.sum()), "distinct_strings": len(set(p_sid.tolist())),
@@ -351,9 +358,9 @@ def render_report_html(doc: dict, *, title: str = "motionlib library report") ->
     esc = html.escape
     figs = _figures(doc)
     img = lambda k: f'<img alt="{k}" src="{figs[k]}">' if k in figs else ""
-    size = _table(["motions", "variants", "subjects", "skeletons", "frames", "hours", "channels",
-                   "structure rows", "distinct strings"],
-                  [[doc["motions"], doc["variants"], doc["subjects"], doc["skeletons"], doc["frames"],
+    size = _table(["motions", "poses", "variants", "subjects", "skeletons", "frames", "hours",
+                   "channels", "structure rows", "distinct strings"],
+                  [[doc["motions"], doc["poses"], doc["variants"], doc["subjects"], doc["skeletons"], doc["frames"],
                     round(doc["hours"], 3), doc["channels"], doc["structures"],
                     doc["distinct_strings"]]])
     params = _table(["parameter", "value"], [[k, v] for k, v in doc["params"].items()])

@@ -398,7 +398,8 @@ def _stature_sql(con: Any) -> str:
 
 
 def _active_sql(con: Any) -> str:
-    """SQL condition for retrievable motions: current versions of ingested files."""
+    """SQL condition for retrievable motions: current versions of ingested files with at
+    least two frames."""
     cols = _columns(con, "motions")
     cond = []
     if "superseded_by" in cols:
@@ -407,6 +408,9 @@ def _active_sql(con: Any) -> str:
     # otherwise answer the next query for the same target with a copy of themselves
     if "origin" in cols:
         cond.append("m.origin = 'file'")
+    # a pose (one frame) is a posture, not a motion MoM could adapt to a new target
+    if "n_frames" in cols:
+        cond.append("m.n_frames > 1")
     return " AND ".join(cond) or "true"
 
 

@@ -826,10 +826,13 @@ def similar(lib: Any, ref: Any, *, channels: str = "*", limit: int | None = 20,
         ``id, name, version, ref, category, description, distance, n_compared, n_missing``,
         nearest first (the reference itself is left out).  ``distance`` is the mean over
         the reference's selected channels of ``lev(a, b) / max(|a|, |b|)``; a channel
-        missing from the other motion counts 1.
+        missing from the other motion counts 1.  Poses (one-frame motions, whose channels
+        have no segments) have no structure to compare: they are never results, and a
+        pose as ``ref`` is a :class:`~analysis.QueryError`.
     """
     con = _con(lib)
     mid = _resolve(lib, ref)
+    _refuse_poses(con, [mid])
     ps = _param_set(lib, param_set)
     state = _state(con)
     source = ensure_search_index(lib, state)
@@ -873,6 +876,7 @@ def similar(lib: Any, ref: Any, *, channels: str = "*", limit: int | None = 20,
         cur.close()
     ok = n_cmp > 0
     ok[mid] = False
+    ok[_pose_ids(con, size)] = False
     if current_only and state["superseded"]:
         ok[np.asarray(state["superseded"], dtype=np.int64)] = False
     cand = np.flatnonzero(ok)
@@ -903,6 +907,22 @@ def similar(lib: Any, ref: Any, *, channels: str = "*", limit: int | None = 20,
                        metadata={"reference": str(mid), "channels": channels,
                                  "n_reference_channels": str(n_ref)})
     return pa.table(cols, schema=schema)
+
+
+def _pose_ids(con: Any, size: int) -> np.ndarray:
+    """Ids (< ``size``) of the one-frame motions."""
+    ids = np.asarray([r[0] for r in con.execute(
+        "SELECT id FROM motions WHERE n_frames = 1 AND id < ?", [int(size)]).fetchall()],
+        dtype=np.int64)
+    return ids
+
+
+def _refuse_poses(con: Any, ids: list[int]) -> None:
+    rows = con.execute("SELECT id, name FROM motions WHERE n_frames = 1 AND id IN "
+                       "(SELECT unnest(?::BIGINT[]))", [ids]).fetchall()
+    if rows:
+        raise QueryError(f"{rows[0][1]} (id {rows[0][0]}) is a pose (one frame): its channels "
+                         "have no segments, so it has no structure to compare")
 
 
 def _lev(a: str, b: str) -> int:
@@ -937,6 +957,7 @@ def structure_groups(lib: Any, refs: list[Any], *, channels: str = "*", threshol
     ids = [_resolve(lib, r) for r in refs]
     if len(ids) < 2:
         raise QueryError("grouping needs at least two motions")
+    _refuse_poses(con, ids)
     sel = Selector(channels)
     op = "GLOB" if sel.is_glob else "="
     rows = con.execute(

@@ -41,8 +41,10 @@ def cmu_bvh_files() -> list[Path]:
 
 @pytest.fixture(scope="session")
 def all_bvh_files() -> list[Path]:
-    """Every BVH in tests/data: 23 CMU trials and 8 quirk files."""
-    files = sorted(_require(SHARED_DATA).rglob("*.bvh"))
+    """Every public BVH in tests/data: 23 CMU trials and 8 quirk files (not the files cut
+    down from them in ``derived/``)."""
+    files = sorted(p for p in _require(SHARED_DATA).rglob("*.bvh")
+                   if "derived" not in p.relative_to(SHARED_DATA).parts)
     assert len(files) == 31
     return files
 
@@ -72,7 +74,7 @@ def _audit(event: str, args: tuple) -> None:
 sys.addaudithook(_audit)
 
 
-def pytest_sessionfinish(session, exitstatus):  # noqa: ARG001 (pytest hook signature)
+def pytest_sessionfinish(session, exitstatus):
     if _outside_reads:
         session.exitstatus = 1
         print(f"\nERROR: the tests read {len(_outside_reads)} file(s) outside the checkout, "

@@ -83,7 +83,7 @@ def test_show_by_id_and_by_name(lib, ls_rows) -> None:
     by_id = _run("show", str(r["id"]), "--json", lib=lib[0])
     assert by_name == by_id
     _has(by_name, {"id": int, "name": str, "file": str, "fps": float, "n_frames": int,
-                   "first_frame": int, "params": dict, "param_set": int, "channels": list,
+                   "first_frame": int, "pose": bool, "params": dict, "param_set": int, "channels": list,
                    "effectors": dict, "notes": list, "variant_of": type(None)})
     assert (by_name["id"], by_name["name"]) == (r["id"], "02_06")
     for c in by_name["channels"]:
@@ -111,7 +111,7 @@ def test_search_similar_report_join_on_ids(lib, ls_rows) -> None:
     assert sorted(m["id"] for m in members) == sorted(ids.values())
     assert all(ids[m["name"]] == m["id"] for m in members)
     rep = _run("report", "--json", "-o", str(lib[0].parent / "r.html"), lib=lib[0])
-    _has(rep, {"motions": int, "variants": int, "frames": int, "hours": float,
+    _has(rep, {"motions": int, "poses": int, "variants": int, "frames": int, "hours": float,
                "param_set_id": int, "params": dict, "outliers": dict})
     assert "id" not in rep["params"]
     for o in rep["outliers"]["long_strings"] + rep["outliers"]["short_segments"]:

@@ -136,7 +136,8 @@ def report_cmd(lib: Path, output: Path | None, as_json: bool, param_set: int | N
     if output is not None or not as_json:
         path = output or Path("report.html")
         write_report_html(None, path, doc=doc)
-        note(f"wrote {path} ({doc['motions']} motions, {doc['hours']:.2f} h)")
+        poses = f", {doc['poses']} pose(s)" if doc["poses"] else ""
+        note(f"wrote {path} ({doc['motions']} motions{poses}, {doc['hours']:.2f} h)")
     if as_json:
         echo_json(doc)
 

@@ -37,6 +37,8 @@ def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None
                   eps_slope: float, eps_time: float, eps_dx: float) -> None:
     """Print each channel's SMSR string for one motion file.
 
+    A one-frame file is a pose: it is reported as such (its channels have no segments).
+
     Example: motionlib structure 02_06.bvh --json
     """
     params = SMSRParams(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx)
@@ -47,6 +49,11 @@ def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None
         return
     for n in notes:
         note(n)
+    if doc["pose"]:
+        # one frame has no slope: nothing to segment, and that is not an error
+        click.echo(f"{doc['file']}: a pose (1 frame, {len(doc['channels'])} channels): "
+                   "no channel has segments")
+        return
     click.echo(f"{doc['file']}: {doc['n_frames']} frames at {doc['fps']:g} fps "
                f"(first analysed frame {doc['first_frame']})")
     rows = [{"channel": c["name"], "kind": c["kind"], "segments": len(c["string"]),
