@@ -31,6 +31,7 @@ from ._smsr import (
     structures_from_motion,
     validate_trajectory,
 )
+from ._variability import LocalFit, kernel_weights, local_linear_fit
 from ._vary import Variant, vary
 
 __all__ = [
@@ -42,6 +43,7 @@ __all__ = [
     "AnalysisError",
     "ChannelStructure",
     "LibraryLocked",
+    "LocalFit",
     "MotionLibError",
     "MotionStructure",
     "NotFound",
@@ -57,6 +59,8 @@ __all__ = [
     "check_boundary_points",
     "generalize_motion",
     "generalize_trajectory",
+    "kernel_weights",
+    "local_linear_fit",
     "pose_structure",
     "reachable_final_interval",
     "smsr_steps",
