@@ -41,6 +41,8 @@ import pyarrow.parquet as pq
 
 from analysis import SchemaError
 
+from ._checkpoint import checkpoint
+
 FRAMES_DIR = "frames"
 TMP_PREFIX = ".tmp-"
 
@@ -154,6 +156,7 @@ def write_batch(lib_path: Path, tables: Sequence[pa.Table]) -> str:
         os.close(fd)
     os.replace(tmp, directory / name)
     _fsync_dir(directory)
+    checkpoint("frames-written")
     return name
 
 

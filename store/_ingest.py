@@ -40,6 +40,7 @@ from analysis import (
 from retarget import Channel, Motion
 
 from ._analyse import analyse_motion, resolve_skip_frames
+from ._checkpoint import checkpoint
 from ._library import Library
 
 if TYPE_CHECKING:
@@ -434,6 +435,7 @@ def _init_worker(options: IngestOptions, known: frozenset[str], lib_path: Path) 
 
 
 def _work(path: Path) -> tuple[str, Path, Any, int]:
+    checkpoint("prepare")
     try:
         status, value = prepare_file(path, _STATE["options"], _STATE["known"])
     except MotionLibError as e:

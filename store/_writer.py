@@ -21,6 +21,7 @@ import pyarrow as pa
 from analysis import MotionLibError
 
 from . import _frames
+from ._checkpoint import checkpoint
 from ._library import _MOTION_COLUMNS, Library, _utcnow, skeleton_to_json, to_json
 
 if TYPE_CHECKING:
@@ -287,6 +288,7 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
         _insert(con, "variants", var)
         for old, new in superseded:
             con.execute("UPDATE motions SET superseded_by = ? WHERE id = ?", [new, old])
+        checkpoint("commit")
         con.execute("COMMIT")
     except BaseException:
         try:
@@ -302,6 +304,7 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
     caches["string"].update(str_ids)
     caches["version"].update(versions)
     caches["path"].update(paths)
+    checkpoint("committed")
     return mids
 
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import multiprocessing as mp
 import os
-import random
 import shutil
 import signal
 import subprocess
@@ -18,6 +17,7 @@ import pytest
 from click.testing import CliRunner
 
 from analysis import LibraryLocked, NotFound
+from store._checkpoint import MARKER_ENV, PAUSE_ENV
 from store._frames import FrameReader, frames_dir
 from store._ingest import ingest, read_metadata
 from store._library import Library
@@ -208,62 +208,105 @@ def test_second_writer_gets_library_in_use(tmp_path, samples_dir):
         _check_consistent(lib)
 
 
-def _ingest_child(lib_dir: Path, files: list[str], conn) -> None:
+def _ingest_child(lib_dir: Path, files: list[str], jobs: int, pause: str | None,
+                  marker: Path | None, conn) -> None:
+    if pause:  # stop at a point of the ingest's progress (store._checkpoint)
+        os.environ[PAUSE_ENV] = pause
+        os.environ[MARKER_ENV] = str(marker)
     with Library.open(lib_dir, create=True) as lib:
-        t0 = time.monotonic()
-        conn.send(("open", 0, 0.0))
-        # batch_motions=1: a commit per file, so kills land before, between and inside commits
-        r = ingest(lib, files, jobs=1, batch_motions=1,
-                   on_progress=lambda n, b: conn.send(("file", n, time.monotonic() - t0)))
-        conn.send(("done", r.ingested, time.monotonic() - t0))
+        # batch_motions=1: a commit per file, so there are many points to stop at
+        r = ingest(lib, files, jobs=jobs, batch_motions=1)
+        conn.send((r.ingested, r.skipped, len(r.failed)))
 
 
-def _start(lib_dir: Path, files: list[str]):
+def _run_ingest(lib_dir: Path, files: list[str], *, jobs: int = 1, pause: str | None = None,
+                marker: Path | None = None):
     """An ingest in a forked process (already-imported code: no interpreter start-up)."""
     ctx = mp.get_context("fork")
     here, there = ctx.Pipe()
-    proc = ctx.Process(target=_ingest_child, args=(lib_dir, files, there))
+    proc = ctx.Process(target=_ingest_child, args=(lib_dir, files, jobs, pause, marker, there))
     proc.start()
-    assert here.poll(60) and here.recv()[0] == "open"
     return proc, here
 
 
-def test_kill_9_leaves_no_partial_motion(tmp_path, samples_dir, cmu_bvh_files):
-    files = [str(samples_dir / f"{s}.bvh") for s in ("02_01", "02_02", "06_02", "06_03")]
+def _wait_for(marker: Path, proc, limit_s: float = 600.0) -> dict:
+    """The marker of the paused process (a generous limit: only a hung test waits long)."""
+    deadline = time.monotonic() + limit_s
+    while not marker.exists():
+        assert proc.is_alive(), f"the ingest ended (exit {proc.exitcode}) before {marker.name}"
+        assert time.monotonic() < deadline, f"no {marker.name} after {limit_s:.0f} s"
+        time.sleep(0.02)
+    return json.loads(marker.read_text())
+
+
+#: (point@n, workers, motions the catalog holds after the kill): with one file per batch,
+#: the k-th file handed over finds k-1 committed; the k-th frames file is written after
+#: k-1 commits; inside the k-th transaction k-1 are committed.
+_KILLS = [("prepare@3", 1, 2), ("frames-written@4", 1, 3), ("commit@5", 1, 4),
+          ("committed@7", 1, 7), ("committed@2", 2, 2)]
+
+
+@pytest.mark.parametrize(("pause", "jobs", "stored"), _KILLS)
+def test_kill_9_at_a_point_of_progress_leaves_no_partial_motion(tmp_path, samples_dir, cmu_bvh_files,
+                                                                pause, jobs, stored):
+    files = [str(samples_dir / f"{s}.bvh") for s in ("02_01", "02_02", "06_03")]
     files += [str(f) for f in cmu_bvh_files
-              if f.stem in ("02_03", "02_04", "05_03", "06_01", "06_04", "06_05")]
-    rng = random.Random(4)
-    # Calibrate: when the first file is committed and when the run ends, from "open".
-    proc, conn = _start(tmp_path / "calib", files)
-    msgs = []
-    while not msgs or msgs[-1][0] != "done":
-        msgs.append(conn.recv())
+              if f.stem in ("02_03", "02_04", "05_03", "06_04", "06_05")]
+    lib_dir, marker = tmp_path / "lib", tmp_path / "paused.json"
+    proc, _ = _run_ingest(lib_dir, files, jobs=jobs, pause=pause, marker=marker)
+    at = _wait_for(marker, proc)
+    assert f"{at['point']}@{at['n']}" == pause
+    assert proc.is_alive()                      # still ingesting, paused: the kill interrupts
+    os.kill(proc.pid, signal.SIGKILL)
     proc.join()
-    assert proc.exitcode == 0 and msgs[-1][1] == len(files)
-    first, end = msgs[0][2], msgs[-1][2]
-    seen: dict[Path, int] = {}
-    for i in range(6):
-        lib_dir = tmp_path / f"lib{i}"
-        proc, conn = _start(lib_dir, files)
-        time.sleep(rng.uniform(first * 0.5, end))
-        os.kill(proc.pid, signal.SIGKILL)
-        proc.join()
-        with Library.open(lib_dir) as lib:  # opens, replays the WAL, drops orphan frames
-            seen[lib_dir] = _check_consistent(lib)
-    # some kill landed mid-run (motions committed, others not yet)
-    partial = [d for d, n in seen.items() if 0 < n < len(files)]
-    assert partial, seen
-    # a re-run finishes the job
-    for lib_dir in partial[:2]:
-        proc, conn = _start(lib_dir, files)
-        msgs = []
-        while not msgs or msgs[-1][0] != "done":
-            msgs.append(conn.recv())
-        proc.join()
-        assert proc.exitcode == 0 and msgs[-1][1] == len(files) - seen[lib_dir]
-        with Library.open(lib_dir) as lib:
-            assert _check_consistent(lib) == len(files)
-            assert sorted(r["name"] for r in lib.list_motions()) == sorted(Path(f).stem for f in files)
+    assert proc.exitcode == -signal.SIGKILL
+    on_disk = {p.name for p in frames_dir(lib_dir).iterdir()}
+    with Library.open(lib_dir) as lib:          # replays the WAL, drops orphan frames files
+        # the catalog was incomplete at the kill, exactly as far as the point says
+        assert _check_consistent(lib) == stored < len(files)
+        if pause.startswith(("frames-written", "commit@")):
+            # the interrupted batch's frames file was durable and is now gone
+            assert lib.removed_orphans and set(lib.removed_orphans) <= on_disk
+    # a re-run finishes the job: the rest ingested, nothing twice
+    proc, conn = _run_ingest(lib_dir, files, jobs=jobs)
+    ingested, skipped, failed = conn.recv()
+    proc.join()
+    assert proc.exitcode == 0 and (ingested, skipped, failed) == (len(files) - stored, stored, 0)
+    with Library.open(lib_dir) as lib:
+        assert _check_consistent(lib) == len(files)
+        names = [r["name"] for r in lib.list_motions(include_superseded=True)]
+        assert sorted(names) == sorted(Path(f).stem for f in files)   # no duplicates
+
+
+def test_kill_9_of_the_ingest_command_at_a_commit(tmp_path, samples_dir):
+    """The same through a real ``motionlib ingest`` process with workers."""
+    files = [str(samples_dir / f"{s}.bvh") for s in ("02_01", "02_02", "06_02", "06_03")]
+    lib_dir, marker = tmp_path / "lib", tmp_path / "paused.json"
+    assert CliRunner().invoke(main, ["init", "--lib", str(lib_dir)]).exit_code == 0
+    # inside the first batch's transaction (how many files a batch holds depends on the
+    # commit interval, so only the first commit is a fixed point here)
+    env = dict(os.environ, **{PAUSE_ENV: "commit@1", MARKER_ENV: str(marker)})
+    cmd = [sys.executable, "-c", "from store.cli import main; main()", "ingest", *files,
+           "--lib", str(lib_dir), "--jobs", "2"]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 600
+        while not marker.exists():
+            assert proc.poll() is None, "the ingest ended before its first commit"
+            assert time.monotonic() < deadline
+            time.sleep(0.02)
+        assert json.loads(marker.read_text())["point"] == "commit"
+    finally:
+        proc.kill()
+        proc.wait()
+    with Library.open(lib_dir) as lib:
+        assert _check_consistent(lib) == 0     # the first batch was never committed
+    res = CliRunner().invoke(main, ["ingest", *files, "--lib", str(lib_dir), "--json",
+                                    "--jobs", "1"])
+    assert res.exit_code == 0 and json.loads(res.stdout)["ingested"] == len(files)
+    with Library.open(lib_dir) as lib:
+        assert _check_consistent(lib) == len(files)
 
 
 def test_ingest_shortcuts_give_the_all_frames_answers(all_bvh_files):
