@@ -243,7 +243,8 @@ class Library(Catalog):
     def simulate(self, target: Iterable[float], *, effector: str | None = None,
                  where: str | None = None, like: str | int | None = None,
                  stature: float | None = None, top: int = 5, blend: int | None = None,
-                 store: bool | None = None, output: str | Path | None = None) -> Simulation:
+                 blend_scope: str = "motion", store: bool | None = None,
+                 output: str | Path | None = None) -> Simulation:
         """Memory-based simulation: the nearest stored sample for a target, adapted by MoM.
 
         Parameters
@@ -263,6 +264,8 @@ class Library(Catalog):
         blend : int, optional
             K of blend + MoM (boundary points of the K nearest samples sharing the
             structure, fitted to the target); None: plain MoM.
+        blend_scope : {"motion", "channel"}
+            Samples sharing the whole constrained structure, or each channel's own string.
         store : bool, optional
             Store the result as a variant (default: when the library is writable).
         output : path, optional
@@ -275,10 +278,12 @@ class Library(Catalog):
             ``.report``; ``.as_dict()`` is the ``simulate --json`` document.
         """
         return simulate(self, target, effector=effector, where=where, like=like,
-                        stature=stature, top=top, output=output, store=store, blend=blend)
+                        stature=stature, top=top, output=output, store=store, blend=blend,
+                        blend_scope=blend_scope)
 
     def validate(self, where: str | None = None, *, effector: str | None = None,
-                 top: int | None = None, blend: int = DEFAULT_BLEND_K) -> Validation:
+                 top: int | None = None, blend: int = DEFAULT_BLEND_K,
+                 blend_scope: str = "motion") -> Validation:
         """Leave-one-out validation of memory-based simulation on a group of motions.
 
         Each motion matching ``where`` is hidden, its final effector position simulated
@@ -290,7 +295,8 @@ class Library(Catalog):
         Validation
             ``.rows`` (one per hidden motion) and ``.summary``.
         """
-        doc = validate(self, where, effector=effector, top=top, blend=blend)
+        doc = validate(self, where, effector=effector, top=top, blend=blend,
+                       blend_scope=blend_scope)
         return Validation(rows=doc["rows"], summary=doc["summary"])
 
     # ---------------------------------------------------------------- showing

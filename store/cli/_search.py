@@ -125,7 +125,8 @@ def report_cmd(lib: Path, output: Path | None, as_json: bool, param_set: int | N
         doc = library.report(param_set=param_set)
     if output is not None or not as_json:
         path = doc.write_html(output or Path("report.html"))
-        note(f"wrote {path} ({doc['motions']} motions, {doc['hours']:.2f} h)")
+        poses = f", {doc['poses']} pose(s)" if doc["poses"] else ""
+        note(f"wrote {path} ({doc['motions']} motions{poses}, {doc['hours']:.2f} h)")
     if as_json:
         echo_json(doc)
 

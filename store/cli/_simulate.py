@@ -27,12 +27,15 @@ def _fmt(v, digits: int = 3) -> str:
 @click.option("--blend", type=click.IntRange(min=2), default=None, metavar="K",
               help="Blend + MoM: fit the boundary points of the K nearest samples sharing the "
                    "structure to the target (fallback: plain MoM, said why).")
+@click.option("--blend-scope", type=click.Choice(["motion", "channel"]), default="motion", show_default=True,
+              help="Samples must share every constrained channel's string (motion) or each channel's own (channel).")
 @click.option("--no-store", is_flag=True, help="Do not store the result as a variant.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Output motion file (.bvh, .csv, .parquet).")
 @lib_option
 @output_options
-def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, output, lib, fmt) -> None:
+def simulate_cmd(target, effector, where, like, stature, top, blend, blend_scope, no_store, output, lib,
+                 fmt) -> None:
     """Simulate a motion for a new target: nearest stored sample, adapted by MoM.
 
     Candidates are the library's recorded motions matching --where that have the
@@ -43,7 +46,7 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, o
     with open_library(lib, read_only=no_store, write_if_possible=not no_store) as library:
         sim = library.simulate(target, effector=effector, where=where, like=like, stature=stature,
                                top=top, output=output, store=False if no_store else None,
-                               blend=blend)
+                               blend=blend, blend_scope=blend_scope)
     doc = sim.as_dict()
     if emit(fmt, doc, doc["ranking"]):
         return
@@ -85,9 +88,11 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, no_store, o
               help="Candidates MoM may try per hidden motion (default: every other member).")
 @click.option("--blend", type=click.IntRange(min=2), default=4, show_default=True, metavar="K",
               help="Samples of blend + MoM.")
+@click.option("--blend-scope", type=click.Choice(["motion", "channel"]), default="motion", show_default=True,
+              help="Samples must share every constrained channel's string (motion) or each channel's own (channel).")
 @lib_option
 @output_options
-def validate_cmd(where, effector, top, blend, lib, fmt) -> None:
+def validate_cmd(where, effector, top, blend, blend_scope, lib, fmt) -> None:
     """Leave-one-out validation of memory-based simulation on a group of motions.
 
     Each motion is hidden, its final effector position simulated from the others,
@@ -98,7 +103,8 @@ def validate_cmd(where, effector, top, blend, lib, fmt) -> None:
     Example: motionlib validate --where 'description ~ "walk"'
     """
     with open_library(lib, read_only=True) as library:
-        doc = library.validate(where, effector=effector, top=top, blend=blend).as_dict()
+        doc = library.validate(where, effector=effector, top=top, blend=blend,
+                               blend_scope=blend_scope).as_dict()
     if emit(fmt, doc, doc["rows"]):
         return
     echo_table(validation_table(doc["rows"]))
