@@ -20,7 +20,7 @@ from ._generalize import (
     reachable_final_interval,
     variant_times,
 )
-from ._params import ANALYSIS_VERSION, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, TOL, SMSRParams
+from ._params import ANALYSIS_VERSION, DEFAULT_EPS_DX_POSITION_M, DEFAULT_PARAMS, TOL, SMSRParams
 from ._smsr import (
     ChannelStructure,
     MotionStructure,
@@ -36,8 +36,8 @@ from ._vary import Variant, vary
 
 __all__ = [
     "ANALYSIS_VERSION",
+    "DEFAULT_EPS_DX_POSITION_M",
     "DEFAULT_PARAMS",
-    "DEFAULT_POSITION_EPS_M",
     "SAFETY_MARGIN",
     "TOL",
     "AnalysisError",

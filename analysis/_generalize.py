@@ -1,4 +1,4 @@
-"""Motion generalization by local proportional scaling (SPEC section 2, the paper's Eq. 1).
+"""Motion generalization by local proportional scaling (docs/analysis.md, the paper's Eq. 1).
 
 A channel's segment boundary points ``(T_i, B_i)`` move to new places ``(tau_i, beta_i)``;
 each segment of the original is shifted and rescaled, in time and in value, to fit them.
@@ -166,7 +166,7 @@ def check_boundary_points(string: str, new_times: object, new_values: object, *,
         comparisons (``dbeta >= eps_dx - TOL`` for U, ``<= -eps_dx + TOL`` for D, strictly
         between for S, ``dtau >= eps_time - TOL``), so a point set that passes gives the
         intended pre-merge symbols at these points.  Re-running SMSR on the variant
-        remains the check that counts (SPEC section 2).
+        remains the check that counts (docs/analysis.md).
     """
     string = _check_string(string)
     eps = _eps_of(eps_dx, params, "check_boundary_points")
@@ -221,7 +221,7 @@ def reachable_final_interval(string: str, start_value: float, *,
         Range of motion of the channel.
     original_values : array_like, shape (n+1,), optional
         The original boundary values ``B_i``.  When given, every S segment's step is
-        also held within ``s_tilt`` of its original step ("rigid S"): SPEC's additive
+        also held within ``s_tilt`` of its original step ("rigid S"): the additive (docs/analysis.md)
         form adds a ramp of slope ``(dbeta - dB) / dtau`` to an S segment, and a ramp
         steeper than ``eps_slope`` (0.008 deg over 0.5 s) removes the flat landmarks of
         a plateau, so the boundary point next to it can vanish on re-analysis.  On
@@ -378,7 +378,7 @@ def generalize_trajectory(x: object, times: object, structure: ChannelStructure,
     new_times, new_values : array_like, shape (n+1,)
         New boundary points ``(tau_i, beta_i)``; times strictly increasing.
     s_mode : {"additive", "paper"}
-        ``"additive"`` (default): S segments use SPEC's additive form (shift plus a linear
+        ``"additive"`` (default): S segments use the additive form (docs/analysis.md) (shift plus a linear
         ramp, no amplification of wiggles); U/D segments use the paper's ratio.
         ``"paper"``: the paper's form for every segment (``beta_i`` when ``B_{i+1} == B_i``).
     out_times : array_like, shape (M,), optional
@@ -389,7 +389,7 @@ def generalize_trajectory(x: object, times: object, structure: ChannelStructure,
     -------
     ndarray, shape (M,)
         The variant.  It passes exactly through every ``(tau_i, beta_i)`` that lies on the
-        output axis; ``x(s)`` between samples is linear interpolation (SPEC).
+        output axis; ``x(s)`` between samples is linear interpolation (docs/analysis.md).
     """
     if not isinstance(structure, ChannelStructure):
         raise AnalysisError(f"structure must be a ChannelStructure, got {type(structure).__name__}")

@@ -1,4 +1,4 @@
-"""numba kernels of SMSR (SPEC section 1): two tight loops per channel.
+"""numba kernels of SMSR (docs/analysis.md): two tight loops per channel.
 
 Loop 1 runs over the samples and writes the landmark indices (step 1) into a scratch
 buffer without a branch: the index is always written and the count advances by the

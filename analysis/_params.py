@@ -7,7 +7,7 @@ from dataclasses import asdict, dataclass
 
 from ._errors import AnalysisError
 
-#: Tolerance of every threshold comparison (SPEC section 1), so that a gap of exactly
+#: Tolerance of every threshold comparison (docs/analysis.md), so that a gap of exactly
 #: eps_time (20 frames at 120 Hz) is judged the same on every platform.
 TOL = 1e-9
 
@@ -16,7 +16,7 @@ TOL = 1e-9
 ANALYSIS_VERSION = 1
 
 #: Displacement threshold of translation channels, in metres (converted to file units).
-DEFAULT_POSITION_EPS_M = 0.01
+DEFAULT_EPS_DX_POSITION_M = 0.01
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""SMSR: the symbolic motion structure of a channel or a whole motion (SPEC section 1).
+"""SMSR: the symbolic motion structure of a channel or a whole motion (docs/analysis.md).
 
 Public entry points validate their input at the edge (one :class:`AnalysisError` naming
 the channel and what is wrong) and hand clean float64 arrays to the numba kernels of

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ._errors import AnalysisError
-from ._params import DEFAULT_POSITION_EPS_M
+from ._params import DEFAULT_EPS_DX_POSITION_M
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,7 +86,7 @@ def kernel_weights(distances: object) -> tuple[np.ndarray, float]:
 
 
 def local_linear_fit(x: object, y: object, query: object, weights: object, *,
-                     min_spread: float = DEFAULT_POSITION_EPS_M) -> LocalFit:
+                     min_spread: float = DEFAULT_EPS_DX_POSITION_M) -> LocalFit:
     """Weighted linear least squares of ``y`` on ``x``, evaluated at ``query``.
 
     Parameters

@@ -1,4 +1,4 @@
-"""GMP variants: "an infinite number of similar motion variants" (issue 6, paper section 2.2).
+"""GMP variants: "an infinite number of similar motion variants" (paper section 2.2).
 
 A generalized motor program keeps the order of a motion's segments, their relative
 timing (phasing) and relative magnitudes, and exposes overall duration and magnitude

@@ -1,6 +1,6 @@
 """How often does a valid set of new boundary points keep the SMSR string?  (Measured.)
 
-SPEC section 2's bounds on new boundary points (U rises >= eps_dx, D falls, S stays
+The bounds (docs/analysis.md) on new boundary points (U rises >= eps_dx, D falls, S stays
 within eps_dx, every segment >= eps_time) are necessary, not sufficient: the check that
 counts is re-running SMSR on the variant.  This script measures the failure rate
 

@@ -16,7 +16,7 @@ times ``motionlib simulate`` end to end: in process (open library, rank, MoM, wr
 BVH, store variant) and as a subprocess (what a user waits for, imports included).
 
 Run: ``.venv/bin/python benchmarks/bench_retrieval.py [--n 1000000] [--queries 300]``.
-Target (issue 7): retrieval p50 <= 5 ms.
+Target: retrieval p50 <= 5 ms.
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Structure-search benchmark on a synthetic 1,000,000-motion x 60-channel library (issue 5).
+"""Structure-search benchmark on a synthetic 1,000,000-motion x 60-channel library.
 
 The library is built directly in the catalog schema of ``store/library/_models.py`` (DuckDB
 tables created from the SQLAlchemy models, rows bulk-loaded from Arrow):

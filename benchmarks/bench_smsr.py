@@ -11,7 +11,7 @@ Prints samples/s for
 - the kernel alone (``_kernels.smsr_motion`` on prepared arrays);
 - ``structure_from_trajectory`` called per channel;
 - the naive reference (``tests/naive.py``), one pass;
-and the speed-up of the public call over the naive loop.  Targets (issue 2): >= 100x the
+and the speed-up of the public call over the naive loop.  Targets: >= 100x the
 naive loop and >= 100 M samples/s on one core.
 """
 

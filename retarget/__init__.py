@@ -11,7 +11,7 @@ from ._body import (
     find_effector,
     find_feet,
 )
-from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, euler_to_matrix, forward_kinematics
+from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, forward_kinematics, matrix_from_euler
 from ._ik import IKResult, chain_channels, interpolate_postures, solve_ik
 from ._model import AXES, BVH_CHANNELS, KINDS, POSITION, ROTATION, Channel, Joint, Motion, Skeleton
 from ._rom import ROM_TABLE, RomLimits, read_rom_file, rom_limits
@@ -50,7 +50,6 @@ __all__ = [
     "center_of_mass",
     "chain_channels",
     "effector_jacobian",
-    "euler_to_matrix",
     "final_effector_task_m",
     "find_effector",
     "find_feet",
@@ -59,6 +58,7 @@ __all__ = [
     "guess_unit_m",
     "guess_up_axis",
     "interpolate_postures",
+    "matrix_from_euler",
     "mom",
     "read_rom_file",
     "rom_limits",

@@ -1,4 +1,4 @@
-"""Static balance for MoM (SPEC section 3, Eq. 4) on top of the project's body model.
+"""Static balance for MoM (docs/mom.md, Eq. 4) on top of the project's body model.
 
 The body model (:mod:`retarget._body`: Dempster/de Leva segments, base of support
 from the feet in contact) is used as it is, for the verification of every output
@@ -7,7 +7,7 @@ the posture: every segment COM is a fixed combination of joint/End Site position
 so the whole-body COM is ``w @ positions`` (``BodyModel.com_weights``) and its
 Jacobian is the same combination of point Jacobians.
 
-Out of balance (SPEC): a frame whose original COM projection is inside its base of
+Out of balance (docs/mom.md): a frame whose original COM projection is inside its base of
 support and whose output projection is not, or an originally outside frame whose
 output lies more than 1 cm further outside.
 """
@@ -25,7 +25,7 @@ from ._model import Motion
 
 
 def out_of_balance(margin_in: np.ndarray, margin_out: np.ndarray, slack: float) -> np.ndarray:
-    """Frames out of balance per SPEC, shape (F,) bool.
+    """Frames out of balance (docs/mom.md), shape (F,) bool.
 
     Parameters
     ----------

@@ -1,4 +1,4 @@
-"""MoM final posture (SPEC section 3, Eq. 6) and the closest-reachable-point problem.
+"""MoM final posture (docs/mom.md, Eq. 6) and the closest-reachable-point problem.
 
 ``min sum_j (xhat_j(T) - x_j(T))^2`` over the optimised channels' final values, with
 

@@ -1,4 +1,4 @@
-"""MoM trajectories (SPEC section 3, Eq. 7): new boundary values for every channel.
+"""MoM trajectories (docs/mom.md, Eq. 7): new boundary values for every channel.
 
 For one channel with boundary points ``(T_i, B_i)``, fixed start ``beta_0 = B_0`` and
 the final value ``beta_n`` from Eq. 6, choose the interior ``(tau_i, beta_i)``
@@ -9,7 +9,7 @@ timing (phasing) is one of its invariant features, the final time is fixed, and
 with fixed times the objective is an exact convex quadratic in the value changes
 that is solved to its global optimum (below) instead of a local one.
 
-With ``tau = T`` the generalised trajectory is, per segment ``i`` (Eq. 1 and SPEC's
+With ``tau = T`` the generalised trajectory is, per segment ``i`` (Eq. 1 and docs/mom.md's
 additive S form), with ``delta_i = (beta_{i+1} - beta_i) - (B_{i+1} - B_i)``:
 
 * U/D: ``xhat = beta_i + k_i (x - B_i)``, ``k_i = 1 + delta_i / dB_i``, so the

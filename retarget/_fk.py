@@ -56,7 +56,7 @@ def _check_order(order: str) -> str:
     return order
 
 
-def euler_to_matrix(angles_deg: np.ndarray, order: str = "ZYX") -> np.ndarray:
+def matrix_from_euler(angles_deg: np.ndarray, order: str = "ZYX") -> np.ndarray:
     """Rotation matrices from Euler angles applied intrinsically in file order.
 
     Parameters
@@ -75,7 +75,7 @@ def euler_to_matrix(angles_deg: np.ndarray, order: str = "ZYX") -> np.ndarray:
     order = _check_order(order)
     a = np.asarray(angles_deg, dtype=np.float64)
     if a.ndim == 0 or a.shape[-1] != len(order):
-        raise MotionLibError(f"euler_to_matrix: expected angles of shape (..., {len(order)}) "
+        raise MotionLibError(f"matrix_from_euler: expected angles of shape (..., {len(order)}) "
                              f"for order {order!r}, got {a.shape}")
     rad = np.deg2rad(a)
     c, s = np.cos(rad), np.sin(rad)
@@ -604,7 +604,7 @@ def effector_jacobian(skeleton: Skeleton, values: np.ndarray, effector: str,
         if a is not None:
             frame = frame @ a
         if r:
-            frame = frame @ euler_to_matrix(v[:, list(cols[:r])], "".join(axes[:r]))
+            frame = frame @ matrix_from_euler(v[:, list(cols[:r])], "".join(axes[:r]))
         omega = frame[:, :, _AXIS[axes[r]]]
         lever = p_eff - pose.positions[:, j]
         out[:, :, col_out] = np.cross(omega, lever) * (np.pi / 180.0)

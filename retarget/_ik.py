@@ -1,6 +1,6 @@
 """Damped least-squares inverse kinematics: one posture that puts an effector on a target.
 
-The validation's baseline (b) (issue 7): the classic alternative to memory-based
+The validation's baseline (b): the classic alternative to memory-based
 simulation is to solve only the final posture by IK, starting from the nearest
 sample's final posture, and to interpolate linearly from the start posture.  This
 module is that IK, kept deliberately plain so that the comparison is fair:
@@ -29,7 +29,7 @@ from ._model import ROTATION, Skeleton
 DEFAULT_DAMPING_M = 0.05
 #: Largest change of one channel in one iteration, degrees.
 DEFAULT_MAX_STEP_DEG = 10.0
-#: Acceptance, metres (the same 1 mm that MoM's target acquisition uses, SPEC Eq. 2).
+#: Acceptance, metres (the same 1 mm that MoM's target acquisition uses, docs/mom.md, Eq. 2).
 DEFAULT_TOL_M = 1e-3
 
 

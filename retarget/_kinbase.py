@@ -1,6 +1,6 @@
 """The kinematic base of MoM: support-joint or fixed-root kinematics with analytic Jacobians.
 
-SPEC section 3 takes forward kinematics from a *support joint* that keeps its
+docs/mom.md takes forward kinematics from a *support joint* that keeps its
 recorded world pose in every frame (the paper fixed the left ball-of-foot).  The
 root's channels are then not free: they follow from the support foot and the
 (modified) leg angles.  This module provides, for one posture,
@@ -35,7 +35,7 @@ from scipy.spatial.transform import Rotation
 
 from analysis import RetargetError
 
-from ._fk import END_SITE_SUFFIX, euler_to_matrix, forward_kinematics
+from ._fk import END_SITE_SUFFIX, forward_kinematics, matrix_from_euler
 from ._model import BVH_CHANNELS, POSITION, Skeleton
 
 _AXIS = {"X": 0, "Y": 1, "Z": 2}
@@ -214,7 +214,7 @@ class KinematicBase:
         nj = len(self._offsets)  # type: ignore[attr-defined]
         local = np.broadcast_to(np.eye(3), (k, nj, 3, 3)).copy()
         for order, js, cols in self._fk_groups:  # type: ignore[attr-defined]
-            local[:, js] = euler_to_matrix(v[:, cols], order)
+            local[:, js] = matrix_from_euler(v[:, cols], order)
         for j, a in self._axes_a:  # type: ignore[attr-defined]
             local[:, j] = a @ local[:, j] @ a.T
         trans = np.broadcast_to(self._offsets, (k, nj, 3)).copy()  # type: ignore[attr-defined]
@@ -262,7 +262,7 @@ class KinematicBase:
         r_parent = rot[:, self._parent] @ self._amat  # type: ignore[attr-defined]
         for order, idx, cols in self._groups:  # type: ignore[attr-defined]
             if order:
-                frames[:, idx] = r_parent[:, idx] @ euler_to_matrix(v[:, cols], order)
+                frames[:, idx] = r_parent[:, idx] @ matrix_from_euler(v[:, cols], order)
             else:
                 frames[:, idx] = r_parent[:, idx]
         # column ``axis`` of each channel's frame: its rotation axis in world

@@ -1,4 +1,4 @@
-"""The motion modification (MoM) algorithm (SPEC section 3; Park, Chaffin & Martin 2004).
+"""The motion modification (MoM) algorithm (docs/mom.md; Park, Chaffin & Martin 2004).
 
 ``mom(motion, target_world)`` adapts a recorded motion so that the effector (default
 the right hand) ends on a new target, keeping the motion's structure (every
@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 
 from analysis import (
+    DEFAULT_EPS_DX_POSITION_M,
     DEFAULT_PARAMS,
-    DEFAULT_POSITION_EPS_M,
     AnalysisError,
     MotionStructure,
     RetargetError,
@@ -72,15 +72,15 @@ class MoMSettings:
     Attributes
     ----------
     hand_tolerance_m : float
-        Acceptance of target acquisition (SPEC: < 1 mm).
+        Acceptance of target acquisition (docs/mom.md: < 1 mm).
     support_motion_m : float
         A support joint must stay within this distance of its frame-0 position
-        (SPEC: 2 cm), else support mode falls back to fixed-root.
+        (docs/mom.md: 2 cm), else support mode falls back to fixed-root.
     balance_margin_m : float
         COM margin required inside the base of support at the final frame (capped by
         half the original's margin there), so that the frames before it keep some.
     balance_slack_m : float
-        How much further outside a frame that was already outside may go (SPEC: 1 cm).
+        How much further outside a frame that was already outside may go (docs/mom.md: 1 cm).
     max_repairs : int
         Rounds of repair (re-solving Eq. 6 with shrunk intervals / more margin).
     safe_all : bool
@@ -134,7 +134,7 @@ class MoMResult:
 def _eps_per_channel(motion: Motion, params: SMSRParams) -> np.ndarray:
     eps = np.full(motion.n_channels, float(params.eps_dx))
     pos = np.array([c.kind == POSITION for c in motion.channels])
-    eps[pos] = DEFAULT_POSITION_EPS_M / float(motion.unit_m)
+    eps[pos] = DEFAULT_EPS_DX_POSITION_M / float(motion.unit_m)
     return eps
 
 
@@ -238,7 +238,7 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
     params : SMSRParams
     settings : MoMSettings
     s_mode : {"additive", "paper"}
-        Generalisation form of S segments (SPEC section 2).
+        Generalisation form of S segments (docs/analysis.md).
     strict : bool
         Raise when a constraint cannot be repaired (default); else report it.
     body : BodyModel, optional

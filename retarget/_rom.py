@@ -1,4 +1,4 @@
-"""Joint range-of-motion limits (SPEC section 3, Eq. 3) for a skeleton's channels.
+"""Joint range-of-motion limits (docs/mom.md, Eq. 3) for a skeleton's channels.
 
 Three sources, in order of precedence:
 

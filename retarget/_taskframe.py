@@ -10,7 +10,7 @@ centres is anatomical.  ``forward = left x up`` with ``left`` the right-to-left
 hip vector projected on the floor, which gives a right-handed (X, Y, Z).
 
 Support foot: the foot whose toe moves least over the motion (largest distance
-from its frame-0 position, the quantity SPEC's 2 cm support rule uses), or the
+from its frame-0 position, the quantity the 2 cm support rule of docs/mom.md uses), or the
 caller's choice.
 """
 

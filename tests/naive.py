@@ -1,10 +1,10 @@
-"""Plainly-correct loop implementations, straight from SPEC section 1 (the test oracle).
+"""Plainly-correct loop implementations, straight from docs/analysis.md (the test oracle).
 
-No numpy tricks, no fusion of steps, no streaming: each step is written the way SPEC
+No numpy tricks, no fusion of steps, no streaming: each step is written the way docs/analysis.md
 states it, on Python lists, so that it can be checked by reading.  The fast path in
 ``analysis/_kernels.py`` must give the same strings *and* boundary indices.
 
-The comparisons use the same floating-point expressions as SPEC (and the kernel):
+The comparisons use the same floating-point expressions as docs/analysis.md (and the kernel):
 ``abs(dx) / dt <= eps_slope + TOL``, ``gap >= eps_time - TOL``, ``dx >= eps_dx - TOL``,
 ``dx <= -eps_dx + TOL``.
 """
@@ -199,3 +199,14 @@ def naive_errors(pred_values, pred_times, pred_path, real_values, real_times, re
     path = 100.0 * float(np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1))))
     end = 100.0 * float(np.linalg.norm(np.asarray(pred_path)[-1] - np.asarray(real_path)[-1]))
     return rms, final, path, end
+
+
+def levenshtein(a: str, b: str) -> int:
+    """Edit distance (insert, delete, substitute, each 1) by the textbook two-row recurrence."""
+    prev = list(range(len(b) + 1))
+    for i, ca in enumerate(a, 1):
+        cur = [i]
+        for j, cb in enumerate(b, 1):
+            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
+        prev = cur
+    return prev[-1]

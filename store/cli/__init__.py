@@ -7,26 +7,16 @@ errors (:class:`analysis.MotionLibError`) become one line on stderr and exit cod
 
 from __future__ import annotations
 
-import importlib
-
-from ._common import main
-
-# Command modules; each one registers its commands on ``main`` when imported.
-_COMMAND_MODULES = (
-    "_structure",
-    "_library",
-    "_search",
-    "_retarget",
-    "_simulate",
-    "_vary",
-    "_demo",
+# Each command module registers its commands on ``main`` when imported.
+from . import (  # noqa: F401
+    _demo,
+    _library,
+    _retarget,
+    _search,
+    _simulate,
+    _structure,
+    _vary,
 )
-
-for _name in _COMMAND_MODULES:
-    try:
-        importlib.import_module(f"{__name__}.{_name}")
-    except ModuleNotFoundError as _e:  # a command module not written yet
-        if _e.name != f"{__name__}.{_name}":
-            raise
+from ._common import main
 
 __all__ = ["main"]

@@ -23,11 +23,11 @@ def _load(ref: str, lib: Path, skip_frames: str,
     from ..simulate import load_source
 
     src = load_source(ref, lib, skip_frames=skip_frames, require_skeleton=False)
-    return (src.motion, src.params, src.position_eps_m, src.origin, src.motion_id,
+    return (src.motion, src.params, src.eps_dx_position_m, src.origin, src.motion_id,
             list(src.notes))
 
 
-def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, duration_scale: float,
+def vary_motion(motion: Any, params: SMSRParams, eps_dx_position_m: float, *, duration_scale: float,
                 amplitude_scale: float, jitter_time: float, jitter_angle: float, n: int,
                 seed: int, patterns: tuple[str, ...] = (),
                 decimals: int | None = None,
@@ -50,7 +50,7 @@ def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, durat
 
     if motion.n_frames < 2:
         raise MotionLibError(f"{motion.source or motion.name}: need at least 2 frames to vary")
-    eps = channel_eps_dx(motion, params, position_eps_m)
+    eps = channel_eps_dx(motion, params, eps_dx_position_m)
     structure = structures_from_motion(motion.values, motion.times,
                                        names=list(motion.channel_names), params=params, eps_dx=eps)
     rotations = [c.name for c in motion.channels if c.kind == ROTATION]
@@ -93,7 +93,7 @@ def _save(motion: Any, out_dir: Path, source_suffix: str) -> Path:
     return path
 
 
-def _changed_when_written(path: Path, motion: Any, params: SMSRParams, position_eps_m: float,
+def _changed_when_written(path: Path, motion: Any, params: SMSRParams, eps_dx_position_m: float,
                            expected: dict[str, str]) -> list[str]:
     """Channels whose string changed in the file as written (numbers printed with finite
     precision), read back with the project's reader; empty when all are equal."""
@@ -105,7 +105,7 @@ def _changed_when_written(path: Path, motion: Any, params: SMSRParams, position_
     back = load(path)
     back = back.with_values(back.values, unit_m=motion.unit_m)
     got = structures_from_motion(back.values, back.times, names=list(back.channel_names),
-                                 params=params, eps_dx=channel_eps_dx(back, params, position_eps_m))
+                                 params=params, eps_dx=channel_eps_dx(back, params, eps_dx_position_m))
     return [ch.name for ch in got if expected.get(ch.name) != ch.string]
 
 
@@ -137,7 +137,7 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
              skip_frames: str, add: bool, as_json: bool, lib: Path) -> None:
     """Write GMP variants of a motion: same structure, new duration/magnitude/jitter.
 
-    Boundary points move (SPEC section 2) and every variant is re-analysed by SMSR; a
+    Boundary points move (docs/analysis.md) and every variant is re-analysed by SMSR; a
     variant whose strings differ from the original's on any channel is not written.
 
     Example: motionlib vary 02_06.bvh --jitter-angle 1 --n 5 -o variants/

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 
 from analysis import (
+    DEFAULT_EPS_DX_POSITION_M,
     DEFAULT_PARAMS,
-    DEFAULT_POSITION_EPS_M,
     MotionLibError,
     MotionStructure,
     SMSRParams,
@@ -24,11 +24,11 @@ from retarget import POSITION, Motion
 
 
 def channel_eps_dx(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
-                   position_eps_m: float = DEFAULT_POSITION_EPS_M) -> np.ndarray:
+                   eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M) -> np.ndarray:
     """Displacement threshold of every channel, shape (n_channels,).
 
     Rotation channels use ``params.eps_dx`` (degrees).  Translation channels use
-    ``position_eps_m`` (1 cm) converted to the file's units; when the motion's unit is
+    ``eps_dx_position_m`` (1 cm) converted to the file's units; when the motion's unit is
     unknown the value is taken as metres per unit = 1 (tables without a skeleton are
     in SI units by convention, e.g. OpenSim).
     """
@@ -36,12 +36,12 @@ def channel_eps_dx(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
     eps = np.full(motion.n_channels, float(params.eps_dx))
     for i, ch in enumerate(motion.channels):
         if ch.kind == POSITION:
-            eps[i] = position_eps_m / unit_m
+            eps[i] = eps_dx_position_m / unit_m
     return eps
 
 
 def analyse_motion(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
-                   position_eps_m: float = DEFAULT_POSITION_EPS_M) -> MotionStructure:
+                   eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M) -> MotionStructure:
     """SMSR of every channel of ``motion`` with per-kind thresholds (see :func:`channel_eps_dx`).
 
     A one-frame motion is a pose: its channels have no segments (empty strings, no
@@ -53,7 +53,7 @@ def analyse_motion(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
         raise MotionLibError(f"{motion.source or motion.name}: the motion has no frames")
     return structures_from_motion(
         motion.values, motion.times, names=list(motion.channel_names), params=params,
-        eps_dx=channel_eps_dx(motion, params, position_eps_m),
+        eps_dx=channel_eps_dx(motion, params, eps_dx_position_m),
     )
 
 

@@ -31,8 +31,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from analysis import (
+    DEFAULT_EPS_DX_POSITION_M,
     DEFAULT_PARAMS,
-    DEFAULT_POSITION_EPS_M,
     MotionLibError,
     ParseError,
     SMSRParams,
@@ -93,7 +93,7 @@ class PreparedMotion:
 class IngestOptions:
     params: SMSRParams = DEFAULT_PARAMS
     param_set_id: int | None = None
-    eps_dx_position_m: float = DEFAULT_POSITION_EPS_M
+    eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M
     units: str | None = None
     up: str | None = None
     metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -117,7 +117,7 @@ class IngestResult:
 
 
 # ------------------------------------------------------------------ analysis bits
-def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M):
+def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M):
     """SMSR of every channel (rotation eps_dx in degrees, translations 1 cm in file units)."""
     return analyse_motion(motion, params, eps_dx_position_m)
 
@@ -246,7 +246,7 @@ def resolve_units(motion: Motion, units: str | None, up: str | None,
 
 
 def prepare_motion(motion: Motion, *, params: SMSRParams, param_set_id: int | None,
-                   eps_dx_position_m: float = DEFAULT_POSITION_EPS_M, structure: Any = None,
+                   eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M, structure: Any = None,
                    metadata: dict[str, Any] | None = None, origin: str = "file",
                    content_hash: str | None = None, file_size: int | None = None,
                    source_path: str | None = None, file_fps: float | None = None,
@@ -743,7 +743,7 @@ def _analyze_one(task: tuple) -> tuple[int, Any]:
     return mid, analyse(motion, _STATE["params"], _STATE["pos_m"])
 
 
-def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
+def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M,
             jobs: int | None = None, on_progress: Callable[[int, int], None] | None = None,
             batch_motions: int = 256) -> dict[str, Any]:
     """Re-analyse every stored motion from its stored frames into a parameter set.

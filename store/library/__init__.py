@@ -13,7 +13,7 @@ Nothing here imports the packages above it (ingest, search, simulate, report, cl
 """
 
 from ._catalog import CATALOG, Catalog
-from ._encode import skeleton_from_json, skeleton_to_json, to_json
+from ._encode import json_from_skeleton, skeleton_from_json, to_json
 from ._frames import FrameReader, frames_dir, motion_table, write_batch
 from ._writer import CatalogRows, catalog_rows, commit_batch
 
@@ -25,9 +25,9 @@ __all__ = [
     "catalog_rows",
     "commit_batch",
     "frames_dir",
+    "json_from_skeleton",
     "motion_table",
     "skeleton_from_json",
-    "skeleton_to_json",
     "to_json",
     "write_batch",
 ]

@@ -22,8 +22,8 @@ import pyarrow as pa
 
 from analysis import (
     ANALYSIS_VERSION,
+    DEFAULT_EPS_DX_POSITION_M,
     DEFAULT_PARAMS,
-    DEFAULT_POSITION_EPS_M,
     LibraryLocked,
     MotionLibError,
     NotFound,
@@ -106,6 +106,9 @@ class Catalog:
         self._engine: Any = None
         self.frames = _frames.FrameReader(path)
         self._caches: dict[str, Any] | None = None
+        #: What ``store.search`` keeps between searches while the catalog is unchanged
+        #: (a :class:`store.search._search.SearchCache`, made by the first search).
+        self.search_cache: Any = None
         #: Bumped by every write made through this object (batches, structures, parameter
         #: sets, migrations and other SQLAlchemy statements): ``store.search`` caches the
         #: library state per generation (DuckDB lets no other process write meanwhile).
@@ -216,7 +219,7 @@ class Catalog:
             self.create_param_set(DEFAULT_PARAMS, complete=True, note="default (paper) thresholds")
 
     # ---------------------------------------------------------- parameter sets
-    def create_param_set(self, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
+    def create_param_set(self, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M,
                          complete: bool = False, note: str | None = None) -> int:
         self._require_writer()
         self.bump_generation()

@@ -51,7 +51,7 @@ def _utcnow() -> datetime:
     return datetime.now(UTC).replace(tzinfo=None)
 
 
-def skeleton_to_json(skeleton: Skeleton) -> list[dict[str, Any]]:
+def json_from_skeleton(skeleton: Skeleton) -> list[dict[str, Any]]:
     """Plain-JSON form of a skeleton (offsets in file units)."""
     return [{
         "name": j.name,

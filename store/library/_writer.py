@@ -22,7 +22,7 @@ from analysis import MotionLibError
 
 from . import _frames
 from ._checkpoint import checkpoint
-from ._encode import _MOTION_COLUMNS, _utcnow, skeleton_to_json, to_json
+from ._encode import _MOTION_COLUMNS, _utcnow, json_from_skeleton, to_json
 
 if TYPE_CHECKING:
     from ..ingest import PreparedMotion
@@ -86,7 +86,7 @@ def catalog_rows(p: PreparedMotion) -> CatalogRows:
     m = p.motion
     skeleton = None
     if m.skeleton is not None:
-        doc = skeleton_to_json(m.skeleton)
+        doc = json_from_skeleton(m.skeleton)
         skeleton = (_skeleton_hash(doc, m.unit_m, m.up_axis), {
             "n_joints": len(doc), "root": m.skeleton.root.name, "joints": _doc_json(doc),
             "channel_layout": [c.name for c in m.skeleton.channels()], "unit_m": m.unit_m,

@@ -23,7 +23,7 @@ Definitions
 * Typical structures of a category: per channel the most common string among the
   category's motions and its share; the ``top`` channels with the highest share are
   listed, leaving out one-symbol strings (a still channel, ``S``, says little).
-* Short segments: the shortest segments; by SPEC every segment lasts at least
+* Short segments: the shortest segments; by construction every segment lasts at least
   ``eps_time`` unless the whole trajectory is shorter, so ``n_below_eps_time`` counts
   anomalies (very short motions).
 """

@@ -1,4 +1,4 @@
-"""Structure search, structural similarity and the ``motion_strings`` SQL view (issue 5).
+"""Structure search, structural similarity and the ``motion_strings`` SQL view.
 
 How a search runs
 -----------------
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -82,15 +83,15 @@ def _lib_dir(lib: Any) -> Path | None:
     return None
 
 
-def _param_set(lib: Any, param_set: int | None, cache: dict | None = None) -> int:
+def _param_set(lib: Any, param_set: int | None, cache: SearchCache | None = None) -> int:
     if param_set is not None:
         return int(param_set)
-    if cache is not None and "param_set" in cache:
-        return cache["param_set"]
+    if cache is not None and cache.param_set is not None:
+        return cache.param_set
     if hasattr(lib, "current_param_set"):
         ps = int(lib.current_param_set()[0])
         if cache is not None:
-            cache["param_set"] = ps
+            cache.param_set = ps
         return ps
     row = _con(lib).execute("SELECT max(id) FROM param_sets").fetchall()[0][0]
     if row is None:
@@ -154,7 +155,40 @@ def _catalog_signature(d: Path) -> tuple:
     return tuple(out)
 
 
-def _lib_cache(lib: Any) -> dict | None:
+@dataclass(eq=False)
+class SearchCache:
+    """What the searches of one open library keep while its catalog is unchanged.
+
+    It lives on the library object (``lib.search_cache``, see :func:`_lib_cache`) and is
+    replaced whole when ``key`` (the write generation and the catalog files' signature)
+    changes.
+
+    Attributes
+    ----------
+    key : tuple
+        ``(generation, catalog signature)`` the contents are valid for.
+    state : dict or None
+        The :func:`_state` dict, set once a search found the matrix fresh.
+    param_set : int or None
+        The current parameter set.
+    names, strings : dict
+        Glob and regex results per pattern (see :class:`_Resolver`).
+    lookup : object or None
+        The result dictionaries (:func:`store.search._matrix.dictionary_lookup`).
+    meta : tuple or None
+        Sorted motion ids and their result metadata (:func:`_motion_meta`).
+    """
+
+    key: tuple
+    state: dict | None = None
+    param_set: int | None = None
+    names: dict = field(default_factory=dict)
+    strings: dict = field(default_factory=dict)
+    lookup: Any = None
+    meta: Any = None
+
+
+def _lib_cache(lib: Any) -> SearchCache | None:
     """What a search of ``lib`` read before, valid while the catalog is unchanged.
 
     Only for objects with a write ``generation`` counter and a directory (a
@@ -165,21 +199,17 @@ def _lib_cache(lib: Any) -> dict | None:
     calls), which also catches SQL written through ``lib.con`` directly.  The cache lives
     on the object itself: a closed and reopened library starts empty.  A bare DuckDB
     connection gets no cache (the state is read on every search, as before).
-
-    Keys: ``state`` (the :func:`_state` dict, set once a search found the matrix fresh),
-    ``param_set`` (the current parameter set), ``names`` / ``strings`` (glob and regex
-    results per pattern, see :class:`_Resolver`), ``lookup`` (the result dictionaries).
     """
     gen = getattr(lib, "generation", None)
     d = _lib_dir(lib)
     if gen is None or d is None or not hasattr(lib, "con"):
         return None
     key = (gen, _catalog_signature(d))
-    c = getattr(lib, "_search_cache", None)
-    if c is None or c["key"] != key:
-        c = {"key": key, "state": None, "names": {}, "strings": {}, "lookup": None}
+    c = getattr(lib, "search_cache", None)
+    if c is None or c.key != key:
+        c = SearchCache(key)
         try:
-            lib._search_cache = c
+            lib.search_cache = c
         except AttributeError:
             return None
     return c
@@ -188,10 +218,10 @@ def _lib_cache(lib: Any) -> dict | None:
 def forget_patterns(lib: Any) -> None:
     """Drop the per-pattern results cached for ``lib`` (the next search of each pattern
     evaluates it on the dictionary again; the benchmark's "cold" numbers use this)."""
-    c = getattr(lib, "_search_cache", None)
+    c = getattr(lib, "search_cache", None)
     if c is not None:
-        c["names"].clear()
-        c["strings"].clear()
+        c.names.clear()
+        c.strings.clear()
 
 
 # --------------------------------------------------------------------------- index
@@ -246,8 +276,8 @@ def rebuild_search_index(lib: Any) -> str:
     """(Re)build ``<lib>/index/search.duckdb``; returns the table name to search."""
     con = _con(lib)
     d = _lib_dir(lib)
-    if getattr(lib, "_search_cache", None) is not None:
-        lib._search_cache = None  # a forced rebuild: read everything again
+    if getattr(lib, "search_cache", None) is not None:
+        lib.search_cache = None  # a forced rebuild: read everything again
     if d is None or _lib_read_only(lib):
         return "structures"
     path = d / "index" / "search.duckdb"
@@ -311,9 +341,9 @@ class _Resolver:
         self.con = con
         #: with a library cache (:func:`_lib_cache`) the results outlive the query: they
         #: depend only on the dictionaries, which change only with the catalog
-        self.names_cache: dict[str, list[int]] = {} if cache is None else cache["names"]
+        self.names_cache: dict[str, list[int]] = {} if cache is None else cache.names
         self.strings_cache: dict[tuple, tuple[list[int], list[float | None]]] = (
-            {} if cache is None else cache["strings"])
+            {} if cache is None else cache.strings)
 
     def __call__(self, what: str, obj: Any) -> list[int]:
         if what == "names":
@@ -603,12 +633,12 @@ def _matrix_result(con: Any, mplan: Any, ast: Node, state: dict, current_only: b
 _META_SQL = "SELECT id, name, version, category, description, duration_s FROM motions"
 
 
-def _motion_meta(con: Any, cache: dict) -> Any:
+def _motion_meta(con: Any, cache: SearchCache) -> Any:
     """``ids -> {id: (name, version, category, description, duration_s)}`` from a copy of
     those ``motions`` columns kept in the library cache (loaded on the first search that
     hits the cache, ~60 ms and ~70 MB per 10^6 motions): the top rows' ids are scattered
     over the table, so the SQL lookup reads a row group per id (3-4 ms on 10^6)."""
-    m = cache.get("meta")
+    m = cache.meta
     if m is None:
         cur = con.cursor()
         try:
@@ -619,7 +649,7 @@ def _motion_meta(con: Any, cache: dict) -> Any:
         if len(ids) > 1 and not bool((ids[1:] > ids[:-1]).all()):
             order = np.argsort(ids, kind="stable")
             t, ids = t.take(order), ids[order]
-        m = cache["meta"] = (ids, t.combine_chunks())
+        m = cache.meta = (ids, t.combine_chunks())
     ids_sorted, table = m
 
     def fetch(ids: list[int]) -> dict[int, tuple] | None:
@@ -638,7 +668,7 @@ def _remember(lib: Any, state: dict) -> None:
     ``ensure_views``, whose CREATE VIEW is itself a write)."""
     cache = _lib_cache(lib)
     if cache is not None:
-        cache["state"] = dict(state, view=True)
+        cache.state = dict(state, view=True)
 
 
 def search(lib: Any, query: str | Node, *, limit: int | None = None,
@@ -672,18 +702,18 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     cache = _lib_cache(lib)
     ps = _param_set(lib, param_set, cache)
     spec = _sm.cached_matrix(_lib_dir(lib))
-    if (cache is not None and cache["state"] is not None and spec is not None
-            and spec.fingerprint == cache["state"]["fingerprint"]):
+    if (cache is not None and cache.state is not None and spec is not None
+            and spec.fingerprint == cache.state["fingerprint"]):
         # the catalog has not changed since a search found this matrix fresh: no SQL
         # but the regexes of patterns not evaluated yet and the result rows' metadata
-        state = cache["state"]
+        state = cache.state
         res = _Resolver(con, cache)
         res.prefetch(ast)
         mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
-        if cache["lookup"] is None:
-            cache["lookup"] = _sm.dictionary_lookup(con, state["fingerprint"])
+        if cache.lookup is None:
+            cache.lookup = _sm.dictionary_lookup(con, state["fingerprint"])
         return _matrix_result(con, mplan, ast, state, current_only, limit, ps,
-                              lookup=cache["lookup"], motion_meta=_motion_meta(con, cache))
+                              lookup=cache.lookup, motion_meta=_motion_meta(con, cache))
     if spec is not None:
         # Speculatively evaluate on the matrix this process holds while the library's
         # state (fingerprint, superseded motions) is read on a cursor of its own: the

@@ -1,6 +1,6 @@
 """Nearest-sample retrieval: which stored motion should MoM adapt for a new target?
 
-SPEC section 4.  Every stored motion has, per end effector, its recorded final
+docs/simulate.md.  Every stored motion has, per end effector, its recorded final
 effector position in its own task frame (metres; X forward, Y left, Z up; the
 ``effectors`` table written at ingest).  A query gives a target ``E`` in the same
 frame; the candidates are the motions that match the ``--where`` filter and have the

@@ -1,6 +1,6 @@
 """Memory-based motion simulation: retrieve the nearest stored sample, adapt it with MoM.
 
-Park's memory-based simulation (SPEC section 4 then section 3): rank the library's
+Park's memory-based simulation (docs/simulate.md, then docs/mom.md): rank the library's
 motions for the new target (:mod:`store.simulate._retrieval`), hand the best candidate to
 MoM, and when MoM reports the target infeasible for that sample (out of its reach,
 or reachable only by changing its structure) try the next one, up to ``top``.  The

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from analysis import DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, NotFound, RetargetError, SMSRParams
+from analysis import DEFAULT_EPS_DX_POSITION_M, DEFAULT_PARAMS, NotFound, RetargetError, SMSRParams
 
 
 @dataclass(frozen=True, eq=False)
@@ -23,7 +23,7 @@ class Source:
     motion_id: int | None
     notes: tuple[str, ...]
     params: SMSRParams = DEFAULT_PARAMS
-    position_eps_m: float = DEFAULT_POSITION_EPS_M
+    eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M
 
     @property
     def ref(self) -> dict[str, Any] | None:
@@ -69,7 +69,7 @@ def source_from_file(path: Path, *, skip_frames: str | int = "auto",
     if msg:
         notes.append(msg)
     motion = motion.drop_frames(n)
-    return _finish(motion, str(path), None, notes, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M,
+    return _finish(motion, str(path), None, notes, DEFAULT_PARAMS, DEFAULT_EPS_DX_POSITION_M,
                    require_skeleton)
 
 
@@ -92,4 +92,4 @@ def _finish(motion: Any, origin: str, motion_id: int | None, notes: list[str],
         motion, report = with_units(motion)
         notes.append(report["summary"])
     return Source(motion=motion, origin=origin, motion_id=motion_id, notes=tuple(notes),
-                  params=params, position_eps_m=pos_m)
+                  params=params, eps_dx_position_m=pos_m)

@@ -1,4 +1,4 @@
-"""Motion generalization (SPEC section 2): Eq. 1, structure-preservation bounds, properties."""
+"""Motion generalization (docs/analysis.md): Eq. 1, structure-preservation bounds, properties."""
 
 from __future__ import annotations
 
@@ -283,9 +283,9 @@ def test_valid_new_points_keep_the_structure_of_a_clean_motion(parts, seed):
 
 
 def test_tilted_plateaus_lose_their_boundaries_at_a_measured_rate():
-    """Free S steps (|dbeta| < eps_dx, as SPEC's bound allows) often fail, inherently.
+    """Free S steps (|dbeta| < eps_dx, as the bound of docs/analysis.md allows) often fail, inherently.
 
-    SPEC's additive form adds the ramp ``(dbeta - dB) * (t - tau_i) / dtau`` to an S
+    the additive form (docs/analysis.md) adds the ramp ``(dbeta - dB) * (t - tau_i) / dtau`` to an S
     segment.  A plateau tilted by more than eps_slope (1/60 deg/s) has no flat landmarks
     left, and when the tilt continues the neighbouring U/D segment's direction the
     boundary point between them is neither an extreme nor near-flat: SMSR merges the two

@@ -1,4 +1,4 @@
-"""SMSR (SPEC section 1): hand-built answers, the naive oracle, real files, validation."""
+"""SMSR (docs/analysis.md): hand-built answers, the naive oracle, real files, validation."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def pieces(*parts: tuple[str, int, float], start: float = 0.0) -> np.ndarray:
 def load_motion(path: Path) -> tuple[list[str], np.ndarray, float]:
     """Channels of a BVH file via store.formats.bvh when it exists, else the tiny reader."""
     try:
-        from store.formats import bvh  # written in parallel (issue 3)
+        from store.formats import bvh
 
         m = bvh.load(path)
         names, values, ft = list(m.channel_names), np.asarray(m.values), 1.0 / m.fps

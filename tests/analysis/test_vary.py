@@ -1,4 +1,4 @@
-"""GMP variants (issue 6): analysis.vary and the ``motionlib vary`` command."""
+"""GMP variants: analysis.vary and the ``motionlib vary`` command."""
 
 from __future__ import annotations
 

@@ -16,7 +16,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from analysis import MotionLibError
-from retarget import Skeleton, effector_jacobian, euler_to_matrix, forward_kinematics
+from retarget import Skeleton, effector_jacobian, forward_kinematics, matrix_from_euler
 from retarget._model import BVH_CHANNELS, POSITION
 from store.formats import asfamc, bvh
 
@@ -59,18 +59,18 @@ def _naive_fk(skeleton: Skeleton, values: np.ndarray):
 
 
 @pytest.mark.parametrize("order", ORDERS)
-def test_euler_to_matrix_is_intrinsic_in_file_order(order):
+def test_matrix_from_euler_is_intrinsic_in_file_order(order):
     rng = np.random.default_rng(3)
     angles = rng.uniform(-360, 360, size=(50, len(order)))
     expected = Rotation.from_euler(order, angles, degrees=True).as_matrix()  # upper case = intrinsic
-    np.testing.assert_allclose(euler_to_matrix(angles, order), expected, atol=1e-12)
+    np.testing.assert_allclose(matrix_from_euler(angles, order), expected, atol=1e-12)
 
 
-def test_euler_to_matrix_rejects_bad_input():
+def test_matrix_from_euler_rejects_bad_input():
     with pytest.raises(MotionLibError, match="order"):
-        euler_to_matrix(np.zeros(3), "ZYW")
+        matrix_from_euler(np.zeros(3), "ZYW")
     with pytest.raises(MotionLibError, match=r"shape \(\.\.\., 2\)"):
-        euler_to_matrix(np.zeros(3), "ZY")
+        matrix_from_euler(np.zeros(3), "ZY")
 
 
 def test_fk_matches_pybvh_on_every_bvh(all_bvh_files):

@@ -1,4 +1,4 @@
-"""MoM (SPEC section 3) on the paper's experiment: 02_06 and six targets 30 cm away.
+"""MoM (docs/mom.md) on the paper's experiment: 02_06 and six targets 30 cm away.
 
 Each of the six targets (up, down, forward, backward, left, right in the task frame)
 must succeed with every constraint verified independently here (hand error by

@@ -1,4 +1,4 @@
-"""ROM limits (SPEC section 3, Eq. 3): the shipped table, its channel mapping, percentiles, overrides."""
+"""ROM limits (docs/mom.md, Eq. 3): the shipped table, its channel mapping, percentiles, overrides."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""``motionlib structure``: the JSON shape fixed by issue 2, the T-pose rule and errors."""
+"""``motionlib structure``: its JSON shape (docs/json.md), the T-pose rule and errors."""
 
 from __future__ import annotations
 

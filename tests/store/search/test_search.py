@@ -456,7 +456,7 @@ def _cache_hit(lib) -> bool:
     from store.search._search import _lib_cache
 
     c = _lib_cache(lib)
-    return c is not None and c["state"] is not None
+    return c is not None and c.state is not None
 
 
 def _fresh(lib, q):
@@ -464,7 +464,7 @@ def _fresh(lib, q):
     return search(lib.con, q, param_set=lib.current_param_set()[0])
 
 
-def test_search_cache_sees_ingest_and_analyze(tmp_path, samples_dir):
+def testsearch_cache_sees_ingest_and_analyze(tmp_path, samples_dir):
     """The state, dictionaries and pattern results cached on a Library are dropped by
     every write through it: a search after an ingest or an analyze sees the new motions,
     strings and parameter set, and one after SQL written through ``lib.con`` directly
@@ -510,7 +510,7 @@ def test_search_cache_sees_ingest_and_analyze(tmp_path, samples_dir):
         assert _comparable(gone) == _comparable(_fresh(lib, q))
 
 
-def test_search_cache_never_outlives_the_library_object(tmp_path, samples_dir):
+def testsearch_cache_never_outlives_the_library_object(tmp_path, samples_dir):
     """Close, change the library through another Library, reopen: the new object starts
     without a cache and sees the change (also read-only)."""
     from store.ingest import ingest
@@ -527,7 +527,7 @@ def test_search_cache_never_outlives_the_library_object(tmp_path, samples_dir):
     assert len(want) > len(before)
     for read_only in (False, True):
         with Library.open(d, read_only=read_only) as lib:
-            assert getattr(lib, "_search_cache", None) is None and not _cache_hit(lib)
+            assert getattr(lib, "search_cache", None) is None and not _cache_hit(lib)
             for _ in range(2):  # the state read, then the cache
                 t = search(lib, q)
                 assert _comparable(t) == _comparable(want)

@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from naive import levenshtein
 
 from analysis import NotFound, RetargetError
 from store import Library
@@ -174,16 +175,6 @@ def test_failure_kinds() -> None:
     assert failure_kind("read from the file") == "other"      # "from" is not ROM
 
 
-def _lev(a: str, b: str) -> int:
-    prev = list(range(len(b) + 1))
-    for i, ca in enumerate(a, 1):
-        cur = [i]
-        for j, cb in enumerate(b, 1):
-            cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
-        prev = cur
-    return prev[-1]
-
-
 def test_pattern_terms_of_where_give_the_structural_term(lib_dir) -> None:
     from store.simulate._retrieval import open_index, rank
     from store.simulate._simulate import pattern_terms, structural_fn
@@ -199,7 +190,7 @@ def test_pattern_terms_of_where_give_the_structural_term(lib_dir) -> None:
         got = fn(np.asarray(list(ids.values())))
         for (n, _), g in zip(ids.items(), got):
             s = strings[n]
-            want = np.mean([_lev(s, p) / max(len(s), len(p), 1) for p in (a, b)])
+            want = np.mean([levenshtein(s, p) / max(len(s), len(p), 1) for p in (a, b)])
             assert g == pytest.approx(want), n
         # through the ranking: the score carries the term with its weight
         index, _ = open_index(lib)
