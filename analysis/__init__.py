@@ -32,7 +32,7 @@ from ._smsr import (
     validate_trajectory,
 )
 from ._variability import LocalFit, kernel_weights, local_linear_fit
-from ._vary import Variant, vary
+from ._vary import GMPParams, Variant, vary
 
 __all__ = [
     "ANALYSIS_VERSION",
@@ -42,6 +42,7 @@ __all__ = [
     "TOL",
     "AnalysisError",
     "ChannelStructure",
+    "GMPParams",
     "LibraryLocked",
     "LocalFit",
     "MotionLibError",

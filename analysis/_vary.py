@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -160,21 +161,12 @@ def _channel_variant(rng: np.random.Generator, x: np.ndarray, t: np.ndarray,
     return column, None
 
 
-def vary(values: object, times: object, structure: MotionStructure, *,
-         duration_scale: float = 1.0, amplitude_scale: float = 1.0, jitter_time: float = 0.0,
-         jitter_angle: float = 0.0, n: int = 1, seed: int = 0, params: SMSRParams | None = None,
-         channels: Sequence[str] | None = None, s_mode: str = "additive",
-         tries: int = 20, decimals: int | None = None) -> list[Variant]:
-    """GMP variants of a motion, each re-verified by SMSR.
+@dataclass(frozen=True)
+class GMPParams:
+    """The settings of :func:`vary`: what a generalized motor program varies, and how.
 
-    Parameters
+    Attributes
     ----------
-    values : array_like, shape (F, C)
-        The motion (degrees; translations in file units).
-    times : array_like, shape (F,)
-        Its time axis, s; must be uniform when ``duration_scale != 1`` or ``jitter_time > 0``.
-    structure : MotionStructure
-        SMSR of ``values`` (per-channel ``eps_dx`` is honoured).
     duration_scale : float
         Overall duration factor S (> 0).
     amplitude_scale : float
@@ -189,9 +181,7 @@ def vary(values: object, times: object, structure: MotionStructure, *,
         Number of variants.
     seed : int
         Seed of the random generator (variants are reproducible).
-    params : SMSRParams, optional
-        Thresholds of the re-verification (default ``structure.params``).
-    channels : sequence of str, optional
+    channels : tuple of str, optional
         Channels to scale in amplitude and jitter (default: all).  The others are only
         stretched in time with the duration (e.g. the root translation).
     s_mode : {"additive", "paper"}
@@ -207,11 +197,41 @@ def vary(values: object, times: object, structure: MotionStructure, *,
         is verified is what a writer with that precision stores (BVH: 6).  Rounding can
         create or remove near-flat landmarks: unrounded verification is not enough.
 
-    Returns
-    -------
-    list of Variant
-        ``(values, times, ok, reason)`` for each variant, in order.
+    Raises
+    ------
+    AnalysisError
+        A setting out of its range (named in the message).
     """
+
+    duration_scale: float = 1.0
+    amplitude_scale: float = 1.0
+    jitter_time: float = 0.0
+    jitter_angle: float = 0.0
+    n: int = 1
+    seed: int = 0
+    channels: Sequence[str] | None = None
+    s_mode: str = "additive"
+    tries: int = 20
+    decimals: int | None = None
+
+    def __post_init__(self) -> None:
+        for label, zero_ok in (("duration_scale", False), ("amplitude_scale", False),
+                               ("jitter_time", True), ("jitter_angle", True)):
+            object.__setattr__(self, label, _positive(getattr(self, label), label, zero_ok))
+        if self.decimals is not None and (isinstance(self.decimals, bool)
+                                          or not isinstance(self.decimals, (int, np.integer))):
+            raise AnalysisError(f"vary: decimals must be an integer or None, got {self.decimals!r}")
+        for label in ("n", "tries"):
+            count = getattr(self, label)
+            if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
+                raise AnalysisError(f"vary: {label} must be a positive integer, got {count!r}")
+        if self.channels is not None:
+            object.__setattr__(self, "channels", tuple(self.channels))
+
+
+def _checked(values: object, times: object, structure: MotionStructure,
+             params: SMSRParams | None) -> tuple[np.ndarray, np.ndarray, SMSRParams]:
+    """``(values, times, params)`` as arrays and thresholds, or an AnalysisError."""
     if not isinstance(structure, MotionStructure):
         raise AnalysisError(f"vary: structure must be a MotionStructure, got {type(structure).__name__}")
     params = structure.params if params is None else params
@@ -223,75 +243,116 @@ def vary(values: object, times: object, structure: MotionStructure, *,
     t = np.asarray(times, dtype=np.float64)
     if t.shape != (vals.shape[0],) or t.shape[0] < 2:
         raise AnalysisError(f"vary: times must have shape ({vals.shape[0]},) with at least 2 frames")
-    scale_t = _positive(duration_scale, "duration_scale")
-    scale_a = _positive(amplitude_scale, "amplitude_scale")
-    jit_t = _positive(jitter_time, "jitter_time", allow_zero=True)
-    jit_a = _positive(jitter_angle, "jitter_angle", allow_zero=True)
-    if decimals is not None and (isinstance(decimals, bool) or not isinstance(decimals, (int, np.integer))):
-        raise AnalysisError(f"vary: decimals must be an integer or None, got {decimals!r}")
-    for label, count in (("n", n), ("tries", tries)):
-        if isinstance(count, bool) or not isinstance(count, (int, np.integer)) or count < 1:
-            raise AnalysisError(f"vary: {label} must be a positive integer, got {count!r}")
-    selected = set(structure.names if channels is None else channels)
-    unknown = sorted(selected - set(structure.names))
-    if unknown:
-        raise AnalysisError(f"vary: no channel {unknown[0]!r} in the structure")
     for ch in structure.channels:
         if ch.boundary_frames[-1] != vals.shape[0] - 1:
             raise AnalysisError(f"vary: channel {ch.name}: the structure ends at frame "
                                 f"{ch.boundary_frames[-1]}, the motion has {vals.shape[0]} frames")
+    return vals, t, params
 
+
+def _selected_channels(structure: MotionStructure, channels: Sequence[str] | None) -> set[str]:
+    selected = set(structure.names if channels is None else channels)
+    unknown = sorted(selected - set(structure.names))
+    if unknown:
+        raise AnalysisError(f"vary: no channel {unknown[0]!r} in the structure")
+    return selected
+
+
+def _output_times(t: np.ndarray, gmp: GMPParams) -> tuple[np.ndarray, float]:
+    """The variant's time axis (the original frame rate, ``round(S K) + 1`` frames) and dt."""
     n_frames = t.shape[0]
     dt = (t[-1] - t[0]) / (n_frames - 1)
-    if scale_t != 1.0 or jit_t > 0:
+    if gmp.duration_scale != 1.0 or gmp.jitter_time > 0:
         steps = np.diff(t)
         if np.max(np.abs(steps - dt)) > 1e-6 * dt:
             raise AnalysisError("vary: duration scaling and time jitter need a uniform time axis "
                                 f"(frame intervals range {steps.min():.6g}..{steps.max():.6g} s)")
-    if scale_t == 1.0:
-        tout = t.copy()
-    else:
-        tout = t[0] + np.arange(round(scale_t * (n_frames - 1)) + 1, dtype=np.float64) * dt
-    last = tout.shape[0] - 1
-    # Smallest frame gap that SMSR accepts as a segment (>= eps_time - TOL).
+    if gmp.duration_scale == 1.0:
+        return t.copy(), dt
+    count = round(gmp.duration_scale * (n_frames - 1)) + 1
+    return t[0] + np.arange(count, dtype=np.float64) * dt, dt
+
+
+def _min_gap_frames(params: SMSRParams, dt: float) -> int:
+    """Smallest frame gap that SMSR accepts as a segment (>= eps_time - TOL)."""
     gap = max(1, math.ceil((params.eps_time - TOL) / dt))
     while gap > 1 and (gap - 1) * dt >= params.eps_time - TOL:
         gap -= 1
-    reach_t = math.floor(jit_t / dt + 1e-9)
+    return gap
 
-    base_frames = []
+
+def _scaled_boundary_frames(structure: MotionStructure, scale_t: float, last: int
+                            ) -> list[np.ndarray]:
+    """Every channel's boundary frames stretched by ``scale_t``, snapped to the grid."""
+    out = []
     for ch in structure.channels:
         f = np.rint(ch.boundary_frames.astype(np.float64) * scale_t).astype(np.int64)
         f[-1] = last
-        base_frames.append(f)
+        out.append(f)
+    return out
 
-    rng = np.random.default_rng(seed)
-    names = list(structure.names)
+
+def _verified(new: np.ndarray, tout: np.ndarray, structure: MotionStructure, params: SMSRParams,
+              eps: np.ndarray) -> Variant:
+    """The variant, ``ok`` when SMSR of every channel gives the original string."""
+    check = structures_from_motion(new, tout, names=list(structure.names), params=params, eps_dx=eps)
+    changed = [(ch.name, ch.string, got.string)
+               for ch, got in zip(structure.channels, check.channels) if got.string != ch.string]
+    if not changed:
+        return Variant(new, tout, True, "")
+    shown = "; ".join(f"{nm}: {a} -> {b}" for nm, a, b in changed[:3])
+    more = f" (and {len(changed) - 3} more)" if len(changed) > 3 else ""
+    return Variant(new, tout, False, f"{len(changed)} channel(s) changed structure: {shown}{more}")
+
+
+def vary(values: object, times: object, structure: MotionStructure,
+         gmp: GMPParams | None = None, *, params: SMSRParams | None = None) -> list[Variant]:
+    """GMP variants of a motion, each re-verified by SMSR.
+
+    Parameters
+    ----------
+    values : array_like, shape (F, C)
+        The motion (degrees; translations in file units).
+    times : array_like, shape (F,)
+        Its time axis, s; must be uniform when ``duration_scale != 1`` or ``jitter_time > 0``.
+    structure : MotionStructure
+        SMSR of ``values`` (per-channel ``eps_dx`` is honoured).
+    gmp : GMPParams, optional
+        Duration and magnitude scales, jitter, count, seed, channels (default: one
+        unchanged copy).
+    params : SMSRParams, optional
+        Thresholds of the re-verification (default ``structure.params``).
+
+    Returns
+    -------
+    list of Variant
+        ``(values, times, ok, reason)`` for each variant, in order.
+    """
+    gmp = GMPParams() if gmp is None else gmp
+    if not isinstance(gmp, GMPParams):
+        raise AnalysisError(f"vary: gmp must be a GMPParams, got {type(gmp).__name__}")
+    vals, t, params = _checked(values, times, structure, params)
+    selected = _selected_channels(structure, gmp.channels)
+    tout, dt = _output_times(t, gmp)
+    gap = _min_gap_frames(params, dt)
+    reach_t = math.floor(gmp.jitter_time / dt + 1e-9)
+    base_frames = _scaled_boundary_frames(structure, gmp.duration_scale, tout.shape[0] - 1)
+    rng = np.random.default_rng(gmp.seed)
     eps = np.array([structure.eps_dx_of(c) for c in range(len(structure))])
     out: list[Variant] = []
-    for _ in range(n):
+    for _ in range(gmp.n):
         new = np.empty((tout.shape[0], vals.shape[1]))
         failed = None
         for c, ch in enumerate(structure.channels):
             column, failed = _channel_variant(
                 rng, vals[:, c], t, ch, base_frames[c], tout, selected=ch.name in selected,
-                scale_a=scale_a, reach_t=reach_t, jit_a=jit_a, gap=gap, eps=float(eps[c]),
-                params=params, s_mode=s_mode, tries=tries, decimals=decimals)
+                scale_a=gmp.amplitude_scale, reach_t=reach_t, jit_a=gmp.jitter_angle, gap=gap,
+                eps=float(eps[c]), params=params, s_mode=gmp.s_mode, tries=gmp.tries,
+                decimals=gmp.decimals)
             if failed is not None:
-                failed = f"channel {ch.name}: duration scale {scale_t:g} {failed}"
+                failed = f"channel {ch.name}: duration scale {gmp.duration_scale:g} {failed}"
                 break
             new[:, c] = column
-        if failed is not None:
-            out.append(Variant(None, None, False, failed))
-            continue
-        check = structures_from_motion(new, tout, names=names, params=params, eps_dx=eps)
-        changed = [(ch.name, ch.string, got.string)
-                   for ch, got in zip(structure.channels, check.channels) if got.string != ch.string]
-        if changed:
-            shown = "; ".join(f"{nm}: {a} -> {b}" for nm, a, b in changed[:3])
-            more = f" (and {len(changed) - 3} more)" if len(changed) > 3 else ""
-            out.append(Variant(new, tout, False,
-                               f"{len(changed)} channel(s) changed structure: {shown}{more}"))
-        else:
-            out.append(Variant(new, tout, True, ""))
+        out.append(Variant(None, None, False, failed) if failed is not None
+                   else _verified(new, tout, structure, params, eps))
     return out

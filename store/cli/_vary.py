@@ -43,7 +43,7 @@ def vary_motion(motion: Any, params: SMSRParams, eps_dx_position_m: float, *, du
     """
     from fnmatch import fnmatchcase
 
-    from analysis import structures_from_motion, vary
+    from analysis import GMPParams, structures_from_motion, vary
     from retarget import ROTATION
 
     from ..ingest import channel_eps_dx
@@ -60,10 +60,10 @@ def vary_motion(motion: Any, params: SMSRParams, eps_dx_position_m: float, *, du
         if not rotations:
             raise MotionLibError(f"--channels {' '.join(patterns)} matches no rotation channel of "
                                  f"{motion.name} (e.g. {motion.channels[-1].name})")
-    results = vary(motion.values, motion.times, structure, duration_scale=duration_scale,
-                   amplitude_scale=amplitude_scale, jitter_time=jitter_time,
-                   jitter_angle=jitter_angle, n=n, seed=seed, params=params, channels=rotations,
-                   decimals=decimals)
+    gmp = GMPParams(duration_scale=duration_scale, amplitude_scale=amplitude_scale,
+                    jitter_time=jitter_time, jitter_angle=jitter_angle, n=n, seed=seed,
+                    channels=rotations, decimals=decimals)
+    results = vary(motion.values, motion.times, structure, gmp, params=params)
     out = []
     for i, v in enumerate(results):
         if v.values is None:

@@ -9,7 +9,7 @@ import pytest
 from naive import read_bvh_motion
 from test_generalize import smooth_motion
 
-from analysis import AnalysisError, SMSRParams, structures_from_motion, vary
+from analysis import AnalysisError, GMPParams, SMSRParams, structures_from_motion, vary
 
 FPS = 120.0
 
@@ -37,7 +37,7 @@ def test_identity_variant_is_the_original(clean):
 def test_amplitude_scales_displacements_about_the_start(clean):
     values, t, ms = clean
     rot = ["Knee.Xrotation", "Elbow.Zrotation"]
-    (v,) = vary(values, t, ms, amplitude_scale=1.5, channels=rot)
+    (v,) = vary(values, t, ms, GMPParams(amplitude_scale=1.5, channels=rot))
     assert v.ok, v.reason
     for name in rot:
         ch = ms[name]
@@ -52,7 +52,7 @@ def test_amplitude_scales_displacements_about_the_start(clean):
 
 def test_duration_scales_boundary_times_at_the_same_frame_rate(clean):
     values, t, ms = clean
-    (v,) = vary(values, t, ms, duration_scale=1.5, channels=["Knee.Xrotation"])
+    (v,) = vary(values, t, ms, GMPParams(duration_scale=1.5, channels=["Knee.Xrotation"]))
     assert v.ok, v.reason
     n = round(1.5 * (values.shape[0] - 1)) + 1
     assert v.values.shape == (n, 3)
@@ -67,13 +67,13 @@ def test_duration_scales_boundary_times_at_the_same_frame_rate(clean):
 def test_jitter_stays_in_bounds_and_is_reproducible(clean):
     values, t, ms = clean
     kw = {"jitter_time": 0.05, "jitter_angle": 2.0, "n": 6, "seed": 11}
-    runs = vary(values, t, ms, **kw)
+    runs = vary(values, t, ms, GMPParams(**kw))
     assert [v.ok for v in runs] == [True] * 6, [v.reason for v in runs]
-    again = vary(values, t, ms, **kw)
+    again = vary(values, t, ms, GMPParams(**kw))
     for a, b in zip(runs, again):
         np.testing.assert_array_equal(a.values, b.values)
     assert not np.array_equal(runs[0].values, runs[1].values)
-    other = vary(values, t, ms, **dict(kw, seed=12))
+    other = vary(values, t, ms, GMPParams(**dict(kw, seed=12)))
     assert not np.array_equal(runs[0].values, other[0].values)
     for v in runs:
         got = structures_from_motion(v.values, v.times, names=list(ms.names), eps_dx=[0.5, 1, 1])
@@ -87,21 +87,21 @@ def test_jitter_stays_in_bounds_and_is_reproducible(clean):
 
 def test_decimals_round_before_verifying(clean):
     values, t, ms = clean
-    (v,) = vary(values, t, ms, jitter_angle=1.0, seed=4, decimals=3)
+    (v,) = vary(values, t, ms, GMPParams(jitter_angle=1.0, seed=4, decimals=3))
     assert v.ok
     np.testing.assert_array_equal(v.values, np.round(v.values, 3))
     with pytest.raises(AnalysisError, match="decimals"):
-        vary(values, t, ms, decimals=2.5)  # type: ignore[arg-type]
+        vary(values, t, ms, GMPParams(decimals=2.5))  # type: ignore[arg-type]
 
 
 def test_structure_breaking_variants_are_flagged(clean):
     values, t, ms = clean
     # the Elbow's U of 3 deg shrinks to 0.9 deg: an S now
-    (v,) = vary(values, t, ms, amplitude_scale=0.3, channels=["Elbow.Zrotation"])
+    (v,) = vary(values, t, ms, GMPParams(amplitude_scale=0.3, channels=["Elbow.Zrotation"]))
     assert not v.ok
     assert "Elbow.Zrotation: SUD ->" in v.reason
     assert v.values is not None
-    (v,) = vary(values, t, ms, duration_scale=0.004)
+    (v,) = vary(values, t, ms, GMPParams(duration_scale=0.004))
     assert not v.ok and v.values is None
     assert "shrinks segment" in v.reason
 
@@ -109,13 +109,13 @@ def test_structure_breaking_variants_are_flagged(clean):
 def test_vary_validates_its_arguments(clean):
     values, t, ms = clean
     with pytest.raises(AnalysisError, match="duration_scale must be positive"):
-        vary(values, t, ms, duration_scale=0)
+        vary(values, t, ms, GMPParams(duration_scale=0))
     with pytest.raises(AnalysisError, match="jitter_angle must be zero or positive"):
-        vary(values, t, ms, jitter_angle=-1)
+        vary(values, t, ms, GMPParams(jitter_angle=-1))
     with pytest.raises(AnalysisError, match="n must be a positive integer"):
-        vary(values, t, ms, n=0)
+        vary(values, t, ms, GMPParams(n=0))
     with pytest.raises(AnalysisError, match="no channel 'Nose.Xrotation'"):
-        vary(values, t, ms, channels=["Nose.Xrotation"])
+        vary(values, t, ms, GMPParams(channels=["Nose.Xrotation"]))
     with pytest.raises(AnalysisError, match=r"shape \(n_frames, 3\)"):
         vary(values[:, :2], t, ms)
     with pytest.raises(AnalysisError, match="the structure ends at frame"):
@@ -123,9 +123,9 @@ def test_vary_validates_its_arguments(clean):
     bent = t.copy()
     bent[5:] += 0.003
     with pytest.raises(AnalysisError, match="uniform time axis"):
-        vary(values, bent, ms, duration_scale=1.2)
+        vary(values, bent, ms, GMPParams(duration_scale=1.2))
     with pytest.raises(AnalysisError, match="params must be an SMSRParams"):
-        vary(values, t, ms, params="paper")  # type: ignore[arg-type]
+        vary(values, t, ms, GMPParams(), params="paper")  # type: ignore[arg-type]
 
 
 def test_angle_jitter_on_a_real_motion(cmu_bvh_files):
@@ -136,7 +136,7 @@ def test_angle_jitter_on_a_real_motion(cmu_bvh_files):
     eps = np.array([0.01 / 0.0564 if "position" in n else 1.0 for n in names])
     ms = structures_from_motion(values, t, names=names, eps_dx=eps, params=SMSRParams())
     rot = [n for n in names if "rotation" in n]
-    runs = vary(values, t, ms, jitter_angle=1.0, n=3, seed=1, channels=rot)
+    runs = vary(values, t, ms, GMPParams(jitter_angle=1.0, n=3, seed=1, channels=rot))
     assert all(v.ok for v in runs), [v.reason for v in runs]
     moved = np.abs(runs[0].values - values).max(axis=0)
     assert moved[3:].max() > 0.5 and np.all(moved[:3] == 0)  # rotations move, root position not
