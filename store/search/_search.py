@@ -704,43 +704,62 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     spec = _sm.cached_matrix(_lib_dir(lib))
     if (cache is not None and cache.state is not None and spec is not None
             and spec.fingerprint == cache.state["fingerprint"]):
-        # the catalog has not changed since a search found this matrix fresh: no SQL
-        # but the regexes of patterns not evaluated yet and the result rows' metadata
-        state = cache.state
-        res = _Resolver(con, cache)
-        res.prefetch(ast)
-        mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
-        if cache.lookup is None:
-            cache.lookup = _sm.dictionary_lookup(con, state["fingerprint"])
-        return _matrix_result(con, mplan, ast, state, current_only, limit, ps,
-                              lookup=cache.lookup, motion_meta=_motion_meta(con, cache))
+        return _search_unchanged(con, cache, spec, ast, ps, current_only, limit)
     if spec is not None:
-        # Speculatively evaluate on the matrix this process holds while the library's
-        # state (fingerprint, superseded motions) is read on a cursor of its own: the
-        # two overlap (DuckDB and numpy release the GIL).  A changed fingerprint throws
-        # the evaluation away.
-        res = _Resolver(con, cache)
-        mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
-        cur = con.cursor()
-        try:
-            fut = _executor().submit(_state, cur)
-            try:
-                res.prefetch(ast)
-                sel = mplan.node(ast, True)
-            finally:
-                state = fut.result()  # before an error propagates: the cursor is busy
-        finally:
-            cur.close()
-        if state["fingerprint"] == spec.fingerprint:
-            if not state["view"]:
-                ensure_views(lib)
-            out = _matrix_result(con, mplan, ast, state, current_only, limit, ps, sel)
-            _remember(lib, state)
+        state, out = _search_speculative(lib, con, cache, spec, ast, ps, current_only, limit)
+        if out is not None:
             return out
     else:
         state = _state(con)
-    # a fresh string-id matrix answers without touching the index tables (it was built
-    # from the index under the same fingerprint)
+    return _search_fresh(lib, con, cache, state, ast, ps, current_only, limit)
+
+
+def _search_unchanged(con: Any, cache: SearchCache, spec: Any, ast: Node, ps: int,
+                      current_only: bool, limit: int | None) -> pa.Table:
+    """The catalog has not changed since a search found this matrix fresh: no SQL but the
+    regexes of patterns not evaluated yet and the result rows' metadata."""
+    state = cache.state
+    res = _Resolver(con, cache)
+    res.prefetch(ast)
+    mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
+    if cache.lookup is None:
+        cache.lookup = _sm.dictionary_lookup(con, state["fingerprint"])
+    return _matrix_result(con, mplan, ast, state, current_only, limit, ps,
+                          lookup=cache.lookup, motion_meta=_motion_meta(con, cache))
+
+
+def _search_speculative(lib: Any, con: Any, cache: SearchCache | None, spec: Any, ast: Node,
+                        ps: int, current_only: bool, limit: int | None
+                        ) -> tuple[dict, pa.Table | None]:
+    """Evaluate on the matrix this process holds while the library's state (fingerprint,
+    superseded motions) is read on a cursor of its own: the two overlap (DuckDB and numpy
+    release the GIL).  ``(state, result)``; the result is None when the fingerprint
+    changed, and the evaluation is thrown away."""
+    res = _Resolver(con, cache)
+    mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
+    cur = con.cursor()
+    try:
+        fut = _executor().submit(_state, cur)
+        try:
+            res.prefetch(ast)
+            sel = mplan.node(ast, True)
+        finally:
+            state = fut.result()  # before an error propagates: the cursor is busy
+    finally:
+        cur.close()
+    if state["fingerprint"] != spec.fingerprint:
+        return state, None
+    if not state["view"]:
+        ensure_views(lib)
+    out = _matrix_result(con, mplan, ast, state, current_only, limit, ps, sel)
+    _remember(lib, state)
+    return state, out
+
+
+def _search_fresh(lib: Any, con: Any, cache: SearchCache | None, state: dict, ast: Node,
+                  ps: int, current_only: bool, limit: int | None) -> pa.Table:
+    """A search that reads the index: on the string-id matrix when one is fresh (it was
+    built from the index under the same fingerprint), else on the index tables."""
     mat = _sm.load_matrix(_lib_dir(lib), state["fingerprint"])
     if mat is None:
         source = ensure_search_index(lib, state)
@@ -758,42 +777,19 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         if source.endswith("search_index"):
             _remember(lib, state)
         return out
-    plan = _MaskPlan(con, ps, source, res, state["max_id"])
+    return _search_masks(con, _MaskPlan(con, ps, source, res, state["max_id"]), res, ast, state,
+                         current_only, limit, ps, source)
+
+
+def _search_masks(con: Any, plan: _MaskPlan, res: _Resolver, ast: Node, state: dict,
+                  current_only: bool, limit: int | None, ps: int, source: str) -> pa.Table:
+    """The SQL path: boolean masks over motion ids, then the ranking and the result rows."""
     sel = plan.node(ast, True)  # every mask is a subset of the motion ids
     if current_only and state["superseded"]:
         sel &= ~plan.mask(np.asarray(state["superseded"], dtype=np.int64))
     cand = np.flatnonzero(sel)
     total = len(cand)
-
-    # score: per (motion, channel) the best coverage, summed over channels
-    score = np.zeros(plan.size)
-    nmatch = np.zeros(plan.size, dtype=np.int64)
-    rk = [r for r in plan.ranked if len(r[0])]
-    if rk:
-        mid = np.concatenate([r[0] for r in rk])
-        nid = np.concatenate([r[1] for r in rk])
-        sid = np.concatenate([r[2] for r in rk])
-        cov = np.concatenate([r[3] for r in rk])
-        keep = sel[mid]
-        mid, nid, sid, cov = mid[keep], nid[keep], sid[keep], cov[keep]
-        key = mid.astype(np.int64) * (int(nid.max(initial=0)) + 1) + nid
-        order = np.lexsort((-cov, key))
-        key, mid, nid, sid, cov = key[order], mid[order], nid[order], sid[order], cov[order]
-        first = np.ones(len(key), dtype=bool)
-        first[1:] = key[1:] != key[:-1]
-        mid, nid, sid, cov = mid[first], nid[first], sid[first], cov[first]
-        score = np.bincount(mid, weights=cov, minlength=plan.size)
-        nmatch = np.bincount(mid, minlength=plan.size)
-        ranked_rows = (mid, nid, sid, cov)
-        if limit is not None and 0 < int(limit) < len(cand):
-            # only motions scoring at least the limit-th best score can make the top
-            thr = np.partition(score[cand], len(cand) - int(limit))[len(cand) - int(limit)]
-            cand = cand[score[cand] >= thr]
-        order = np.lexsort((cand, -nmatch[cand], -score[cand]))
-        top = cand[order]
-    else:
-        ranked_rows = None
-        top = cand
+    score, ranked_rows, top = _rank_by_coverage(plan, sel, cand, limit)
     if limit is not None:
         top = top[: int(limit)]
     top_ids = [int(i) for i in top]
@@ -812,6 +808,38 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
                 pairs.append((r[0], r[1], r[2], None))
     return _sm.result_table(con, top_ids, {i: float(score[i]) for i in top_ids}, pairs, total,
                             ps, source, "sql")
+
+
+def _rank_by_coverage(plan: _MaskPlan, sel: np.ndarray, cand: np.ndarray, limit: int | None
+                      ) -> tuple[np.ndarray, tuple | None, np.ndarray]:
+    """Score per motion: per (motion, channel) the best coverage, summed over channels.
+
+    Returns ``(score, ranked rows (motion, name, string, coverage) or None, candidates
+    best first)``; with a limit only motions scoring at least the limit-th best are kept.
+    """
+    score = np.zeros(plan.size)
+    rk = [r for r in plan.ranked if len(r[0])]
+    if not rk:
+        return score, None, cand
+    mid = np.concatenate([r[0] for r in rk])
+    nid = np.concatenate([r[1] for r in rk])
+    sid = np.concatenate([r[2] for r in rk])
+    cov = np.concatenate([r[3] for r in rk])
+    keep = sel[mid]
+    mid, nid, sid, cov = mid[keep], nid[keep], sid[keep], cov[keep]
+    key = mid.astype(np.int64) * (int(nid.max(initial=0)) + 1) + nid
+    order = np.lexsort((-cov, key))
+    key, mid, nid, sid, cov = key[order], mid[order], nid[order], sid[order], cov[order]
+    first = np.ones(len(key), dtype=bool)
+    first[1:] = key[1:] != key[:-1]
+    mid, nid, sid, cov = mid[first], nid[first], sid[first], cov[first]
+    score = np.bincount(mid, weights=cov, minlength=plan.size)
+    nmatch = np.bincount(mid, minlength=plan.size)
+    if limit is not None and 0 < int(limit) < len(cand):
+        thr = np.partition(score[cand], len(cand) - int(limit))[len(cand) - int(limit)]
+        cand = cand[score[cand] >= thr]
+    order = np.lexsort((cand, -nmatch[cand], -score[cand]))
+    return score, (mid, nid, sid, cov), cand[order]
 
 
 def search_rows(table: pa.Table) -> list[dict]:
