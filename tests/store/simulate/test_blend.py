@@ -423,3 +423,39 @@ def test_fixed_root_fallback_after_every_candidate_failed(family, monkeypatch) -
         assert chosen.motion_id == cands[0].motion_id and result.report["mode"] == "fixed-root"
         assert [a.requested_mode for a in attempts] == [None, None, None, "fixed-root"]
         assert attempts[-1].as_dict()["requested_mode"] == "fixed-root" and attempts[-1].ok
+
+
+def test_validate_mom_and_blend_errors_recomputed(family) -> None:
+    """One hidden row redone step by step here: the same candidates, MoM, the blend, and
+    the four errors of each prediction recomputed by the test's own code."""
+    from retarget import forward_kinematics, task_frame
+    from store import Library
+    from store.simulate._blend import blend_and_adapt
+    from store.simulate._retrieval import allowed_ids, open_index, rank
+    from store.simulate._simulate import adapt_first_feasible
+    from store.simulate._validate import PREDICTORS, joint_angle_columns, validate
+
+    where = 'description ~ "vary lift"'
+    with Library.open(family, read_only=True) as lib:
+        doc = validate(lib, where, blend=3)
+        row = doc["rows"][2]
+        index, _ = open_index(lib)
+        group = allowed_ids(lib, where)
+        target = np.asarray(row["target_task_m"])
+        cands = rank(index, target, allowed=group, exclude=[row["id"]], top=len(group) - 1)
+        chosen, source, result, _, _ = adapt_first_feasible(lib, cands, target)
+        assert chosen.motion_id == row["predicted_from"]["id"]
+        b = blend_and_adapt(lib, index, chosen, source, result.report, target, 3, allowed=group,
+                            exclude=[row["id"]])
+        assert b.used == row["blend_used"] is True
+        real = lib.load_motion(row["id"])
+        cols = joint_angle_columns(real)
+
+        def path(mo, frame):
+            return frame.to_task(forward_kinematics(mo.skeleton, mo.values).position("RightHand"))
+        real_path = path(real, task_frame(real))
+        for name, motion, frame in (("mom", result.motion, task_frame(source)),
+                                    ("blend", b.motion, task_frame(b.blended))):
+            want = naive_errors(motion.values[:, cols], motion.times, path(motion, frame),
+                                real.values[:, cols], real.times, real_path)
+            assert [row[k] for k in PREDICTORS[name]] == pytest.approx(want, rel=1e-6, abs=1e-6)
