@@ -1,121 +1,246 @@
-"""Ingest throughput, end to end (parse + analyse + effectors + store), against pybvh's
-parse-only throughput on the same files in the same run.
+"""Ingest throughput: the whole ``motionlib ingest`` process against pybvh's parse-only
+throughput, interleaved on one corpus of at least 150 MB; then the cost of each stage.
 
-Usage: ``python benchmarks/bench_ingest.py [--repeats N] [--jobs N] [DATA_DIR]``
+Usage: ``python benchmarks/bench_ingest.py [--rounds N] [--jobs N] [--copies K]
+[--max-load L] [--stages-only] [DATA_DIR]``
 
-Every BVH under ``DATA_DIR`` (default ``../shared/data``) is ingested into a fresh
-library per repeat by :func:`store.ingest.ingest` (worker processes parse and analyse,
-the calling process commits).  The time covers the whole call: starting the workers,
-hashing, parsing, dropping T-pose frames, unit guesses, SMSR of every channel, final
-hand positions in the task frame (forward kinematics), Parquet frames and the DuckDB
-commit (fsynced).  Module imports are done before timing, for both sides.  The figure
-is the best of ``N`` repeats (the 2 cores are shared with other work).  All repeats run
-in one process, so from the second on its compiled kernels are loaded, as in any
-long-running process (which then also forks its workers before doing its first file);
-the first, cold run is printed as well.  Target: ingest >= 2x pybvh's parse-only MB/s
-with 2 cores.
+The corpus is built in a temporary folder from the CMU BVH files under ``DATA_DIR``
+(default ``../shared/data/cmu/bvh``, the larger corpus beside the checkout; the
+benchmark says so and stops when it is missing): ``K`` (default 10) copies of each file,
+copy ``k`` with the last digit of its last frame set to ``k`` (a valid file, a distinct
+content hash, so nothing is skipped as already present).
+
+Each round, in alternating order, runs
+
+* pybvh parse-only: a fresh Python process imports pybvh (not timed) and times
+  ``pybvh.read_bvh_file`` over every file;
+* ``motionlib ingest CORPUS --lib NEW --jobs N``: a fresh process into a library made by
+  ``motionlib init`` just before (not timed); the time is the whole process, from spawn to
+  exit, start-up (imports, numba cache loads) included.
+
+The 1-minute load average is printed before each side of each round.  A ratio is only
+reported when it was at most ``--max-load`` (default 0.5) before every measurement of the
+round: on a loaded 2-core machine the one-process baseline is slowed more than the
+two-process ingest, so a ratio measured then is not the machine's (it says so instead).
+
+``--stages`` (also run by default after the rounds) times each stage of preparing a file
+in this one process over a sample of the corpus (read + hash, parse, T-pose rule, forward
+kinematics subsample, unit guess, SMSR, hand effectors, frames encoding and write) and the
+writer's catalog commit, as ms per MB of source.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import re
 import shutil
+import statistics
+import subprocess
 import sys
 import tempfile
 import time
-import warnings
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from store import Library
-from store.ingest import default_jobs, ingest
+MIN_CORPUS_MB = 150.0
+
+_PYBVH = """
+import sys, time, warnings
+warnings.simplefilter("ignore")
+import pybvh
+files = [l for l in sys.stdin.read().splitlines() if l]
+t0 = time.perf_counter()
+for f in files:
+    pybvh.read_bvh_file(f)
+print(time.perf_counter() - t0)
+"""
+
+_LAST_DIGIT = re.compile(rb"\d(?=\D*$)")
 
 
-def _pybvh_parse(files: list[Path], repeats: int) -> tuple[float, list[Path]]:
-    import pybvh
-
-    usable = []
+def build_corpus(src: Path, dst: Path, copies: int) -> list[Path]:
+    """``copies`` distinct copies of every BVH under ``src`` (see the module docstring)."""
+    files = sorted(src.rglob("*.bvh"))
+    out = []
     for f in files:
-        try:
-            pybvh.read_bvh_file(f)
-            usable.append(f)
-        except Exception:  # noqa: BLE001, S110 - pybvh's own limits; left out of its sum
-            pass
-    best = float("inf")
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for f in usable:
-            pybvh.read_bvh_file(f)
-        best = min(best, time.perf_counter() - t0)
-    return best, usable
+        raw = f.read_bytes()
+        m = _LAST_DIGIT.search(raw)
+        if m is None:
+            raise SystemExit(f"{f}: no digit to change")
+        for k in range(copies):
+            folder = dst / f"copy{k}"
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / f"{f.stem}_c{k}.bvh"
+            path.write_bytes(raw[: m.start()] + str(k).encode() + raw[m.end():])
+            out.append(path)
+    return out
 
 
-def _ingest_once(files: list[Path], jobs: int) -> tuple[float, int, int, list]:
-    tmp = Path(tempfile.mkdtemp(prefix="bench_ingest_"))
-    try:
-        with Library.open(tmp / "lib", create=True) as lib:
-            t0 = time.perf_counter()
-            result = ingest(lib, files, jobs=jobs)
-            seconds = time.perf_counter() - t0
-            size = sum(p.stat().st_size for p in (tmp / "lib").rglob("*") if p.is_file())
-        return seconds, result.ingested, size, result.failed
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+def load1() -> float:
+    return os.getloadavg()[0]
+
+
+def time_pybvh(files: list[Path]) -> float:
+    res = subprocess.run([sys.executable, "-c", _PYBVH], input="\n".join(map(str, files)),
+                         capture_output=True, text=True, check=True)
+    return float(res.stdout.strip().splitlines()[-1])
+
+
+def _motionlib() -> list[str]:
+    return [sys.executable, "-c", "from store.cli import main; main()"]
+
+
+def time_ingest(corpus: Path, lib: Path, jobs: int) -> tuple[float, str]:
+    shutil.rmtree(lib, ignore_errors=True)
+    subprocess.run([*_motionlib(), "init", "--lib", str(lib)], check=True, cwd=REPO,
+                   capture_output=True)
+    t0 = time.perf_counter()
+    res = subprocess.run([*_motionlib(), "ingest", str(corpus), "--lib", str(lib), "--jobs",
+                          str(jobs)], check=False, cwd=REPO, capture_output=True, text=True)
+    seconds = time.perf_counter() - t0
+    if res.returncode != 0:
+        raise SystemExit(f"ingest failed: {res.stderr.strip()[-2000:]}")
+    return seconds, res.stdout.strip().splitlines()[-1]
+
+
+def rounds(files: list[Path], corpus: Path, work: Path, n_rounds: int, jobs: int,
+           max_load: float) -> None:
+    mb = sum(f.stat().st_size for f in files) / 1e6
+    print(f"corpus: {len(files)} BVH files, {mb:.1f} MB; ingest --jobs {jobs}; "
+          f"{os.cpu_count()} CPUs")
+    ratios, refused = [], []
+    for r in range(1, n_rounds + 1):
+        loads, times = {}, {}
+        order = ("pybvh", "ingest") if r % 2 else ("ingest", "pybvh")
+        for side in order:
+            loads[side] = load1()
+            print(f"round {r}: load average (1 min) {loads[side]:.2f} before {side}", flush=True)
+            if side == "pybvh":
+                times[side] = time_pybvh(files)
+            else:
+                times[side], summary = time_ingest(corpus, work / "lib", jobs)
+        p_rate, i_rate = mb / times["pybvh"], mb / times["ingest"]
+        line = (f"round {r}: pybvh parse-only {p_rate:6.1f} MB/s ({times['pybvh']:.2f} s); "
+                f"motionlib ingest process {i_rate:6.1f} MB/s ({times['ingest']:.2f} s; {summary})")
+        worst = max(loads.values())
+        if worst > max_load:
+            refused.append((r, worst))
+            print(f"{line}; no ratio: load average {worst:.2f} > {max_load}")
+        else:
+            ratios.append(i_rate / p_rate)
+            print(f"{line}; ratio {i_rate / p_rate:.2f}x")
+    if ratios and not refused:
+        print(f"ratio ingest / pybvh parse-only: median {statistics.median(ratios):.2f}x over "
+              f"{len(ratios)} rounds (min {min(ratios):.2f}x, max {max(ratios):.2f}x; target >= 2x)")
+    else:
+        print(f"not reporting a ratio: the 1-min load average exceeded {max_load} in round(s) "
+              f"{', '.join(f'{r} ({v:.2f})' for r, v in refused)}; other processes share the "
+              "cores and slow the one-process baseline more than the two-process ingest, so "
+              "the ratio would not be the machine's. Run it on an idle machine.")
+
+
+def stages(files: list[Path], work: Path, sample: int) -> None:
+    """Per-stage cost of preparing files, in this process, and of the writer's commit."""
+    import hashlib
+    import warnings
+    from dataclasses import replace
+
+    from store import Library
+    from store.formats import bvh
+    from store.formats._common import read_bytes
+    from store.ingest import _ingest as ing
+    from store.ingest import resolve_skip_frames
+    from store.library import frames_dir, motion_table, write_batch
+
+    warnings.simplefilter("ignore")
+    picked = files[:: max(1, len(files) // sample)][:sample]
+    mb = sum(f.stat().st_size for f in picked) / 1e6
+    lib_dir = work / "stages_lib"
+    shutil.rmtree(lib_dir, ignore_errors=True)
+    with Library.open(lib_dir, create=True) as lib:
+        pid, params, pos_m = lib.param_set()
+        stage_names = ("read+hash", "parse", "T-pose rule", "FK subsample", "unit guess",
+                       "SMSR", "hand effectors", "frames encode", "frames write+fsync",
+                       "catalog commit")
+        wall, cpu = dict.fromkeys(stage_names, 0.0), dict.fromkeys(stage_names, 0.0)
+        ids = lib._next_ids("motions_id_seq", len(picked))
+        # warm every kernel first (numba caches, imports), as a worker forked warm is
+        warm = bvh.load(picked[0])
+        ing.prepare_motion(warm.drop_frames(1), params=params, param_set_id=pid)
+
+        def clock(stage: str, fn, *a, **kw):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = fn(*a, **kw)
+            wall[stage] += time.perf_counter() - t0
+            cpu[stage] += time.process_time() - c0
+            return out
+
+        prepared, tables = [], []
+        for path, mid in zip(picked, ids):
+            raw = clock("read+hash", read_bytes, path)
+            digest = clock("read+hash", lambda b: hashlib.sha256(b).hexdigest(), raw)
+            motion = clock("parse", bvh.load_bytes, raw, path)
+            n, _ = clock("T-pose rule", resolve_skip_frames, motion, "auto")
+            motion = motion.drop_frames(n)
+            sub = clock("FK subsample", ing.subsample_pose, motion)
+            motion, _ = clock("unit guess", ing.resolve_units, motion, None, None, sub)
+            structure = clock("SMSR", ing.analyse, motion, params, pos_m)
+            clock("hand effectors", ing.hand_effectors, motion, sub)
+            p = ing.prepare_motion(motion, params=params, param_set_id=pid, structure=structure,
+                                   content_hash=digest, file_size=len(raw),
+                                   source_path=str(path), sub=sub)
+            tables.append(clock("frames encode", motion_table, mid, motion.times, motion.values))
+            prepared.append(p)
+        # as a worker does: one frames file per task of up to BATCH_MOTIONS files, and
+        # one catalog transaction per batch
+        for lo in range(0, len(prepared), ing.BATCH_MOTIONS):
+            part = slice(lo, lo + ing.BATCH_MOTIONS)
+            name = clock("frames write+fsync", write_batch, lib.path, tables[part])
+            batch = [ing._slim(replace(p, motion_id=mid, frames=(name, rg)))
+                     for rg, (p, mid) in enumerate(zip(prepared[part], ids[part]))]
+            clock("catalog commit", lib.commit_batch, batch)
+        n_files = len(list(frames_dir(lib.path).iterdir()))
+    total, total_cpu = sum(wall.values()), sum(cpu.values())
+    print(f"\nstages over {len(picked)} files ({mb:.1f} MB) in one process, warm "
+          f"(load average {load1():.2f}; {n_files} frames files); CPU time excludes waiting "
+          "for a core (the machine is shared) and for the disk:")
+    print(f"  {'stage':<20} {'wall ms/MB':>10} {'CPU ms/MB':>10} {'CPU share':>10}")
+    for stage in stage_names:
+        print(f"  {stage:<20} {wall[stage] * 1e3 / mb:10.1f} {cpu[stage] * 1e3 / mb:10.1f} "
+              f"{100 * cpu[stage] / total_cpu:9.1f}%")
+    print(f"  {'total':<20} {total * 1e3 / mb:10.1f} {total_cpu * 1e3 / mb:10.1f}   "
+          f"= {mb / total_cpu:.1f} MB/s of one core's CPU time")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("data", nargs="?", default=str(REPO.parent / "shared" / "data"))
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--jobs", type=int, default=default_jobs())
+    ap.add_argument("data", nargs="?", default=str(REPO.parent / "shared" / "data" / "cmu" / "bvh"))
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
+    ap.add_argument("--copies", type=int, default=10)
+    ap.add_argument("--max-load", type=float, default=0.5)
+    ap.add_argument("--stage-files", type=int, default=60, help="files timed by --stages")
+    ap.add_argument("--stages-only", action="store_true")
     args = ap.parse_args()
-
-    warnings.simplefilter("ignore")  # pybvh warns about up-axis guesses
-    files = sorted(Path(args.data).rglob("*.bvh"))
-    if not files:
-        sys.exit(f"no BVH files under {args.data}")
-    size_mb = sum(f.stat().st_size for f in files) / 1e6
-
-    # warm imports and numba caches on both sides
-    import retarget  # noqa: F401
-    from store import formats
-
-    formats.load(files[0])
-
-    pybvh_s, usable = _pybvh_parse(files, args.repeats)
-    pybvh_mb = sum(f.stat().st_size for f in usable) / 1e6
-
-    rows = []
-    cold = None
-    for jobs in sorted({1, args.jobs}, reverse=True):
-        best = None
-        for _ in range(args.repeats):
-            run = _ingest_once(files, jobs)
-            cold = run[0] if cold is None else cold
-            if best is None or run[0] < best[0]:
-                best = run
-        rows.append((jobs, *best))
-    rows.reverse()
-
-    pybvh_rate = pybvh_mb / pybvh_s
-    print(f"files: {len(files)} BVH ({size_mb:.2f} MB), best of {args.repeats}")
-    print(f"pybvh read_bvh_file (parse only, {len(usable)} files)  {pybvh_rate:6.1f} MB/s  "
-          f"({pybvh_s * 1e3:.0f} ms)")
-    for jobs, seconds, n, lib_bytes, failed in rows:
-        rate = size_mb / seconds
-        print(f"motionlib ingest --jobs {jobs:<2} end to end       {rate:6.1f} MB/s  "
-              f"{n / seconds:6.1f} motions/s  ({seconds * 1e3:.0f} ms, {n} motions, "
-              f"library {lib_bytes / 1e6:.1f} MB, {len(failed)} failed)  "
-              f"ratio {rate / pybvh_rate:.2f}x")
-        for f in failed:
-            print(f"   failed: {f['error']}")
-    print(f"first run of the process (kernels other than the parser not yet loaded), "
-          f"--jobs {args.jobs}: {cold * 1e3:.0f} ms, "
-          f"ratio {size_mb / cold / pybvh_rate:.2f}x")
-    best_rate = size_mb / min(r[1] for r in rows)
-    print(f"best ratio vs pybvh parse-only: {best_rate / pybvh_rate:.2f}x (target >= 2x)")
+    src = Path(args.data)
+    if not any(src.rglob("*.bvh")):
+        sys.exit(f"no BVH files under {src}: this benchmark reads the CMU corpus kept beside "
+                 "the checkout (../shared/data/cmu/bvh); give DATA_DIR")
+    work = Path(tempfile.mkdtemp(prefix="bench_ingest_"))
+    try:
+        corpus = work / "corpus"
+        files = build_corpus(src, corpus, args.copies)
+        mb = sum(f.stat().st_size for f in files) / 1e6
+        if mb < MIN_CORPUS_MB and not args.stages_only:
+            sys.exit(f"corpus is {mb:.0f} MB, under {MIN_CORPUS_MB:.0f} MB: raise --copies")
+        if not args.stages_only:
+            rounds(files, corpus, work, args.rounds, args.jobs, args.max_load)
+        stages(files, work, args.stage_files)
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

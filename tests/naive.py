@@ -11,6 +11,8 @@ The comparisons use the same floating-point expressions as SPEC (and the kernel)
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from analysis import TOL
 
 
@@ -199,3 +201,156 @@ def naive_errors(pred_values, pred_times, pred_path, real_values, real_times, re
     path = 100.0 * float(np.sqrt(np.mean(np.sum((pa - pb) ** 2, axis=1))))
     end = 100.0 * float(np.linalg.norm(np.asarray(pred_path)[-1] - np.asarray(real_path)[-1]))
     return rms, final, path, end
+
+
+# --------------------------------------------------------------------------- search queries
+# A structure query as a plain tree of its own (not the project's AST), the text a user
+# would type for it, and its truth for one motion, each written from docs/search.md.  A
+# test generates trees, hands their text to the project's parser and search, and
+# evaluates the tree here: a parser bug (precedence, quantifiers, quoting) then shows.
+
+@dataclass(frozen=True)
+class QMatch:
+    """``[any|all] GLOB ~ "REGEX"`` or ``[any|all] GLOB = STRING``."""
+
+    quant: str | None
+    glob: str
+    op: str
+    value: str
+
+
+@dataclass(frozen=True)
+class QCount:
+    """``[any|all] segments(GLOB) OP N`` (symbol None) or ``count(SYM in GLOB) OP N``."""
+
+    quant: str | None
+    symbol: str | None
+    glob: str
+    op: str
+    n: int
+
+
+@dataclass(frozen=True)
+class QMeta:
+    """``FIELD OP VALUE`` on a motion's metadata."""
+
+    field: str
+    op: str
+    value: str | float
+
+
+@dataclass(frozen=True)
+class QNot:
+    item: object
+
+
+@dataclass(frozen=True)
+class QAnd:
+    items: tuple
+
+
+@dataclass(frozen=True)
+class QOr:
+    items: tuple
+
+
+#: field -> (metadata key, kind): text compares as text; number as a number (a missing
+#: value never compares true); code (subject, trial: stored as text) as a number when the
+#: query gives one, else as text.
+QUERY_FIELDS = {"category": ("category", "text"), "description": ("description", "text"),
+                "subject": ("subject", "code"), "trial": ("trial", "code"),
+                "duration": ("duration_s", "number"), "n_frames": ("n_frames", "number"),
+                "fps": ("fps", "number")}
+
+_COMPARE = {"=": lambda a, b: a == b, "!=": lambda a, b: a != b, "<": lambda a, b: a < b,
+            "<=": lambda a, b: a <= b, ">": lambda a, b: a > b, ">=": lambda a, b: a >= b}
+
+
+def naive_query_text(node, *, all_parens: bool = False, upper: bool = False) -> str:
+    """The query text of a tree: ``not`` binds tightest, then ``and``, then ``or``, so
+    parentheses go only where the tree needs them (``all_parens``: around every ``and``,
+    ``or`` and ``not`` operand too; ``upper``: keywords in capitals)."""
+    def kw(word: str) -> str:
+        return word.upper() if upper else word
+
+    def number(v: float) -> str:
+        return str(int(v)) if float(v).is_integer() else repr(float(v))
+
+    def quoted(v: str) -> str:
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    def text(n, need: int) -> str:
+        if isinstance(n, QOr):
+            out, prec = f" {kw('or')} ".join(text(i, 1) for i in n.items), 1
+        elif isinstance(n, QAnd):
+            out, prec = f" {kw('and')} ".join(text(i, 2) for i in n.items), 2
+        elif isinstance(n, QNot):
+            out, prec = f"{kw('not')} {text(n.item, 3)}", 3
+        else:
+            return term(n)
+        return f"({out})" if prec < need or (all_parens and need > 0) else out
+
+    def term(n) -> str:
+        q = f"{kw(n.quant)} " if getattr(n, "quant", None) else ""
+        if isinstance(n, QMatch):
+            # an exact string is a bare word or quoted; the all-parentheses style quotes it
+            value = quoted(n.value) if n.op == "~" or all_parens else n.value
+            return f"{q}{n.glob} {n.op} {value}"
+        if isinstance(n, QCount):
+            inner = (f"{kw('segments')}({n.glob})" if n.symbol is None
+                     else f"{kw('count')}({n.symbol} {kw('in')} {n.glob})")
+            return f"{q}{inner} {n.op} {n.n}"
+        value = number(n.value) if isinstance(n.value, float) else quoted(n.value)
+        return f"{n.field} {n.op} {value}"
+
+    return text(node, 0)
+
+
+def naive_query_holds(node, strings, meta) -> bool:
+    """Whether a motion satisfies a query tree.
+
+    ``strings``: channel name -> its SMSR string; ``meta``: the motion's catalog fields.
+    A term on channels holds only for a motion with at least one channel matching the
+    glob; ``any`` (the default) needs one of them to satisfy it, ``all`` every one;
+    ``segments``/``count`` without a quantifier compare the total over those channels.
+    Regexes match anywhere unless anchored.
+    """
+    import fnmatch
+    import re
+
+    if isinstance(node, QAnd):
+        return all(naive_query_holds(i, strings, meta) for i in node.items)
+    if isinstance(node, QOr):
+        return any(naive_query_holds(i, strings, meta) for i in node.items)
+    if isinstance(node, QNot):
+        return not naive_query_holds(node.item, strings, meta)
+    if isinstance(node, QMeta):
+        key = QUERY_FIELDS[node.field][0]
+        v = meta.get(key)
+        if node.op == "~":
+            return re.search(node.value, "" if v is None else str(v)) is not None
+        if isinstance(node.value, float):
+            if v is None:
+                return False
+            try:
+                v = float(v)
+            except ValueError:
+                return False
+            return _COMPARE[node.op](v, node.value)
+        if node.op == "!=":
+            return v is None or str(v) != node.value   # a missing value differs
+        return v is not None and str(v) == node.value
+    chans = [s for c, s in strings.items() if fnmatch.fnmatchcase(c, node.glob)]
+    if not chans:
+        return False
+    if isinstance(node, QCount):
+        def size(s: str) -> int:
+            return len(s) if node.symbol is None else s.count(node.symbol)
+
+        if node.quant is None:
+            return _COMPARE[node.op](sum(size(s) for s in chans), node.n)
+        hits = [_COMPARE[node.op](size(s), node.n) for s in chans]
+    else:
+        hits = [(re.search(node.value, s) is not None) if node.op == "~" else s == node.value
+                for s in chans]
+    return all(hits) if node.quant == "all" else any(hits)
