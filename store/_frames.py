@@ -20,29 +20,38 @@ made a synthetic library's frames 2.4x smaller than all-float rows for any motio
 with one computed channel.  Files written before the integer encoding (float rows
 only) are still read.
 
-Files are written under a temporary name, fsynced and renamed into place before the
-catalog transaction that references them commits; a crash in between leaves an
-unreferenced file that :func:`remove_orphans` deletes the next time a writer opens the
-library.
+Where the files live is a :class:`FramesStore`: ``<lib>/frames`` by default, or a
+directory elsewhere (a shared filesystem a cluster's workers mount) or an S3 prefix,
+chosen at ``motionlib init --frames`` and recorded in ``<lib>/storage.json`` (see
+docs/cluster.md).  On a filesystem, files are written under a temporary name, fsynced
+and renamed into place before the catalog transaction that references them commits; on
+S3 an object appears whole when its upload completes (there is no rename), so it is
+written under its final name.  Either way a crash in between leaves an unreferenced
+file that :func:`remove_orphans` deletes the next time a writer opens the library.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import uuid
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from analysis import SchemaError
+from analysis import MotionLibError, SchemaError
 
 FRAMES_DIR = "frames"
 TMP_PREFIX = ".tmp-"
+#: ``<lib>/storage.json``: ``{"frames": URI}`` when the frames are not in ``<lib>/frames``.
+STORAGE_FILE = "storage.json"
 
 SCHEMA = pa.schema([
     pa.field("motion_id", pa.int64(), nullable=False),
@@ -120,8 +129,162 @@ def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Ta
     ], schema=SCHEMA)
 
 
+def _s3_filesystem() -> Any:
+    """An S3 filesystem configured from the usual AWS environment variables.
+
+    Credentials come from AWS's own chain (``AWS_ACCESS_KEY_ID``/``AWS_SECRET_ACCESS_KEY``/
+    ``AWS_SESSION_TOKEN``, a profile, an instance role).  pyarrow does not read the
+    endpoint variables itself, so ``AWS_ENDPOINT_URL_S3`` or ``AWS_ENDPOINT_URL`` (a
+    MinIO, Ceph or test server) are passed explicitly; the region is ``AWS_REGION`` or
+    ``AWS_DEFAULT_REGION`` (us-east-1 when neither is set, rather than pyarrow asking the
+    network for the bucket's region on every connection).
+    """
+    from pyarrow import fs as pafs
+
+    kwargs: dict[str, Any] = {
+        "region": os.environ.get("AWS_REGION") or os.environ.get("AWS_DEFAULT_REGION")
+        or "us-east-1"}
+    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
+    if endpoint:
+        scheme, sep, host = endpoint.partition("://")
+        kwargs["endpoint_override"] = host.rstrip("/") if sep else endpoint
+        kwargs["scheme"] = scheme if sep else "https"
+    return pafs.S3FileSystem(**kwargs)
+
+
+@dataclass(frozen=True)
+class FramesStore:
+    """Where a library's frames files are: a directory (local or shared) or an S3 prefix.
+
+    Picklable (just the URI): a cluster's workers get it and open their own connection,
+    with their own credentials.
+
+    Parameters
+    ----------
+    uri : str
+        An absolute directory path, or ``s3://bucket/prefix``.
+    """
+
+    uri: str
+
+    @classmethod
+    def parse(cls, text: str | Path) -> FramesStore:
+        """A store from ``s3://bucket/prefix`` or a directory path (made absolute)."""
+        text = str(text).strip()
+        if text.startswith("s3://"):
+            bucket, _, prefix = text[5:].partition("/")
+            if not bucket:
+                raise MotionLibError(f"frames location {text!r} names no bucket")
+            return cls(f"s3://{bucket}/{prefix.strip('/')}".rstrip("/"))
+        if "://" in text:
+            raise MotionLibError(f"frames location {text!r}: use a directory or s3://bucket/prefix")
+        return cls(str(Path(text).expanduser().resolve()))
+
+    @property
+    def is_s3(self) -> bool:
+        return self.uri.startswith("s3://")
+
+    @property
+    def local_dir(self) -> Path:
+        if self.is_s3:
+            raise MotionLibError(f"frames store {self.uri} is not a directory")
+        return Path(self.uri)
+
+    def filesystem(self) -> tuple[Any, str]:
+        """``(pyarrow FileSystem, base path)``; the S3 connection is made once per process."""
+        if not self.is_s3:
+            from pyarrow import fs as pafs
+
+            return pafs.LocalFileSystem(), self.uri
+        fs = _S3.get("fs")
+        if fs is None:
+            fs = _S3["fs"] = _s3_filesystem()
+        return fs, self.uri[5:]
+
+    def check(self) -> None:
+        """Make the directory, or check that the S3 bucket exists (clear error if not)."""
+        if not self.is_s3:
+            self.local_dir.mkdir(parents=True, exist_ok=True)
+            return
+        from pyarrow import fs as pafs
+
+        fs, base = self.filesystem()
+        bucket = base.split("/", 1)[0]
+        try:
+            info = fs.get_file_info(bucket)
+        except OSError as e:
+            raise MotionLibError(f"cannot reach frames store {self.uri}: {e}") from None
+        if info.type == pafs.FileType.NotFound:
+            raise MotionLibError(f"frames store {self.uri}: bucket {bucket!r} does not exist")
+
+    def names(self) -> list[str]:
+        """Names of the frames files present (temporary ones included)."""
+        if not self.is_s3:
+            d = self.local_dir
+            return [e.name for e in d.iterdir()] if d.is_dir() else []
+        from pyarrow import fs as pafs
+
+        fs, base = self.filesystem()
+        infos = fs.get_file_info(pafs.FileSelector(base, allow_not_found=True))
+        return [i.base_name for i in infos if i.type == pafs.FileType.File]
+
+    def delete(self, name: str) -> None:
+        if not self.is_s3:
+            (self.local_dir / name).unlink(missing_ok=True)
+            return
+        fs, base = self.filesystem()
+        try:
+            fs.delete_file(f"{base}/{name}")
+        except FileNotFoundError:
+            pass
+
+    def open(self, name: str) -> pq.ParquetFile:
+        """A frames file for reading; :class:`SchemaError` when it is missing."""
+        if not self.is_s3:
+            path = self.local_dir / name
+            if not path.exists():
+                raise SchemaError(f"frames file {path} is missing; the library is damaged")
+            return pq.ParquetFile(path)
+        fs, base = self.filesystem()
+        try:
+            return pq.ParquetFile(fs.open_input_file(f"{base}/{name}"))
+        except FileNotFoundError:
+            raise SchemaError(f"frames file {self.uri}/{name} is missing; the library is "
+                              "damaged") from None
+
+
+#: This process's S3 connection (pyarrow's S3 client is thread-safe and costly to make).
+_S3: dict[str, Any] = {}
+
+
+def library_store(lib_path: Path) -> FramesStore:
+    """The frames store of the library at ``lib_path`` (``storage.json``, else ``frames/``)."""
+    config = Path(lib_path) / STORAGE_FILE
+    if config.exists():
+        try:
+            uri = json.loads(config.read_text())["frames"]
+        except (ValueError, KeyError, TypeError) as e:
+            raise SchemaError(f"{config}: not a storage file ({e})") from None
+        return FramesStore.parse(uri)
+    return FramesStore(str(Path(lib_path).resolve() / FRAMES_DIR))
+
+
+def set_library_store(lib_path: Path, store: FramesStore) -> None:
+    """Record ``store`` as the frames location of a new library (written atomically)."""
+    config = Path(lib_path) / STORAGE_FILE
+    tmp = config.with_name(f"{TMP_PREFIX}{STORAGE_FILE}")
+    tmp.write_text(json.dumps({"frames": store.uri}) + "\n")
+    os.replace(tmp, config)
+
+
+def _as_store(target: FramesStore | str | Path) -> FramesStore:
+    """A store itself, or the store of the library directory ``target``."""
+    return target if isinstance(target, FramesStore) else library_store(Path(target))
+
+
 def frames_dir(lib_path: Path) -> Path:
-    return Path(lib_path) / FRAMES_DIR
+    """The local frames directory of a library (an error when its frames are on S3)."""
+    return library_store(lib_path).local_dir
 
 
 def _fsync_dir(path: Path) -> None:
@@ -132,17 +295,26 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def write_batch(lib_path: Path, tables: Sequence[pa.Table]) -> str:
-    """Write motions' row groups into a new frames file; returns its name (in ``frames/``).
+def write_batch(target: FramesStore | str | Path, tables: Sequence[pa.Table]) -> str:
+    """Write motions' row groups into a new frames file; returns its name.
 
-    The file is complete and durable on disk when this returns; until a catalog commit
-    references it, it is an orphan.
+    ``target`` is a :class:`FramesStore` or a library directory.  The file is complete
+    and durable when this returns; until a catalog commit references it, it is an orphan.
     """
     if not tables:
         raise ValueError("write_batch needs at least one motion")
-    directory = frames_dir(lib_path)
-    directory.mkdir(parents=True, exist_ok=True)
+    store = _as_store(target)
     name = f"{uuid.uuid4().hex}.parquet"
+    if store.is_s3:
+        fs, base = store.filesystem()
+        # the object exists only once the upload completes: a killed writer leaves none
+        with fs.open_output_stream(f"{base}/{name}") as out, \
+                pq.ParquetWriter(out, SCHEMA, **_WRITE_OPTIONS) as writer:
+            for table in tables:
+                writer.write_table(table, row_group_size=table.num_rows)
+        return name
+    directory = store.local_dir
+    directory.mkdir(parents=True, exist_ok=True)
     tmp = directory / f"{TMP_PREFIX}{name}"
     with pq.ParquetWriter(tmp, SCHEMA, **_WRITE_OPTIONS) as writer:
         for table in tables:
@@ -157,21 +329,19 @@ def write_batch(lib_path: Path, tables: Sequence[pa.Table]) -> str:
     return name
 
 
-def remove_orphans(lib_path: Path, referenced: Iterable[str]) -> list[str]:
+def remove_orphans(target: FramesStore | str | Path, referenced: Iterable[str]) -> list[str]:
     """Delete frames files no motion references (left by a crash); returns their names.
 
     Only call while holding the library's write lock: another writer's batch is
     unreferenced until its commit.
     """
-    directory = frames_dir(lib_path)
-    if not directory.is_dir():
-        return []
+    store = _as_store(target)
     keep = set(referenced)
     removed = []
-    for entry in directory.iterdir():
-        if entry.name.endswith(".parquet") and entry.name not in keep:
-            entry.unlink()
-            removed.append(entry.name)
+    for name in store.names():
+        if name.endswith(".parquet") and name not in keep:
+            store.delete(name)
+            removed.append(name)
     return removed
 
 
@@ -200,18 +370,15 @@ def _rows(table: pa.Table, name: str, row_group: int) -> list[np.ndarray]:
 class FrameReader:
     """Reads motions' frames, keeping a few Parquet footers open."""
 
-    def __init__(self, lib_path: Path, cache_size: int = 16) -> None:
-        self._dir = frames_dir(lib_path)
+    def __init__(self, target: FramesStore | str | Path, cache_size: int = 16) -> None:
+        self.store = _as_store(target)
         self._files: OrderedDict[str, pq.ParquetFile] = OrderedDict()
         self._cache_size = cache_size
 
     def _file(self, name: str) -> pq.ParquetFile:
         f = self._files.get(name)
         if f is None:
-            path = self._dir / name
-            if not path.exists():
-                raise SchemaError(f"frames file {path} is missing; the library is damaged")
-            f = pq.ParquetFile(path)
+            f = self.store.open(name)
             self._files[name] = f
             if len(self._files) > self._cache_size:
                 self._files.popitem(last=False)[1].close()

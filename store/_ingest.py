@@ -43,6 +43,7 @@ from ._analyse import analyse_motion, resolve_skip_frames
 from ._library import Library
 
 if TYPE_CHECKING:
+    from ._frames import FramesStore
     from ._writer import CatalogRows
 
 #: Extensions a folder walk picks up; ``.asf`` is a skeleton (read with its ``.amc``).
@@ -425,15 +426,20 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
 _STATE: dict[str, Any] = {}
 
 
-def _init_worker(options: IngestOptions, known: frozenset[str], lib_path: Path) -> None:
-    _STATE["options"] = options
-    _STATE["known"] = known
-    _STATE["lib_path"] = lib_path
+def _init_worker(options: IngestOptions, known: frozenset[str], frames: FramesStore) -> None:
+    _STATE.update(worker_state(options, known, frames))
 
 
-def _work(path: Path) -> tuple[str, Path, Any, int]:
+def worker_state(options: IngestOptions, known: frozenset[str], frames: FramesStore
+                 ) -> dict[str, Any]:
+    """What :func:`work_chunk` needs besides its files (a pool worker keeps it in _STATE;
+    a cluster task gets it as an argument, so that two ingests can share a cluster)."""
+    return {"options": options, "known": known, "frames": frames}
+
+
+def _work(path: Path, state: dict[str, Any]) -> tuple[str, Path, Any, int]:
     try:
-        status, value = prepare_file(path, _STATE["options"], _STATE["known"])
+        status, value = prepare_file(path, state["options"], state["known"])
     except MotionLibError as e:
         return "fail", path, str(e), _size(path)
     except Exception as e:  # noqa: BLE001 - one file's bug must not abort a large ingest
@@ -443,17 +449,26 @@ def _work(path: Path) -> tuple[str, Path, Any, int]:
 
 
 def _work_chunk(chunk: list[tuple[Path, int]]) -> list[tuple[str, Path, Any, int]]:
-    """Prepare a chunk of files and write their frames into one Parquet file.
+    return work_chunk(chunk, _STATE)
+
+
+def work_chunk(chunk: list[tuple[Path, int]], state: dict[str, Any]
+               ) -> list[tuple[str, Path, Any, int]]:
+    """Prepare a chunk of ``(file, motion id)`` and write their frames into one Parquet file.
 
     Encoding the frames here, in the worker, keeps the single writer free for the
-    catalog.  The file is an orphan until the writer commits the chunk's motions.
+    catalog.  The file is an orphan until the writer commits the chunk's motions; a
+    chunk done twice (a worker lost after finishing it) writes a second file under a
+    new name, which stays an orphan.  Returns ``(status, path, value, bytes)`` per file:
+    ``("ok", path, PreparedMotion with catalog rows)``, ``("skip", path, hash)`` or
+    ``("fail", path, message)``.
     """
     from ._frames import motion_table, write_batch
 
-    results = [_work(path) for path, _ in chunk]
+    results = [_work(path, state) for path, _ in chunk]
     ok = [(i, mid) for i, ((_, mid), r) in enumerate(zip(chunk, results)) if r[0] == "ok"]
     if ok:
-        name = write_batch(_STATE["lib_path"], [
+        name = write_batch(state["frames"], [
             motion_table(mid, results[i][2].motion.times, results[i][2].motion.values)
             for i, mid in ok])
         for rg, (i, mid) in enumerate(ok):
@@ -519,8 +534,13 @@ def _keep_freed_memory() -> None:
 
 
 def _worker_init(initializer: Callable, initargs: tuple) -> None:
+    from ._frames import _S3
+
     _die_with_parent()
     _keep_freed_memory()
+    # a forked worker makes its own S3 client: the writer's pooled connections are
+    # sockets the two processes would otherwise share
+    _S3.clear()
     initializer(*initargs)
 
 
@@ -642,11 +662,27 @@ def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[li
 def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | None = None,
            jobs: int | None = None, units: str | None = None, up: str | None = None,
            on_progress: Callable[[int, int], None] | None = None,
-           batch_motions: int = BATCH_MOTIONS) -> IngestResult:
+           batch_motions: int = BATCH_MOTIONS, cluster: Any = None) -> IngestResult:
     """Ingest files and folders into ``lib``; see the module docstring.
 
-    ``on_progress(files_done, bytes_done)`` is called after each file.
+    ``on_progress(files_done, bytes_done)`` is called after each worker chunk.
+    ``cluster`` (``"tcp://HOST:PORT"``, ``"local:N"`` or a ``distributed.Client``) runs
+    the per-file work on a Dask cluster instead of local worker processes (``jobs`` is
+    then ignored); this process stays the one catalog writer (see docs/cluster.md).
     """
+    if cluster is not None:
+        from .cluster import connect
+
+        with connect(cluster) as client:
+            return _ingest(lib, paths, metadata, jobs, units, up, on_progress, batch_motions,
+                           client)
+    return _ingest(lib, paths, metadata, jobs, units, up, on_progress, batch_motions, None)
+
+
+def _ingest(lib: Library, paths: Sequence[str | Path], metadata: str | Path | None,
+            jobs: int | None, units: str | None, up: str | None,
+            on_progress: Callable[[int, int], None] | None, batch_motions: int,
+            client: Any) -> IngestResult:
     start = time.perf_counter()
     result = IngestResult()
     meta = read_metadata(metadata) if metadata else {}
@@ -656,7 +692,12 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
     options = IngestOptions(params=params, param_set_id=pid, eps_dx_position_m=pos_m,
                             units=units, up=up, metadata=meta)
     known = frozenset(lib.known_hashes())
-    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    if client is not None:
+        from .cluster import threads
+
+        jobs = threads(client)
+    else:
+        jobs = default_jobs() if jobs is None else max(1, int(jobs))
     # Ids are reserved up front so workers can write frames under their final ids
     # (a skipped or failed file leaves a gap in the sequence, which is harmless).
     ids = lib._next_ids("motions_id_seq", len(files))
@@ -675,8 +716,13 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
             pending.clear()
 
     teardown: list[threading.Thread] = []
-    results = _results(_work_chunk, chunks, jobs, _init_worker, (options, known, lib.path),
-                       teardown)
+    if client is not None:
+        from .cluster import ingest_results
+
+        results = ingest_results(client, chunks, options, known, lib.frames_store)
+    else:
+        results = _results(_work_chunk, chunks, jobs, _init_worker,
+                           (options, known, lib.frames_store), teardown)
     try:
         _gather(results, result, pending, seen_hashes, lib, commit, batch_motions, on_progress)
         commit()
@@ -723,31 +769,49 @@ def _gather(results: Iterator, result: IngestResult, pending: list[PreparedMotio
 
 
 # ------------------------------------------------------------------ re-analysis
-def _init_analyze(lib_path: Path, params: SMSRParams, pos_m: float) -> None:
+def _init_analyze(frames: FramesStore, params: SMSRParams, pos_m: float) -> None:
     from ._frames import FrameReader
 
-    _STATE["reader"] = FrameReader(lib_path)
+    _STATE["reader"] = FrameReader(frames)
     _STATE["params"] = params
     _STATE["pos_m"] = pos_m
 
 
 def _analyze_one(task: tuple) -> tuple[int, Any]:
+    return analyze_one(task, _STATE["reader"], _STATE["params"], _STATE["pos_m"])
+
+
+def analyze_one(task: tuple, reader: Any, params: SMSRParams, pos_m: float) -> tuple[int, Any]:
+    """``(motion id, structure)`` of one stored motion, from its frames (``reader``)."""
     mid, name, frames_file, row_group, fps, unit_m, channels = task
-    times, values = _STATE["reader"].read(frames_file, row_group, mid)
+    times, values = reader.read(frames_file, row_group, mid)
     motion = Motion(name=name, channels=tuple(Channel(*c) for c in channels), values=values,
                     times=times, fps=fps, unit_m=unit_m)
-    return mid, analyse(motion, _STATE["params"], _STATE["pos_m"])
+    return mid, analyse(motion, params, pos_m)
 
 
 def analyze(lib: Library, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
             jobs: int | None = None, on_progress: Callable[[int, int], None] | None = None,
-            batch_motions: int = 256) -> dict[str, Any]:
+            batch_motions: int = 256, cluster: Any = None) -> dict[str, Any]:
     """Re-analyse every stored motion from its stored frames into a parameter set.
 
     Resumes an interrupted run with the same thresholds; otherwise makes a new set,
-    which becomes the current one when complete.  Returns ``{"param_set", "analysed",
-    "resumed", "seconds"}``.
+    which becomes the current one when complete.  ``cluster`` as for :func:`ingest`
+    (the workers read the frames from the library's frames store).  Returns
+    ``{"param_set", "analysed", "resumed", "seconds"}``.
     """
+    if cluster is not None:
+        from .cluster import connect
+
+        with connect(cluster) as client:
+            return _analyze(lib, params, eps_dx_position_m, jobs, on_progress, batch_motions,
+                            client)
+    return _analyze(lib, params, eps_dx_position_m, jobs, on_progress, batch_motions, None)
+
+
+def _analyze(lib: Library, params: SMSRParams, eps_dx_position_m: float, jobs: int | None,
+             on_progress: Callable[[int, int], None] | None, batch_motions: int,
+             client: Any) -> dict[str, Any]:
     from analysis import ANALYSIS_VERSION
 
     start = time.perf_counter()
@@ -768,11 +832,17 @@ def analyze(lib: Library, params: SMSRParams, *, eps_dx_position_m: float = DEFA
         WHERE NOT EXISTS (SELECT 1 FROM structures s WHERE s.param_set_id = ? AND s.motion_id = m.id)
         GROUP BY ALL ORDER BY m.frames_file, m.frames_row_group
         """, [pid]).fetchall()]
-    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    if client is not None:
+        from .cluster import analyze_results
+
+        results = analyze_results(client, tasks, lib.frames_store, params, eps_dx_position_m)
+    else:
+        jobs = default_jobs() if jobs is None else max(1, int(jobs))
+        results = _results(_analyze_one, tasks, jobs, _init_analyze,
+                           (lib.frames_store, params, eps_dx_position_m))
     pending: list[tuple[int, Any]] = []
     done = 0
-    for mid, structure in _results(_analyze_one, tasks, jobs, _init_analyze,
-                                   (lib.path, params, eps_dx_position_m)):
+    for mid, structure in results:
         pending.append((mid, structure))
         done += 1
         if len(pending) >= batch_motions:

@@ -146,7 +146,9 @@ class Library:
         self.con = con
         self.read_only = read_only
         self._engine: Any = None
-        self.frames = _frames.FrameReader(path)
+        #: Where the frames files are (``<lib>/frames``, a shared directory or S3).
+        self.frames_store = _frames.library_store(path)
+        self.frames = _frames.FrameReader(self.frames_store)
         self._caches: dict[str, Any] | None = None
         #: Bumped by every write made through this object (batches, structures, parameter
         #: sets, migrations and other SQLAlchemy statements): ``store._search`` caches the
@@ -176,8 +178,12 @@ class Library:
     # ---------------------------------------------------------------- opening
     @classmethod
     def open(cls, path: str | Path, *, create: bool = False, read_only: bool = False,
-             migrate: bool = True) -> Library:
+             migrate: bool = True, frames: str | Path | None = None) -> Library:
         """Open (or with ``create`` make) the library at ``path``.
+
+        ``frames`` (with ``create``) puts a new library's frames files in another
+        directory (a shared filesystem) or under ``s3://bucket/prefix``; see
+        docs/cluster.md.  The catalog always stays in ``path``.
 
         Raises
         ------
@@ -196,8 +202,15 @@ class Library:
             if read_only:
                 raise MotionLibError("cannot create a library read-only")
             path.mkdir(parents=True, exist_ok=True)
-        if not read_only:
-            _frames.frames_dir(path).mkdir(parents=True, exist_ok=True)
+            if frames is not None:
+                store = _frames.FramesStore.parse(frames)
+                store.check()
+                _frames.set_library_store(path, store)
+        elif frames is not None and _frames.FramesStore.parse(frames) != _frames.library_store(path):
+            raise MotionLibError(f"library {path} keeps its frames in "
+                                 f"{_frames.library_store(path).uri}, not {frames}")
+        if not read_only and not _frames.library_store(path).is_s3:
+            _frames.library_store(path).local_dir.mkdir(parents=True, exist_ok=True)
         lib = cls(path, _connect(catalog, read_only), read_only)
         try:
             # the common case, a library at the head revision, is told without Alembic
@@ -221,7 +234,7 @@ class Library:
                 lib._ensure_param_set()
                 referenced = [r[0] for r in lib.con.execute(
                     "SELECT DISTINCT frames_file FROM motions").fetchall()]
-                lib.removed_orphans = _frames.remove_orphans(path, referenced)
+                lib.removed_orphans = _frames.remove_orphans(lib.frames_store, referenced)
         except BaseException:
             lib.close()
             raise

@@ -230,7 +230,7 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
 
     frames_file = None
     if not preassigned:
-        frames_file = _frames.write_batch(lib.path, tables)
+        frames_file = _frames.write_batch(lib.frames_store, tables)
         motions["frames_file"] = [frames_file] * len(batch)
     ts = pa.timestamp("us")
     con = lib.con
@@ -293,7 +293,7 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
             con.execute("ROLLBACK")
         finally:
             if frames_file is not None:
-                (_frames.frames_dir(lib.path) / frames_file).unlink(missing_ok=True)
+                lib.frames_store.delete(frames_file)
         raise
     # Only now do the caches learn about the batch (a rollback must not leave stale ids).
     for h in new_skel:

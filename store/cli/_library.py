@@ -29,6 +29,14 @@ def _open(lib: Path, *, read_only: bool = False):
     return library
 
 
+def cluster_option(f):
+    return click.option(
+        "--cluster", default=None, metavar="tcp://HOST:PORT|local:N",
+        help="Run the per-file work on a Dask cluster: a running scheduler's address, or "
+             "local:N for N local worker processes (needs motionlib[cluster]); this "
+             "process stays the catalog writer. See docs/cluster.md.")(f)
+
+
 class _Progress:
     """tqdm bar on a terminal (files/s, MB/s); silent otherwise."""
 
@@ -57,20 +65,24 @@ class _Progress:
 
 @main.command("init")
 @lib_option
-def init_cmd(lib: Path) -> None:
+@click.option("--frames", default=None, metavar="DIR|s3://BUCKET/PREFIX",
+              help="Keep the frames files there instead of in LIB/frames (a shared "
+                   "filesystem or S3; endpoint and credentials from the AWS_* variables).")
+def init_cmd(lib: Path, frames: str | None) -> None:
     """Create a library (a folder with catalog.duckdb and frames/).
 
-    Example: motionlib init --lib ./library
+    Example: motionlib init --lib ./library --frames s3://motions/lab
     """
     from .._library import CATALOG, Library
 
     existed = (lib / CATALOG).exists()
-    with Library.open(lib, create=True) as library:
+    with Library.open(lib, create=True, frames=frames) as library:
         pid, params = library.current_param_set()
         rev = library.revision()
+        where = library.frames_store.uri
     click.echo(f"{'library already exists' if existed else 'created library'} {library.path} "
                f"(schema {rev}, parameter set {pid}: eps_slope={params.eps_slope:g} "
-               f"eps_time={params.eps_time:g} eps_dx={params.eps_dx:g})")
+               f"eps_time={params.eps_time:g} eps_dx={params.eps_dx:g}; frames in {where})")
 
 
 @main.group("db")
@@ -157,9 +169,10 @@ def db_current(lib: Path) -> None:
               help="File length unit (default: guessed per skeleton).")
 @click.option("--up", type=click.Choice(["x", "y", "z"], case_sensitive=False), default=None,
               help="Up axis (default: guessed).")
+@cluster_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: int | None,
-               units: str | None, up: str | None, as_json: bool) -> None:
+               units: str | None, up: str | None, cluster: str | None, as_json: bool) -> None:
     """Add motion files (folders are walked recursively) to the library.
 
     Files already present (same content) are skipped; a changed file at the same path
@@ -174,7 +187,8 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
         progress = _Progress(len(files), "file")
         try:
             result = ingest(library, paths, metadata=metadata, jobs=jobs, units=units,
-                            up=up.upper() if up else None, on_progress=progress)
+                            up=up.upper() if up else None, on_progress=progress,
+                            cluster=cluster)
         finally:
             progress.close()
         ids = library.display_ids(result.motions)
@@ -208,9 +222,11 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
               help="Minimum U/D displacement of translation channels, m (default 0.01).")
 @click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
               help="Worker processes (default: all cores).")
+@cluster_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_dx: float | None,
-                eps_dx_position_m: float | None, jobs: int | None, as_json: bool) -> None:
+                eps_dx_position_m: float | None, jobs: int | None, cluster: str | None,
+                as_json: bool) -> None:
     """Re-analyse every stored motion from its stored frames into a new parameter set.
 
     Thresholds not given are taken from the current set; the new set becomes current.
@@ -227,7 +243,7 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
         n = library.counts()["motions"]
         progress = _Progress(n, "motion")
         try:
-            report = analyze(library, params, jobs=jobs, on_progress=progress,
+            report = analyze(library, params, jobs=jobs, on_progress=progress, cluster=cluster,
                              eps_dx_position_m=cur_pos if eps_dx_position_m is None
                              else eps_dx_position_m)
         finally:
