@@ -17,7 +17,7 @@ than the position threshold of SMSR (1 cm, weighted RMS) are left out of the slo
 (a minimum-norm fit there): two samples give the line through them, four in general
 position a full 3-D linear map.  docs/simulate.md describes the choices.
 
-The module is pure numpy; :mod:`store._blend` selects the samples and runs MoM.
+The module is pure numpy; :mod:`store.simulate._blend` selects the samples and runs MoM.
 """
 
 from __future__ import annotations
