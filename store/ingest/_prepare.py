@@ -21,6 +21,7 @@ import numpy as np
 from analysis import DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, MotionLibError, SMSRParams
 from retarget import Channel, Motion
 
+from ..library._checkpoint import checkpoint
 from ._analyse import analyse_motion, resolve_skip_frames
 
 if TYPE_CHECKING:
@@ -274,8 +275,10 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
         sub = subsample_pose(motion)
         motion, note = resolve_units(motion, options.units, options.up, sub)
         notes.append(note)
-    if motion.n_frames < 2:
-        raise MotionLibError(f"{path}: SMSR needs at least 2 frames, the file has {motion.n_frames}")
+    if motion.n_frames < 1:
+        raise MotionLibError(f"{path}: the file has no frames")
+    if motion.n_frames == 1:
+        notes.append("a pose: one frame, so its channels have no segments")
     prepared = prepare_motion(
         motion, params=options.params, param_set_id=options.param_set_id,
         eps_dx_position_m=options.eps_dx_position_m, metadata=meta, content_hash=content_hash,
@@ -291,6 +294,7 @@ def worker_state(options: IngestOptions, known: frozenset[str], frames: FramesSt
 
 
 def _work(path: Path, state: dict[str, Any]) -> tuple[str, Path, Any, int]:
+    checkpoint("prepare")
     try:
         status, value = prepare_file(path, state["options"], state["known"])
     except MotionLibError as e:

@@ -48,6 +48,8 @@ import pyarrow.parquet as pq
 
 from analysis import MotionLibError, SchemaError
 
+from ._checkpoint import checkpoint
+
 FRAMES_DIR = "frames"
 TMP_PREFIX = ".tmp-"
 #: ``<lib>/storage.json``: ``{"frames": URI}`` when the frames are not in ``<lib>/frames``.
@@ -312,6 +314,7 @@ def write_batch(target: FramesStore | str | Path, tables: Sequence[pa.Table]) ->
                 pq.ParquetWriter(out, SCHEMA, **_WRITE_OPTIONS) as writer:
             for table in tables:
                 writer.write_table(table, row_group_size=table.num_rows)
+        checkpoint("frames-written")
         return name
     directory = store.local_dir
     directory.mkdir(parents=True, exist_ok=True)
@@ -326,6 +329,7 @@ def write_batch(target: FramesStore | str | Path, tables: Sequence[pa.Table]) ->
         os.close(fd)
     os.replace(tmp, directory / name)
     _fsync_dir(directory)
+    checkpoint("frames-written")
     return name
 
 
