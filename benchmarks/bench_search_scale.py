@@ -12,11 +12,11 @@ Each size runs in its own process (so that its peak memory is its own), which
   of the one-shot build in bench_search.py); boundary lists are empty (search never
   reads them);
 * builds the search index and the string-id matrix through
-  :func:`store._search.ensure_search_index` (DuckDB limited to ``--duckdb-memory``);
+  :func:`store.search._search.ensure_search_index` (DuckDB limited to ``--duckdb-memory``);
 * checks that the matrix search and the SQL path over the sorted index return the same
   table for the first value of each query;
 * times the 2-term, glob and count queries of bench_search.py through
-  :func:`store._search.search` (limit 20), each pattern evaluated afresh
+  :func:`store.search._search.search` (limit 20), each pattern evaluated afresh
   (``forget_patterns`` before every search: only the library state and dictionaries
   are cached), p50 and p95 over ``--repeat`` searches with the query values rotated.
 
@@ -56,7 +56,7 @@ def build(root: Path, n: int, rng: np.random.Generator, n_windows: int, memory: 
     """The catalog of ``n`` synthetic motions in ``root/catalog.duckdb``; returns timings."""
     import duckdb
     import sqlalchemy as sa
-    from store._models import SEQUENCES, metadata
+    from store.library._models import SEQUENCES, metadata
 
     t0 = time.perf_counter()
     real = bs.real_structures()
@@ -170,7 +170,7 @@ def _size(path: Path) -> int:
 
 def one_size(n: int, root: Path, repeat: int, memory: str) -> dict:
     import duckdb
-    from store._search import ensure_search_index, forget_patterns, search
+    from store.search._search import ensure_search_index, forget_patterns, search
 
     rng = np.random.default_rng(20040923)
     info = build(root, n, rng, 20_000, memory)
@@ -226,7 +226,7 @@ def main() -> None:
     print(f"{'motions':>11} {'build s':>8} {'index s':>8} {'catalog':>8} {'index':>7} "
           f"{'matrix':>7} {'peak RSS':>9}  " + "  ".join(f"{q + ' p50/p95 ms':>20}"
                                                      for q in bs.QUERIES) + "  load")
-    last = None
+    last = r = None
     for n in (int(s) for s in args.sizes.split(",")):
         if last is not None and last[1] * n / last[0] / 1024 > args.max_rss_gb:
             print(f"{n:>11,} skipped: peak RSS would be ~{last[1] * n / last[0] / 1024:.1f} GB "
@@ -251,6 +251,8 @@ def main() -> None:
         last = (n, r["peak_rss_mb"])
     if args.dir is None:
         shutil.rmtree(base, ignore_errors=True)
+    if r is None:
+        sys.exit(1)
     print("(build = generation + DuckDB load of the catalog; index = sorted search index + "
           "string-id matrix; queries: each pattern evaluated afresh, limit 20; "
           f"distinct strings {r['distinct_strings']:,}; examples: "
