@@ -56,6 +56,7 @@ def build(root: Path, n: int, rng: np.random.Generator, n_windows: int, memory: 
     """The catalog of ``n`` synthetic motions in ``root/catalog.duckdb``; returns timings."""
     import duckdb
     import sqlalchemy as sa
+
     from store.library._models import SEQUENCES, metadata
 
     t0 = time.perf_counter()
@@ -170,6 +171,7 @@ def _size(path: Path) -> int:
 
 def one_size(n: int, root: Path, repeat: int, memory: str) -> dict:
     import duckdb
+
     from store.search._search import ensure_search_index, forget_patterns, search
 
     rng = np.random.default_rng(20040923)

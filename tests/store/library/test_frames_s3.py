@@ -189,13 +189,11 @@ def test_cluster_workers_write_frames_to_s3(libraries, s3_server, tmp_path, samp
     """``local:1`` spawns a worker process that gets the AWS_* variables and writes the
     frames objects itself; the driver only commits the catalog rows."""
     pytest.importorskip("distributed", reason="pip install 'motionlib[cluster]'")
-    from store.ingest import ingest
-
     local, _ = libraries
     lib_dir = tmp_path / "lib"
     with Library.open(lib_dir, create=True, frames="s3://motions/cluster") as lib:
-        res = ingest(lib, [samples_dir / "02_01.bvh", samples_dir / "06_03.bvh"],
-                     metadata=samples_dir / "trials.csv", cluster="local:1")
+        res = lib.ingest([samples_dir / "02_01.bvh", samples_dir / "06_03.bvh"],
+                         metadata=samples_dir / "trials.csv", cluster="local:1")
         assert res.ingested == 2 and res.failed == []
         files = {r[0] for r in lib.con.execute("SELECT frames_file FROM motions").fetchall()}
         with Library.open(local, read_only=True) as lo:
