@@ -129,166 +129,227 @@ def _concat(parts: list[Any], dtype: type) -> np.ndarray:
     return np.concatenate(parts).astype(dtype, copy=False) if parts else np.zeros(0, dtype)
 
 
+@dataclass
+class _NewEntries:
+    """Dictionary entries a batch adds: skeletons (hash -> row), channel names, strings."""
+
+    skeletons: dict[str, dict[str, Any]]
+    channels: list[tuple[str, str, str, str]]
+    strings: list[str]
+
+
+@dataclass
+class _Ids:
+    """Ids allocated to a batch before its transaction (a rolled-back batch only leaves
+    gaps in the sequences)."""
+
+    skeletons: dict[str, int]
+    channels: dict[tuple[str, str, str, str], int]
+    strings: dict[str, int]
+    motions: list[int]
+    #: the workers wrote the frames and chose the motion ids
+    preassigned: bool
+
+
+@dataclass
+class _Columns:
+    """Every catalog row of a batch, column by column, and what the caches learn."""
+
+    motions: dict[str, list[Any]]
+    n_chan: list[int]
+    name_ids: list[int]
+    structures: dict[str, list[Any]]
+    effectors: dict[str, list[Any]]
+    variants: dict[str, list[Any]]
+    versions: dict[str, int]
+    paths: dict[str, tuple[int, str]]
+    superseded: list[tuple[int, int]]
+    tables: list[pa.Table]
+
+
+def _new_entries(rows: list[CatalogRows], caches: dict[str, Any]) -> _NewEntries:
+    new = _NewEntries({}, [], [])
+    seen_chan, seen_str = set(caches["channel"]), set(caches["string"])
+    for r in rows:
+        if r.skeleton is not None:
+            h, entry = r.skeleton
+            if h not in caches["skeleton"] and h not in new.skeletons:
+                new.skeletons[h] = entry
+        for key in r.channel_keys:
+            if key not in seen_chan:
+                seen_chan.add(key)
+                new.channels.append(key)
+        for string in r.strings or ():
+            if string not in seen_str:
+                seen_str.add(string)
+                new.strings.append(string)
+    return new
+
+
+def _allocate_ids(lib: Catalog, batch: Sequence[PreparedMotion], new: _NewEntries) -> _Ids:
+    preassigned = all(p.frames is not None and p.motion_id is not None for p in batch)
+    if not preassigned and any(p.frames is not None for p in batch):
+        raise MotionLibError("a batch mixes motions with and without written frames")
+    blocks = lib._next_id_blocks({
+        "skeletons_id_seq": len(new.skeletons), "channel_names_id_seq": len(new.channels),
+        "strings_id_seq": len(new.strings), "motions_id_seq": 0 if preassigned else len(batch)})
+    return _Ids(skeletons=dict(zip(new.skeletons, blocks["skeletons_id_seq"])),
+                channels=dict(zip(new.channels, blocks["channel_names_id_seq"])),
+                strings=dict(zip(new.strings, blocks["strings_id_seq"])),
+                motions=([int(p.motion_id) for p in batch] if preassigned
+                         else blocks["motions_id_seq"]),
+                preassigned=preassigned)
+
+
+def _catalog_columns(batch: Sequence[PreparedMotion], rows: list[CatalogRows], ids: _Ids,
+                     caches: dict[str, Any], now: Any, new_strings: bool) -> _Columns:
+    chan_id = {**caches["channel"], **ids.channels}
+    str_id = {**caches["string"], **ids.strings} if new_strings else caches["string"]
+    cols = _Columns(
+        motions={k: [] for k in _MOTION_COLUMNS if k != "superseded_by"}, n_chan=[], name_ids=[],
+        structures={k: [] for k in ("motion_id", "name_id", "string_id", "param_set_id", "idx",
+                                    "lengths", "frames", "times", "values")},
+        effectors={k: [] for k in ("motion_id", "effector", "joint", "x_m", "y_m", "z_m")},
+        variants={k: [] for k in ("motion_id", "source_motion_id", "kind", "target", "params",
+                                  "report", "created_at")},
+        versions={}, paths={}, superseded=[], tables=[])
+    st = cols.structures
+    for i, (p, r, mid) in enumerate(zip(batch, rows, ids.motions)):
+        version = cols.versions.get(r.name, caches["version"].get(r.name, 0)) + 1
+        cols.versions[r.name] = version
+        if p.source_path and p.origin == "file":
+            old = cols.paths.get(p.source_path, caches["path"].get(p.source_path))
+            if old is not None:
+                cols.superseded.append((old[0], mid))
+            cols.paths[p.source_path] = (mid, p.content_hash)
+        row = dict(r.motion, id=mid, version=version,
+                   skeleton_id=(caches["skeleton"].get(r.skeleton[0]) or ids.skeletons[r.skeleton[0]]
+                                if r.skeleton is not None else None),
+                   frames_file=p.frames[0] if ids.preassigned else "",
+                   frames_row_group=p.frames[1] if ids.preassigned else i, ingested_at=now)
+        for k, column in cols.motions.items():
+            column.append(row[k])
+        chans = [chan_id[key] for key in r.channel_keys]
+        cols.n_chan.append(len(chans))
+        cols.name_ids.extend(chans)
+        if r.strings is not None:
+            n = len(r.strings)
+            st["motion_id"].append(np.full(n, mid, dtype=np.int64))
+            st["param_set_id"].append(np.full(n, p.param_set_id, dtype=np.int32))
+            st["idx"].append(np.arange(n, dtype=np.int32))
+            st["name_id"].extend(chans[:n])
+            st["string_id"].extend(str_id[string] for string in r.strings)
+            for k, part in zip(("lengths", "frames", "times", "values"), r.bounds):
+                st[k].append(part)
+        for role, joint, x, y, z in r.effectors:
+            for k, v in zip(cols.effectors, (mid, role, joint, x, y, z)):
+                cols.effectors[k].append(v)
+        if p.variant is not None:
+            v = p.variant
+            for k, val in zip(cols.variants, (mid, v["source_motion_id"], v["kind"],
+                                              to_json(v["target"]), to_json(v["params"]),
+                                              to_json(v["report"]), now)):
+                cols.variants[k].append(val)
+        if not ids.preassigned:
+            cols.tables.append(_frames.motion_table(mid, p.motion.times, p.motion.values))
+    return cols
+
+
+def _insert_rows(con: duckdb.DuckDBPyConnection, new: _NewEntries, ids: _Ids, cols: _Columns,
+                 now: Any) -> None:
+    """Every row of the batch (inside the caller's transaction)."""
+    ts = pa.timestamp("us")
+    skel = new.skeletons.values()
+    _insert(con, "skeletons", {
+        "id": pa.array([ids.skeletons[h] for h in new.skeletons], pa.int64()),
+        "hash": list(new.skeletons),
+        "n_joints": [s["n_joints"] for s in skel],
+        "root": [s["root"] for s in skel],
+        "joints": [s["joints"] for s in skel],
+        "channel_layout": pa.array([s["channel_layout"] for s in skel], pa.list_(pa.string())),
+        "unit_m": pa.array([s["unit_m"] for s in skel], pa.float64()),
+        "up_axis": pa.array([s["up_axis"] for s in skel], pa.string()),
+        "segment_map": [s["segment_map"] for s in skel],
+        "created_at": pa.array([now] * len(new.skeletons), ts),
+    })
+    _insert(con, "channel_names", {
+        "id": pa.array([ids.channels[k] for k in new.channels], pa.int32()),
+        "name": [k[0] for k in new.channels], "joint": [k[1] for k in new.channels],
+        "kind": [k[2] for k in new.channels], "axis": [k[3] for k in new.channels],
+    })
+    _insert(con, "strings", _strings_columns(new.strings, ids.strings))
+    motions = cols.motions
+    motions["ingested_at"] = pa.array(motions["ingested_at"], ts)
+    for k in ("unit_m", "file_fps"):
+        motions[k] = pa.array(motions[k], pa.float64())
+    for k in ("source_path", "up_axis", "subject", "trial", "description", "category"):
+        motions[k] = pa.array(motions[k], pa.string())
+    for k in ("skeleton_id", "file_size"):
+        motions[k] = pa.array(motions[k], pa.int64())
+    _insert(con, "motions", motions)
+    counts = np.asarray(cols.n_chan, dtype=np.int64)
+    _insert(con, "channels", {
+        "motion_id": pa.array(np.repeat(np.asarray(ids.motions, dtype=np.int64), counts)),
+        "idx": pa.array(np.concatenate([np.arange(n, dtype=np.int32) for n in cols.n_chan])
+                        if cols.n_chan else np.zeros(0, np.int32)),
+        "name_id": pa.array(cols.name_ids, pa.int32()),
+    })
+    st = cols.structures
+    if st["motion_id"]:
+        lengths = np.concatenate(st["lengths"])
+        _insert(con, "structures", {
+            "param_set_id": pa.array(np.concatenate(st["param_set_id"])),
+            "motion_id": pa.array(np.concatenate(st["motion_id"])),
+            "channel_idx": pa.array(np.concatenate(st["idx"])),
+            "name_id": pa.array(st["name_id"], pa.int32()),
+            "string_id": pa.array(st["string_id"], pa.int64()),
+            "boundary_frames": _list_from_lengths(lengths, np.concatenate(st["frames"]), pa.int64()),
+            "boundary_times": _list_from_lengths(lengths, np.concatenate(st["times"]), pa.float64()),
+            "boundary_values": _list_from_lengths(lengths, np.concatenate(st["values"]),
+                                                  pa.float64()),
+        })
+    _insert(con, "effectors", cols.effectors)
+    cols.variants["created_at"] = pa.array(cols.variants["created_at"], ts)
+    _insert(con, "variants", cols.variants)
+    for old, new_id in cols.superseded:
+        con.execute("UPDATE motions SET superseded_by = ? WHERE id = ?", [new_id, old])
+
+
+def _learn(caches: dict[str, Any], new: _NewEntries, ids: _Ids, cols: _Columns) -> None:
+    """The writer's caches learn about a batch only after its COMMIT (a rollback must not
+    leave stale ids)."""
+    for h in new.skeletons:
+        caches["skeleton"][h] = ids.skeletons[h]
+    caches["channel"].update(ids.channels)
+    caches["string"].update(ids.strings)
+    caches["version"].update(cols.versions)
+    caches["path"].update(cols.paths)
+
+
 def commit_batch(lib: Catalog, batch: Sequence[PreparedMotion]) -> list[int]:
-    """Frames file, then one transaction with all rows of all motions of ``batch``."""
+    """Frames file, then one transaction with all rows of all motions of ``batch``.
+
+    Steps: the dictionary entries the batch adds (:func:`_new_entries`), ids for them and
+    for the motions (:func:`_allocate_ids`), the catalog rows column by column
+    (:func:`_catalog_columns`), the frames file (durable before the transaction), the
+    rows in one transaction (:func:`_insert_rows`), and then the caches (:func:`_learn`).
+    """
     if not batch:
         return []
     caches = lib._load_caches()
     now = _utcnow()
     rows = [p.catalog if p.catalog is not None else catalog_rows(p) for p in batch]
-
-    # Pass 1: dictionary entries this batch adds (ids allocated before the transaction;
-    # a rolled-back batch only leaves gaps in the sequences).
-    new_skel: dict[str, dict[str, Any]] = {}
-    new_chan: list[tuple[str, str, str, str]] = []
-    new_str: list[str] = []
-    seen_chan, seen_str = set(caches["channel"]), set(caches["string"])
-    for r in rows:
-        if r.skeleton is not None:
-            h, entry = r.skeleton
-            if h not in caches["skeleton"] and h not in new_skel:
-                new_skel[h] = entry
-        for key in r.channel_keys:
-            if key not in seen_chan:
-                seen_chan.add(key)
-                new_chan.append(key)
-        for string in r.strings or ():
-            if string not in seen_str:
-                seen_str.add(string)
-                new_str.append(string)
-    preassigned = all(p.frames is not None and p.motion_id is not None for p in batch)
-    if not preassigned and any(p.frames is not None for p in batch):
-        raise MotionLibError("a batch mixes motions with and without written frames")
-    blocks = lib._next_id_blocks({
-        "skeletons_id_seq": len(new_skel), "channel_names_id_seq": len(new_chan),
-        "strings_id_seq": len(new_str), "motions_id_seq": 0 if preassigned else len(batch)})
-    skel_ids = dict(zip(new_skel, blocks["skeletons_id_seq"]))
-    chan_ids = dict(zip(new_chan, blocks["channel_names_id_seq"]))
-    str_ids = dict(zip(new_str, blocks["strings_id_seq"]))
-    mids = [int(p.motion_id) for p in batch] if preassigned else blocks["motions_id_seq"]
-    chan_id = {**caches["channel"], **chan_ids}
-    str_id = {**caches["string"], **str_ids} if new_str else caches["string"]
-
-    # Pass 2: rows.
-    versions: dict[str, int] = {}
-    paths: dict[str, tuple[int, str]] = {}
-    superseded: list[tuple[int, int]] = []
-    motions: dict[str, list[Any]] = {k: [] for k in _MOTION_COLUMNS if k != "superseded_by"}
-    n_chan: list[int] = []
-    name_ids: list[int] = []
-    st_mid: list[np.ndarray] = []
-    st_name: list[int] = []
-    st_str: list[int] = []
-    st_pid: list[np.ndarray] = []
-    st_idx: list[np.ndarray] = []
-    b_len: list[np.ndarray] = []
-    b_f: list[np.ndarray] = []
-    b_t: list[np.ndarray] = []
-    b_v: list[np.ndarray] = []
-    eff: dict[str, list[Any]] = {k: [] for k in ("motion_id", "effector", "joint", "x_m", "y_m",
-                                                 "z_m")}
-    var: dict[str, list[Any]] = {k: [] for k in ("motion_id", "source_motion_id", "kind", "target",
-                                                 "params", "report", "created_at")}
-    tables = []
-    for i, (p, r, mid) in enumerate(zip(batch, rows, mids)):
-        version = versions.get(r.name, caches["version"].get(r.name, 0)) + 1
-        versions[r.name] = version
-        if p.source_path and p.origin == "file":
-            old = paths.get(p.source_path, caches["path"].get(p.source_path))
-            if old is not None:
-                superseded.append((old[0], mid))
-            paths[p.source_path] = (mid, p.content_hash)
-        row = dict(r.motion, id=mid, version=version,
-                   skeleton_id=(caches["skeleton"].get(r.skeleton[0]) or skel_ids[r.skeleton[0]]
-                                if r.skeleton is not None else None),
-                   frames_file=p.frames[0] if preassigned else "",
-                   frames_row_group=p.frames[1] if preassigned else i, ingested_at=now)
-        for k, column in motions.items():
-            column.append(row[k])
-        ids = [chan_id[key] for key in r.channel_keys]
-        n_chan.append(len(ids))
-        name_ids.extend(ids)
-        if r.strings is not None:
-            n = len(r.strings)
-            st_mid.append(np.full(n, mid, dtype=np.int64))
-            st_pid.append(np.full(n, p.param_set_id, dtype=np.int32))
-            st_idx.append(np.arange(n, dtype=np.int32))
-            st_name.extend(ids[:n])
-            st_str.extend(str_id[string] for string in r.strings)
-            b_len.append(r.bounds[0])
-            b_f.append(r.bounds[1])
-            b_t.append(r.bounds[2])
-            b_v.append(r.bounds[3])
-        for role, joint, x, y, z in r.effectors:
-            for k, v in zip(eff, (mid, role, joint, x, y, z)):
-                eff[k].append(v)
-        if p.variant is not None:
-            v = p.variant
-            for k, val in zip(var, (mid, v["source_motion_id"], v["kind"], to_json(v["target"]),
-                                    to_json(v["params"]), to_json(v["report"]), now)):
-                var[k].append(val)
-        if not preassigned:
-            tables.append(_frames.motion_table(mid, p.motion.times, p.motion.values))
-
+    new = _new_entries(rows, caches)
+    ids = _allocate_ids(lib, batch, new)
+    cols = _catalog_columns(batch, rows, ids, caches, now, bool(new.strings))
     frames_file = None
-    if not preassigned:
-        frames_file = _frames.write_batch(lib.frames_store, tables)
-        motions["frames_file"] = [frames_file] * len(batch)
-    ts = pa.timestamp("us")
+    if not ids.preassigned:
+        frames_file = _frames.write_batch(lib.path, cols.tables)
+        cols.motions["frames_file"] = [frames_file] * len(batch)
     con = lib.con
     con.execute("BEGIN TRANSACTION")
     try:
-        _insert(con, "skeletons", {
-            "id": pa.array([skel_ids[h] for h in new_skel], pa.int64()),
-            "hash": list(new_skel),
-            "n_joints": [s["n_joints"] for s in new_skel.values()],
-            "root": [s["root"] for s in new_skel.values()],
-            "joints": [s["joints"] for s in new_skel.values()],
-            "channel_layout": pa.array([s["channel_layout"] for s in new_skel.values()],
-                                       pa.list_(pa.string())),
-            "unit_m": pa.array([s["unit_m"] for s in new_skel.values()], pa.float64()),
-            "up_axis": pa.array([s["up_axis"] for s in new_skel.values()], pa.string()),
-            "segment_map": [s["segment_map"] for s in new_skel.values()],
-            "created_at": pa.array([now] * len(new_skel), ts),
-        })
-        _insert(con, "channel_names", {
-            "id": pa.array([chan_ids[k] for k in new_chan], pa.int32()),
-            "name": [k[0] for k in new_chan], "joint": [k[1] for k in new_chan],
-            "kind": [k[2] for k in new_chan], "axis": [k[3] for k in new_chan],
-        })
-        _insert(con, "strings", _strings_columns(new_str, str_ids))
-        motions["ingested_at"] = pa.array(motions["ingested_at"], ts)
-        for k in ("unit_m", "file_fps"):
-            motions[k] = pa.array(motions[k], pa.float64())
-        for k in ("source_path", "up_axis", "subject", "trial", "description", "category"):
-            motions[k] = pa.array(motions[k], pa.string())
-        for k in ("skeleton_id", "file_size"):
-            motions[k] = pa.array(motions[k], pa.int64())
-        _insert(con, "motions", motions)
-        counts = np.asarray(n_chan, dtype=np.int64)
-        _insert(con, "channels", {
-            "motion_id": pa.array(np.repeat(np.asarray(mids, dtype=np.int64), counts)),
-            "idx": pa.array(np.concatenate([np.arange(n, dtype=np.int32) for n in n_chan])
-                            if n_chan else np.zeros(0, np.int32)),
-            "name_id": pa.array(name_ids, pa.int32()),
-        })
-        if st_mid:
-            lengths = np.concatenate(b_len)
-            _insert(con, "structures", {
-                "param_set_id": pa.array(np.concatenate(st_pid)),
-                "motion_id": pa.array(np.concatenate(st_mid)),
-                "channel_idx": pa.array(np.concatenate(st_idx)),
-                "name_id": pa.array(st_name, pa.int32()),
-                "string_id": pa.array(st_str, pa.int64()),
-                "boundary_frames": _list_from_lengths(lengths, np.concatenate(b_f), pa.int64()),
-                "boundary_times": _list_from_lengths(lengths, np.concatenate(b_t), pa.float64()),
-                "boundary_values": _list_from_lengths(lengths, np.concatenate(b_v), pa.float64()),
-            })
-        _insert(con, "effectors", eff)
-        var["created_at"] = pa.array(var["created_at"], ts)
-        _insert(con, "variants", var)
-        for old, new in superseded:
-            con.execute("UPDATE motions SET superseded_by = ? WHERE id = ?", [new, old])
+        _insert_rows(con, new, ids, cols, now)
         checkpoint("commit")
         con.execute("COMMIT")
     except BaseException:
@@ -296,17 +357,11 @@ def commit_batch(lib: Catalog, batch: Sequence[PreparedMotion]) -> list[int]:
             con.execute("ROLLBACK")
         finally:
             if frames_file is not None:
-                lib.frames_store.delete(frames_file)
+                (_frames.frames_dir(lib.path) / frames_file).unlink(missing_ok=True)
         raise
-    # Only now do the caches learn about the batch (a rollback must not leave stale ids).
-    for h in new_skel:
-        caches["skeleton"][h] = skel_ids[h]
-    caches["channel"].update(chan_ids)
-    caches["string"].update(str_ids)
-    caches["version"].update(versions)
-    caches["path"].update(paths)
+    _learn(caches, new, ids, cols)
     checkpoint("committed")
-    return mids
+    return ids.motions
 
 
 def _text(value: Any) -> str | None:
