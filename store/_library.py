@@ -333,33 +333,34 @@ class Library:
         raise NotFound(f"{text!r} is ambiguous: {listing}; use one of these ids")
 
     def list_motions(self, *, include_superseded: bool = False, ids: Sequence[int] | None = None,
-                     where: str | None = None, param_set: int | None = None) -> list[dict[str, Any]]:
+                     where: str | None = None, param_set: int | None = None,
+                     limit: int | None = None, offset: int = 0) -> list[dict[str, Any]]:
         """Rows for ``motionlib ls``, ordered by name and version.
 
         ``where`` is a structure query handed to ``store.query`` (the search part);
-        ``ids`` restricts to given motion ids.
+        ``ids`` restricts to given motion ids; ``limit`` and ``offset`` page through the
+        ordered rows (the web server's motions list).
         """
-        sql = _LIST_SQL
-        conds, args = [], []
-        if not include_superseded:
-            conds.append("m.superseded_by IS NULL")
+        if limit is not None and (int(limit) < 0 or int(offset) < 0):
+            raise MotionLibError(f"limit and offset must be non-negative, got {limit}, {offset}")
+        cond, args = self._motion_filter(include_superseded, where, param_set)
+        sql = _LIST_SQL + cond
         view = None
         if ids is not None:
             ids = [int(i) for i in ids]
             if not ids:
                 return []
+            joiner = " AND " if cond else " WHERE "
             if len(ids) <= 256:
-                conds.append(f"m.id IN ({', '.join('?' * len(ids))})")
+                sql += f"{joiner}m.id IN ({', '.join('?' * len(ids))})"
                 args.extend(ids)
             else:  # thousands of ids (an ingest report): a registered table, not parameters
                 view = "_list_ids"
                 self.con.register(view, pa.table({"id": pa.array(ids, pa.int64())}))
-                conds.append(f"m.id IN (SELECT id FROM {view})")
-        if where:
-            conds.append(self._where_sql(where, param_set, args))
-        if conds:
-            sql += " WHERE " + " AND ".join(conds)
-        sql += " ORDER BY m.name, m.version"
+                sql += f"{joiner}m.id IN (SELECT id FROM {view})"
+        sql += " ORDER BY m.name, m.version, m.id"
+        if limit is not None:
+            sql += f" LIMIT {int(limit)} OFFSET {int(offset)}"
         try:
             cur = self.con.execute(sql, args)
             keys = [d[0] for d in cur.description]
@@ -367,6 +368,45 @@ class Library:
         finally:
             if view is not None:
                 self.con.unregister(view)
+
+    def _motion_filter(self, include_superseded: bool, where: str | None,
+                       param_set: int | None) -> tuple[str, list[Any]]:
+        """`` WHERE ...`` over ``motions m`` (or "") and its parameters."""
+        conds, args = [], []
+        if not include_superseded:
+            conds.append("m.superseded_by IS NULL")
+        if where:
+            conds.append(self._where_sql(where, param_set, args))
+        return (" WHERE " + " AND ".join(conds) if conds else ""), args
+
+    def count_motions(self, *, include_superseded: bool = False, where: str | None = None,
+                      param_set: int | None = None) -> int:
+        """How many rows :meth:`list_motions` gives for the same filter (for paging)."""
+        cond, args = self._motion_filter(include_superseded, where, param_set)
+        return int(self.con.execute(f"SELECT count(*) FROM motions m{cond}", args).fetchone()[0])
+
+    def related(self, ref: str | int) -> dict[str, list[dict[str, Any]]]:
+        """Other versions of a motion's file and the variants derived from it.
+
+        Returns
+        -------
+        dict
+            ``versions``: every motion with the same name (``id``, ``name``, ``version``,
+            ``superseded_by``, ``ingested_at``), oldest first; ``variants``: motions whose
+            source it is (``id``, ``name``, ``kind``), in id order.
+        """
+        mid = self.resolve(ref)
+        versions = self.con.execute(
+            "SELECT id, name, version, superseded_by, ingested_at FROM motions WHERE name = "
+            "(SELECT name FROM motions WHERE id = ?) ORDER BY version, id", [mid]).fetchall()
+        variants = self.con.execute(
+            "SELECT v.motion_id, m.name, v.kind FROM variants v JOIN motions m ON m.id = v.motion_id "
+            "WHERE v.source_motion_id = ? ORDER BY v.motion_id", [mid]).fetchall()
+        return {
+            "versions": [{"id": int(r[0]), "name": r[1], "version": int(r[2]),
+                          "superseded_by": r[3], "ingested_at": str(r[4])} for r in versions],
+            "variants": [{"id": int(r[0]), "name": r[1], "kind": r[2]} for r in variants],
+        }
 
     def _where_sql(self, where: str, param_set: int | None, args: list[Any]) -> str:
         """SQL condition on ``motions m`` for a ``--where`` query (``store.query``'s filter).

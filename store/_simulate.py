@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -329,21 +329,29 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
 
         save(result.motion, str(output))
         out_path = str(output)
-    variant_id = None
-    if store is None:
-        store = not getattr(lib, "read_only", False)
-    if store:
-        # the library names it after its source (``02_06+simulate1``)
-        variant_id = lib.add_variant(
-            chosen.motion_id, result.motion, "simulate",
-            [float(v) for v in target],
-            {"effector": chosen.effector, "joint": chosen.joint, "where": where, "like": like,
-             "stature": stature, "top": top, "structural_weight": STRUCT_WEIGHT},
-            result.report,
-        )
-    return Simulation(
+    sim = Simulation(
         chosen=chosen_id, chosen_motion_id=chosen.motion_id, motion=result.motion,
         report=dict(result.report), ranking=ranking, attempts=attempts, target_task_m=target,
         target_world=target_world, index_status=status, retrieval_s=retrieval_s,
-        output=out_path, variant_id=variant_id,
+        output=out_path,
+        extra={"variant_params": {"effector": chosen.effector, "joint": chosen.joint,
+                                  "where": where, "like": like, "stature": stature, "top": top,
+                                  "structural_weight": STRUCT_WEIGHT}},
     )
+    if store is None:
+        store = not getattr(lib, "read_only", False)
+    if store:
+        sim = replace(sim, variant_id=store_simulation(lib, sim))
+    return sim
+
+
+def store_simulation(lib: Any, sim: Simulation) -> int:
+    """Store a simulation's motion as a variant of its source; returns the variant's id.
+
+    ``simulate(..., store=True)`` does this itself; a caller that showed the result
+    first (the web page) stores it later with this.
+    """
+    # the library names it after its source (``02_06+simulate1``)
+    return lib.add_variant(sim.chosen_motion_id, sim.motion, "simulate",
+                           [float(v) for v in sim.target_task_m],
+                           sim.extra.get("variant_params", {}), sim.report)

@@ -44,6 +44,7 @@ __all__ = [
     "Token",
     "compile_filter",
     "compile_query",
+    "matched_spans",
     "parse",
     "tokenize",
 ]
@@ -598,3 +599,55 @@ def compile_filter(query_text: str, param_set_id: int, *, alias: str = "m",
     """
     compiled = compile_query(parse(query_text), param_set_id, alias=alias, source=source)
     return compiled.where, compiled.params
+
+
+# --------------------------------------------------------------------------- highlighting
+
+def _positive_matches(n: Node, positive: bool = True) -> list[Match]:
+    if isinstance(n, Match):
+        return [n] if positive else []
+    if isinstance(n, (And, Or)):
+        return [m for item in n.items for m in _positive_matches(item, positive)]
+    if isinstance(n, Not):
+        return _positive_matches(n.item, not positive)
+    return []
+
+
+def matched_spans(ast: Node | str, channel: str, string: str) -> list[tuple[int, int]]:
+    """Where the query's pattern terms match a channel's string, for highlighting.
+
+    Every ``~`` / ``=`` term that is not negated and whose selector names ``channel``
+    contributes its first match (the span the search's coverage score counts: see
+    docs/search.md); overlapping spans are merged.  Python's ``re`` stands in for RE2,
+    which agrees with it on the U/D/S patterns the language is for.
+
+    Returns
+    -------
+    list of (start, end)
+        Character offsets into ``string``, sorted and disjoint.
+    """
+    import fnmatch
+
+    if isinstance(ast, str):
+        ast = parse(ast)
+    spans = []
+    for m in _positive_matches(ast):
+        if not fnmatch.fnmatchcase(channel, m.selector.pattern):
+            continue
+        if m.op == "=":
+            if string == m.value:
+                spans.append((0, len(string)))
+            continue
+        try:
+            hit = re.search(m.value, string)
+        except re.error:
+            continue
+        if hit is not None and hit.end() > hit.start():
+            spans.append(hit.span())
+    merged: list[tuple[int, int]] = []
+    for a, b in sorted(spans):
+        if merged and a <= merged[-1][1]:
+            merged[-1] = (merged[-1][0], max(b, merged[-1][1]))
+        else:
+            merged.append((a, b))
+    return merged

@@ -1,0 +1,118 @@
+// The simulate page: a target and filters in, the ranking with every term, MoM's
+// verification report, the result playing over its source, and a button to store it.
+import { api, decode, el, fmt, nav, showError } from "./common.js";
+import { Player, bindControls } from "./player.js";
+
+const form = document.getElementById("simulate-form");
+const errBox = document.getElementById("error");
+const status = document.getElementById("status");
+let player = null;
+let current = null;
+
+function readForm() {
+  const t = ["x", "y", "z"].map((k) => Number(form.elements[k].value));
+  return { target: t, where: document.getElementById("where").value.trim() || null,
+    like: document.getElementById("like").value.trim() || null,
+    top: Number(document.getElementById("top").value) || 5 };
+}
+
+function writeForm(p) {
+  const t = (p.get("target") || "").split(",").map(Number);
+  if (t.length === 3 && t.every(Number.isFinite)) ["x", "y", "z"].forEach((k, i) => { form.elements[k].value = t[i]; });
+  document.getElementById("where").value = p.get("where") || "";
+  document.getElementById("like").value = p.get("like") || "";
+  if (p.get("top")) document.getElementById("top").value = p.get("top");
+}
+
+function report(doc) {
+  const v = doc.verification;
+  const box = document.getElementById("simulate-report");
+  box.dataset.handErrorM = String(v.hand_error_m);
+  const rows = [["chosen sample", `${doc.chosen} (id ${doc.chosen_motion_id})`],
+    ["hand error", `${fmt(v.hand_error_m * 1000, 3)} mm`],
+    ["ROM excess", `${fmt(v.rom_max_excess_deg, 2)} deg`],
+    ["frames out of balance", v.frames_out_of_balance], ["mode", v.mode],
+    ["structure kept", v.strings_equal ?? v.structure_kept ?? "–"],
+    ["retrieval", `${fmt(doc.retrieval_s * 1000, 1)} ms (${doc.index})`]];
+  for (const [k, val] of Object.entries(v)) {
+    if (!["hand_error_m", "rom_max_excess_deg", "frames_out_of_balance", "mode"].includes(k) &&
+        (typeof val === "number" || typeof val === "string" || typeof val === "boolean")) rows.push([k, fmt(val, 4)]);
+  }
+  box.replaceChildren(...rows.flatMap(([k, val]) => [el("dt", { text: k }), el("dd", { text: String(val) })]));
+}
+
+function ranking(doc) {
+  const keys = doc.ranking.length ? Object.keys(doc.ranking[0]).filter((k) => typeof doc.ranking[0][k] !== "object") : [];
+  const table = document.getElementById("ranking");
+  table.tHead.replaceChildren(el("tr", {}, el("th", { text: "rank" }), ...keys.map((k) => el("th", { text: k }))));
+  table.tBodies[0].replaceChildren(...doc.ranking.map((r, i) => el("tr", { "data-id": r.motion_id ?? r.id },
+    el("td", { class: "num", text: i + 1 }), ...keys.map((k) => el("td", { class: typeof r[k] === "number" ? "num" : "", text: fmt(r[k], 4) })))));
+  document.getElementById("attempts").replaceChildren(...doc.attempts.map((a) => el("li", {},
+    `${a.id}: ${a.ok ? "adapted" : "rejected"} in ${fmt(a.time_s, 2)} s${a.reason ? ` (${a.reason})` : ""}`)));
+}
+
+async function play(doc) {
+  if (!player) {
+    let update = () => {};
+    player = new Player(document.getElementById("sim-player"), { onFrame: (f, t) => update(f, t) });
+    update = bindControls(player, { play: "play", scrub: "scrub", speed: "speed", balance: "balance", clock: "clock" });
+    window.motionlibPlayer = player;
+  }
+  for (const s of player.skeletons) { player.scene.remove(s.lines, s.joints, s.comBall, s.comDrop, s.bosLoop); }
+  player.skeletons = [];
+  const [source, result] = await Promise.all([
+    api(`/api/motions/${doc.source_id}/track`), api(`/api/simulations/${doc.key}/track`)]);
+  player.add(decode(source));
+  player.add(decode(result));
+  player.seek(player.duration);
+}
+
+async function run(params) {
+  errBox.hidden = true;
+  status.textContent = "ranking the library and adapting the best sample…";
+  document.getElementById("simulate-run").disabled = true;
+  try {
+    const doc = await api("/api/simulate", { method: "POST", headers: { "content-type": "application/json" },
+      body: JSON.stringify(params) });
+    current = doc;
+    document.getElementById("outcome").hidden = false;
+    document.getElementById("stored").textContent = "";
+    document.getElementById("simulate-store").disabled = false;
+    report(doc);
+    ranking(doc);
+    status.textContent = `done: ${doc.chosen} adapted`;
+    await play(doc);
+  } catch (err) {
+    status.textContent = "";
+    showError(errBox, err);
+  } finally {
+    document.getElementById("simulate-run").disabled = false;
+  }
+}
+
+nav("/simulate");
+form.addEventListener("submit", (e) => {
+  e.preventDefault();
+  const p = readForm();
+  const q = new URLSearchParams({ target: p.target.join(",") });
+  if (p.where) q.set("where", p.where);
+  if (p.like) q.set("like", p.like);
+  q.set("top", p.top);
+  history.pushState(null, "", `/simulate?${q}`);
+  run(p);
+});
+document.getElementById("simulate-store").addEventListener("click", async () => {
+  const button = document.getElementById("simulate-store");
+  button.disabled = true;
+  try {
+    const v = await api(`/api/simulations/${current.key}/store`, { method: "POST" });
+    document.getElementById("stored").replaceChildren("stored as ",
+      el("a", { href: `/motions/${v.id}` }, `${v.name} (id ${v.id})`));
+  } catch (err) {
+    button.disabled = false;
+    showError(errBox, err);
+  }
+});
+const initial = new URLSearchParams(location.search);
+writeForm(initial);
+if (initial.get("target")) run(readForm());
