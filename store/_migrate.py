@@ -144,8 +144,13 @@ def quick_head() -> str | None:
 
 def quick_current(con: duckdb.DuckDBPyConnection) -> str | None:
     """:func:`current` on the raw DuckDB connection (no SQLAlchemy engine needed)."""
-    if not con.execute("SELECT count(*) FROM information_schema.tables "
-                       "WHERE table_name = 'alembic_version'").fetchone()[0]:
+    # asking for the row and catching a missing table costs ~1 ms; a look at
+    # information_schema.tables took 30-45 ms (duckdb_tables() 5-10 ms), which every
+    # command and every web request (one open each) paid
+    import duckdb
+
+    try:
+        row = con.execute("SELECT version_num FROM alembic_version").fetchone()
+    except duckdb.CatalogException:
         return None
-    row = con.execute("SELECT version_num FROM alembic_version").fetchone()
     return None if row is None else row[0]

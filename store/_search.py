@@ -154,6 +154,16 @@ def _catalog_signature(d: Path) -> tuple:
     return tuple(out)
 
 
+#: Caches of read-only libraries, per directory, shared by every read-only Library object
+#: of the process (bounded).  A read-only Library cannot write, so its catalog changes only
+#: by other processes' commits, and those change the catalog files' size/mtime (the
+#: signature).  The web server opens the library per request; this way its searches keep
+#: the state, pattern results and metadata copy (~60 ms per 10^6 motions to load) across
+#: requests instead of starting empty each time.
+_READ_ONLY_CACHES: dict[Path, dict] = {}
+_READ_ONLY_MAX = 8
+
+
 def _lib_cache(lib: Any) -> dict | None:
     """What a search of ``lib`` read before, valid while the catalog is unchanged.
 
@@ -163,7 +173,8 @@ def _lib_cache(lib: Any) -> dict | None:
     so the catalog changes only through this object, which bumps ``generation`` on each
     of its writes.  The catalog files' size and mtime are checked too (two ``stat``
     calls), which also catches SQL written through ``lib.con`` directly.  The cache lives
-    on the object itself: a closed and reopened library starts empty.  A bare DuckDB
+    on the object itself: a closed and reopened writable library starts empty; read-only
+    ones share theirs per directory (:data:`_READ_ONLY_CACHES`).  A bare DuckDB
     connection gets no cache (the state is read on every search, as before).
 
     Keys: ``state`` (the :func:`_state` dict, set once a search found the matrix fresh),
@@ -175,13 +186,20 @@ def _lib_cache(lib: Any) -> dict | None:
     if gen is None or d is None or not hasattr(lib, "con"):
         return None
     key = (gen, _catalog_signature(d))
+    shared = getattr(lib, "read_only", False) is True
     c = getattr(lib, "_search_cache", None)
+    if c is None and shared:
+        c = _READ_ONLY_CACHES.get(d)
     if c is None or c["key"] != key:
         c = {"key": key, "state": None, "names": {}, "strings": {}, "lookup": None}
-        try:
-            lib._search_cache = c
-        except AttributeError:
-            return None
+        if shared:
+            if len(_READ_ONLY_CACHES) >= _READ_ONLY_MAX:
+                _READ_ONLY_CACHES.pop(next(iter(_READ_ONLY_CACHES)))
+            _READ_ONLY_CACHES[d] = c
+    try:
+        lib._search_cache = c
+    except AttributeError:
+        return None
     return c
 
 

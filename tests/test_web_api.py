@@ -13,10 +13,18 @@ import urllib.parse
 
 import numpy as np
 import pytest
+from webserver import (
+    REPO,
+    build_sample_library,
+    get,
+    get_json,
+    motionlib,
+    post_json,
+    running_server,
+)
 
 from store import Library
 from store.web import unpack
-from webserver import REPO, build_sample_library, get, get_json, motionlib, post_json, running_server
 
 DEMO_QUERY = 'RightForeArm.Xrotation ~ "(DU){4}"'
 
@@ -36,19 +44,22 @@ def _q(**kw) -> str:
     return urllib.parse.urlencode(kw)
 
 
-def test_motions_pages_are_the_ls_rows_in_order(server, lib_dir):
+def test_motions_pages_are_the_ls_rows_in_id_order(server, lib_dir):
     with Library.open(lib_dir, read_only=True) as lib:
-        names = sorted(r["name"] for r in lib.list_motions())
-        ids = {r["name"]: r["motion_id"] for r in lib.list_motions()}
-    assert len(names) == 5
+        rows = {r["id"]: r for r in lib.list_motions()}
+    ids = sorted(rows)
+    assert len(ids) == 5
     status, first = get_json(f"{server}/api/motions?{_q(limit=2)}")
-    status2, second = get_json(f"{server}/api/motions?{_q(limit=2, offset=2)}")
-    assert status == status2 == 200
+    status2, second = get_json(f"{server}/api/motions?{_q(limit=2, after=first['motions'][-1]['id'])}")
+    status3, last = get_json(f"{server}/api/motions?{_q(limit=2, after=second['motions'][-1]['id'])}")
+    assert status == status2 == status3 == 200
     assert first["total"] == second["total"] == 5
-    got = [m["name"] for m in first["motions"] + second["motions"]]
-    assert got == names[:4]
-    assert all(m["id"] == ids[m["name"]] and isinstance(m["id"], int)
-               for m in first["motions"] + second["motions"])
+    pages = [first, second, last]
+    assert [m["id"] for p in pages for m in p["motions"]] == ids
+    assert [p["position"] for p in pages] == [0, 2, 4]
+    assert all(m["name"] == rows[m["id"]]["name"] for p in pages for m in p["motions"])
+    status, back = get_json(f"{server}/api/motions?{_q(limit=2, before=last['motions'][0]['id'])}")
+    assert back["motions"] == second["motions"] and back["position"] == 2
 
 
 def test_motions_filter_uses_the_metadata_language(server):
@@ -70,7 +81,7 @@ def test_limits_are_capped(server):
 
 def test_search_matches_a_plain_regex_scan_and_highlights_the_match(server, lib_dir):
     with Library.open(lib_dir, read_only=True) as lib:
-        strings = {r["motion_id"]: dict((c.name, c.string) for c in lib.structure(r["motion_id"]).channels)
+        strings = {r["id"]: {c.name: c.string for c in lib.structure(r["id"]).channels}
                    for r in lib.list_motions()}
     expected = {mid for mid, s in strings.items() if re.search("(DU){4}", s["RightForeArm.Xrotation"])}
     status, doc = get_json(f"{server}/api/search?{_q(q=DEMO_QUERY)}")
@@ -173,8 +184,8 @@ def test_simulate_then_store_a_variant(server, lib_dir):
     status, stored = post_json(f"{server}/api/simulations/{doc['key']}/store", {})
     assert status == 201, stored
     status, info = get_json(f"{server}/api/motions/{stored['id']}")
-    assert info["variant_of"]["source_motion_id"] == doc["chosen_motion_id"]
-    status, src = get_json(f"{server}/api/motions/{doc['chosen_motion_id']}")
+    assert info["variant_of"]["source"] == doc["chosen"] == stored["source"]
+    status, src = get_json(f"{server}/api/motions/{doc['chosen']['id']}")
     assert stored["id"] in [v["id"] for v in src["variants"]]
 
 
@@ -191,7 +202,7 @@ def test_cli_ingest_works_beside_the_running_server(server, lib_dir, tmp_path):
     assert status == 200
     extra = tmp_path / "extra"
     extra.mkdir()
-    new = sorted((REPO / "tests" / "data" / "cmu" / "bvh" / "05").glob("*.bvh"))[0]
+    new = min((REPO / "tests" / "data" / "cmu" / "bvh" / "05").glob("*.bvh"))
     shutil.copy(new, extra / new.name)
     done = motionlib("ingest", str(extra), "--lib", str(lib_dir), check=False)
     assert done.returncode == 0, done.stderr
@@ -218,3 +229,19 @@ def test_openapi_lists_every_api_route(server):
     status, doc = get_json(f"{server}/api/openapi.json")
     paths = {re.sub(r":int\}", "}", r.path) for r in routes() if r.path.startswith("/api/")}
     assert status == 200 and paths - {"/api/openapi.json"} == set(doc["paths"])
+
+
+@pytest.mark.parametrize("query", ['count(U in *Leg.Xrotation) > 4',
+                                   'segments(RightArm.Xrotation) >= 3 and category = "walk"',
+                                   'not LeftLeg.Xrotation ~ "U" or RightForeArm.Xrotation ~ "DU$"'])
+def test_repeated_searches_answer_as_the_library_does(server, lib_dir, query):
+    """The server's per-request read-only opens share a search cache: still the same rows."""
+    from store._search import search, search_rows
+
+    with Library.open(lib_dir, read_only=True) as lib:
+        expected = search_rows(search(lib, query, limit=100))
+    for _ in range(3):
+        status, doc = get_json(f"{server}/api/search?{_q(q=query)}")
+        assert status == 200
+        assert [{k: v for k, v in r.items() if k != "spans"} for r in doc["results"]] == expected
+    assert expected  # each query matches something in the samples

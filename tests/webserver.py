@@ -39,7 +39,8 @@ def _env() -> dict[str, str]:
 
 
 @contextmanager
-def running_server(lib: Path, *extra: str, host: str = "127.0.0.1") -> Iterator[str]:
+def running_server(lib: Path, *extra: str, host: str = "127.0.0.1",
+                   start_timeout: float = 60) -> Iterator[str]:
     """``motionlib serve`` on a free port; yields its base URL; stops it afterwards."""
     port = free_port()
     proc = subprocess.Popen([MOTIONLIB, "serve", "--lib", str(lib),
@@ -48,7 +49,7 @@ def running_server(lib: Path, *extra: str, host: str = "127.0.0.1") -> Iterator[
                             env=_env())
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + start_timeout
         while True:
             if proc.poll() is not None:
                 raise RuntimeError(f"motionlib serve exited: {proc.stderr.read()}")
@@ -57,7 +58,7 @@ def running_server(lib: Path, *extra: str, host: str = "127.0.0.1") -> Iterator[
                     break
             except OSError:
                 if time.monotonic() > deadline:
-                    raise RuntimeError("motionlib serve did not start in 60 s") from None
+                    raise RuntimeError(f"motionlib serve did not start in {start_timeout} s") from None
                 time.sleep(0.1)
         yield base
     finally:

@@ -1,8 +1,8 @@
 """The JSON API under ``/api/``: each handler opens the library, calls it, answers.
 
 Shapes follow the CLI's ``--json`` (docs/json.md): a motion is named by ``"id"``, the
-integer motion id, with ``"name"`` beside it; ``"ref"`` is the id users type (the
-file stem where unique, else ``name@version``).  docs/web.md lists every endpoint.
+integer motion id, with ``"name"`` beside it; a motion referred to from inside a
+document is ``{"id", "name"}``.  docs/web.md lists every endpoint.
 """
 
 from __future__ import annotations
@@ -54,13 +54,8 @@ def _text_param(request: Request, name: str) -> str | None:
 
 
 def motion_row(row: dict[str, Any]) -> dict[str, Any]:
-    """A ``list_motions`` row with the integer id under ``"id"`` and the typed id as ``ref``."""
-    out = dict(row)
-    if "motion_id" in out:
-        out["ref"] = out["id"]
-        out["id"] = out.pop("motion_id")
-    out["ingested_at"] = str(out.get("ingested_at"))
-    return out
+    """A ``list_motions`` row as ``ls --json`` prints it."""
+    return {**row, "ingested_at": str(row.get("ingested_at"))}
 
 
 def json_response(doc: Any, status: int = 200) -> JSONResponse:
@@ -93,17 +88,22 @@ def report(request: Request) -> Response:
 
 
 def motions(request: Request) -> Response:
-    """``GET /api/motions?where=&limit=&offset=&all=``: one page of ``ls --json``."""
-    limits = _access(request).limits
-    limit = _int_param(request, "limit", 50, 1, limits.page_rows)
-    offset = _int_param(request, "offset", 0, 0, 10**12)
-    where, everything = _text_param(request, "where"), request.query_params.get("all") == "1"
+    """``GET /api/motions?where=&limit=&after=&before=&all=``: one page of ``ls --json``
+    rows in id order (keyset paging: ``after``/``before`` a motion id)."""
+    limit = _int_param(request, "limit", 50, 1, _access(request).limits.page_rows)
+    after = _int_param(request, "after", -1, -1, 10**15)
+    before = _int_param(request, "before", -1, -1, 10**15)
+    keys = {"after": after if after >= 0 else None, "before": before if before >= 0 else None}
+    if keys["after"] is None and keys["before"] is None:
+        keys["after"] = 0
+    filt = {"where": _text_param(request, "where"),
+            "include_superseded": request.query_params.get("all") == "1"}
     with _access(request).reader() as lib:
-        total = lib.count_motions(where=where, include_superseded=everything)
-        rows = lib.list_motions(where=where, include_superseded=everything, limit=limit,
-                                offset=offset)
-    return json_response({"total": total, "limit": limit, "offset": offset, "where": where,
-                          "motions": [motion_row(r) for r in rows]})
+        rows = lib.list_motions(**filt, limit=limit, **keys)
+        total = lib.count_motions(**filt)
+        position = lib.count_motions(**filt, before=rows[0]["id"]) if rows else 0
+    return json_response({"total": total, "limit": limit, "where": filt["where"],
+                          "position": position, "motions": [motion_row(r) for r in rows]})
 
 
 def motion(request: Request) -> Response:
@@ -112,7 +112,6 @@ def motion(request: Request) -> Response:
         mid = _motion_id(request, lib)
         doc = lib.show(mid)
         doc.update(lib.related(mid))
-    doc["ref"], doc["id"] = doc["id"], doc.pop("motion_id")
     return json_response(doc)
 
 
@@ -246,7 +245,7 @@ def _simulate(access: LibraryAccess, target: list[float], args: dict[str, Any]) 
         sim = run(lib, target, store=False, **args)
     key = access.keep_simulation(sim)
     out = sim.as_dict()
-    out.update({"key": key, "chosen_name": sim.motion.name, "source_id": sim.chosen_motion_id})
+    out["key"] = key
     return json_response(out)
 
 
@@ -267,5 +266,6 @@ def store_simulation(request: Request) -> Response:
     sim = access.simulation(request.path_params["key"])
     with access.writer() as lib:
         vid = store(lib, sim)
-        name = lib.motion_info(vid)["name"]
-    return json_response({"id": vid, "name": name, "source_id": sim.chosen_motion_id}, status=201)
+        name = lib.ref(vid)["name"]
+    return json_response({"id": vid, "name": name,
+                          "source": {"id": sim.chosen_motion_id, "name": sim.chosen}}, status=201)

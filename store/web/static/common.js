@@ -62,5 +62,5 @@ export function nav(here) {
 }
 
 export function motionLink(row) {
-  return el("a", { href: `/motions/${row.id}` }, row.ref || row.name);
+  return el("a", { href: `/motions/${row.id}` }, row.version > 1 ? `${row.name}@${row.version}` : row.name);
 }

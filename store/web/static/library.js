@@ -1,4 +1,5 @@
-// The library page: counts, parameter sets, the report, and the paged motions list.
+// The library page: counts, parameter sets, the report, and the motions list, paged by
+// motion id (keyset: ?after=ID / ?before=ID), so that a page is as fast at 10^6 motions.
 import { api, el, fmt, motionLink, nav, showError } from "./common.js";
 
 const PAGE = 50;
@@ -25,12 +26,11 @@ async function loadLibrary() {
 
 async function loadMotions() {
   const where = state.get("where") || "";
-  const offset = Number(state.get("offset") || 0);
   document.getElementById("where").value = where;
   const errBox = document.getElementById("where-error");
   errBox.hidden = true;
-  const q = new URLSearchParams({ limit: PAGE, offset });
-  if (where) q.set("where", where);
+  const q = new URLSearchParams({ limit: PAGE });
+  for (const k of ["where", "after", "before"]) if (state.get(k)) q.set(k, state.get(k));
   let doc;
   try {
     doc = await api(`/api/motions?${q}`);
@@ -44,16 +44,20 @@ async function loadMotions() {
     el("td", { text: m.category || "" }), el("td", { text: m.description || "" }),
     el("td", { class: "num", text: fmt(m.fps, 0) }), el("td", { class: "num", text: m.n_frames }),
     el("td", { class: "num", text: fmt(m.duration_s, 2) }), el("td", { class: "num", text: m.n_channels }))));
-  const last = Math.min(doc.offset + doc.motions.length, doc.total);
+  const last = doc.position + doc.motions.length;
   document.getElementById("page-info").textContent =
-    doc.total ? `${doc.offset + 1}–${last} of ${doc.total}` : "no motions";
-  document.getElementById("page-prev").disabled = doc.offset === 0;
-  document.getElementById("page-next").disabled = last >= doc.total;
+    doc.total ? `${doc.position + 1}–${last} of ${doc.total}` : "no motions";
+  const prev = document.getElementById("page-prev");
+  const next = document.getElementById("page-next");
+  prev.disabled = doc.position === 0 || !doc.motions.length;
+  next.disabled = last >= doc.total;
+  prev.dataset.before = doc.motions.length ? doc.motions[0].id : "";
+  next.dataset.after = doc.motions.length ? doc.motions[doc.motions.length - 1].id : "";
 }
 
 function go(changes) {
   for (const [k, v] of Object.entries(changes)) {
-    if (v === "" || v === 0 || v === null) state.delete(k); else state.set(k, v);
+    if (v === "" || v === null) state.delete(k); else state.set(k, v);
   }
   history.pushState(null, "", `/?${state}`);
   loadMotions();
@@ -86,19 +90,19 @@ async function loadReport() {
         c.typical.slice(0, 3).map((t) => `${t.channel} ${t.string} (${fmt(t.share, 2)})`).join("; ")])),
     el("h2", { text: "Outliers: unusually many segments per second" }),
     table(["motion", "channel", "segments", "per s", "threshold per s"],
-      doc.outliers.long_strings.slice(0, 20).map((o) => [o.ref, o.channel, o.n_segments,
+      doc.outliers.long_strings.slice(0, 20).map((o) => [o.name, o.channel, o.n_segments,
         o.segments_per_s, o.threshold_per_s])));
 }
 
 nav("/");
 document.getElementById("filter").addEventListener("submit", (e) => {
   e.preventDefault();
-  go({ where: document.getElementById("where").value.trim(), offset: 0 });
+  go({ where: document.getElementById("where").value.trim(), after: null, before: null });
 });
-document.getElementById("page-prev").addEventListener("click", () =>
-  go({ offset: Math.max(0, Number(state.get("offset") || 0) - PAGE) }));
-document.getElementById("page-next").addEventListener("click", () =>
-  go({ offset: Number(state.get("offset") || 0) + PAGE }));
+document.getElementById("page-prev").addEventListener("click", (e) =>
+  go({ before: e.target.dataset.before, after: null }));
+document.getElementById("page-next").addEventListener("click", (e) =>
+  go({ after: e.target.dataset.after, before: null }));
 window.addEventListener("popstate", () => {
   for (const k of [...state.keys()]) state.delete(k);
   new URLSearchParams(location.search).forEach((v, k) => state.set(k, v));

@@ -7,7 +7,7 @@ const id = Number(location.pathname.split("/").pop());
 const errBox = document.getElementById("error");
 
 function meta(doc) {
-  const rows = [["id", doc.id], ["name", doc.ref], ["file", doc.source_path || "(variant)"],
+  const rows = [["id", doc.id], ["name", `${doc.name} (version ${doc.version})`], ["file", doc.source_path || "(variant)"],
     ["frames", `${doc.n_frames} at ${fmt(doc.fps, 0)} fps (${fmt(doc.duration_s, 2)} s)`],
     ["channels", doc.channels.length], ["subject", doc.subject], ["trial", doc.trial],
     ["category", doc.category], ["description", doc.description],
@@ -16,7 +16,7 @@ function meta(doc) {
   for (const [role, e] of Object.entries(doc.effectors)) {
     rows.push([`${role} end (m, task frame)`, e.position_task_m.map((v) => fmt(v, 3)).join(", ")]);
   }
-  if (doc.variant_of) rows.push(["variant of", `motion ${doc.variant_of.source_motion_id} (${doc.variant_of.kind})`]);
+  if (doc.variant_of) rows.push(["variant of", `${doc.variant_of.source.name} (id ${doc.variant_of.source.id}, ${doc.variant_of.kind})`]);
   for (const n of doc.notes) rows.push(["note", n]);
   document.getElementById("meta").replaceChildren(...rows.filter(([, v]) => v !== null && v !== undefined && v !== "")
     .flatMap(([k, v]) => [el("dt", { text: k }), el("dd", { text: String(v) })]));
@@ -36,8 +36,8 @@ function lists(doc) {
 async function main() {
   nav("");
   const doc = await api(`/api/motions/${id}`);
-  document.title = `motionlib ${doc.ref}`;
-  document.getElementById("title").textContent = `${doc.ref} (id ${doc.id})`;
+  document.title = `motionlib ${doc.name}`;
+  document.getElementById("title").textContent = `${doc.name} (id ${doc.id})`;
   meta(doc);
   lists(doc);
   const duration = (doc.n_frames - 1) / doc.fps;

@@ -6,6 +6,25 @@ import { OrbitControls } from "three/addons/controls/OrbitControls.js";
 
 const COLORS = [0x9fd3ff, 0xffa94d];
 
+// A floor grid of short segments, one per cell edge: software WebGL (SwiftShader, as in the
+// headless tests) drops whole lines that pass behind the camera, and a GridHelper's lines
+// span the floor; short segments are clipped one by one like triangles.
+function floorGrid(size, step) {
+  const n = Math.round(size / step);
+  const h = size / 2;
+  const pts = [];
+  for (let i = 0; i <= n; i++) {
+    const u = -h + i * step;
+    for (let j = 0; j < n; j++) {
+      const a = -h + j * step;
+      pts.push(u, 0, a, u, 0, a + step, a, 0, u, a + step, 0, u);
+    }
+  }
+  const geo = new THREE.BufferGeometry();
+  geo.setAttribute("position", new THREE.Float32BufferAttribute(pts, 3));
+  return new THREE.LineSegments(geo, new THREE.LineBasicMaterial({ color: 0x4d5b6a }));
+}
+
 // Andrew's monotone chain: the base of support is the hull of the points in contact.
 function convexHull(points) {
   const p = [...points].sort((a, b) => a[0] - b[0] || a[1] - b[1]);
@@ -94,17 +113,21 @@ class Skeleton {
     }
   }
 
-  bounds() {
+  // The body at one frame (the camera frames a person, not the whole path of a walk).
+  bounds(frame = 0) {
     const box = new THREE.Box3();
     const v = new THREE.Vector3();
-    const step = Math.max(1, Math.floor(this.n / 50));
-    for (let f = 0; f < this.n; f += step) {
-      for (let j = 0; j < this.nodes; j++) {
-        const at = (f * this.nodes + j) * 3;
-        box.expandByPoint(v.set(this.pos[at], this.pos[at + 1], this.pos[at + 2]));
-      }
+    for (let j = 0; j < this.nodes; j++) {
+      const at = (frame * this.nodes + j) * 3;
+      box.expandByPoint(v.set(this.pos[at], this.pos[at + 1], this.pos[at + 2]));
     }
     return box;
+  }
+
+  // Horizontal root position at a frame: the camera follows it.
+  root(frame) {
+    const at = Math.max(0, Math.min(this.n - 1, frame)) * this.nodes * 3;
+    return new THREE.Vector3(this.pos[at], 0, this.pos[at + 2]);
   }
 }
 
@@ -119,13 +142,14 @@ export class Player {
     this.scene = new THREE.Scene();
     this.camera = new THREE.PerspectiveCamera(45, 1, 0.01, 200);
     this.controls = new OrbitControls(this.camera, canvas);
-    this.grid = new THREE.GridHelper(20, 40, 0x667788, 0x3a4652);
+    this.grid = floorGrid(20, 0.5);
     this.scene.add(this.grid);
     this.skeletons = [];
     this.time = 0;
     this.speed = 1;
     this.playing = false;
     this.frame = -1;
+    this.followed = null;
     this.last = null;
     this.balance = false;
     this.resize();
@@ -137,7 +161,7 @@ export class Player {
     const s = new Skeleton(this.scene, track, COLORS[this.skeletons.length % COLORS.length]);
     s.setBalance(this.balance);
     this.skeletons.push(s);
-    if (this.skeletons.length === 1) this.frameCamera(s.bounds());
+    if (this.skeletons.length === 1) this.frameCamera(s.bounds(Math.max(0, this.frame)));
     this.show(Math.max(0, this.frame));
     return s;
   }
@@ -148,13 +172,14 @@ export class Player {
 
   frameCamera(box) {
     const c = box.getCenter(new THREE.Vector3());
-    const size = box.getSize(new THREE.Vector3()).length();
+    const size = Math.max(box.getSize(new THREE.Vector3()).length(), 1.0);
     this.controls.target.copy(c);
-    this.camera.position.set(c.x + size * 0.9, c.y + size * 0.45, c.z + size * 1.1);
+    this.camera.position.set(c.x + size * 0.8, c.y + size * 0.35, c.z + size * 1.0);
     this.camera.near = size / 200;
     this.camera.far = size * 50;
     this.camera.updateProjectionMatrix();
-    this.grid.position.set(c.x, 0, c.z);
+    this.grid.position.set(Math.round(c.x * 2) / 2, 0, Math.round(c.z * 2) / 2);  // on its 0.5 m cells
+    this.followed = null;
     this.controls.update();
   }
 
@@ -178,6 +203,18 @@ export class Player {
 
   show(frame) {
     for (const s of this.skeletons) s.show(frame);
+    if (this.skeletons.length) {
+      // follow the first skeleton's root along the floor, keeping the user's view angle
+      const r = this.skeletons[0].root(frame);
+      if (this.followed) {
+        const d = r.clone().sub(this.followed);
+        this.camera.position.add(d);
+        this.controls.target.add(d);
+        this.grid.position.add(d).set(Math.round(this.grid.position.x * 2) / 2, 0,
+          Math.round(this.grid.position.z * 2) / 2);
+      }
+      this.followed = r;
+    }
     if (frame !== this.frame) {
       this.frame = frame;
       this.onFrame(frame, frame / this.fps);

@@ -31,7 +31,7 @@ function render() {
   const sorted = [...rows].sort(SORTS[sortKey]);
   document.getElementById("results").replaceChildren(...sorted.map((r) => el("tr", { "data-id": r.id },
     el("td", { class: "num", text: r.id }),
-    el("td", {}, el("a", { href: `/motions/${r.id}` }, r.ref || r.name)),
+    el("td", {}, el("a", { href: `/motions/${r.id}` }, r.version > 1 ? `${r.name}@${r.version}` : r.name)),
     el("td", { class: "num", text: fmt(r.score, 3) }),
     el("td", { class: "num", text: fmt(r.duration_s, 2) }),
     el("td", { text: r.category || "" }),

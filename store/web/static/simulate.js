@@ -28,11 +28,10 @@ function report(doc) {
   const v = doc.verification;
   const box = document.getElementById("simulate-report");
   box.dataset.handErrorM = String(v.hand_error_m);
-  const rows = [["chosen sample", `${doc.chosen} (id ${doc.chosen_motion_id})`],
-    ["hand error", `${fmt(v.hand_error_m * 1000, 3)} mm`],
+  const rows = [["chosen sample", `${doc.chosen.name} (id ${doc.chosen.id})`],
+    ["hand error", `${(v.hand_error_m * 1000).toPrecision(3)} mm`],
     ["ROM excess", `${fmt(v.rom_max_excess_deg, 2)} deg`],
     ["frames out of balance", v.frames_out_of_balance], ["mode", v.mode],
-    ["structure kept", v.strings_equal ?? v.structure_kept ?? "–"],
     ["retrieval", `${fmt(doc.retrieval_s * 1000, 1)} ms (${doc.index})`]];
   for (const [k, val] of Object.entries(v)) {
     if (!["hand_error_m", "rom_max_excess_deg", "frames_out_of_balance", "mode"].includes(k) &&
@@ -45,7 +44,7 @@ function ranking(doc) {
   const keys = doc.ranking.length ? Object.keys(doc.ranking[0]).filter((k) => typeof doc.ranking[0][k] !== "object") : [];
   const table = document.getElementById("ranking");
   table.tHead.replaceChildren(el("tr", {}, el("th", { text: "rank" }), ...keys.map((k) => el("th", { text: k }))));
-  table.tBodies[0].replaceChildren(...doc.ranking.map((r, i) => el("tr", { "data-id": r.motion_id ?? r.id },
+  table.tBodies[0].replaceChildren(...doc.ranking.map((r, i) => el("tr", { "data-id": r.id },
     el("td", { class: "num", text: i + 1 }), ...keys.map((k) => el("td", { class: typeof r[k] === "number" ? "num" : "", text: fmt(r[k], 4) })))));
   document.getElementById("attempts").replaceChildren(...doc.attempts.map((a) => el("li", {},
     `${a.id}: ${a.ok ? "adapted" : "rejected"} in ${fmt(a.time_s, 2)} s${a.reason ? ` (${a.reason})` : ""}`)));
@@ -61,7 +60,7 @@ async function play(doc) {
   for (const s of player.skeletons) { player.scene.remove(s.lines, s.joints, s.comBall, s.comDrop, s.bosLoop); }
   player.skeletons = [];
   const [source, result] = await Promise.all([
-    api(`/api/motions/${doc.source_id}/track`), api(`/api/simulations/${doc.key}/track`)]);
+    api(`/api/motions/${doc.chosen.id}/track`), api(`/api/simulations/${doc.key}/track`)]);
   player.add(decode(source));
   player.add(decode(result));
   player.seek(player.duration);
@@ -80,7 +79,7 @@ async function run(params) {
     document.getElementById("simulate-store").disabled = false;
     report(doc);
     ranking(doc);
-    status.textContent = `done: ${doc.chosen} adapted`;
+    status.textContent = `done: ${doc.chosen.name} adapted`;
     await play(doc);
   } catch (err) {
     status.textContent = "";
