@@ -38,7 +38,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
-sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO / "tests" / "store" / "web"))
 
 from webserver import get, running_server
 
@@ -60,7 +60,7 @@ def big_library(root: Path, n: int, reuse: bool) -> None:
     """The search benchmark's synthetic library, stamped at the head revision."""
     import duckdb
 
-    from store import _migrate
+    from store.library import _migrate
 
     if reuse and (root / "catalog.duckdb").exists():
         print(f"library: reusing {root}")

@@ -41,8 +41,10 @@ def cmu_bvh_files() -> list[Path]:
 
 @pytest.fixture(scope="session")
 def all_bvh_files() -> list[Path]:
-    """Every BVH in tests/data: 23 CMU trials and 8 quirk files."""
-    files = sorted(_require(SHARED_DATA).rglob("*.bvh"))
+    """Every public BVH in tests/data: 23 CMU trials and 8 quirk files (not the files cut
+    down from them in ``derived/``)."""
+    files = sorted(p for p in _require(SHARED_DATA).rglob("*.bvh")
+                   if "derived" not in p.relative_to(SHARED_DATA).parts)
     assert len(files) == 31
     return files
 
@@ -50,6 +52,28 @@ def all_bvh_files() -> list[Path]:
 @pytest.fixture(scope="session")
 def samples_dir() -> Path:
     return _require(SAMPLES)
+
+
+@pytest.fixture(scope="session")
+def cmu_lib_dir(tmp_path_factory, shared_data):
+    """A library of the 23 CMU BVH trials with their metadata (ingested once per run)."""
+    from store import Library
+    from store.ingest import ingest
+
+    d = tmp_path_factory.mktemp("cmu_search") / "lib"
+    with Library.open(d, create=True) as lib:
+        result = ingest(lib, [shared_data / "cmu" / "bvh"],
+                        metadata=shared_data / "cmu" / "trials.csv", jobs=1)
+        assert result.ingested == 23 and not result.failed
+    return d
+
+
+@pytest.fixture()
+def cmu_lib(cmu_lib_dir):
+    from store import Library
+
+    with Library.open(cmu_lib_dir) as lib:
+        yield lib
 
 
 # The suite must pass on a clone with nothing beside it: any attempt to open a file in a
@@ -72,7 +96,7 @@ def _audit(event: str, args: tuple) -> None:
 sys.addaudithook(_audit)
 
 
-def pytest_sessionfinish(session, exitstatus):  # noqa: ARG001 (pytest hook signature)
+def pytest_sessionfinish(session, exitstatus):
     if _outside_reads:
         session.exitstatus = 1
         print(f"\nERROR: the tests read {len(_outside_reads)} file(s) outside the checkout, "

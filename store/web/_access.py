@@ -27,7 +27,7 @@ from typing import Any
 
 from analysis import NotFound
 
-from .._library import Library
+from .._api import Library
 
 
 @dataclass(frozen=True)
@@ -68,7 +68,7 @@ class LibraryAccess:
 
         Requests then only read.  Returns what was done, for the start-up message.
         """
-        from .._search import ensure_search_index
+        from ..search import ensure_search_index
 
         done = []
         with Library.open(self.path) as lib:

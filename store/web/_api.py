@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from starlette.requests import Request
-from starlette.responses import JSONResponse, Response
+from starlette.responses import Response
 
 from analysis import MotionLibError, QueryError
 
@@ -58,10 +58,11 @@ def motion_row(row: dict[str, Any]) -> dict[str, Any]:
     return {**row, "ingested_at": str(row.get("ingested_at"))}
 
 
-def json_response(doc: Any, status: int = 200) -> JSONResponse:
-    from .._library import _plain
+def json_response(doc: Any, status: int = 200) -> Response:
+    """JSON as the CLI writes it (numpy values plain, non-finite numbers as null)."""
+    from ..library import to_json
 
-    return JSONResponse(_plain(doc), status_code=status)
+    return Response(to_json(doc), status_code=status, media_type="application/json")
 
 
 def _motion_id(request: Request, lib: Any) -> int:
@@ -79,12 +80,12 @@ def library(request: Request) -> Response:
 
 def report(request: Request) -> Response:
     """``GET /api/report``: ``motionlib report --json``, plus its figures as PNG data URLs."""
-    from .._report import _figures
-    from .._report import report as make_report
+    from ..report import report as make_report
+    from ..report import report_figures
 
     with _access(request).reader() as lib:
         doc = make_report(lib)
-    return json_response({**doc, "figures": _figures(doc)})
+    return json_response({**doc, "figures": report_figures(doc)})
 
 
 def motions(request: Request) -> Response:
@@ -133,7 +134,7 @@ def track(request: Request) -> Response:
 
 def plot(request: Request) -> Response:
     """``GET /api/motions/{id}/plot?channel=``: Fig. 1 of one channel as PNG."""
-    from ..plots import structure_figure
+    from ..report import structure_figure
 
     channel = _text_param(request, "channel")
     if channel is None:
@@ -166,7 +167,7 @@ def download(request: Request) -> Response:
 
 def validate_query(request: Request) -> Response:
     """``GET /api/validate?q=``: ``{"ok": true}``, or 400 with the caret message."""
-    from ..query import parse
+    from ..search import parse
 
     parse(_text_param(request, "q") or "")
     return json_response({"ok": True})
@@ -174,9 +175,8 @@ def validate_query(request: Request) -> Response:
 
 def search(request: Request) -> Response:
     """``GET /api/search?q=&limit=``: ``search --json`` rows, each match with its spans."""
-    from .._search import search as run
-    from .._search import search_rows
-    from ..query import matched_spans, parse
+    from ..search import matched_spans, parse, search_rows
+    from ..search import search as run
 
     q = _text_param(request, "q")
     if q is None:
@@ -239,7 +239,7 @@ async def simulate(request: Request) -> Response:
 
 
 def _simulate(access: LibraryAccess, target: list[float], args: dict[str, Any]) -> Response:
-    from .._simulate import simulate as run
+    from ..simulate import simulate as run
 
     with access.reader() as lib:
         sim = run(lib, target, store=False, **args)
@@ -260,7 +260,7 @@ def store_simulation(request: Request) -> Response:
 
     Takes the library's write lock for this request only; 423 if another process holds it.
     """
-    from .._simulate import store_simulation as store
+    from ..simulate import store_simulation as store
 
     access = _access(request)
     sim = access.simulation(request.path_params["key"])
