@@ -229,12 +229,16 @@ async def simulate(request: Request) -> Response:
 
     doc = await _json_body(request)
     target = _target(doc)
-    top = doc.get("top", 5)
+    top, blend = doc.get("top", 5), doc.get("blend")
     if not isinstance(top, int) or isinstance(top, bool) or not 1 <= top <= 50:
         raise BadRequest(f"top must be an integer from 1 to 50, got {top!r}")
+    if blend is not None and (not isinstance(blend, int) or isinstance(blend, bool)
+                              or not 2 <= blend <= 50):
+        raise BadRequest(f"blend must be null or an integer from 2 to 50, got {blend!r}")
+    cap = _access(request).limits.simulate_top
     args = {"where": _optional_text(doc, "where"), "like": _optional_text(doc, "like"),
-            "effector": _optional_text(doc, "effector"),
-            "top": min(top, _access(request).limits.simulate_top)}
+            "effector": _optional_text(doc, "effector"), "top": min(top, cap),
+            "blend": None if blend is None else min(blend, cap)}
     return await run_in_threadpool(_simulate, _access(request), target, args)
 
 

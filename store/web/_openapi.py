@@ -34,7 +34,9 @@ def openapi_schema() -> dict[str, Any]:
         "target": {"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3,
                    "description": "Metres, task frame (X forward, Y left, Z up)"},
         "where": {"type": "string"}, "like": {"type": "string"},
-        "effector": {"type": "string"}, "top": {"type": "integer", "minimum": 1}}}
+        "effector": {"type": "string"}, "top": {"type": "integer", "minimum": 1},
+        "blend": {"type": ["integer", "null"], "minimum": 2,
+                  "description": "K of blend + MoM (simulate --blend K)"}}}
     return {
         "openapi": "3.1.0",
         "info": {"title": "motionlib", "version": "1",

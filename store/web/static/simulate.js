@@ -13,7 +13,8 @@ function readForm() {
   const t = ["x", "y", "z"].map((k) => Number(form.elements[k].value));
   return { target: t, where: document.getElementById("where").value.trim() || null,
     like: document.getElementById("like").value.trim() || null,
-    top: Number(document.getElementById("top").value) || 5 };
+    top: Number(document.getElementById("top").value) || 5,
+    blend: Number(document.getElementById("blend").value) || null };
 }
 
 function writeForm(p) {
@@ -22,6 +23,7 @@ function writeForm(p) {
   document.getElementById("where").value = p.get("where") || "";
   document.getElementById("like").value = p.get("like") || "";
   if (p.get("top")) document.getElementById("top").value = p.get("top");
+  if (p.get("blend")) document.getElementById("blend").value = p.get("blend");
 }
 
 function report(doc) {
@@ -33,6 +35,9 @@ function report(doc) {
     ["ROM excess", `${fmt(v.rom_max_excess_deg, 2)} deg`],
     ["frames out of balance", v.frames_out_of_balance], ["mode", v.mode],
     ["retrieval", `${fmt(doc.retrieval_s * 1000, 1)} ms (${doc.index})`]];
+  if (doc.blend) {
+    rows.push(["blend", doc.blend.used ? `of ${doc.blend.samples.length} samples` : `not used: ${doc.blend.reason}`]);
+  }
   for (const [k, val] of Object.entries(v)) {
     if (!["hand_error_m", "rom_max_excess_deg", "frames_out_of_balance", "mode"].includes(k) &&
         (typeof val === "number" || typeof val === "string" || typeof val === "boolean")) rows.push([k, fmt(val, 4)]);
@@ -97,6 +102,7 @@ form.addEventListener("submit", (e) => {
   if (p.where) q.set("where", p.where);
   if (p.like) q.set("like", p.like);
   q.set("top", p.top);
+  if (p.blend) q.set("blend", p.blend);
   history.pushState(null, "", `/simulate?${q}`);
   run(p);
 });

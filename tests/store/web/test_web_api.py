@@ -169,6 +169,8 @@ def test_request_bodies_are_bounded_and_checked(server):
     assert status == 400 and "JSON" in doc["error"]
     status, doc = post_json(f"{server}/api/simulate", {"target": [0.4, "x", 1]})
     assert status == 400 and "three finite numbers" in doc["error"]
+    status, doc = post_json(f"{server}/api/simulate", {"target": [0.4, -0.2, 1.0], "blend": 1})
+    assert status == 400 and "blend" in doc["error"]
 
 
 def test_simulate_then_store_a_variant(server, lib_dir):
@@ -179,6 +181,9 @@ def test_simulate_then_store_a_variant(server, lib_dir):
     assert status == 200, doc
     assert doc["verification"]["hand_error_m"] < 1e-3
     assert {"distance_term", "structural", "score"} <= set(doc["ranking"][0])
+    status, blended = post_json(f"{server}/api/simulate", {"target": target, "blend": 3})
+    assert status == 200, blended
+    assert blended["blend"]["k"] == 3 and blended["verification"]["hand_error_m"] < 1e-3
     status, _, body = get(f"{server}/api/simulations/{doc['key']}/track")
     assert status == 200 and unpack(body)[0]["n_frames"] > 0
     status, stored = post_json(f"{server}/api/simulations/{doc['key']}/store", {})
