@@ -281,9 +281,10 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
     the returned :class:`Blend` says why it fell back (``used`` False).
     """
     if k < 2:
-        raise QueryError(f"--blend needs K >= 2 samples, got {k}")
+        raise QueryError(f"blend needs K >= 2 samples, got {k}", params=("blend",))
     if scope not in SCOPES:
-        raise QueryError(f"--blend-scope must be one of {', '.join(SCOPES)}, got {scope!r}")
+        raise QueryError(f"blend_scope must be one of {', '.join(SCOPES)}, got {scope!r}",
+                         params=("blend_scope",))
     opts = dict(mom_options or {})
     params = opts.get("params", DEFAULT_PARAMS)
     channels = list(base_report.get("constrained_channels") or [])

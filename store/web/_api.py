@@ -80,11 +80,10 @@ def library(request: Request) -> Response:
 
 def report(request: Request) -> Response:
     """``GET /api/report``: ``motionlib report --json``, plus its figures as PNG data URLs."""
-    from ..report import report as make_report
     from ..report import report_figures
 
     with _access(request).reader() as lib:
-        doc = make_report(lib)
+        doc = dict(lib.report())
     return json_response({**doc, "figures": report_figures(doc)})
 
 
@@ -120,7 +119,7 @@ def frames(request: Request) -> Response:
     """``GET /api/motions/{id}/frames``: times and channel values, binary (docs/web.md)."""
     with _access(request).reader() as lib:
         mid = _motion_id(request, lib)
-        motion_ = lib.load_motion(mid)
+        motion_ = lib.motion(mid)
     return Response(frames_answer(motion_, mid), media_type=MEDIA_TYPE)
 
 
@@ -128,7 +127,7 @@ def track(request: Request) -> Response:
     """``GET /api/motions/{id}/track``: joint positions, COM and base of support, binary."""
     with _access(request).reader() as lib:
         mid = _motion_id(request, lib)
-        motion_ = lib.load_motion(mid)
+        motion_ = lib.motion(mid)
     return Response(track_answer(motion_, mid), media_type=MEDIA_TYPE)
 
 
@@ -175,21 +174,19 @@ def validate_query(request: Request) -> Response:
 
 def search(request: Request) -> Response:
     """``GET /api/search?q=&limit=``: ``search --json`` rows, each match with its spans."""
-    from ..search import matched_spans, parse, search_rows
-    from ..search import search as run
+    from ..search import matched_spans, parse
 
     q = _text_param(request, "q")
     if q is None:
         raise QueryError("column 1: expected a query\n  \n  ^")
     limit = _int_param(request, "limit", 100, 1, _access(request).limits.search_rows)
-    ast = parse(q)
+    ast = parse(q)  # before opening the library: a wrong query costs no open
     with _access(request).reader() as lib:
-        table = run(lib, ast, limit=limit)
-    rows = search_rows(table)
+        hits = lib.search(q, limit=limit)
+    rows = [h.as_dict() for h in hits]
     for r in rows:
         r["spans"] = {c: matched_spans(ast, c, s) for c, s in r["matches"].items()}
-    return json_response({"query": q, "total": int(table.schema.metadata[b"total_matches"]),
-                          "limit": limit, "results": rows})
+    return json_response({"query": q, "total": hits.total, "limit": limit, "results": rows})
 
 
 # ---------------------------------------------------------------- simulate
@@ -243,10 +240,8 @@ async def simulate(request: Request) -> Response:
 
 
 def _simulate(access: LibraryAccess, target: list[float], args: dict[str, Any]) -> Response:
-    from ..simulate import simulate as run
-
     with access.reader() as lib:
-        sim = run(lib, target, store=False, **args)
+        sim = lib.simulate(target, store=False, **args)
     key = access.keep_simulation(sim)
     out = sim.as_dict()
     out["key"] = key
