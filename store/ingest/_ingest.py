@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import csv
 import gc
-import hashlib
 import multiprocessing as mp
 import os
 import signal
@@ -24,27 +23,42 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from analysis import (
-    DEFAULT_PARAMS,
     DEFAULT_POSITION_EPS_M,
     MotionLibError,
     ParseError,
     SMSRParams,
 )
-from retarget import Channel, Motion
 
 from ..library import Catalog
-from ..library._checkpoint import checkpoint
-from ._analyse import analyse_motion, resolve_skip_frames
+from ._prepare import (  # noqa: F401 - re-exported: the ingest's per-file half
+    FK_STRIDE,
+    FPS_TOLERANCE,
+    HAND_ROLES,
+    UNITS_STRIDE,
+    IngestOptions,
+    PreparedMotion,
+    _size,
+    analyse,
+    analyze_one,
+    file_hash,
+    hand_effectors,
+    prepare_file,
+    prepare_motion,
+    resolve_units,
+    subsample_pose,
+    work_chunk,
+    worker_state,
+)
 
 if TYPE_CHECKING:
-    from ..library import CatalogRows
+    from ..library._frames import FramesStore
 
 #: Extensions a folder walk picks up; ``.asf`` is a skeleton (read with its ``.amc``).
 _WALK_SKIP = {".asf"}
@@ -53,51 +67,6 @@ _WALK_SKIP = {".asf"}
 BATCH_MOTIONS = 64
 #: The writer commits when it holds BATCH_MOTIONS motions or this long after its last commit.
 COMMIT_SECONDS = 0.5
-HAND_ROLES = ("right_hand", "left_hand")
-#: Relative difference from which a metadata frame rate replaces the file's.
-FPS_TOLERANCE = 1e-3
-
-
-@dataclass(frozen=True)
-class PreparedMotion:
-    """A parsed and analysed motion ready for :meth:`Catalog.commit_batch` (picklable)."""
-
-    #: None once the worker wrote the frames and reduced it to ``catalog`` (see _slim)
-    motion: Motion | None
-    structure: Any  # analysis.MotionStructure under ``param_set_id`` (or None)
-    param_set_id: int | None
-    content_hash: str
-    origin: str = "file"
-    source_path: str | None = None
-    file_size: int | None = None
-    file_fps: float | None = None
-    metadata: dict[str, Any] = field(default_factory=dict)
-    notes: tuple[str, ...] = ()
-    #: ``(role, joint, x_m, y_m, z_m)`` in the task frame.
-    effectors: tuple[tuple[str, str, float, float, float], ...] = ()
-    segment_map: dict[str, str] = field(default_factory=dict)
-    variant: dict[str, Any] | None = None
-    #: Set when a worker already wrote the frames: the motion id it used and
-    #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
-    motion_id: int | None = None
-    frames: tuple[str, int] | None = None
-    #: The catalog rows, computed by the worker (see _slim).
-    catalog: CatalogRows | None = None
-
-    @property
-    def name(self) -> str:
-        return self.motion.name if self.motion is not None else self.catalog.name
-
-
-@dataclass(frozen=True)
-class IngestOptions:
-    params: SMSRParams = DEFAULT_PARAMS
-    param_set_id: int | None = None
-    eps_dx_position_m: float = DEFAULT_POSITION_EPS_M
-    units: str | None = None
-    up: str | None = None
-    metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
-    skip_frames: str | int = "auto"
 
 
 @dataclass
@@ -114,157 +83,6 @@ class IngestResult:
     @property
     def exit_code(self) -> int:
         return 1 if self.failed else 0
-
-
-# ------------------------------------------------------------------ analysis bits
-def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M):
-    """SMSR of every channel (rotation eps_dx in degrees, translations 1 cm in file units)."""
-    return analyse_motion(motion, params, eps_dx_position_m)
-
-
-#: Forward kinematics for the task frame runs on every FK_STRIDE-th frame (plus the last).
-FK_STRIDE = 4
-
-
-def subsample_pose(motion: Motion) -> tuple[np.ndarray, Any]:
-    """Forward kinematics of every FK_STRIDE-th frame plus the last: ``(frames, pose)``.
-
-    Computed once per file and shared by the unit/up guesses and the task frame, for
-    just the nodes those read (:func:`retarget.frame_nodes`: no fingers).
-    """
-    from retarget import forward_kinematics, frame_nodes
-
-    n = motion.n_frames
-    keep = np.unique(np.r_[np.arange(0, n, FK_STRIDE), n - 1])
-    return keep, forward_kinematics(motion.skeleton, motion.values[keep],
-                                    nodes=frame_nodes(motion.skeleton))
-
-
-def _pose_and_frame(motion: Motion, sub: tuple[np.ndarray, Any] | None = None) -> tuple[Any, Any]:
-    """Forward kinematics and task frame for the final hand positions, cheaply.
-
-    The task frame needs frame 0 (origin and heading), the last frame (the hands) and,
-    to pick the support foot, each toe's largest distance from its frame-0 position.
-    Frames 0 and last are always kept; the largest distance is taken on every
-    FK_STRIDE-th frame, which can underestimate it by about the distance a toe travels
-    between two kept frames.  Each foot gets a lower bound (the sampled maximum) and an
-    upper bound (sampled distance plus 1.5 x the neighbouring chords); when the
-    stiller foot's upper bound does not stay below the other foot's lower bound, the
-    choice could differ from the all-frames one, and the toes alone are computed on
-    every frame to decide (9 of the 31 BVH files here).  The positions that reach the
-    catalog equal the all-frames, all-joints result (a test checks every BVH file).
-    """
-    from retarget import find_feet, forward_kinematics, task_frame
-
-    sk = motion.skeleton
-    keep, pose = sub if sub is not None else subsample_pose(motion)
-    frame = task_frame(motion, pose=pose)
-    if len(keep) == motion.n_frames:
-        return pose, frame
-    toes = {side: f.toe or f.toe_tip or f.ankle for side, f in find_feet(sk).items()}
-    lower, upper = {}, {}
-    for side, toe in toes.items():
-        p = pose.position(toe)
-        d = np.linalg.norm(p - p[0], axis=1)
-        chord = np.linalg.norm(np.diff(p, axis=0), axis=1)
-        reach = np.maximum(np.r_[chord, 0.0], np.r_[0.0, chord])
-        lower[side] = float(d.max())
-        upper[side] = float((d + 1.5 * reach).max())
-    a, b = sorted(toes, key=lambda k: lower[k])
-    # safe when the stiller foot's upper bound stays below the other's lower bound
-    if (upper[a] - lower[b]) * frame.unit_m < -1e-3:
-        return pose, frame
-    exact = forward_kinematics(sk, motion.values, nodes=toes.values())
-    moved = {}
-    for side, toe in toes.items():
-        p = exact.position(toe)
-        moved[side] = float(np.linalg.norm(p - p[0], axis=1).max())
-    # the rest of the frame (frame 0) and the hands (last frame) are in the subsample
-    return pose, task_frame(motion, pose=pose, support=min(moved, key=lambda k: moved[k]))
-
-
-def hand_effectors(motion: Motion, sub: tuple[np.ndarray, Any] | None = None
-                   ) -> tuple[tuple, dict[str, str], list[str]]:
-    """Final right/left hand positions in the task frame, the role map and notes.
-
-    A motion without a skeleton (a joint-angle table) has no effectors; the note says so.
-    """
-    if motion.skeleton is None:
-        return (), {}, ["no effector positions: the motion has no skeleton"]
-    from retarget import final_effector_task_m, find_effector
-
-    try:
-        pose, frame = _pose_and_frame(motion, sub)
-    except MotionLibError as e:
-        return (), {}, [f"no effector positions: {e}"]
-    rows, roles, notes = [], {}, []
-    for role in HAND_ROLES:
-        try:
-            joint = find_effector(motion.skeleton, role)
-            pos = final_effector_task_m(motion, role, frame=frame, pose=pose)
-            pos = np.asarray(pos, dtype=np.float64).reshape(3)
-        except MotionLibError as e:
-            notes.append(f"no {role.replace('_', ' ')} position: {e}")
-            continue
-        rows.append((role, joint, float(pos[0]), float(pos[1]), float(pos[2])))
-        roles[role] = joint
-    support = getattr(frame, "support", None)
-    if support:
-        roles["support"] = str(support)
-    return tuple(rows), roles, notes
-
-
-#: Unit and up-axis guesses look at every UNITS_STRIDE-th frame (at most).
-UNITS_STRIDE = 8
-
-
-def resolve_units(motion: Motion, units: str | None, up: str | None,
-                  sub: tuple[np.ndarray, Any] | None = None) -> tuple[Motion, str]:
-    """``retarget.with_units`` on a frame subsample, applied to the whole motion.
-
-    The guesses are robust statistics of the pose (99th-percentile standing height,
-    the dominant head direction) snapped to a few discrete answers, so every 8th frame
-    gives the same answer as all of them (checked on the 31 BVH files of shared/data)
-    at an eighth of the forward kinematics, the costliest step of ingest.
-    """
-    from retarget import with_units
-
-    if sub is not None:  # the shared subsample pose (see subsample_pose)
-        keep, pose = sub
-        part = replace(motion, values=motion.values[keep], times=motion.times[keep])
-        guessed, report = with_units(part, units=units, up=up, pose=pose)
-    else:
-        stride = max(1, min(UNITS_STRIDE, motion.n_frames // 60))
-        part = motion if stride == 1 else replace(motion, values=motion.values[::stride],
-                                                  times=motion.times[::stride])
-        guessed, report = with_units(part, units=units, up=up)
-    motion = replace(motion, unit_m=guessed.unit_m, up_axis=guessed.up_axis)
-    unit = "unknown" if motion.unit_m is None else f"{motion.unit_m:.6g} m per file unit"
-    note = (f"units: {unit} ({report.get('unit_source')}: {report.get('unit_reason')}); "
-            f"up axis {motion.up_axis} ({report.get('up_source')})")
-    return motion, note
-
-
-def prepare_motion(motion: Motion, *, params: SMSRParams, param_set_id: int | None,
-                   eps_dx_position_m: float = DEFAULT_POSITION_EPS_M, structure: Any = None,
-                   metadata: dict[str, Any] | None = None, origin: str = "file",
-                   content_hash: str | None = None, file_size: int | None = None,
-                   source_path: str | None = None, file_fps: float | None = None,
-                   notes: Sequence[str] = (), sub: tuple[np.ndarray, Any] | None = None
-                   ) -> PreparedMotion:
-    """Analyse ``motion`` (unless ``structure`` is given) and compute its effectors."""
-    if structure is None:
-        structure = analyse(motion, params, eps_dx_position_m)
-    elif tuple(structure.names) != motion.channel_names:
-        raise MotionLibError(f"{motion.name}: structure channels do not match the motion's")
-    effectors, roles, eff_notes = hand_effectors(motion, sub)
-    if content_hash is None:
-        content_hash = hashlib.sha256(np.ascontiguousarray(motion.values).tobytes()).hexdigest()
-    return PreparedMotion(
-        motion=motion, structure=structure, param_set_id=param_set_id, content_hash=content_hash,
-        origin=origin, source_path=source_path, file_size=file_size, file_fps=file_fps,
-        metadata=dict(metadata or {}), notes=tuple(notes) + tuple(eff_notes), effectors=effectors,
-        segment_map=roles)
 
 
 # ------------------------------------------------------------------- metadata CSV
@@ -363,126 +181,16 @@ def collect_paths(paths: Iterable[str | Path], exclude: Iterable[str | Path] = (
     return unique, missing
 
 
-def file_hash(path: Path) -> tuple[str, int]:
-    h = hashlib.sha256()
-    size = 0
-    with open(path, "rb") as f:
-        while chunk := f.read(1 << 20):
-            h.update(chunk)
-            size += len(chunk)
-    return h.hexdigest(), size
-
-
-def _read_and_hash(path: Path) -> tuple[str, int, bytes | None]:
-    """Content hash and size; a BVH file's bytes too, which its reader then takes
-    rather than reading the file a second time."""
-    if path.suffix.lower() != ".bvh":
-        return (*file_hash(path), None)
-    from ..formats._common import read_bytes
-
-    raw = read_bytes(path)
-    return hashlib.sha256(raw).hexdigest(), len(raw), raw
-
-
-def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = frozenset()
-                 ) -> tuple[str, Any]:
-    """Parse and analyse one file: ``("ok", PreparedMotion)`` or ``("skip", hash)``."""
-    from ..formats import bvh, load
-
-    content_hash, size, raw = _read_and_hash(path)
-    if content_hash in known:
-        return "skip", content_hash
-    motion = load(path) if raw is None else bvh.load_bytes(raw, path)
-    del raw
-    notes: list[str] = []
-    n, msg = resolve_skip_frames(motion, options.skip_frames)
-    if msg:
-        notes.append(msg)
-    motion = motion.drop_frames(n)
-    meta = dict(options.metadata.get(path.stem, {}))
-    file_fps = float(motion.fps)
-    true_fps = meta.pop("fps", None)
-    # Within 0.1 % the file and the CSV agree (a BVH "Frame Time: .0083333" is 120 fps
-    # rounded); beyond that the CSV knows the capture rate (CMU's converter wrote 120
-    # into every file, also for subjects captured at 60).
-    if true_fps is not None and abs(true_fps - file_fps) > FPS_TOLERANCE * file_fps:
-        motion = replace(motion, fps=float(true_fps), times=motion.times * (file_fps / true_fps))
-        notes.append(f"frame rate {true_fps:g} fps from the metadata CSV replaces the file's "
-                     f"{file_fps:g} fps")
-    sub = None
-    if motion.skeleton is not None:
-        sub = subsample_pose(motion)
-        motion, note = resolve_units(motion, options.units, options.up, sub)
-        notes.append(note)
-    if motion.n_frames < 1:
-        raise MotionLibError(f"{path}: the file has no frames")
-    if motion.n_frames == 1:
-        notes.append("a pose: one frame, so its channels have no segments")
-    prepared = prepare_motion(
-        motion, params=options.params, param_set_id=options.param_set_id,
-        eps_dx_position_m=options.eps_dx_position_m, metadata=meta, content_hash=content_hash,
-        file_size=size, source_path=str(path), file_fps=file_fps, notes=notes, sub=sub)
-    return "ok", prepared
-
-
+#: A pool worker's ingest or re-analysis state (set by its initializer).
 _STATE: dict[str, Any] = {}
 
 
-def _init_worker(options: IngestOptions, known: frozenset[str], lib_path: Path) -> None:
-    _STATE["options"] = options
-    _STATE["known"] = known
-    _STATE["lib_path"] = lib_path
-
-
-def _work(path: Path) -> tuple[str, Path, Any, int]:
-    checkpoint("prepare")
-    try:
-        status, value = prepare_file(path, _STATE["options"], _STATE["known"])
-    except MotionLibError as e:
-        return "fail", path, str(e), _size(path)
-    except Exception as e:  # noqa: BLE001 - one file's bug must not abort a large ingest
-        return "fail", path, f"{path}: {type(e).__name__}: {e}", _size(path)
-    size = value.file_size if status == "ok" else _size(path)
-    return status, path, value, size or 0
+def _init_worker(options: IngestOptions, known: frozenset[str], frames: FramesStore) -> None:
+    _STATE.update(worker_state(options, known, frames))
 
 
 def _work_chunk(chunk: list[tuple[Path, int]]) -> list[tuple[str, Path, Any, int]]:
-    """Prepare a chunk of files and write their frames into one Parquet file.
-
-    Encoding the frames here, in the worker, keeps the single writer free for the
-    catalog.  The file is an orphan until the writer commits the chunk's motions.
-    """
-    from ..library._frames import motion_table, write_batch
-
-    results = [_work(path) for path, _ in chunk]
-    ok = [(i, mid) for i, ((_, mid), r) in enumerate(zip(chunk, results)) if r[0] == "ok"]
-    if ok:
-        name = write_batch(_STATE["lib_path"], [
-            motion_table(mid, results[i][2].motion.times, results[i][2].motion.values)
-            for i, mid in ok])
-        for rg, (i, mid) in enumerate(ok):
-            status, path, value, size = results[i]
-            results[i] = (status, path, _slim(replace(value, motion_id=mid, frames=(name, rg))), size)
-    return results
-
-
-def _slim(prepared: PreparedMotion) -> PreparedMotion:
-    """Replace the motion by its catalog rows once its frames are in the frames file.
-
-    The writer needs rows, not samples: sending the samples back cost a third of a
-    worker's time, and unpickling skeletons and building rows channel by channel was
-    half of the single writer's commit.
-    """
-    from ..library._writer import catalog_rows
-
-    return replace(prepared, motion=None, structure=None, catalog=catalog_rows(prepared))
-
-
-def _size(path: Path) -> int:
-    try:
-        return path.stat().st_size
-    except OSError:
-        return 0
+    return work_chunk(chunk, _STATE)
 
 
 def _die_with_parent() -> None:
@@ -523,8 +231,13 @@ def _keep_freed_memory() -> None:
 
 
 def _worker_init(initializer: Callable, initargs: tuple) -> None:
+    from ..library._frames import _S3
+
     _die_with_parent()
     _keep_freed_memory()
+    # a forked worker makes its own S3 client: the writer's pooled connections are
+    # sockets the two processes would otherwise share
+    _S3.clear()
     initializer(*initargs)
 
 
@@ -646,11 +359,27 @@ def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[li
 def ingest(lib: Catalog, paths: Sequence[str | Path], *, metadata: str | Path | None = None,
            jobs: int | None = None, units: str | None = None, up: str | None = None,
            on_progress: Callable[[int, int], None] | None = None,
-           batch_motions: int = BATCH_MOTIONS) -> IngestResult:
+           batch_motions: int = BATCH_MOTIONS, cluster: Any = None) -> IngestResult:
     """Ingest files and folders into ``lib``; see the module docstring.
 
-    ``on_progress(files_done, bytes_done)`` is called after each file.
+    ``on_progress(files_done, bytes_done)`` is called after each worker chunk.
+    ``cluster`` (``"tcp://HOST:PORT"``, ``"local:N"`` or a ``distributed.Client``) runs
+    the per-file work on a Dask cluster instead of local worker processes (``jobs`` is
+    then ignored); this process stays the one catalog writer (see docs/cluster.md).
     """
+    if cluster is not None:
+        from ._cluster import connect
+
+        with connect(cluster) as client:
+            return _ingest(lib, paths, metadata, jobs, units, up, on_progress, batch_motions,
+                           client)
+    return _ingest(lib, paths, metadata, jobs, units, up, on_progress, batch_motions, None)
+
+
+def _ingest(lib: Catalog, paths: Sequence[str | Path], metadata: str | Path | None,
+            jobs: int | None, units: str | None, up: str | None,
+            on_progress: Callable[[int, int], None] | None, batch_motions: int,
+            client: Any) -> IngestResult:
     start = time.perf_counter()
     result = IngestResult()
     meta = read_metadata(metadata) if metadata else {}
@@ -660,7 +389,12 @@ def ingest(lib: Catalog, paths: Sequence[str | Path], *, metadata: str | Path | 
     options = IngestOptions(params=params, param_set_id=pid, eps_dx_position_m=pos_m,
                             units=units, up=up, metadata=meta)
     known = frozenset(lib.known_hashes())
-    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    if client is not None:
+        from ._cluster import threads
+
+        jobs = threads(client)
+    else:
+        jobs = default_jobs() if jobs is None else max(1, int(jobs))
     # Ids are reserved up front so workers can write frames under their final ids
     # (a skipped or failed file leaves a gap in the sequence, which is harmless).
     ids = lib._next_ids("motions_id_seq", len(files))
@@ -679,8 +413,13 @@ def ingest(lib: Catalog, paths: Sequence[str | Path], *, metadata: str | Path | 
             pending.clear()
 
     teardown: list[threading.Thread] = []
-    results = _results(_work_chunk, chunks, jobs, _init_worker, (options, known, lib.path),
-                       teardown)
+    if client is not None:
+        from ._cluster import ingest_results
+
+        results = ingest_results(client, chunks, options, known, lib.frames_store)
+    else:
+        results = _results(_work_chunk, chunks, jobs, _init_worker,
+                           (options, known, lib.frames_store), teardown)
     try:
         _gather(results, result, pending, seen_hashes, lib, commit, batch_motions, on_progress)
         commit()
@@ -727,31 +466,40 @@ def _gather(results: Iterator, result: IngestResult, pending: list[PreparedMotio
 
 
 # ------------------------------------------------------------------ re-analysis
-def _init_analyze(lib_path: Path, params: SMSRParams, pos_m: float) -> None:
+def _init_analyze(frames: FramesStore, params: SMSRParams, pos_m: float) -> None:
     from ..library._frames import FrameReader
 
-    _STATE["reader"] = FrameReader(lib_path)
+    _STATE["reader"] = FrameReader(frames)
     _STATE["params"] = params
     _STATE["pos_m"] = pos_m
 
 
 def _analyze_one(task: tuple) -> tuple[int, Any]:
-    mid, name, frames_file, row_group, fps, unit_m, channels = task
-    times, values = _STATE["reader"].read(frames_file, row_group, mid)
-    motion = Motion(name=name, channels=tuple(Channel(*c) for c in channels), values=values,
-                    times=times, fps=fps, unit_m=unit_m)
-    return mid, analyse(motion, _STATE["params"], _STATE["pos_m"])
+    return analyze_one(task, _STATE["reader"], _STATE["params"], _STATE["pos_m"])
 
 
 def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
             jobs: int | None = None, on_progress: Callable[[int, int], None] | None = None,
-            batch_motions: int = 256) -> dict[str, Any]:
+            batch_motions: int = 256, cluster: Any = None) -> dict[str, Any]:
     """Re-analyse every stored motion from its stored frames into a parameter set.
 
     Resumes an interrupted run with the same thresholds; otherwise makes a new set,
-    which becomes the current one when complete.  Returns ``{"param_set", "analysed",
-    "resumed", "seconds"}``.
+    which becomes the current one when complete.  ``cluster`` as for :func:`ingest`
+    (the workers read the frames from the library's frames store).  Returns
+    ``{"param_set", "analysed", "resumed", "seconds"}``.
     """
+    if cluster is not None:
+        from ._cluster import connect
+
+        with connect(cluster) as client:
+            return _analyze(lib, params, eps_dx_position_m, jobs, on_progress, batch_motions,
+                            client)
+    return _analyze(lib, params, eps_dx_position_m, jobs, on_progress, batch_motions, None)
+
+
+def _analyze(lib: Catalog, params: SMSRParams, eps_dx_position_m: float, jobs: int | None,
+             on_progress: Callable[[int, int], None] | None, batch_motions: int,
+             client: Any) -> dict[str, Any]:
     from analysis import ANALYSIS_VERSION
 
     start = time.perf_counter()
@@ -772,11 +520,17 @@ def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFA
         WHERE NOT EXISTS (SELECT 1 FROM structures s WHERE s.param_set_id = ? AND s.motion_id = m.id)
         GROUP BY ALL ORDER BY m.frames_file, m.frames_row_group
         """, [pid]).fetchall()]
-    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    if client is not None:
+        from ._cluster import analyze_results
+
+        results = analyze_results(client, tasks, lib.frames_store, params, eps_dx_position_m)
+    else:
+        jobs = default_jobs() if jobs is None else max(1, int(jobs))
+        results = _results(_analyze_one, tasks, jobs, _init_analyze,
+                           (lib.frames_store, params, eps_dx_position_m))
     pending: list[tuple[int, Any]] = []
     done = 0
-    for mid, structure in _results(_analyze_one, tasks, jobs, _init_analyze,
-                                   (lib.path, params, eps_dx_position_m)):
+    for mid, structure in results:
         pending.append((mid, structure))
         done += 1
         if len(pending) >= batch_motions:
