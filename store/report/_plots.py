@@ -183,6 +183,9 @@ def _eps_dx(motion: Any, col: int, params: SMSRParams) -> float:
 def structure_figure(lib: Any, ref: Any, channel: str, path: str | Path) -> dict:
     """Fig. 1 for channel ``channel`` of a stored motion; returns a summary dict."""
     motion = lib.load_motion(ref)
+    if motion.n_frames < 2:
+        raise MotionLibError(f"{motion.name} is a pose (one frame): its channels have no "
+                             "segments to draw")
     _, params = lib.current_param_set()
     col = _channel_column(motion, channel)
     fig = plot_structure(motion.values[:, col], motion.times, name=f"{motion.name} {channel}",

@@ -177,6 +177,18 @@ def test_a_pose_is_never_a_retrieval_candidate(pose_lib) -> None:
         assert pid not in [r["id"] for r in sim.ranking]
 
 
+def test_commands_that_need_a_motion_refuse_a_pose(pose_lib, tmp_path) -> None:
+    lib = str(pose_lib)
+    code, out = _cli("plot", "structure", "02_06_tpose", "--channel", "Hips.Xrotation",
+                     "-o", str(tmp_path / "f.png"), "--lib", lib)
+    assert code == 1 and "is a pose (one frame)" in out and "Traceback" not in out
+    code, out = _cli("retarget", "02_06_tpose", "--offset", "0", "0", "0.1",
+                     "-o", str(tmp_path / "r.bvh"), "--lib", lib)
+    assert code == 1 and "needs at least 2 frames" in out and "Traceback" not in out
+    code, out = _cli("vary", "02_06_tpose", "--n", "1", "-o", str(tmp_path / "v"), "--lib", lib)
+    assert code == 1 and "at least 2 frames" in out and "Traceback" not in out
+
+
 def test_reanalysis_keeps_the_pose(pose_lib, tmp_path) -> None:
     import shutil
 

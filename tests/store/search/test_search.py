@@ -3,7 +3,9 @@
 The library fixture (shared with test_query, test_report and test_plots) ingests the 23
 CMU trials of ../shared/data/cmu/bvh with the CMU trial index as metadata.  Results are
 checked against a plain Python evaluation of the query over every (motion, channel,
-string) row (``reference_eval``), never against hard-coded answers.
+string) row (``reference_eval``), never against hard-coded answers.  ``reference_eval``
+walks the project's own parse of the query; the oracle that shares nothing with the
+parser (generated trees, evaluated directly) is test_search_oracle.py.
 """
 
 from __future__ import annotations
