@@ -52,7 +52,8 @@ class Library(Catalog):
     def ingest(self, paths: Sequence[str | Path] | str | Path, *,
                metadata: str | Path | None = None, jobs: int | None = None,
                units: str | None = None, up: str | None = None,
-               on_progress: Callable[[int, int], None] | None = None) -> IngestResult:
+               on_progress: Callable[[int, int], None] | None = None,
+               cluster: Any = None) -> IngestResult:
         """Ingest motion files and folders (BVH, ASF/AMC, .mot, CSV/Parquet, C3D).
 
         Parameters
@@ -68,6 +69,10 @@ class Library(Catalog):
             of every file (default: guessed per file).
         on_progress : callable, optional
             Called with ``(files done, bytes done)``.
+        cluster : str or distributed.Client, optional
+            Run the per-file work on a Dask cluster: ``"tcp://HOST:PORT"`` (a running
+            scheduler), ``"local:N"`` (N local worker processes for the run) or a
+            ``Client``; this process stays the one catalog writer (docs/cluster.md).
 
         Returns
         -------
@@ -78,7 +83,7 @@ class Library(Catalog):
         if isinstance(paths, (str, Path)):
             paths = [paths]
         return ingest(self, list(paths), metadata=metadata, jobs=jobs, units=units, up=up,
-                      on_progress=on_progress)
+                      on_progress=on_progress, cluster=cluster)
 
     def add_motion(self, motion: Motion, *, structure: MotionStructure | None = None,
                    metadata: dict[str, Any] | None = None, origin: str = "file",
@@ -100,10 +105,13 @@ class Library(Catalog):
     def analyze(self, *, eps_slope: float | None = None, eps_time: float | None = None,
                 eps_dx: float | None = None, eps_dx_position_m: float | None = None,
                 jobs: int | None = None,
-                on_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+                on_progress: Callable[[int, int], None] | None = None,
+                cluster: Any = None) -> dict[str, Any]:
         """Re-analyse every stored motion from its stored frames into a new parameter set.
 
         Thresholds not given are the current set's; the new set becomes current.
+        ``cluster`` as for :meth:`ingest` (the workers read the frames from the
+        library's frames store).
 
         Returns
         -------
@@ -115,7 +123,7 @@ class Library(Catalog):
         params = SMSRParams(eps_slope=cur.eps_slope if eps_slope is None else eps_slope,
                             eps_time=cur.eps_time if eps_time is None else eps_time,
                             eps_dx=cur.eps_dx if eps_dx is None else eps_dx)
-        return analyze(self, params, jobs=jobs, on_progress=on_progress,
+        return analyze(self, params, jobs=jobs, on_progress=on_progress, cluster=cluster,
                        eps_dx_position_m=cur_pos if eps_dx_position_m is None
                        else eps_dx_position_m)
 
