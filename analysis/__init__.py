@@ -20,7 +20,7 @@ from ._generalize import (
     reachable_final_interval,
     variant_times,
 )
-from ._params import ANALYSIS_VERSION, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, TOL, SMSRParams
+from ._params import ANALYSIS_VERSION, DEFAULT_EPS_DX_POSITION_M, DEFAULT_PARAMS, TOL, SMSRParams
 from ._smsr import (
     ChannelStructure,
     MotionStructure,
@@ -32,16 +32,17 @@ from ._smsr import (
     validate_trajectory,
 )
 from ._variability import LocalFit, kernel_weights, local_linear_fit
-from ._vary import Variant, vary
+from ._vary import GMPParams, Variant, vary
 
 __all__ = [
     "ANALYSIS_VERSION",
+    "DEFAULT_EPS_DX_POSITION_M",
     "DEFAULT_PARAMS",
-    "DEFAULT_POSITION_EPS_M",
     "SAFETY_MARGIN",
     "TOL",
     "AnalysisError",
     "ChannelStructure",
+    "GMPParams",
     "LibraryLocked",
     "LocalFit",
     "MotionLibError",

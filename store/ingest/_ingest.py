@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from analysis import (
-    DEFAULT_POSITION_EPS_M,
+    DEFAULT_EPS_DX_POSITION_M,
     MotionLibError,
     ParseError,
     SMSRParams,
@@ -478,7 +478,7 @@ def _analyze_one(task: tuple) -> tuple[int, Any]:
     return analyze_one(task, _STATE["reader"], _STATE["params"], _STATE["pos_m"])
 
 
-def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
+def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M,
             jobs: int | None = None, on_progress: Callable[[int, int], None] | None = None,
             batch_motions: int = 256, cluster: Any = None) -> dict[str, Any]:
     """Re-analyse every stored motion from its stored frames into a parameter set.
