@@ -13,6 +13,7 @@ from . import (  # noqa: F401
     _library,
     _retarget,
     _search,
+    _serve,
     _simulate,
     _structure,
     _vary,

@@ -22,7 +22,7 @@ from ._retrieval import (
     rank,
     rank_full_scan,
 )
-from ._simulate import NoFeasibleCandidate, Simulation, simulate
+from ._simulate import NoFeasibleCandidate, Simulation, simulate, store_simulation
 from ._source import Source, load_source, source_from_file, source_from_library
 from ._validate import Validation, validate
 
@@ -47,6 +47,7 @@ __all__ = [
     "simulate",
     "source_from_file",
     "source_from_library",
+    "store_simulation",
     "validate",
     "world_target",
 ]
