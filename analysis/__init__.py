@@ -20,29 +20,33 @@ from ._generalize import (
     reachable_final_interval,
     variant_times,
 )
-from ._params import ANALYSIS_VERSION, DEFAULT_PARAMS, DEFAULT_POSITION_EPS_M, TOL, SMSRParams
+from ._params import ANALYSIS_VERSION, DEFAULT_EPS_DX_POSITION_M, DEFAULT_PARAMS, TOL, SMSRParams
 from ._precision import BVH_DECIMALS, rounding_margin, written_values
 from ._smsr import (
     ChannelStructure,
     MotionStructure,
     SMSRSteps,
+    pose_structure,
     smsr_steps,
     structure_from_trajectory,
     structures_from_motion,
     validate_trajectory,
 )
-from ._vary import Variant, vary
+from ._variability import LocalFit, kernel_weights, local_linear_fit
+from ._vary import GMPParams, Variant, vary
 
 __all__ = [
     "ANALYSIS_VERSION",
     "BVH_DECIMALS",
+    "DEFAULT_EPS_DX_POSITION_M",
     "DEFAULT_PARAMS",
-    "DEFAULT_POSITION_EPS_M",
     "SAFETY_MARGIN",
     "TOL",
     "AnalysisError",
     "ChannelStructure",
+    "GMPParams",
     "LibraryLocked",
+    "LocalFit",
     "MotionLibError",
     "MotionStructure",
     "NotFound",
@@ -58,6 +62,9 @@ __all__ = [
     "check_boundary_points",
     "generalize_motion",
     "generalize_trajectory",
+    "kernel_weights",
+    "local_linear_fit",
+    "pose_structure",
     "reachable_final_interval",
     "rounding_margin",
     "smsr_steps",

@@ -1,4 +1,4 @@
-"""Static balance for MoM (SPEC section 3, Eq. 4) on top of the project's body model.
+"""Static balance for MoM (docs/mom.md, Eq. 4) on top of the project's body model.
 
 The body model (:mod:`retarget._body`: Dempster/de Leva segments, base of support
 from the feet in contact) is used as it is, for the verification of every output
@@ -7,7 +7,7 @@ the posture: every segment COM is a fixed combination of joint/End Site position
 so the whole-body COM is ``w @ positions`` (``BodyModel.com_weights``) and its
 Jacobian is the same combination of point Jacobians.
 
-Out of balance (SPEC): a frame whose original COM projection is inside its base of
+Out of balance (docs/mom.md): a frame whose original COM projection is inside its base of
 support and whose output projection is not, or an originally outside frame whose
 output lies more than 1 cm further outside.
 """
@@ -25,7 +25,7 @@ from ._model import Motion
 
 
 def out_of_balance(margin_in: np.ndarray, margin_out: np.ndarray, slack: float) -> np.ndarray:
-    """Frames out of balance per SPEC, shape (F,) bool.
+    """Frames out of balance (docs/mom.md), shape (F,) bool.
 
     Parameters
     ----------
@@ -80,8 +80,9 @@ class BalanceModel:
     """COM, base of support and effector/feet lookup for one motion's skeleton."""
 
     def __init__(self, motion: Motion, body: Any = None) -> None:
-        from . import _body
+        from . import _body, _support
         self._b = _body
+        self._support = _support
         self.motion = motion
         self.skeleton = motion.skeleton
         mass = motion.meta.get("mass_kg") or motion.meta.get("subject_mass_kg")
@@ -102,7 +103,8 @@ class BalanceModel:
         try:
             return str(self._b.find_effector(self.skeleton, "right_hand"))
         except Exception as e:
-            raise RetargetError(f"cannot find the right hand of this skeleton ({e}); pass --effector") from e
+            raise RetargetError(f"cannot find the right hand of this skeleton ({e}); pass effector",
+                                params=("effector",)) from e
 
     def feet(self) -> dict[str, Any]:
         """``{"left": Foot, "right": Foot}`` (ankle, toe, toe tip, heel node names)."""
@@ -127,7 +129,7 @@ class BalanceModel:
         for p, bos in cache:
             if p is pose:
                 return bos
-        bos = self._b.base_of_support(self.body, pose, self.up_axis, unit_m=self.motion.unit_m,
+        bos = self._support.base_of_support(self.body, pose, self.up_axis, unit_m=self.motion.unit_m,
                                        fps=self.motion.fps)
         cache.append((pose, bos))
         del cache[:-3]

@@ -13,20 +13,25 @@ from pathlib import Path
 
 import click
 
-from analysis import SMSRParams
+from ._common import (
+    echo_json,
+    echo_table,
+    emit,
+    is_tty,
+    lib_option,
+    main,
+    note,
+    open_library,
+    output_options,
+)
 
-from ._common import echo_csv, echo_json, echo_table, is_tty, lib_option, main, note, output_options
 
-
-def _open(lib: Path, *, read_only: bool = False):
-    from .._library import Library
-
-    library = Library.open(lib, read_only=read_only)
-    if library.migrated:
-        note(f"applied migrations {', '.join(library.migrated)} to {library.path}")
-    if library.removed_orphans:
-        note(f"removed {len(library.removed_orphans)} frames file(s) left by an interrupted run")
-    return library
+def cluster_option(f):
+    return click.option(
+        "--cluster", default=None, metavar="tcp://HOST:PORT|local:N",
+        help="Run the per-file work on a Dask cluster: a running scheduler's address, or "
+             "local:N for N local worker processes (needs motionlib[cluster]); this "
+             "process stays the catalog writer. See docs/cluster.md.")(f)
 
 
 class _Progress:
@@ -57,20 +62,25 @@ class _Progress:
 
 @main.command("init")
 @lib_option
-def init_cmd(lib: Path) -> None:
+@click.option("--frames", default=None, metavar="DIR|s3://BUCKET/PREFIX",
+              help="Keep the frames files there instead of in LIB/frames (a shared "
+                   "filesystem or S3; endpoint and credentials from the AWS_* variables).")
+def init_cmd(lib: Path, frames: str | None) -> None:
     """Create a library (a folder with catalog.duckdb and frames/).
 
-    Example: motionlib init --lib ./library
+    Example: motionlib init --lib ./library --frames s3://motions/lab
     """
-    from .._library import CATALOG, Library
+    from .._api import Library
+    from ..library import CATALOG
 
     existed = (lib / CATALOG).exists()
-    with Library.open(lib, create=True) as library:
+    with Library.open(lib, create=True, frames=frames) as library:
         pid, params = library.current_param_set()
         rev = library.revision()
+        where = library.frames_store.uri
     click.echo(f"{'library already exists' if existed else 'created library'} {library.path} "
                f"(schema {rev}, parameter set {pid}: eps_slope={params.eps_slope:g} "
-               f"eps_time={params.eps_time:g} eps_dx={params.eps_dx:g})")
+               f"eps_time={params.eps_time:g} eps_dx={params.eps_dx:g}; frames in {where})")
 
 
 @main.group("db")
@@ -89,7 +99,7 @@ def db_upgrade(lib: Path, revision: str) -> None:
 
     Example: motionlib db upgrade --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     with _open_unmigrated(lib) as library:
         applied = _migrate.upgrade(library.engine, revision)
@@ -107,7 +117,7 @@ def db_downgrade(lib: Path, revision: str) -> None:
 
     Example: motionlib db downgrade 0001 --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     with _open_unmigrated(lib) as library:
         reverted = _migrate.downgrade(library.engine, revision)
@@ -120,7 +130,9 @@ def _open_unmigrated(lib: Path):
     """The library as it is, without applying migrations (for ``db`` commands)."""
     from analysis import NotFound
 
-    from .._library import CATALOG, Library, _connect
+    from .._api import Library
+    from ..library import CATALOG
+    from ..library._catalog import _connect
 
     path = lib.expanduser().resolve()
     if not (path / CATALOG).exists():
@@ -135,7 +147,7 @@ def db_current(lib: Path) -> None:
 
     Example: motionlib db current --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     path = lib.expanduser().resolve()
     with _open_unmigrated(lib) as library:
@@ -157,9 +169,10 @@ def db_current(lib: Path) -> None:
               help="File length unit (default: guessed per skeleton).")
 @click.option("--up", type=click.Choice(["x", "y", "z"], case_sensitive=False), default=None,
               help="Up axis (default: guessed).")
+@cluster_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: int | None,
-               units: str | None, up: str | None, as_json: bool) -> None:
+               units: str | None, up: str | None, cluster: str | None, as_json: bool) -> None:
     """Add motion files (folders are walked recursively) to the library.
 
     Files already present (same content) are skipped; a changed file at the same path
@@ -167,18 +180,19 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
 
     Example: motionlib ingest ../shared/data/cmu/bvh --metadata ../shared/data/cmu/trials.csv
     """
-    from .._ingest import collect_paths, ingest
+    from ..ingest import collect_paths
 
-    with _open(lib) as library:
+    with open_library(lib) as library:
         files, _ = collect_paths(paths, exclude=[metadata] if metadata else [])
         progress = _Progress(len(files), "file")
         try:
-            result = ingest(library, paths, metadata=metadata, jobs=jobs, units=units,
-                            up=up.upper() if up else None, on_progress=progress)
+            result = library.ingest(paths, metadata=metadata, jobs=jobs, units=units,
+                                    up=up.upper() if up else None, on_progress=progress,
+                                    cluster=cluster)
         finally:
             progress.close()
-        ids = library.display_ids(result.motions)
-        skipped_ids = library.display_ids(result.skipped_motions)
+        motions = library.refs(result.motions)
+        skipped_motions = library.refs(result.skipped_motions)
     for n in result.notes:
         note(n)
     mb = result.bytes / 1e6
@@ -188,8 +202,8 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
                f"{(result.ingested + result.skipped + len(result.failed)) / secs:.1f} files/s)")
     if as_json:
         echo_json({"ingested": result.ingested, "skipped": result.skipped, "failed": result.failed,
-                   "motions": ids, "skipped_motions": skipped_ids,
-                   "motion_ids": result.motions, "notes": result.notes,
+                   "motions": motions, "skipped_motions": skipped_motions,
+                   "notes": result.notes,
                    "seconds": result.seconds, "bytes": result.bytes})
     else:
         for f in result.failed:
@@ -208,28 +222,23 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
               help="Minimum U/D displacement of translation channels, m (default 0.01).")
 @click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
               help="Worker processes (default: all cores).")
+@cluster_option
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_dx: float | None,
-                eps_dx_position_m: float | None, jobs: int | None, as_json: bool) -> None:
+                eps_dx_position_m: float | None, jobs: int | None, cluster: str | None,
+                as_json: bool) -> None:
     """Re-analyse every stored motion from its stored frames into a new parameter set.
 
     Thresholds not given are taken from the current set; the new set becomes current.
 
     Example: motionlib analyze --eps-time 0.2
     """
-    from .._ingest import analyze
-
-    with _open(lib) as library:
-        _, cur, cur_pos = library.param_set()
-        params = SMSRParams(eps_slope=cur.eps_slope if eps_slope is None else eps_slope,
-                            eps_time=cur.eps_time if eps_time is None else eps_time,
-                            eps_dx=cur.eps_dx if eps_dx is None else eps_dx)
-        n = library.counts()["motions"]
-        progress = _Progress(n, "motion")
+    with open_library(lib) as library:
+        progress = _Progress(library.counts()["motions"], "motion")
         try:
-            report = analyze(library, params, jobs=jobs, on_progress=progress,
-                             eps_dx_position_m=cur_pos if eps_dx_position_m is None
-                             else eps_dx_position_m)
+            report = library.analyze(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx,
+                                     eps_dx_position_m=eps_dx_position_m, jobs=jobs,
+                                     on_progress=progress, cluster=cluster)
         finally:
             progress.close()
     if as_json:
@@ -242,7 +251,7 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
                + (" (resumed)" if report["resumed"] else "") + "; it is now the current set")
 
 
-_LS_COLUMNS = ["id", "motion_id", "name", "fps", "n_frames", "duration_s", "n_channels",
+_LS_COLUMNS = ["id", "motion", "fps", "n_frames", "duration_s", "n_channels",
                "category", "description", "source_path"]
 
 
@@ -259,20 +268,17 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
 
     Example: motionlib ls --json
     """
-    with _open(lib, read_only=True) as library:
+    with open_library(lib, read_only=True) as library:
         rows = library.list_motions(include_superseded=include_superseded, where=where,
                                     param_set=param_set)
+        labels = library.display_ids([r["id"] for r in rows])
     for r in rows:
         r["ingested_at"] = str(r["ingested_at"])
         r["duration_s"] = round(float(r["duration_s"]), 4)
-    if fmt == "json":
-        echo_json(rows)
-    elif fmt == "csv":
-        echo_csv(rows)
-    else:
-        echo_table([{**{k: ("" if v is None else v) for k, v in r.items()},
+    if not emit(fmt, rows, rows):
+        echo_table([{**{k: ("" if v is None else v) for k, v in r.items()}, "motion": label,
                      "duration_s": f"{r['duration_s']:.2f}", "fps": f"{r['fps']:g}"}
-                    for r in rows], _LS_COLUMNS)
+                    for r, label in zip(rows, labels)], _LS_COLUMNS)
 
 
 @main.command("show")
@@ -284,16 +290,17 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
 def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
     """Show a motion's metadata and each channel's SMSR string.
 
-    REF is the motion's name (e.g. 02_06), name@version or numeric id.
+    REF is the motion's id (all digits), name (e.g. 02_06), name@version, or
+    name:NAME for a name that is all digits.
 
     Example: motionlib show 02_06 --json
     """
-    with _open(lib, read_only=True) as library:
+    with open_library(lib, read_only=True) as library:
         doc = library.show(ref, param_set)
     if as_json:
         echo_json(doc)
         return
-    click.echo(f"{doc['id']} (id {doc['motion_id']}): {doc['file']}")
+    click.echo(f"{doc['name']} (id {doc['id']}): {doc['file']}")
     click.echo(f"  {doc['n_frames']} frames at {doc['fps']:g} fps, {doc['duration_s']:.2f} s, "
                f"first frame {doc['first_frame']}, {len(doc['channels'])} channels")
     for key in ("subject", "trial", "category", "description"):
@@ -321,8 +328,8 @@ def export_cmd(ref: str, lib: Path, out: Path) -> None:
 
     Example: motionlib export 02_06 -o 02_06.bvh
     """
-    with _open(lib, read_only=True) as library:
+    with open_library(lib, read_only=True) as library:
         mid = library.resolve(ref)
         path = library.export(mid, out)
         info = library.motion_info(mid)
-    click.echo(f"wrote {info['id']} ({info['n_frames']} frames) to {path}")
+    click.echo(f"wrote {info['name']} (id {info['id']}, {info['n_frames']} frames) to {path}")

@@ -14,20 +14,20 @@ import click
 
 from analysis import MotionLibError, SMSRParams
 
-from ._common import echo_json, echo_table, lib_option, main, note
+from ._common import echo_json, echo_table, lib_option, main, note, open_library
 
 
 def _load(ref: str, lib: Path, skip_frames: str,
           ) -> tuple[Any, SMSRParams, float, str, int | None, list[str]]:
     """The motion, SMSR parameters, position threshold (m), origin, library id, notes."""
-    from .._source import load_source
+    from ..simulate import load_source
 
     src = load_source(ref, lib, skip_frames=skip_frames, require_skeleton=False)
-    return (src.motion, src.params, src.position_eps_m, src.origin, src.motion_id,
+    return (src.motion, src.params, src.eps_dx_position_m, src.origin, src.motion_id,
             list(src.notes))
 
 
-def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, duration_scale: float,
+def vary_motion(motion: Any, params: SMSRParams, eps_dx_position_m: float, *, duration_scale: float,
                 amplitude_scale: float, jitter_time: float, jitter_angle: float, n: int,
                 seed: int, patterns: tuple[str, ...] = (),
                 decimals: int | None = None,
@@ -43,14 +43,14 @@ def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, durat
     """
     from fnmatch import fnmatchcase
 
-    from analysis import structures_from_motion, vary
+    from analysis import GMPParams, structures_from_motion, vary
     from retarget import ROTATION
 
-    from .._analyse import channel_eps_dx
+    from ..ingest import channel_eps_dx
 
     if motion.n_frames < 2:
         raise MotionLibError(f"{motion.source or motion.name}: need at least 2 frames to vary")
-    eps = channel_eps_dx(motion, params, position_eps_m)
+    eps = channel_eps_dx(motion, params, eps_dx_position_m)
     structure = structures_from_motion(motion.values, motion.times,
                                        names=list(motion.channel_names), params=params, eps_dx=eps)
     rotations = [c.name for c in motion.channels if c.kind == ROTATION]
@@ -60,10 +60,10 @@ def vary_motion(motion: Any, params: SMSRParams, position_eps_m: float, *, durat
         if not rotations:
             raise MotionLibError(f"--channels {' '.join(patterns)} matches no rotation channel of "
                                  f"{motion.name} (e.g. {motion.channels[-1].name})")
-    results = vary(motion.values, motion.times, structure, duration_scale=duration_scale,
-                   amplitude_scale=amplitude_scale, jitter_time=jitter_time,
-                   jitter_angle=jitter_angle, n=n, seed=seed, params=params, channels=rotations,
-                   decimals=decimals)
+    gmp = GMPParams(duration_scale=duration_scale, amplitude_scale=amplitude_scale,
+                    jitter_time=jitter_time, jitter_angle=jitter_angle, n=n, seed=seed,
+                    channels=rotations, decimals=decimals)
+    results = vary(motion.values, motion.times, structure, gmp, params=params)
     out = []
     for i, v in enumerate(results):
         if v.values is None:
@@ -93,19 +93,19 @@ def _save(motion: Any, out_dir: Path, source_suffix: str) -> Path:
     return path
 
 
-def _changed_when_written(path: Path, motion: Any, params: SMSRParams, position_eps_m: float,
+def _changed_when_written(path: Path, motion: Any, params: SMSRParams, eps_dx_position_m: float,
                            expected: dict[str, str]) -> list[str]:
     """Channels whose string changed in the file as written (numbers printed with finite
     precision), read back with the project's reader; empty when all are equal."""
     from analysis import structures_from_motion
 
-    from .._analyse import channel_eps_dx
     from ..formats import load
+    from ..ingest import channel_eps_dx
 
     back = load(path)
     back = back.with_values(back.values, unit_m=motion.unit_m)
     got = structures_from_motion(back.values, back.times, names=list(back.channel_names),
-                                 params=params, eps_dx=channel_eps_dx(back, params, position_eps_m))
+                                 params=params, eps_dx=channel_eps_dx(back, params, eps_dx_position_m))
     return [ch.name for ch in got if expected.get(ch.name) != ch.string]
 
 
@@ -137,7 +137,7 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
              skip_frames: str, add: bool, as_json: bool, lib: Path) -> None:
     """Write GMP variants of a motion: same structure, new duration/magnitude/jitter.
 
-    Boundary points move (SPEC section 2) and every variant is re-analysed by SMSR; a
+    Boundary points move (docs/analysis.md) and every variant is re-analysed by SMSR; a
     variant whose strings differ from the original's on any channel is not written.
 
     Example: motionlib vary 02_06.bvh --jitter-angle 1 --n 5 -o variants/
@@ -171,15 +171,14 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
            "jitter_time": jitter_time, "jitter_angle": jitter_angle, "seed": seed,
            "channels": list(patterns) or ["all rotation channels"]}
     if add and written:
-        from .._library import Library
-
-        with Library.open(lib) as library:
+        with open_library(lib) as library:
             for row, (variant, ok, _) in zip(rows, results):
                 if ok:
-                    row["library_motion_id"] = library.add_variant(
+                    row["variant"] = library.ref(library.add_variant(
                         motion_id, variant, "gmp", None, dict(gmp, index=row["index"]),
-                        {"strings_equal": True, "file": row["file"]})
-    doc = {"source": origin, "n": n, "written": written, "broken": n - written,
+                        {"strings_equal": True, "file": row["file"]}))
+    doc = {"source": origin, "source_motion": None if motion_id is None else
+           {"id": motion_id, "name": motion.name}, "n": n, "written": written, "broken": n - written,
            "out_dir": str(out_dir), "params": params.as_dict(),
            "gmp": gmp,
            "notes": notes, "variants": rows}

@@ -1,0 +1,412 @@
+"""Frames of stored motions in Parquet: one file per commit batch, one row group per motion.
+
+Layout of a frames file (``<lib>/frames/<batch>.parquet``), long format::
+
+    motion_id   int64    the catalog's motions.id
+    channel_idx int32    -1 for the time axis, then 0..C-1 in the motion's column order
+    decimals    int8     -1: the samples are in ``values``; d >= 0: in ``ivalues`` as k / 10**d
+    values      list<double>  the channel's samples (seconds for -1; degrees / file units)
+    ivalues     list<int32>   the integers k (-2**31 stands for -0.0)
+
+Every motion is exactly one row group (C+1 rows), so reading a motion reads one row
+group; the catalog records ``(frames_file, frames_row_group)``.  Storage is lossless
+(an export reproduces the parsed numbers bit for bit), decided channel by channel: a
+channel whose samples are all exact decimals with at most 6 places (what text formats
+print; CMU BVH has up to 4) is an int32 row ``k`` with ``value = k / 10**decimals``
+(DELTA_BINARY_PACKED + zstd, 1.52 bytes per value on the 23 CMU takes); a channel
+that was computed (a MoM or synthetic variant changes some channels and keeps the
+others as printed) is a float64 row with BYTE_STREAM_SPLIT + zstd.  Per-channel rows
+made a synthetic library's frames 2.4x smaller than all-float rows for any motion
+with one computed channel.  Files written before the integer encoding (float rows
+only) are still read.
+
+Where the files live is a :class:`FramesStore`: ``<lib>/frames`` by default, or a
+directory elsewhere (a shared filesystem a cluster's workers mount) or an S3 prefix,
+chosen at ``motionlib init --frames`` and recorded in ``<lib>/storage.json`` (see
+docs/cluster.md).  On a filesystem, files are written under a temporary name, fsynced
+and renamed into place before the catalog transaction that references them commits; on
+S3 an object appears whole when its upload completes (there is no rename), so it is
+written under its final name.  Either way a crash in between leaves an unreferenced
+file that :func:`remove_orphans` deletes the next time a writer opens the library.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import uuid
+from collections import OrderedDict
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from itertools import pairwise
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from analysis import MotionLibError, SchemaError
+
+from ._checkpoint import checkpoint
+
+FRAMES_DIR = "frames"
+TMP_PREFIX = ".tmp-"
+#: ``<lib>/storage.json``: ``{"frames": URI}`` when the frames are not in ``<lib>/frames``.
+STORAGE_FILE = "storage.json"
+
+SCHEMA = pa.schema([
+    pa.field("motion_id", pa.int64(), nullable=False),
+    pa.field("channel_idx", pa.int32(), nullable=False),
+    # A row holds its samples either as float64 (``values``, decimals = -1) or, when every
+    # sample of the motion is exactly ``k / 10**decimals`` for int32 ``k`` (text formats
+    # print a fixed number of decimals: CMU BVH has 4), as those integers (``ivalues``).
+    pa.field("decimals", pa.int8(), nullable=False),
+    pa.field("values", pa.list_(pa.field("item", pa.float64(), nullable=False)), nullable=True),
+    pa.field("ivalues", pa.list_(pa.field("item", pa.int32(), nullable=False)), nullable=True),
+])
+
+_WRITE_OPTIONS = {
+    "compression": "zstd",
+    # zstd's fastest standard mode: on the 31 BVH files 35 ms against level 1's 39 ms to
+    # write, for 3.78 against 3.77 MB (decompression does not depend on the level)
+    "compression_level": -1,
+    "use_dictionary": False,
+    # keyed by the Parquet leaf path: a list column's own name is silently ignored
+    # (found when ingest files turned out PLAIN-encoded, 2.4 instead of 1.6 B per value)
+    "column_encoding": {"values.list.element": "BYTE_STREAM_SPLIT",
+                        "ivalues.list.element": "DELTA_BINARY_PACKED"},
+    "write_statistics": ["motion_id", "channel_idx"],
+}
+
+#: Decimal places tried for the integer encoding.
+MAX_DECIMALS = 6
+#: The integer that stands for -0.0 (printed "-0.0000" is common in BVH files); never a
+#: real ``k``, which stays below 2**31 - 1 in magnitude.
+NEG_ZERO = np.int32(-(2**31))
+
+
+def _decode(k: np.ndarray, decimals: int) -> np.ndarray:
+    out = k / 10.0 ** decimals
+    out[k == NEG_ZERO] = -0.0
+    return out
+
+
+def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Table:
+    """The row group of one motion.
+
+    Parameters
+    ----------
+    motion_id : int
+    times : ndarray, shape (n_frames,), seconds
+    values : ndarray, shape (n_frames, n_channels)
+    """
+    from ._frames_kernel import decimal_encoding
+
+    values = np.asarray(values, dtype=np.float64)
+    times = np.asarray(times, dtype=np.float64)
+    n_frames, n_channels = values.shape
+    # one compiled pass: per channel the smallest exact decimal count, and the integers
+    decimals, k = decimal_encoding(np.ascontiguousarray(values), MAX_DECIMALS, NEG_ZERO)
+    dec = np.r_[-1, decimals].astype(np.int8)  # the time row stays float
+    is_int = dec >= 0
+    # Column-major flattening: each row's samples are a contiguous slice.
+    lengths = np.full(n_channels + 1, n_frames, dtype=np.int32)
+    f_off = np.zeros(n_channels + 2, dtype=np.int32)
+    np.cumsum(np.where(is_int, 0, lengths), out=f_off[1:])
+    i_off = np.zeros(n_channels + 2, dtype=np.int32)
+    np.cumsum(np.where(is_int, lengths, 0), out=i_off[1:])
+    float_cols = np.flatnonzero(~is_int[1:])
+    flat = np.concatenate([times, values[:, float_cols].T.reshape(-1)])
+    floats = pa.ListArray.from_arrays(pa.array(f_off), pa.array(flat, pa.float64()),
+                                      type=SCHEMA.field("values").type, mask=pa.array(is_int))
+    ints = pa.ListArray.from_arrays(pa.array(i_off), pa.array(k, pa.int32()),
+                                    type=SCHEMA.field("ivalues").type, mask=pa.array(~is_int))
+    return pa.Table.from_arrays([
+        pa.array(np.full(n_channels + 1, motion_id, dtype=np.int64)),
+        pa.array(np.arange(-1, n_channels, dtype=np.int32)),
+        pa.array(dec),
+        floats,
+        ints,
+    ], schema=SCHEMA)
+
+
+def _s3_filesystem() -> Any:
+    """An S3 filesystem configured from the usual AWS environment variables.
+
+    Credentials come from AWS's own chain (``AWS_ACCESS_KEY_ID``/``AWS_SECRET_ACCESS_KEY``/
+    ``AWS_SESSION_TOKEN``, a profile, an instance role).  pyarrow does not read the
+    endpoint variables itself, so ``AWS_ENDPOINT_URL_S3`` or ``AWS_ENDPOINT_URL`` (a
+    MinIO, Ceph or test server) are passed explicitly; the region is ``AWS_REGION`` or
+    ``AWS_DEFAULT_REGION`` (us-east-1 when neither is set, rather than pyarrow asking the
+    network for the bucket's region on every connection).
+    """
+    from pyarrow import fs as pafs
+
+    kwargs: dict[str, Any] = {
+        "region": os.environ.get("AWS_REGION") or os.environ.get("AWS_DEFAULT_REGION")
+        or "us-east-1"}
+    endpoint = os.environ.get("AWS_ENDPOINT_URL_S3") or os.environ.get("AWS_ENDPOINT_URL")
+    if endpoint:
+        scheme, sep, host = endpoint.partition("://")
+        kwargs["endpoint_override"] = host.rstrip("/") if sep else endpoint
+        kwargs["scheme"] = scheme if sep else "https"
+    return pafs.S3FileSystem(**kwargs)
+
+
+@dataclass(frozen=True)
+class FramesStore:
+    """Where a library's frames files are: a directory (local or shared) or an S3 prefix.
+
+    Picklable (just the URI): a cluster's workers get it and open their own connection,
+    with their own credentials.
+
+    Parameters
+    ----------
+    uri : str
+        An absolute directory path, or ``s3://bucket/prefix``.
+    """
+
+    uri: str
+
+    @classmethod
+    def parse(cls, text: str | Path) -> FramesStore:
+        """A store from ``s3://bucket/prefix`` or a directory path (made absolute)."""
+        text = str(text).strip()
+        if text.startswith("s3://"):
+            bucket, _, prefix = text[5:].partition("/")
+            if not bucket:
+                raise MotionLibError(f"frames location {text!r} names no bucket")
+            return cls(f"s3://{bucket}/{prefix.strip('/')}".rstrip("/"))
+        if "://" in text:
+            raise MotionLibError(f"frames location {text!r}: use a directory or s3://bucket/prefix")
+        return cls(str(Path(text).expanduser().resolve()))
+
+    @property
+    def is_s3(self) -> bool:
+        return self.uri.startswith("s3://")
+
+    @property
+    def local_dir(self) -> Path:
+        if self.is_s3:
+            raise MotionLibError(f"frames store {self.uri} is not a directory")
+        return Path(self.uri)
+
+    def filesystem(self) -> tuple[Any, str]:
+        """``(pyarrow FileSystem, base path)``; the S3 connection is made once per process."""
+        if not self.is_s3:
+            from pyarrow import fs as pafs
+
+            return pafs.LocalFileSystem(), self.uri
+        fs = _S3.get("fs")
+        if fs is None:
+            fs = _S3["fs"] = _s3_filesystem()
+        return fs, self.uri[5:]
+
+    def check(self) -> None:
+        """Make the directory, or check that the S3 bucket exists (clear error if not)."""
+        if not self.is_s3:
+            self.local_dir.mkdir(parents=True, exist_ok=True)
+            return
+        from pyarrow import fs as pafs
+
+        fs, base = self.filesystem()
+        bucket = base.split("/", 1)[0]
+        try:
+            info = fs.get_file_info(bucket)
+        except OSError as e:
+            raise MotionLibError(f"cannot reach frames store {self.uri}: {e}") from None
+        if info.type == pafs.FileType.NotFound:
+            raise MotionLibError(f"frames store {self.uri}: bucket {bucket!r} does not exist")
+
+    def names(self) -> list[str]:
+        """Names of the frames files present (temporary ones included)."""
+        if not self.is_s3:
+            d = self.local_dir
+            return [e.name for e in d.iterdir()] if d.is_dir() else []
+        from pyarrow import fs as pafs
+
+        fs, base = self.filesystem()
+        infos = fs.get_file_info(pafs.FileSelector(base, allow_not_found=True))
+        return [i.base_name for i in infos if i.type == pafs.FileType.File]
+
+    def delete(self, name: str) -> None:
+        if not self.is_s3:
+            (self.local_dir / name).unlink(missing_ok=True)
+            return
+        fs, base = self.filesystem()
+        try:
+            fs.delete_file(f"{base}/{name}")
+        except FileNotFoundError:
+            pass
+
+    def open(self, name: str) -> pq.ParquetFile:
+        """A frames file for reading; :class:`SchemaError` when it is missing."""
+        if not self.is_s3:
+            path = self.local_dir / name
+            if not path.exists():
+                raise SchemaError(f"frames file {path} is missing; the library is damaged")
+            return pq.ParquetFile(path)
+        fs, base = self.filesystem()
+        try:
+            return pq.ParquetFile(fs.open_input_file(f"{base}/{name}"))
+        except FileNotFoundError:
+            raise SchemaError(f"frames file {self.uri}/{name} is missing; the library is "
+                              "damaged") from None
+
+
+#: This process's S3 connection (pyarrow's S3 client is thread-safe and costly to make).
+_S3: dict[str, Any] = {}
+
+
+def library_store(lib_path: Path) -> FramesStore:
+    """The frames store of the library at ``lib_path`` (``storage.json``, else ``frames/``)."""
+    config = Path(lib_path) / STORAGE_FILE
+    if config.exists():
+        try:
+            uri = json.loads(config.read_text())["frames"]
+        except (ValueError, KeyError, TypeError) as e:
+            raise SchemaError(f"{config}: not a storage file ({e})") from None
+        return FramesStore.parse(uri)
+    return FramesStore(str(Path(lib_path).resolve() / FRAMES_DIR))
+
+
+def set_library_store(lib_path: Path, store: FramesStore) -> None:
+    """Record ``store`` as the frames location of a new library (written atomically)."""
+    config = Path(lib_path) / STORAGE_FILE
+    tmp = config.with_name(f"{TMP_PREFIX}{STORAGE_FILE}")
+    tmp.write_text(json.dumps({"frames": store.uri}) + "\n")
+    os.replace(tmp, config)
+
+
+def _as_store(target: FramesStore | str | Path) -> FramesStore:
+    """A store itself, or the store of the library directory ``target``."""
+    return target if isinstance(target, FramesStore) else library_store(Path(target))
+
+
+def frames_dir(lib_path: Path) -> Path:
+    """The local frames directory of a library (an error when its frames are on S3)."""
+    return library_store(lib_path).local_dir
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_batch(target: FramesStore | str | Path, tables: Sequence[pa.Table]) -> str:
+    """Write motions' row groups into a new frames file; returns its name.
+
+    ``target`` is a :class:`FramesStore` or a library directory.  The file is complete
+    and durable when this returns; until a catalog commit references it, it is an orphan.
+    """
+    if not tables:
+        raise ValueError("write_batch needs at least one motion")
+    store = _as_store(target)
+    name = f"{uuid.uuid4().hex}.parquet"
+    if store.is_s3:
+        fs, base = store.filesystem()
+        # the object exists only once the upload completes: a killed writer leaves none
+        with fs.open_output_stream(f"{base}/{name}") as out, \
+                pq.ParquetWriter(out, SCHEMA, **_WRITE_OPTIONS) as writer:
+            for table in tables:
+                writer.write_table(table, row_group_size=table.num_rows)
+        checkpoint("frames-written")
+        return name
+    directory = store.local_dir
+    directory.mkdir(parents=True, exist_ok=True)
+    tmp = directory / f"{TMP_PREFIX}{name}"
+    with pq.ParquetWriter(tmp, SCHEMA, **_WRITE_OPTIONS) as writer:
+        for table in tables:
+            writer.write_table(table, row_group_size=table.num_rows)
+    fd = os.open(tmp, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+    os.replace(tmp, directory / name)
+    _fsync_dir(directory)
+    checkpoint("frames-written")
+    return name
+
+
+def remove_orphans(target: FramesStore | str | Path, referenced: Iterable[str]) -> list[str]:
+    """Delete frames files no motion references (left by a crash); returns their names.
+
+    Only call while holding the library's write lock: another writer's batch is
+    unreferenced until its commit.
+    """
+    store = _as_store(target)
+    keep = set(referenced)
+    removed = []
+    for name in store.names():
+        if name.endswith(".parquet") and name not in keep:
+            store.delete(name)
+            removed.append(name)
+    return removed
+
+
+def _rows(table: pa.Table, name: str, row_group: int) -> list[np.ndarray]:
+    """Each row's samples as float64, decoding integer rows (files of either layout)."""
+    floats = table.column("values").combine_chunks()
+    if "ivalues" not in table.column_names:  # files written before the integer encoding
+        off = floats.offsets.to_numpy()
+        flat = floats.flatten().to_numpy()
+        return [flat[a:b] for a, b in pairwise(off)]
+    ints = table.column("ivalues").combine_chunks()
+    decimals = table.column("decimals").to_numpy()
+    f_off, f_flat = floats.offsets.to_numpy(), floats.flatten().to_numpy()
+    i_off, i_flat = ints.offsets.to_numpy(), ints.flatten().to_numpy()
+    rows = []
+    for r, d in enumerate(decimals):
+        if d < 0:
+            if not floats[r].is_valid:
+                raise SchemaError(f"frames file {name} row group {row_group}: row {r} has no values")
+            rows.append(f_flat[f_off[r]:f_off[r + 1]])
+        else:
+            rows.append(_decode(i_flat[i_off[r]:i_off[r + 1]], int(d)))
+    return rows
+
+
+class FrameReader:
+    """Reads motions' frames, keeping a few Parquet footers open."""
+
+    def __init__(self, target: FramesStore | str | Path, cache_size: int = 16) -> None:
+        self.store = _as_store(target)
+        self._files: OrderedDict[str, pq.ParquetFile] = OrderedDict()
+        self._cache_size = cache_size
+
+    def _file(self, name: str) -> pq.ParquetFile:
+        f = self._files.get(name)
+        if f is None:
+            f = self.store.open(name)
+            self._files[name] = f
+            if len(self._files) > self._cache_size:
+                self._files.popitem(last=False)[1].close()
+        else:
+            self._files.move_to_end(name)
+        return f
+
+    def read(self, name: str, row_group: int, motion_id: int | None = None
+             ) -> tuple[np.ndarray, np.ndarray]:
+        """Times (n_frames,) and values (n_frames, n_channels) of one stored motion."""
+        table = self._file(name).read_row_group(row_group)
+        ids = table.column("motion_id").to_numpy()
+        if motion_id is not None and (ids.size == 0 or np.any(ids != motion_id)):
+            raise SchemaError(f"frames file {name} row group {row_group} does not hold "
+                              f"motion {motion_id}; the library is damaged")
+        order = np.argsort(table.column("channel_idx").to_numpy(), kind="stable")
+        rows = _rows(table, name, row_group)
+        n_frames = rows[0].size
+        if any(r.size != n_frames for r in rows):
+            raise SchemaError(f"frames file {name} row group {row_group}: ragged channels")
+        flat = np.stack(rows)[order]
+        return flat[0].copy(), np.ascontiguousarray(flat[1:].T)
+
+    def close(self) -> None:
+        for f in self._files.values():
+            f.close()
+        self._files.clear()
