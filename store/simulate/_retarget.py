@@ -127,7 +127,7 @@ def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, 
     MoM verifies its output at the writer's precision and returns exactly those values,
     so the file must give the source's string on every constrained channel; this is the
     end-to-end check of that (docs/mom.md, "Exact in the file").  Returns
-    ``{"file", "strings_equal", "changed", "not_in_file"}``; ``not_in_file`` lists
+    ``{"strings_equal", "changed", "not_in_file"}`` (the path is the report's ``output``); ``not_in_file`` lists
     channels the format re-parameterises (an ASF joint with an ``axis`` is written to
     BVH as axis-folded Euler angles, whose strings are not the source channel's).
     """
@@ -148,7 +148,7 @@ def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, 
     got = structures_from_motion(back.values[:, cols_back], back.times, names=names, params=params,
                                  eps_dx=channel_eps_dx(back, params)[cols_back])
     changed = [a.name for a, b in zip(want, got) if a.string != b.string]
-    return {"file": str(path), "strings_equal": not changed, "changed": changed,
+    return {"strings_equal": not changed, "changed": changed,
             "not_in_file": [n for n in report["constrained_channels"] if n not in back.channel_names]}
 
 

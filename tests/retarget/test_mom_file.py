@@ -15,6 +15,7 @@ from naive import naive_smsr, read_bvh_motion
 
 from analysis import (
     DEFAULT_PARAMS,
+    GMPParams,
     generalize_trajectory,
     rounding_margin,
     structure_from_trajectory,
@@ -143,9 +144,10 @@ def test_vary_variants_keep_strings_in_the_written_file_for_every_motion(cmu_bvh
         structure = structures_from_motion(motion.values, motion.times, names=list(motion.channel_names),
                                            eps_dx=eps)
         rot = [c.name for c in motion.channels if c.kind == "rotation"]
-        variants = (vary(motion.values, motion.times, structure, amplitude_scale=1.1, channels=rot, decimals=6)
-                    + vary(motion.values, motion.times, structure, jitter_angle=1.0, n=2, seed=3, channels=rot,
-                           decimals=6))
+        variants = (vary(motion.values, motion.times, structure,
+                         GMPParams(amplitude_scale=1.1, channels=tuple(rot), decimals=6))
+                    + vary(motion.values, motion.times, structure,
+                           GMPParams(jitter_angle=1.0, n=2, seed=3, channels=tuple(rot), decimals=6)))
         for i, v in enumerate(variants):
             if not v.ok:
                 continue
