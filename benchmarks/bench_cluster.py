@@ -15,8 +15,10 @@ else ``tests/data/cmu``):
    the workers' code.
 3. **The driver's commit throughput**: catalog rows (as workers return them) committed by
    :meth:`Library.commit_batch` alone, in batches of 64 / 256 / 1024 motions, into a catalog
-   that grows to ``--commit-motions`` motions; motions/s and catalog rows/s at the start and
-   at the end (does the single writer slow down as the catalog grows?).
+   that grows to ``--commit-motions`` motions; motions/s at the start and at the end (does
+   the single writer slow down as the catalog grows?), by the clock and per CPU second
+   of the process (all threads): on a loaded machine the clock shows the share of the
+   cores the process got, the CPU figure what an idle core sustains.
 
 The load average is printed before and after: this machine is shared with other work,
 so the figures are lower bounds of what 2 idle cores do.
@@ -52,7 +54,7 @@ def _load() -> str:
 def per_file_cost(files: list[Path], tmp: Path) -> list[dict]:
     """Worker cost of each file, warm (the first pass loads the code and is discarded)."""
     store = FramesStore(str(tmp / "frames"))
-    state = worker_state(IngestOptions(), frozenset(), store)
+    state = worker_state(IngestOptions(param_set_id=1), frozenset(), store)
     work_chunk([(files[0], 1)], state)
     rows = []
     for i, f in enumerate(files):
@@ -101,7 +103,7 @@ def commit_throughput(prepared: list, total: int, batch: int, tmp: Path) -> dict
     lib_dir = tmp / f"commit-{batch}"
     with Library.open(lib_dir, create=True) as lib:
         frames = "0" * 32 + ".parquet"  # rows only: the frames file is not read here
-        rates = []
+        rates, cpu_rates = [], []
         n = 0
         rows_per_motion = statistics.mean(
             1 + 2 * p.catalog.motion["n_channels"] + len(p.catalog.effectors) for p in prepared)
@@ -110,13 +112,17 @@ def commit_throughput(prepared: list, total: int, batch: int, tmp: Path) -> dict
             chunk = [replace(prepared[(n + k) % len(prepared)], motion_id=mid,
                              frames=(frames, k), content_hash=f"{mid:064x}")
                      for k, mid in enumerate(ids)]
-            t0 = time.perf_counter()
+            c0, t0 = time.process_time(), time.perf_counter()
             lib.commit_batch(chunk)
             rates.append(batch / (time.perf_counter() - t0))
+            # CPU of all this process's threads (DuckDB's too): what an idle core sustains
+            cpu_rates.append(batch / max(time.process_time() - c0, 1e-9))
             n += batch
         k = max(1, len(rates) // 10)
-        first, last = statistics.median(rates[:k]), statistics.median(rates[-k:])
-        return {"first_motions_s": first, "last_motions_s": last,
+        return {"first_motions_s": statistics.median(rates[:k]),
+                "last_motions_s": statistics.median(rates[-k:]),
+                "first_cpu_motions_s": statistics.median(cpu_rates[:k]),
+                "last_cpu_motions_s": statistics.median(cpu_rates[-k:]),
                 "rows_per_motion": rows_per_motion, "motions": n}
 
 
@@ -165,9 +171,10 @@ def main() -> None:
         prepared = [r["value"] for r in rows]
         for batch in (64, 256, 1024):
             c = commit_throughput(prepared, args.commit_motions, batch, tmp)
-            print(f"   batch {batch:5d}: {c['first_motions_s']:7.0f} motions/s at the start, "
-                  f"{c['last_motions_s']:7.0f} at {c['motions']} motions "
-                  f"({c['last_motions_s'] * c['rows_per_motion']:.0f} catalog rows/s; "
+            print(f"   batch {batch:5d}: wall {c['first_motions_s']:5.0f} motions/s at the start, "
+                  f"{c['last_motions_s']:5.0f} at {c['motions']} motions; per CPU second "
+                  f"{c['first_cpu_motions_s']:5.0f} -> {c['last_cpu_motions_s']:5.0f} motions/s "
+                  f"({c['last_cpu_motions_s'] * c['rows_per_motion']:,.0f} catalog rows/s; "
                   f"{c['rows_per_motion']:.0f} rows per motion)")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

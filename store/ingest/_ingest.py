@@ -65,8 +65,10 @@ _WALK_SKIP = {".asf"}
 #: At most this many files per worker task; a task's motions share one frames file and
 #: are committed in one transaction.
 BATCH_MOTIONS = 64
-#: The writer commits when it holds BATCH_MOTIONS motions or this long after its last commit.
+#: The writer commits when it holds BATCH_MOTIONS motions (CLUSTER_COMMIT_MOTIONS in a
+#: cluster ingest) or this long after its last commit.
 COMMIT_SECONDS = 0.5
+CLUSTER_COMMIT_MOTIONS = 256
 
 
 @dataclass
@@ -421,7 +423,11 @@ def _ingest(lib: Catalog, paths: Sequence[str | Path], metadata: str | Path | No
         results = _results(_work_chunk, chunks, jobs, _init_worker,
                            (options, known, lib.frames_store), teardown)
     try:
-        _gather(results, result, pending, seen_hashes, lib, commit, batch_motions, on_progress)
+        # A cluster's results come in faster than one writer commits them: a transaction
+        # of 256 motions commits ~20 % more per second than one of 64 (bench_cluster.py).
+        commit_at = batch_motions if client is None else max(batch_motions,
+                                                              CLUSTER_COMMIT_MOTIONS)
+        _gather(results, result, pending, seen_hashes, lib, commit, commit_at, on_progress)
         commit()
     finally:
         results.close()  # an interrupted run stops its workers here
