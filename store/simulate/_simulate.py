@@ -13,7 +13,7 @@ from __future__ import annotations
 import re
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -431,32 +431,39 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
 
         save(motion_out, str(output))
         out_path = str(output)
-    variant_id = variant_name = None
-    if store is None:
-        store = not getattr(lib, "read_only", False)
-    if store:
-        from ..ingest import add_variant
-
-        # the library names it after its source (``02_06+simulate1``)
-        variant_id = add_variant(
-            lib, chosen.motion_id, motion_out, "simulate",
-            [float(v) for v in target],
-            {"effector": chosen.effector, "joint": chosen.joint, "where": where, "like": like,
-             "stature": stature, "top": top, "structural_weight": STRUCT_WEIGHT,
-             "blend": blended.as_dict() if blended is not None else None},
-            report,
-        )
-        variant_name = motion_name(lib, variant_id)
     if blended is not None and blended.used:
         # the blended motion has its own task frame (its frame-0 posture may differ)
         import retarget
 
         target_world = np.asarray(retarget.task_frame(blended.blended).to_world(target[None, :]),
                                   dtype=np.float64).reshape(3)
-    return Simulation(
+    sim = Simulation(
         chosen=chosen_name, chosen_motion_id=chosen.motion_id, motion=motion_out,
         report=report, ranking=ranking, attempts=attempts, target_task_m=target,
         target_world=target_world, index_status=status, retrieval_s=retrieval_s,
-        output=out_path, variant_id=variant_id, variant_name=variant_name,
-        blend=blended, like_reference=reference,
+        output=out_path, blend=blended, like_reference=reference,
+        extra={"variant_params": {
+            "effector": chosen.effector, "joint": chosen.joint, "where": where, "like": like,
+            "stature": stature, "top": top, "structural_weight": STRUCT_WEIGHT,
+            "blend": blended.as_dict() if blended is not None else None}},
     )
+    if store is None:
+        store = not getattr(lib, "read_only", False)
+    if store:
+        vid = store_simulation(lib, sim)
+        sim = replace(sim, variant_id=vid, variant_name=motion_name(lib, vid))
+    return sim
+
+
+def store_simulation(lib: Any, sim: Simulation) -> int:
+    """Store a simulation's motion as a variant of its source; returns the variant's id.
+
+    ``simulate(..., store=True)`` does this itself; a caller that showed the result
+    first (the web page) stores it later with this.
+    """
+    from ..ingest import add_variant
+
+    # the library names it after its source (``02_06+simulate1``)
+    return add_variant(lib, sim.chosen_motion_id, sim.motion, "simulate",
+                       [float(v) for v in sim.target_task_m],
+                       sim.extra.get("variant_params", {}), sim.report)
