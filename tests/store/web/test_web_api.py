@@ -125,6 +125,10 @@ def test_downloads_cannot_leave_the_library(server, lib_dir):
     assert headers["content-disposition"] == 'attachment; filename="02_01.bvh"'
     status, _, body = get(f"{server}/api/motions/1/download/parquet")
     assert status == 200 and body[:4] == b"PAR1"
+    status, headers, body = get(f"{server}/api/motions/1/download/csv")
+    assert status == 200 and headers["content-type"].startswith("text/csv")
+    header = body.decode().splitlines()[0].split(",")
+    assert '"Hips.Xrotation"' in header and len(body.decode().splitlines()) == 343 + 1
 
 
 def test_frames_are_the_stored_values_as_float32(server, lib_dir):
@@ -186,6 +190,9 @@ def test_simulate_then_store_a_variant(server, lib_dir):
     assert blended["blend"]["k"] == 3 and blended["verification"]["hand_error_m"] < 1e-3
     status, _, body = get(f"{server}/api/simulations/{doc['key']}/track")
     assert status == 200 and unpack(body)[0]["n_frames"] > 0
+    with Library.open(lib_dir) as _writer:  # a writer elsewhere: storing must wait
+        status, busy = post_json(f"{server}/api/simulations/{doc['key']}/store", {})
+        assert status == 423 and busy["error"].startswith("library in use")
     status, stored = post_json(f"{server}/api/simulations/{doc['key']}/store", {})
     assert status == 201, stored
     status, info = get_json(f"{server}/api/motions/{stored['id']}")

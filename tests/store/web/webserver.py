@@ -7,6 +7,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import urllib.error
 import urllib.request
@@ -34,7 +35,8 @@ def motionlib(*args: str, check: bool = True) -> subprocess.CompletedProcess:
 
 def _env() -> dict[str, str]:
     env = dict(os.environ)
-    env.setdefault("NUMBA_CACHE_DIR", str(REPO / ".numba-cache"))
+    # compiled kernels cached outside the checkout when the caller did not choose a place
+    env.setdefault("NUMBA_CACHE_DIR", str(Path(tempfile.gettempdir()) / "motionlib-numba"))
     return env
 
 
