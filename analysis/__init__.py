@@ -2,6 +2,8 @@
 
 from ._errors import (
     AnalysisError,
+    DamagedLibrary,
+    DamagedMotion,
     LibraryLocked,
     MotionLibError,
     NotFound,
@@ -40,6 +42,8 @@ __all__ = [
     "TOL",
     "AnalysisError",
     "ChannelStructure",
+    "DamagedLibrary",
+    "DamagedMotion",
     "LibraryLocked",
     "MotionLibError",
     "MotionStructure",

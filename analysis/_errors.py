@@ -48,3 +48,42 @@ class QueryError(MotionLibError, ValueError):
 
 class RetargetError(MotionLibError):
     """MoM could not produce a valid motion (infeasible target, no skeleton, ...)."""
+
+
+class DamagedLibrary(MotionLibError):
+    """Stored data failed its checks: the catalog file or a frames file is damaged.
+
+    The message names the library and says what to do (``motionlib check``, ``motionlib
+    repair``); the rest of the library keeps working.
+    """
+
+
+class DamagedMotion(DamagedLibrary):
+    """A stored motion's frames are missing, unreadable or differ from their digest.
+
+    Attributes
+    ----------
+    library : str
+        The library directory.
+    motion_id : int
+    name : str
+    file : str
+        The frames file (path) holding the motion.
+    problem : str
+        What failed (missing file, Parquet page checksum, digest mismatch, ...).
+    """
+
+    def __init__(self, library: str, motion_id: int, name: str, file: str, problem: str) -> None:
+        self.library = str(library)
+        self.motion_id = int(motion_id)
+        self.name = str(name)
+        self.file = str(file)
+        self.problem = str(problem)
+        super().__init__(
+            f"library {self.library}: motion {self.motion_id} ({self.name}) is damaged: "
+            f"{self.problem} in frames file {self.file}; run `motionlib check --lib "
+            f"{self.library}` to list the damage and `motionlib repair --lib {self.library}` "
+            "to restore it from its source file")
+
+    def __reduce__(self) -> tuple:  # picklable across worker processes
+        return type(self), (self.library, self.motion_id, self.name, self.file, self.problem)

@@ -24,14 +24,24 @@ Files are written under a temporary name, fsynced and renamed into place before 
 catalog transaction that references them commits; a crash in between leaves an
 unreferenced file that :func:`remove_orphans` deletes the next time a writer opens the
 library.
+
+Integrity (docs/integrity.md): every page carries a Parquet CRC-32 page checksum,
+verified on each read, and each motion's decoded frames have a SHA-256 digest
+(:func:`frames_digest`) that the catalog records at commit time.  :meth:`FrameReader.read`
+is the one place frames are decoded, so every reader (export, analyze, retarget, simulate,
+validate, vary, the report, the web server) gets both checks: a missing or unreadable file,
+a page checksum failure or a digest mismatch is one :class:`~analysis.DamagedMotion` naming
+the library, the motion, the file and what to do.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import uuid
 from collections import OrderedDict
 from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
 
@@ -39,7 +49,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from analysis import SchemaError
+from analysis import DamagedMotion
 
 FRAMES_DIR = "frames"
 TMP_PREFIX = ".tmp-"
@@ -66,6 +76,9 @@ _WRITE_OPTIONS = {
     "column_encoding": {"values.list.element": "BYTE_STREAM_SPLIT",
                         "ivalues.list.element": "DELTA_BINARY_PACKED"},
     "write_statistics": ["motion_id", "channel_idx"],
+    # a CRC-32 per page, verified on every read (FrameReader): a flipped bit on disk is
+    # an error naming the motion, never a silently different number
+    "write_page_checksum": True,
 }
 
 #: Decimal places tried for the integer encoding.
@@ -79,6 +92,53 @@ def _decode(k: np.ndarray, decimals: int) -> np.ndarray:
     out = k / 10.0 ** decimals
     out[k == NEG_ZERO] = -0.0
     return out
+
+
+#: Layout of the digest's input (documented in docs/integrity.md): shape header
+#: ``(n_frames, n_channels)`` as two little-endian int64, then the time row and every
+#: channel's samples, channel by channel, as little-endian float64.  SHA-256 rather than
+#: BLAKE2b: with the SHA extensions of current x86 and ARM CPUs it hashes at 1.65 GB/s
+#: here against BLAKE2b's 0.79 GB/s, and the digest is paid on every read.
+DIGEST_ALGORITHM = "sha256"
+
+
+def _digest_of_rows(rows: np.ndarray) -> str:
+    """Digest of the stacked rows ``[times, channel 0, ..., channel C-1]`` (C+1, n_frames)."""
+    n_rows, n_frames = rows.shape
+    h = hashlib.sha256(np.array([n_frames, n_rows - 1], dtype="<i8").tobytes())
+    h.update(np.ascontiguousarray(rows, dtype="<f8"))
+    return h.hexdigest()
+
+
+def frames_digest(times: np.ndarray, values: np.ndarray) -> str:
+    """Content digest (hex SHA-256) of a motion's frames, as stored in the catalog.
+
+    Parameters
+    ----------
+    times : ndarray, shape (n_frames,), seconds
+    values : ndarray, shape (n_frames, n_channels)
+    """
+    times = np.asarray(times, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    rows = np.empty((values.shape[1] + 1, values.shape[0]), dtype="<f8")
+    rows[0] = times
+    rows[1:] = values.T
+    return _digest_of_rows(rows)
+
+
+@dataclass(frozen=True)
+class FrameRef:
+    """Where a motion's frames are and what they must hash to (a catalog row's fields).
+
+    ``digest`` is None only for a motion whose digest is not recorded yet (a library
+    being upgraded): then only the page checksums are verified.
+    """
+
+    motion_id: int
+    name: str
+    file: str
+    row_group: int
+    digest: str | None
 
 
 def motion_table(motion_id: int, times: np.ndarray, values: np.ndarray) -> pa.Table:
@@ -175,7 +235,7 @@ def remove_orphans(lib_path: Path, referenced: Iterable[str]) -> list[str]:
     return removed
 
 
-def _rows(table: pa.Table, name: str, row_group: int) -> list[np.ndarray]:
+def _rows(table: pa.Table, ref: FrameRef) -> list[np.ndarray]:
     """Each row's samples as float64, decoding integer rows (files of either layout)."""
     floats = table.column("values").combine_chunks()
     if "ivalues" not in table.column_names:  # files written before the integer encoding
@@ -190,7 +250,7 @@ def _rows(table: pa.Table, name: str, row_group: int) -> list[np.ndarray]:
     for r, d in enumerate(decimals):
         if d < 0:
             if not floats[r].is_valid:
-                raise SchemaError(f"frames file {name} row group {row_group}: row {r} has no values")
+                raise ValueError(f"row group {ref.row_group}: row {r} has no values")
             rows.append(f_flat[f_off[r]:f_off[r + 1]])
         else:
             rows.append(_decode(i_flat[i_off[r]:i_off[r + 1]], int(d)))
@@ -198,20 +258,31 @@ def _rows(table: pa.Table, name: str, row_group: int) -> list[np.ndarray]:
 
 
 class FrameReader:
-    """Reads motions' frames, keeping a few Parquet footers open."""
+    """Reads and verifies motions' frames, keeping a few Parquet footers open.
 
-    def __init__(self, lib_path: Path, cache_size: int = 16) -> None:
+    Parameters
+    ----------
+    lib_path : Path
+        The library directory (named in errors).
+    verify : bool
+        Check Parquet page checksums and the motion's digest (default).  False exists only
+        to measure what verification costs (benchmarks/bench_verify.py).
+    """
+
+    def __init__(self, lib_path: Path, cache_size: int = 16, *, verify: bool = True) -> None:
+        self._lib = Path(lib_path)
         self._dir = frames_dir(lib_path)
         self._files: OrderedDict[str, pq.ParquetFile] = OrderedDict()
         self._cache_size = cache_size
+        self.verify = verify
 
     def _file(self, name: str) -> pq.ParquetFile:
         f = self._files.get(name)
         if f is None:
             path = self._dir / name
             if not path.exists():
-                raise SchemaError(f"frames file {path} is missing; the library is damaged")
-            f = pq.ParquetFile(path)
+                raise FileNotFoundError("the file is missing")
+            f = pq.ParquetFile(path, page_checksum_verification=self.verify)
             self._files[name] = f
             if len(self._files) > self._cache_size:
                 self._files.popitem(last=False)[1].close()
@@ -219,23 +290,69 @@ class FrameReader:
             self._files.move_to_end(name)
         return f
 
-    def read(self, name: str, row_group: int, motion_id: int | None = None
-             ) -> tuple[np.ndarray, np.ndarray]:
-        """Times (n_frames,) and values (n_frames, n_channels) of one stored motion."""
-        table = self._file(name).read_row_group(row_group)
+    def forget(self, name: str) -> None:
+        """Drop a cached footer (the file was replaced or found damaged)."""
+        f = self._files.pop(name, None)
+        if f is not None:
+            f.close()
+
+    def read(self, ref: FrameRef) -> tuple[np.ndarray, np.ndarray]:
+        """Times (n_frames,) and values (n_frames, n_channels) of one stored motion.
+
+        Raises
+        ------
+        DamagedMotion
+            The file is missing or unreadable, a page fails its checksum, the row group
+            holds another motion or ragged rows, or the decoded frames differ from the
+            digest recorded at commit time.
+        """
+        try:
+            flat = self._decode(ref)
+        except DamagedMotion:
+            raise
+        except Exception as e:
+            # whatever decoding damaged bytes raises (Arrow, Thrift, zstd, a footer
+            # pointing nowhere) means the stored bytes are not what was written; the
+            # caller gets one error naming the motion.
+            self.forget(ref.file)
+            raise self._damaged(ref, _describe(e)) from e
+        if self.verify and ref.digest is not None and _digest_of_rows(flat) != ref.digest:
+            raise self._damaged(ref, "the decoded frames differ from their digest "
+                                     f"(row group {ref.row_group})")
+        return flat[0].copy(), np.ascontiguousarray(flat[1:].T)
+
+    def _damaged(self, ref: FrameRef, problem: str) -> DamagedMotion:
+        return DamagedMotion(str(self._lib), ref.motion_id, ref.name, str(self._dir / ref.file),
+                             problem)
+
+    def _decode(self, ref: FrameRef) -> np.ndarray:
+        """The rows ``[times, channel 0, ...]`` of one motion, shape (C+1, n_frames)."""
+        table = self._file(ref.file).read_row_group(ref.row_group)
         ids = table.column("motion_id").to_numpy()
-        if motion_id is not None and (ids.size == 0 or np.any(ids != motion_id)):
-            raise SchemaError(f"frames file {name} row group {row_group} does not hold "
-                              f"motion {motion_id}; the library is damaged")
-        order = np.argsort(table.column("channel_idx").to_numpy(), kind="stable")
-        rows = _rows(table, name, row_group)
+        if ids.size == 0 or np.any(ids != ref.motion_id):
+            raise self._damaged(ref, f"row group {ref.row_group} does not hold this motion")
+        channel_idx = table.column("channel_idx").to_numpy()
+        order = np.argsort(channel_idx, kind="stable")
+        if not np.array_equal(channel_idx[order], np.arange(-1, ids.size - 1)):
+            raise self._damaged(ref, f"row group {ref.row_group} has channel rows "
+                                     f"{sorted(channel_idx.tolist())}, not -1..{ids.size - 2}")
+        rows = _rows(table, ref)
         n_frames = rows[0].size
         if any(r.size != n_frames for r in rows):
-            raise SchemaError(f"frames file {name} row group {row_group}: ragged channels")
-        flat = np.stack(rows)[order]
-        return flat[0].copy(), np.ascontiguousarray(flat[1:].T)
+            raise self._damaged(ref, f"row group {ref.row_group} has ragged channels")
+        return np.stack(rows)[order]
 
     def close(self) -> None:
         for f in self._files.values():
             f.close()
         self._files.clear()
+
+
+def _describe(e: BaseException) -> str:
+    """The first line of a decoding error, prefixed by what it means for the file."""
+    if isinstance(e, FileNotFoundError):
+        return "the file is missing"
+    text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+    if "CRC checksum verification failed" in text:
+        return f"a Parquet page fails its CRC-32 page checksum ({text})"
+    return f"the file cannot be decoded ({type(e).__name__}: {text})"

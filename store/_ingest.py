@@ -33,6 +33,7 @@ import numpy as np
 from analysis import (
     DEFAULT_PARAMS,
     DEFAULT_POSITION_EPS_M,
+    DamagedMotion,
     MotionLibError,
     ParseError,
     SMSRParams,
@@ -80,6 +81,8 @@ class PreparedMotion:
     #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
     motion_id: int | None = None
     frames: tuple[str, int] | None = None
+    #: With ``frames``: the digest of the written frames (``_frames.frames_digest``).
+    frames_digest: str | None = None
     #: The catalog rows, computed by the worker (see _slim).
     catalog: CatalogRows | None = None
 
@@ -448,7 +451,7 @@ def _work_chunk(chunk: list[tuple[Path, int]]) -> list[tuple[str, Path, Any, int
     Encoding the frames here, in the worker, keeps the single writer free for the
     catalog.  The file is an orphan until the writer commits the chunk's motions.
     """
-    from ._frames import motion_table, write_batch
+    from ._frames import frames_digest, motion_table, write_batch
 
     results = [_work(path) for path, _ in chunk]
     ok = [(i, mid) for i, ((_, mid), r) in enumerate(zip(chunk, results)) if r[0] == "ok"]
@@ -458,7 +461,9 @@ def _work_chunk(chunk: list[tuple[Path, int]]) -> list[tuple[str, Path, Any, int
             for i, mid in ok])
         for rg, (i, mid) in enumerate(ok):
             status, path, value, size = results[i]
-            results[i] = (status, path, _slim(replace(value, motion_id=mid, frames=(name, rg))), size)
+            digest = frames_digest(value.motion.times, value.motion.values)
+            results[i] = (status, path, _slim(replace(value, motion_id=mid, frames=(name, rg),
+                                                      frames_digest=digest)), size)
     return results
 
 
@@ -731,12 +736,19 @@ def _init_analyze(lib_path: Path, params: SMSRParams, pos_m: float) -> None:
     _STATE["pos_m"] = pos_m
 
 
-def _analyze_one(task: tuple) -> tuple[int, Any]:
-    mid, name, frames_file, row_group, fps, unit_m, channels = task
-    times, values = _STATE["reader"].read(frames_file, row_group, mid)
+def _analyze_one(task: tuple) -> tuple[int, Any, DamagedMotion | None]:
+    """``(motion id, structure, None)``, or ``(motion id, None, error)`` for damaged frames
+    (one damaged motion must not stop the analysis of the others)."""
+    from ._frames import FrameRef
+
+    mid, name, frames_file, row_group, digest, fps, unit_m, channels = task
+    try:
+        times, values = _STATE["reader"].read(FrameRef(mid, name, frames_file, row_group, digest))
+    except DamagedMotion as e:
+        return mid, None, e
     motion = Motion(name=name, channels=tuple(Channel(*c) for c in channels), values=values,
                     times=times, fps=fps, unit_m=unit_m)
-    return mid, analyse(motion, _STATE["params"], _STATE["pos_m"])
+    return mid, analyse(motion, _STATE["params"], _STATE["pos_m"]), None
 
 
 def analyze(lib: Library, params: SMSRParams, *, eps_dx_position_m: float = DEFAULT_POSITION_EPS_M,
@@ -746,7 +758,10 @@ def analyze(lib: Library, params: SMSRParams, *, eps_dx_position_m: float = DEFA
 
     Resumes an interrupted run with the same thresholds; otherwise makes a new set,
     which becomes the current one when complete.  Returns ``{"param_set", "analysed",
-    "resumed", "seconds"}``.
+    "resumed", "seconds", "damaged"}``: a motion whose frames fail their checks is listed
+    in ``damaged`` (``{"id", "name", "file", "problem"}``) and the set stays incomplete
+    (the other motions are analysed and committed); after ``motionlib repair``, the same
+    command finishes it.  Motions ``repair`` marked damaged are left out.
     """
     from analysis import ANALYSIS_VERSION
 
@@ -760,19 +775,28 @@ def analyze(lib: Library, params: SMSRParams, *, eps_dx_position_m: float = DEFA
     pid = int(row[0]) if resumed else lib.create_param_set(
         params, eps_dx_position_m=eps_dx_position_m, complete=False,
         note="motionlib analyze")
-    tasks = [(r[0], r[1], r[2], r[3], r[4], r[5], [tuple(c) for c in r[6]]) for r in lib.con.execute(
+    # a motion marked damaged (its frames could not be restored) is not analysed: its
+    # frames would fail their digest; ``check`` and ``repair`` report it
+    tasks = [(*r[:7], [tuple(c) for c in r[7]]) for r in lib.con.execute(
         """
-        SELECT m.id, m.name, m.frames_file, m.frames_row_group, m.fps, m.unit_m,
+        SELECT m.id, m.name, m.frames_file, m.frames_row_group, d.sha256, m.fps, m.unit_m,
                list([n.name, n.joint, n.kind, n.axis] ORDER BY c.idx)
         FROM motions m JOIN channels c ON c.motion_id = m.id JOIN channel_names n ON n.id = c.name_id
+        LEFT JOIN frame_digests d ON d.motion_id = m.id
         WHERE NOT EXISTS (SELECT 1 FROM structures s WHERE s.param_set_id = ? AND s.motion_id = m.id)
+          AND NOT EXISTS (SELECT 1 FROM damaged_motions x WHERE x.motion_id = m.id)
         GROUP BY ALL ORDER BY m.frames_file, m.frames_row_group
         """, [pid]).fetchall()]
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
     pending: list[tuple[int, Any]] = []
     done = 0
-    for mid, structure in _results(_analyze_one, tasks, jobs, _init_analyze,
-                                   (lib.path, params, eps_dx_position_m)):
+    damaged: list[dict[str, Any]] = []
+    for mid, structure, error in _results(_analyze_one, tasks, jobs, _init_analyze,
+                                          (lib.path, params, eps_dx_position_m)):
+        if error is not None:
+            damaged.append({"id": mid, "name": error.name, "file": error.file,
+                            "problem": error.problem, "error": str(error)})
+            continue
         pending.append((mid, structure))
         done += 1
         if len(pending) >= batch_motions:
@@ -781,6 +805,8 @@ def analyze(lib: Library, params: SMSRParams, *, eps_dx_position_m: float = DEFA
         if on_progress is not None:
             on_progress(done, len(tasks))
     lib.add_structures(pid, pending)
-    lib.con.execute("UPDATE param_sets SET complete = true WHERE id = ?", [pid])
+    if not damaged:
+        lib.con.execute("UPDATE param_sets SET complete = true WHERE id = ?", [pid])
     return {"param_set": pid, "params": params.as_dict(), "eps_dx_position_m": eps_dx_position_m,
-            "analysed": done, "resumed": resumed, "seconds": time.perf_counter() - start}
+            "analysed": done, "resumed": resumed, "seconds": time.perf_counter() - start,
+            "damaged": sorted(damaged, key=lambda d: d["id"])}

@@ -26,6 +26,8 @@ from analysis import (
     ANALYSIS_VERSION,
     DEFAULT_PARAMS,
     DEFAULT_POSITION_EPS_M,
+    DamagedLibrary,
+    DamagedMotion,
     LibraryLocked,
     MotionLibError,
     NotFound,
@@ -63,6 +65,10 @@ SELECT CASE WHEN m.superseded_by IS NULL AND cur.n = 1 THEN m.name
        m.superseded_by, m.ingested_at
 FROM motions m LEFT JOIN cur ON cur.name = m.name
 """
+
+
+#: Ids of the motions marked damaged, for ``NOT IN`` in query results.
+DAMAGED_IDS_SQL = "SELECT motion_id FROM damaged_motions"
 
 
 def _plain(value: Any) -> Any:
@@ -124,7 +130,18 @@ def _connect(catalog: Path, read_only: bool) -> duckdb.DuckDBPyConnection:
             raise LibraryLocked(
                 f"library {catalog.parent} is in use by another motionlib process{who}; "
                 "try again when it has finished") from None
-        raise SchemaError(f"cannot open library catalog {catalog}: {text}") from e
+        raise catalog_damaged(catalog, e) from e
+    except duckdb.Error as e:
+        raise catalog_damaged(catalog, e) from e
+
+
+def catalog_damaged(catalog: Path, error: BaseException) -> DamagedLibrary:
+    """The one-line error for a catalog file DuckDB cannot read (header, block checksum)."""
+    text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return DamagedLibrary(
+        f"library {catalog.parent}: the catalog {catalog} is damaged or not a DuckDB file "
+        f"({text}); `motionlib check --lib {catalog.parent}` reports what it can read; the "
+        "frames files are intact, but the catalog must be restored from a backup")
 
 
 class Library:
@@ -156,6 +173,8 @@ class Library:
         self.removed_orphans: list[str] = []
         #: Migrations applied at open.
         self.migrated: list[str] = []
+        #: Digests computed at open for motions stored before digests existed.
+        self.backfilled = 0
 
     @property
     def engine(self) -> Any:
@@ -222,10 +241,105 @@ class Library:
                 referenced = [r[0] for r in lib.con.execute(
                     "SELECT DISTINCT frames_file FROM motions").fetchall()]
                 lib.removed_orphans = _frames.remove_orphans(path, referenced)
+                lib.backfilled = lib._backfill_digests()
+        except duckdb.Error as e:
+            lib.close()
+            if isinstance(e, duckdb.IOException) or "corrupt" in str(e).lower():
+                raise catalog_damaged(catalog, e) from e
+            raise
         except BaseException:
             lib.close()
             raise
         return lib
+
+    def _backfill_digests(self) -> int:
+        """Record the digest of every motion stored before digests existed; returns how many.
+
+        Two counts (catalog metadata, no scan) tell whether anything is missing.  The
+        digest certifies the frames as they decode now (page checksums are verified where
+        the file has them); a motion whose frames cannot be read is marked damaged.
+        """
+        n_motions, n_digests = self.con.execute(
+            "SELECT (SELECT count(*) FROM motions), (SELECT count(*) FROM frame_digests)"
+        ).fetchone()
+        if n_motions == n_digests:
+            return 0
+        rows = self.con.execute(
+            "SELECT m.id, m.name, m.frames_file, m.frames_row_group FROM motions m "
+            "WHERE NOT EXISTS (SELECT 1 FROM frame_digests d WHERE d.motion_id = m.id) "
+            "ORDER BY m.frames_file, m.frames_row_group").fetchall()
+        digests, damaged = [], []
+        for mid, name, file, rg in rows:
+            try:
+                times, values = self.frames.read(_frames.FrameRef(mid, name, file, rg, None))
+            except DamagedMotion as e:
+                damaged.append((mid, e.problem))
+                continue
+            digests.append((mid, _frames.frames_digest(times, values)))
+        self.con.execute("BEGIN TRANSACTION")
+        try:
+            if digests:
+                self.con.executemany("INSERT INTO frame_digests VALUES (?, ?)", digests)
+            if damaged:
+                self.mark_damaged(damaged, commit=False)
+            self.con.execute("COMMIT")
+        except BaseException:
+            self.con.execute("ROLLBACK")
+            raise
+        self.bump_generation()
+        return len(digests)
+
+    def mark_damaged(self, items: Sequence[tuple[int, str]], *, commit: bool = True) -> None:
+        """Record motions whose frames cannot be restored: they leave query results."""
+        self._require_writer()
+        now = _utcnow()
+        rows = [(int(mid), str(problem), now) for mid, problem in items]
+        if commit:
+            self.con.execute("BEGIN TRANSACTION")
+        try:
+            self.con.executemany("DELETE FROM damaged_motions WHERE motion_id = ?",
+                                 [(r[0],) for r in rows])
+            self.con.executemany("INSERT INTO damaged_motions VALUES (?, ?, ?)", rows)
+            if commit:
+                self.con.execute("COMMIT")
+        except BaseException:
+            if commit:
+                self.con.execute("ROLLBACK")
+            raise
+        self.bump_generation()
+
+    def damaged(self) -> list[dict[str, Any]]:
+        """Motions marked damaged (by ``repair`` or an upgrade): ``{"id", "name", "problem",
+        "found_at"}``; they are kept in the catalog but left out of query results."""
+        rows = self.con.execute(
+            "SELECT m.id, m.name, d.problem, d.found_at FROM damaged_motions d "
+            "JOIN motions m ON m.id = d.motion_id ORDER BY m.id").fetchall()
+        return [{"id": r[0], "name": r[1], "problem": r[2], "found_at": str(r[3])} for r in rows]
+
+    def check(self, *, on_progress: Any = None) -> Any:
+        """Verify the whole library (``motionlib check``): a
+        :class:`store.integrity.CheckReport`.  ``store.integrity.check(path)`` does the
+        same from a path and also reports a catalog that does not open."""
+        from .integrity import check_open
+
+        return check_open(self, on_progress=on_progress)
+
+    def repair(self, *, on_progress: Any = None) -> Any:
+        """Restore damaged motions from their sources, mark the rest damaged
+        (``motionlib repair``): a :class:`store.integrity.RepairReport`."""
+        from .integrity import repair
+
+        return repair(self, on_progress=on_progress)
+
+    def frame_ref(self, motion_id: int) -> _frames.FrameRef:
+        """Where motion ``motion_id``'s frames are and the digest they must match."""
+        row = self.con.execute(
+            "SELECT m.name, m.frames_file, m.frames_row_group, d.sha256 FROM motions m "
+            "LEFT JOIN frame_digests d ON d.motion_id = m.id WHERE m.id = ?",
+            [int(motion_id)]).fetchone()
+        if row is None:
+            raise NotFound(f"no motion with id {motion_id}")
+        return _frames.FrameRef(int(motion_id), row[0], row[1], int(row[2]), row[3])
 
     def close(self) -> None:
         self.frames.close()
@@ -337,12 +451,15 @@ class Library:
         """Rows for ``motionlib ls``, ordered by name and version.
 
         ``where`` is a structure query handed to ``store.query`` (the search part);
-        ``ids`` restricts to given motion ids.
+        ``ids`` restricts to given motion ids (damaged ones included).  Without ``ids``,
+        motions marked damaged (:meth:`damaged`) are left out.
         """
         sql = _LIST_SQL
         conds, args = [], []
         if not include_superseded:
             conds.append("m.superseded_by IS NULL")
+        if ids is None:
+            conds.append(f"m.id NOT IN ({DAMAGED_IDS_SQL})")
         view = None
         if ids is not None:
             ids = [int(i) for i in ids]
@@ -406,6 +523,9 @@ class Library:
             "source_motion_id": var[0], "kind": var[1], "target": json.loads(var[2]),
             "params": json.loads(var[3]), "report": json.loads(var[4])}
         info["ingested_at"] = str(info["ingested_at"])
+        damage = self.con.execute("SELECT problem FROM damaged_motions WHERE motion_id = ?",
+                                  [mid]).fetchone()
+        info["damaged"] = None if damage is None else damage[0]
         return info
 
     # ------------------------------------------------------------------ reads
@@ -428,8 +548,12 @@ class Library:
         mid = self.resolve(ref)
         r = dict(zip(_MOTION_COLUMNS, self.con.execute(
             f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?", [mid]).fetchone()))
-        times, values = self.frames.read(r["frames_file"], r["frames_row_group"], mid)
-        meta = json.loads(r["meta"])
+        times, values = self.frames.read(self.frame_ref(mid))
+        return self._motion(mid, r, times, values)
+
+    def _motion(self, mid: int, r: dict[str, Any], times: np.ndarray, values: Any) -> Motion:
+        """The Motion of catalog row ``r`` (``meta`` as JSON text or already parsed)."""
+        meta = dict(r["meta"]) if isinstance(r["meta"], dict) else json.loads(r["meta"])
         for key in ("subject", "trial", "description", "category"):
             if r[key] is not None:
                 meta.setdefault(key, r[key])
@@ -466,7 +590,12 @@ class Library:
         from ._analyse import structure_report
 
         info = self.motion_info(ref)
-        motion = self.load_motion(info["motion_id"])
+        mid = info["motion_id"]
+        # The document needs the channels and frame counts, not the samples: the frames
+        # are not decoded, so a motion marked damaged still shows its catalog entry (with
+        # ``damaged`` saying why).  A broadcast zero stands in for the samples.
+        motion = self._motion(mid, info, np.zeros(info["n_frames"]),
+                              np.broadcast_to(0.0, (info["n_frames"], info["n_channels"])))
         pid = self.param_set(param_set)[0]
         doc = structure_report(motion, self.structure(info["motion_id"], pid),
                                file=info["source_path"] or info["id"])

@@ -226,8 +226,33 @@ class VariantRow(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime, nullable=False)
 
 
+class FrameDigestRow(Base):
+    """SHA-256 of a motion's decoded frames (docs/integrity.md), written with the motion.
+
+    No foreign key to ``motions``: a key referencing ``motions`` blocks DuckDB ALTERs of it.
+    """
+
+    __tablename__ = "frame_digests"
+
+    motion_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=False)
+    sha256: Mapped[str] = mapped_column(String, nullable=False)
+
+
+class DamagedMotionRow(Base):
+    """A motion whose frames failed their checks and could not be restored from a source.
+
+    It stays in the catalog (nothing is deleted) and leaves query results.
+    """
+
+    __tablename__ = "damaged_motions"
+
+    motion_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=False)
+    problem: Mapped[str] = mapped_column(String, nullable=False)
+    found_at: Mapped[datetime] = mapped_column(DateTime, nullable=False)
+
+
 #: Tables in dependency order (parents first), for copying and row counts.
 TABLES = ("skeletons", "motions", "channel_names", "channels", "param_sets", "strings",
-          "structures", "effectors", "variants")
+          "structures", "effectors", "variants", "frame_digests", "damaged_motions")
 
 metadata = Base.metadata

@@ -407,6 +407,10 @@ def _active_sql(con: Any) -> str:
     # otherwise answer the next query for the same target with a copy of themselves
     if "origin" in cols:
         cond.append("m.origin = 'file'")
+    # a motion marked damaged (its frames are lost) cannot be handed to MoM
+    if con.execute("SELECT count(*) FROM duckdb_tables() WHERE table_name = 'damaged_motions' "
+                   "AND database_name = current_database()").fetchall()[0][0]:
+        cond.append("m.id NOT IN (SELECT motion_id FROM damaged_motions)")
     return " AND ".join(cond) or "true"
 
 

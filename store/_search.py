@@ -214,12 +214,23 @@ def _state(con: Any) -> dict:
     row += con.execute(f"""
         SELECT (SELECT count(*) FROM duckdb_views() WHERE view_name = 'motion_strings'
                   AND database_name = current_database()),
-               (SELECT count(*) FROM duckdb_databases() WHERE database_name = '{INDEX_DB}')
+               (SELECT count(*) FROM duckdb_databases() WHERE database_name = '{INDEX_DB}'),
+               (SELECT count(*) FROM duckdb_tables() WHERE table_name = 'damaged_motions'
+                  AND database_name = current_database())
         """).fetchall()[0]
     fp = json.dumps({"format": INDEX_FORMAT, "counts": [int(v) for v in row[:5]],
                      "motions": [int(row[6]), int(row[8])]})
+    # motions marked damaged (frames lost, see store.integrity) leave every result; a bare
+    # connection made without the migrations has no such table
+    damaged = (con.execute("SELECT list(motion_id) FROM damaged_motions").fetchall()[0][0]
+               if row[11] else None)
     return {"fingerprint": fp, "max_id": int(row[7]), "superseded": list(row[5] or []),
-            "view": bool(row[9]), "attached": bool(row[10])}
+            "damaged": list(damaged or []), "view": bool(row[9]), "attached": bool(row[10])}
+
+
+def _hidden(state: dict, current_only: bool) -> list[int]:
+    """Motion ids a search leaves out: superseded ones (when ``current_only``), damaged ones."""
+    return (state["superseded"] if current_only else []) + state.get("damaged", [])
 
 
 def _fingerprint(con: Any) -> str:
@@ -591,8 +602,8 @@ def _executor() -> Any:
 def _matrix_result(con: Any, mplan: Any, ast: Node, state: dict, current_only: bool,
                    limit: int | None, ps: int, sel: np.ndarray | None = None,
                    lookup: Any = None, motion_meta: Any = None) -> pa.Table:
-    top_arr, top_score, pairs, total = _sm.matrix_search(mplan, ast, state["superseded"],
-                                                         current_only, limit, sel)
+    top_arr, top_score, pairs, total = _sm.matrix_search(mplan, ast, _hidden(state, current_only),
+                                                         True, limit, sel)
     top_ids = top_arr.tolist()
     if lookup is None:
         lookup = _sm.dictionary_lookup(con, state["fingerprint"])
@@ -730,8 +741,8 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         return out
     plan = _MaskPlan(con, ps, source, res, state["max_id"])
     sel = plan.node(ast, True)  # every mask is a subset of the motion ids
-    if current_only and state["superseded"]:
-        sel &= ~plan.mask(np.asarray(state["superseded"], dtype=np.int64))
+    if _hidden(state, current_only):
+        sel &= ~plan.mask(np.asarray(_hidden(state, current_only), dtype=np.int64))
     cand = np.flatnonzero(sel)
     total = len(cand)
 
@@ -872,8 +883,8 @@ def similar(lib: Any, ref: Any, *, channels: str = "*", limit: int | None = 20,
         cur.close()
     ok = n_cmp > 0
     ok[mid] = False
-    if current_only and state["superseded"]:
-        ok[np.asarray(state["superseded"], dtype=np.int64)] = False
+    if _hidden(state, current_only):
+        ok[np.asarray(_hidden(state, current_only), dtype=np.int64)] = False
     cand = np.flatnonzero(ok)
     dist = np.round((sum_d[cand] + (n_ref - n_cmp[cand])) / n_ref, 6)
     order = np.lexsort((cand, dist))

@@ -188,6 +188,7 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
     var: dict[str, list[Any]] = {k: [] for k in ("motion_id", "source_motion_id", "kind", "target",
                                                  "params", "report", "created_at")}
     tables = []
+    digests: list[str] = []
     for i, (p, r, mid) in enumerate(zip(batch, rows, mids)):
         version = versions.get(r.name, caches["version"].get(r.name, 0)) + 1
         versions[r.name] = version
@@ -227,6 +228,11 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
                 var[k].append(val)
         if not preassigned:
             tables.append(_frames.motion_table(mid, p.motion.times, p.motion.values))
+            digests.append(_frames.frames_digest(p.motion.times, p.motion.values))
+        elif p.frames_digest is None:
+            raise MotionLibError(f"motion {r.name}: its frames were written without a digest")
+        else:
+            digests.append(p.frames_digest)
 
     frames_file = None
     if not preassigned:
@@ -283,6 +289,8 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
                 "boundary_values": _list_from_lengths(lengths, np.concatenate(b_v), pa.float64()),
             })
         _insert(con, "effectors", eff)
+        _insert(con, "frame_digests", {"motion_id": pa.array(mids, pa.int64()),
+                                       "sha256": pa.array(digests, pa.string())})
         var["created_at"] = pa.array(var["created_at"], ts)
         _insert(con, "variants", var)
         for old, new in superseded:

@@ -18,7 +18,7 @@ import pytest
 from click.testing import CliRunner
 
 from analysis import LibraryLocked, NotFound
-from store._frames import FrameReader, frames_dir
+from store._frames import FrameReader, FrameRef, frames_dir
 from store._ingest import ingest, read_metadata
 from store._library import Library
 from store.cli import main
@@ -31,6 +31,8 @@ def _check_consistent(lib: Library) -> int:
     con = lib.con
     motions = con.execute("SELECT id, n_channels, n_frames, frames_file, frames_row_group "
                           "FROM motions").fetchall()
+    digests = dict(con.execute("SELECT motion_id, sha256 FROM frame_digests").fetchall())
+    assert set(digests) == {m[0] for m in motions}, "a motion without its frames digest"
     pid = lib.current_param_set()[0]
     per = dict(con.execute("SELECT motion_id, count(*) FROM channels GROUP BY 1").fetchall())
     st = dict(con.execute("SELECT motion_id, count(*) FROM structures WHERE param_set_id = ? "
@@ -42,7 +44,7 @@ def _check_consistent(lib: Library) -> int:
     reader = FrameReader(lib.path)
     for mid, n_channels, n_frames, name, rg in motions:
         assert per.get(mid) == n_channels and st.get(mid) == n_channels
-        times, values = reader.read(name, rg, mid)
+        times, values = reader.read(FrameRef(mid, str(mid), name, rg, digests[mid]))
         assert values.shape == (n_frames, n_channels) and times.shape == (n_frames,)
     reader.close()
     referenced = {m[3] for m in motions}

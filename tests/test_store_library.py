@@ -236,7 +236,7 @@ def test_decimal_encoding_kernel_matches_the_plain_numpy_search(shared_data):
 
 def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, shared_data):
     """Integer rows for printed decimals (with -0.0 kept), float rows otherwise; bit for bit."""
-    from store._frames import FrameReader, motion_table, write_batch
+    from store._frames import FrameReader, FrameRef, frames_digest, motion_table, write_batch
     from store.formats import bvh
 
     cmu = bvh.load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh")
@@ -250,7 +250,7 @@ def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, 
     name = write_batch(tmp_path, [motion_table(i, t, v) for i, (t, v) in enumerate(motions)])
     reader = FrameReader(tmp_path)
     for i, (t, v) in enumerate(motions):
-        tt, vv = reader.read(name, i, i)
+        tt, vv = reader.read(FrameRef(i, f"m{i}", name, i, frames_digest(t, v)))
         assert tt.tobytes() == t.tobytes() and vv.tobytes() == v.tobytes()
     import pyarrow.parquet as pq
 
@@ -286,7 +286,7 @@ def test_documented_frames_sql_reads_the_samples_bit_for_bit(tmp_path, all_bvh_f
             query = (sql.replace("library/frames/<frames_file>", str(tmp_path / "lib" / "frames" / name))
                      .replace("motion_id = 42", f"motion_id = {mid}"))
             got = con.execute(query).fetchall()
-            times, values = lib.frames.read(name, rg, mid)
+            times, values = lib.frames.read(lib.frame_ref(mid))
             assert [r[0] for r in got] == list(range(-1, values.shape[1]))
             assert np.array(got[0][1]).tobytes() == times.tobytes()
             assert np.array([r[1] for r in got[1:]]).T.tobytes() == values.tobytes(), mid

@@ -20,6 +20,7 @@ _COMMAND_MODULES = (
     "_simulate",
     "_vary",
     "_demo",
+    "_check",
 )
 
 for _name in _COMMAND_MODULES:

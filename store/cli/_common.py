@@ -21,10 +21,21 @@ class _Group(click.Group):
     """A group whose commands turn library errors into one line and exit code 1."""
 
     def invoke(self, ctx: click.Context) -> Any:
+        import duckdb
+
         try:
             return super().invoke(ctx)
         except MotionLibError as e:
             raise click.ClickException(str(e)) from e
+        except duckdb.Error as e:
+            # DuckDB verifies a checksum per storage block when it reads it: a damaged
+            # catalog file can surface in any query, long after the library opened
+            text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            if "corrupt" not in text.lower() and "checksum" not in text.lower():
+                raise
+            raise click.ClickException(
+                f"the library catalog is damaged ({text}); run `motionlib check` for a full "
+                "report; the catalog must be restored from a backup") from e
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

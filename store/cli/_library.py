@@ -234,12 +234,19 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
             progress.close()
     if as_json:
         echo_json(report)
-        return
-    p = report["params"]
-    click.echo(f"parameter set {report['param_set']} (eps_slope={p['eps_slope']:g} "
-               f"eps_time={p['eps_time']:g} eps_dx={p['eps_dx']:g}): analysed "
-               f"{report['analysed']} motions in {report['seconds']:.1f} s"
-               + (" (resumed)" if report["resumed"] else "") + "; it is now the current set")
+    else:
+        p = report["params"]
+        click.echo(f"parameter set {report['param_set']} (eps_slope={p['eps_slope']:g} "
+                   f"eps_time={p['eps_time']:g} eps_dx={p['eps_dx']:g}): analysed "
+                   f"{report['analysed']} motions in {report['seconds']:.1f} s"
+                   + (" (resumed)" if report["resumed"] else "")
+                   + ("; it is now the current set" if not report["damaged"] else
+                      f"; {len(report['damaged'])} damaged motion(s) left out, the set stays "
+                      "incomplete (run `motionlib repair`, then this command again)"))
+    for d in report["damaged"]:
+        note(d["error"])
+    if report["damaged"]:
+        sys.exit(1)
 
 
 _LS_COLUMNS = ["id", "motion_id", "name", "fps", "n_frames", "duration_s", "n_channels",
@@ -262,6 +269,12 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
     with _open(lib, read_only=True) as library:
         rows = library.list_motions(include_superseded=include_superseded, where=where,
                                     param_set=param_set)
+        damaged = library.damaged()
+    if damaged:
+        names = ", ".join(f"{d['name']} (id {d['id']})" for d in damaged[:5])
+        note(f"{len(damaged)} damaged motion(s) not listed: {names}"
+             + (", ..." if len(damaged) > 5 else "")
+             + f"; see `motionlib check --lib {lib}`")
     for r in rows:
         r["ingested_at"] = str(r["ingested_at"])
         r["duration_s"] = round(float(r["duration_s"]), 4)
@@ -294,6 +307,9 @@ def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
         echo_json(doc)
         return
     click.echo(f"{doc['id']} (id {doc['motion_id']}): {doc['file']}")
+    if doc.get("damaged"):
+        click.echo(f"  DAMAGED: {doc['damaged']} (kept in the library, left out of query "
+                   "results; its frames cannot be read)")
     click.echo(f"  {doc['n_frames']} frames at {doc['fps']:g} fps, {doc['duration_s']:.2f} s, "
                f"first frame {doc['first_frame']}, {len(doc['channels'])} channels")
     for key in ("subject", "trial", "category", "description"):
