@@ -32,6 +32,7 @@ from ._smsr import (
     structures_from_motion,
     validate_trajectory,
 )
+from ._variability import LocalFit, kernel_weights, local_linear_fit
 from ._vary import Variant, vary
 
 __all__ = [
@@ -45,6 +46,7 @@ __all__ = [
     "DamagedLibrary",
     "DamagedMotion",
     "LibraryLocked",
+    "LocalFit",
     "MotionLibError",
     "MotionStructure",
     "NotFound",
@@ -60,6 +62,8 @@ __all__ = [
     "check_boundary_points",
     "generalize_motion",
     "generalize_trajectory",
+    "kernel_weights",
+    "local_linear_fit",
     "reachable_final_interval",
     "smsr_steps",
     "structure_from_trajectory",

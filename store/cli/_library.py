@@ -19,7 +19,7 @@ from ._common import echo_csv, echo_json, echo_table, is_tty, lib_option, main, 
 
 
 def _open(lib: Path, *, read_only: bool = False):
-    from .._library import Library
+    from .._api import Library
 
     library = Library.open(lib, read_only=read_only)
     if library.migrated:
@@ -62,7 +62,8 @@ def init_cmd(lib: Path) -> None:
 
     Example: motionlib init --lib ./library
     """
-    from .._library import CATALOG, Library
+    from .._api import Library
+    from ..library import CATALOG
 
     existed = (lib / CATALOG).exists()
     with Library.open(lib, create=True) as library:
@@ -89,7 +90,7 @@ def db_upgrade(lib: Path, revision: str) -> None:
 
     Example: motionlib db upgrade --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     with _open_unmigrated(lib) as library:
         applied = _migrate.upgrade(library.engine, revision)
@@ -107,7 +108,7 @@ def db_downgrade(lib: Path, revision: str) -> None:
 
     Example: motionlib db downgrade 0001 --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     with _open_unmigrated(lib) as library:
         reverted = _migrate.downgrade(library.engine, revision)
@@ -120,7 +121,9 @@ def _open_unmigrated(lib: Path):
     """The library as it is, without applying migrations (for ``db`` commands)."""
     from analysis import NotFound
 
-    from .._library import CATALOG, Library, _connect
+    from .._api import Library
+    from ..library import CATALOG
+    from ..library._catalog import _connect
 
     path = lib.expanduser().resolve()
     if not (path / CATALOG).exists():
@@ -135,7 +138,7 @@ def db_current(lib: Path) -> None:
 
     Example: motionlib db current --lib ./library
     """
-    from .. import _migrate
+    from ..library import _migrate
 
     path = lib.expanduser().resolve()
     with _open_unmigrated(lib) as library:
@@ -167,7 +170,7 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
 
     Example: motionlib ingest ../shared/data/cmu/bvh --metadata ../shared/data/cmu/trials.csv
     """
-    from .._ingest import collect_paths, ingest
+    from ..ingest import collect_paths, ingest
 
     with _open(lib) as library:
         files, _ = collect_paths(paths, exclude=[metadata] if metadata else [])
@@ -177,8 +180,8 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
                             up=up.upper() if up else None, on_progress=progress)
         finally:
             progress.close()
-        ids = library.display_ids(result.motions)
-        skipped_ids = library.display_ids(result.skipped_motions)
+        motions = library.refs(result.motions)
+        skipped_motions = library.refs(result.skipped_motions)
     for n in result.notes:
         note(n)
     mb = result.bytes / 1e6
@@ -188,8 +191,8 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
                f"{(result.ingested + result.skipped + len(result.failed)) / secs:.1f} files/s)")
     if as_json:
         echo_json({"ingested": result.ingested, "skipped": result.skipped, "failed": result.failed,
-                   "motions": ids, "skipped_motions": skipped_ids,
-                   "motion_ids": result.motions, "notes": result.notes,
+                   "motions": motions, "skipped_motions": skipped_motions,
+                   "notes": result.notes,
                    "seconds": result.seconds, "bytes": result.bytes})
     else:
         for f in result.failed:
@@ -217,7 +220,7 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
 
     Example: motionlib analyze --eps-time 0.2
     """
-    from .._ingest import analyze
+    from ..ingest import analyze
 
     with _open(lib) as library:
         _, cur, cur_pos = library.param_set()
@@ -249,7 +252,7 @@ def analyze_cmd(lib: Path, eps_slope: float | None, eps_time: float | None, eps_
         sys.exit(1)
 
 
-_LS_COLUMNS = ["id", "motion_id", "name", "fps", "n_frames", "duration_s", "n_channels",
+_LS_COLUMNS = ["id", "motion", "fps", "n_frames", "duration_s", "n_channels",
                "category", "description", "source_path"]
 
 
@@ -269,6 +272,7 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
     with _open(lib, read_only=True) as library:
         rows = library.list_motions(include_superseded=include_superseded, where=where,
                                     param_set=param_set)
+        labels = library.display_ids([r["id"] for r in rows])
         damaged = library.damaged()
     if damaged:
         names = ", ".join(f"{d['name']} (id {d['id']})" for d in damaged[:5])
@@ -283,9 +287,9 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
     elif fmt == "csv":
         echo_csv(rows)
     else:
-        echo_table([{**{k: ("" if v is None else v) for k, v in r.items()},
+        echo_table([{**{k: ("" if v is None else v) for k, v in r.items()}, "motion": label,
                      "duration_s": f"{r['duration_s']:.2f}", "fps": f"{r['fps']:g}"}
-                    for r in rows], _LS_COLUMNS)
+                    for r, label in zip(rows, labels)], _LS_COLUMNS)
 
 
 @main.command("show")
@@ -297,7 +301,8 @@ def ls_cmd(lib: Path, where: str | None, param_set: int | None, include_supersed
 def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
     """Show a motion's metadata and each channel's SMSR string.
 
-    REF is the motion's name (e.g. 02_06), name@version or numeric id.
+    REF is the motion's id (all digits), name (e.g. 02_06), name@version, or
+    name:NAME for a name that is all digits.
 
     Example: motionlib show 02_06 --json
     """
@@ -306,7 +311,7 @@ def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
     if as_json:
         echo_json(doc)
         return
-    click.echo(f"{doc['id']} (id {doc['motion_id']}): {doc['file']}")
+    click.echo(f"{doc['name']} (id {doc['id']}): {doc['file']}")
     if doc.get("damaged"):
         click.echo(f"  DAMAGED: {doc['damaged']} (kept in the library, left out of query "
                    "results; its frames cannot be read)")
@@ -341,4 +346,4 @@ def export_cmd(ref: str, lib: Path, out: Path) -> None:
         mid = library.resolve(ref)
         path = library.export(mid, out)
         info = library.motion_info(mid)
-    click.echo(f"wrote {info['id']} ({info['n_frames']} frames) to {path}")
+    click.echo(f"wrote {info['name']} (id {info['id']}, {info['n_frames']} frames) to {path}")

@@ -14,7 +14,7 @@ from ._common import echo_csv, echo_json, echo_table, lib_option, main, note, ou
 
 
 def _open(lib: Path):
-    from .._library import Library
+    from .._api import Library
 
     library = Library.open(lib)
     if library.migrated:
@@ -47,15 +47,14 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
 
     Example: motionlib search 'all *UpLeg.Xrotation ~ "UDU" and category = "walk"' --json
     """
-    from .._search import search, search_rows
+    from ..search import search, search_rows
 
     with _open(lib) as library:
         table = search(library, query, limit=limit or None, param_set=param_set,
                        current_only=not all_versions)
         rows = search_rows(table)
-        # the ID users type: the bare stem where unique, else name@version (as `ls`)
-        for r, label in zip(rows, library.display_ids([r["id"] for r in rows])):
-            r["label"] = label
+        # what a person types, for the table: the bare name where unique, else name@version
+        labels = library.display_ids([r["id"] for r in rows])
     total = int(table.schema.metadata[b"total_matches"])
     if fmt == "json":
         echo_json(rows)
@@ -64,10 +63,10 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
         echo_csv(rows)
         return
     note(f"{total} motion(s) matched" + (f", showing {len(rows)}" if len(rows) < total else ""))
-    echo_table([{"id": r["id"], "motion": r["label"], "score": f"{r['score']:.3f}",
+    echo_table([{"id": r["id"], "motion": label, "score": f"{r['score']:.3f}",
                  "category": r["category"] or "",
                  "matches": _short("; ".join(f"{c}={s}" for c, s in r["matches"].items()), 70)}
-                for r in rows])
+                for r, label in zip(rows, labels)])
 
 
 @main.command("similar")
@@ -92,27 +91,29 @@ def similar_cmd(ref: str, lib: Path, channels: str, limit: int, as_json: bool, g
 
     Example: motionlib similar 02_06 --channels 'Right*' --limit 5 --groups
     """
-    from .._search import similar, structure_groups
+    from ..search import similar, structure_groups
 
     with _open(lib) as library:
         table = similar(library, ref, channels=channels, limit=limit or None)
-        rows = table.to_pylist()
-        for r, label in zip(rows, library.display_ids([r["id"] for r in rows])):
-            r["label"] = label
+        rows = [{k: v for k, v in r.items() if k != "ref"} for r in table.to_pylist()]
+        labels = library.display_ids([r["id"] for r in rows])
+        reference = library.ref(library.resolve(ref))
         clusters = None
         if groups:
-            refs = [library.resolve(ref)] + [r["id"] for r in rows]
+            refs = [reference["id"]] + [r["id"] for r in rows]
             clusters = structure_groups(library, refs, channels=channels, threshold=threshold) \
                 if len(refs) > 1 else []
+            shown = dict(zip(refs, [library.display_ids([reference["id"]])[0], *labels]))
     if as_json:
-        echo_json({"reference": ref, "channels": channels, "results": rows,
+        echo_json({"reference": reference, "channels": channels, "results": rows,
                    **({"groups": clusters} if clusters is not None else {})})
         return
-    echo_table([{"id": r["id"], "motion": r["label"], "distance": f"{r['distance']:.3f}",
+    echo_table([{"id": r["id"], "motion": label, "distance": f"{r['distance']:.3f}",
                  "compared": r["n_compared"], "missing": r["n_missing"],
-                 "category": r["category"] or ""} for r in rows])
+                 "category": r["category"] or ""} for r, label in zip(rows, labels)])
     for g in clusters or []:
-        click.echo(f"group {g['group']} ({len(g['members'])}): {', '.join(g['members'])}")
+        names = ", ".join(shown[m["id"]] for m in g["members"])
+        click.echo(f"group {g['group']} ({len(g['members'])}): {names}")
 
 
 @main.command("report")
@@ -128,7 +129,7 @@ def report_cmd(lib: Path, output: Path | None, as_json: bool, param_set: int | N
 
     Example: motionlib report -o report.html
     """
-    from .._report import report, write_report_html
+    from ..report import report, write_report_html
 
     with _open(lib) as library:
         doc = report(library, param_set=param_set)
@@ -155,7 +156,7 @@ def plot_structure_cmd(ref: str, channel: str, output: Path, lib: Path) -> None:
 
     Example: motionlib plot structure 02_06 --channel LeftForeArm.Xrotation -o fig1.png
     """
-    from ..plots import structure_figure
+    from ..report import structure_figure
 
     with _open(lib) as library:
         info = structure_figure(library, ref, channel, output)
@@ -181,7 +182,7 @@ def plot_variant_cmd(ref: str, channel: str, output: Path, source: str | None, t
 
     Example: motionlib plot variant 02_06 --channel LeftForeArm.Xrotation -o fig2.svg
     """
-    from ..plots import variant_figure
+    from ..report import variant_figure
 
     with _open(lib) as library:
         info = variant_figure(library, ref, channel, output, source=source,

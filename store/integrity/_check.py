@@ -35,8 +35,8 @@ import numpy as np
 
 from analysis import DamagedLibrary, DamagedMotion
 
-from .. import _frames, _migrate
-from .._library import CATALOG, Library, _connect
+from ..library import _frames, _migrate
+from ..library._catalog import CATALOG, Catalog, _connect
 
 Progress = Callable[[int, int], None]
 
@@ -93,14 +93,14 @@ def check(path: str | Path, *, on_progress: Progress | None = None) -> CheckRepo
                      for k in ("search", "matrix", "retrieval")},
             schema={"revision": None, "head": _migrate.quick_head(), "ok": False},
             catalog={"ok": False, "problems": [str(e)], "size": None})
-    lib = Library(path, con, read_only=True)
+    lib = Catalog(path, con, read_only=True)
     try:
         return check_open(lib, on_progress=on_progress)
     finally:
         lib.close()
 
 
-def check_open(lib: Library, *, on_progress: Progress | None = None) -> CheckReport:
+def check_open(lib: Catalog, *, on_progress: Progress | None = None) -> CheckReport:
     """Check an open library (read-only or writer); see the module docstring."""
     cat = _catalog(lib)
     schema = _schema(lib, cat)
@@ -131,7 +131,7 @@ def _problem(cat: dict[str, Any], what: str, e: BaseException) -> None:
     cat["problems"].append(f"{what}: {type(e).__name__}: {first}")
 
 
-def _catalog(lib: Library) -> dict[str, Any]:
+def _catalog(lib: Catalog) -> dict[str, Any]:
     """The catalog file's own checks: size pragma and a full read of every table."""
     cat: dict[str, Any] = {"ok": True, "problems": [], "size": None, "tables": {}}
     con = lib.con
@@ -156,7 +156,7 @@ def _catalog(lib: Library) -> dict[str, Any]:
     return cat
 
 
-def _schema(lib: Library, cat: dict[str, Any]) -> dict[str, Any]:
+def _schema(lib: Catalog, cat: dict[str, Any]) -> dict[str, Any]:
     head = _migrate.quick_head() or _migrate.head()
     try:
         rev = _migrate.quick_current(lib.con)
@@ -169,7 +169,7 @@ def _schema(lib: Library, cat: dict[str, Any]) -> dict[str, Any]:
     return {"revision": rev, "head": head, "ok": rev == head, "has_digests": has_digests}
 
 
-def _motions(lib: Library, damaged: list[dict[str, Any]], unverified: list[int],
+def _motions(lib: Catalog, damaged: list[dict[str, Any]], unverified: list[int],
              has_digests: bool, on_progress: Progress | None) -> int:
     digest_sql = ("(SELECT d.sha256 FROM frame_digests d WHERE d.motion_id = m.id)"
                   if has_digests else "NULL")
@@ -203,7 +203,7 @@ def _motions(lib: Library, damaged: list[dict[str, Any]], unverified: list[int],
     return len(rows)
 
 
-def _orphans(lib: Library) -> list[str]:
+def _orphans(lib: Catalog) -> list[str]:
     directory = _frames.frames_dir(lib.path)
     if not directory.is_dir():
         return []
@@ -213,7 +213,7 @@ def _orphans(lib: Library) -> list[str]:
 
 
 # ------------------------------------------------------------------------- indexes
-def _indexes(lib: Library) -> dict[str, dict[str, str]]:
+def _indexes(lib: Catalog) -> dict[str, dict[str, str]]:
     out = {}
     for key, fn in (("search", _search_index), ("matrix", _matrix), ("retrieval", _retrieval)):
         try:
@@ -224,13 +224,13 @@ def _indexes(lib: Library) -> dict[str, dict[str, str]]:
     return out
 
 
-def _search_fingerprint(lib: Library) -> str:
-    from .._search import _state
+def _search_fingerprint(lib: Catalog) -> str:
+    from ..search._search import _state
 
     return _state(lib.con)["fingerprint"]
 
 
-def _search_index(lib: Library) -> tuple[str, str]:
+def _search_index(lib: Catalog) -> tuple[str, str]:
     """``index/search.duckdb``: its fingerprint, then its rows against ``structures``."""
     path = lib.path / "index" / "search.duckdb"
     if not path.exists():
@@ -261,9 +261,9 @@ def _search_index(lib: Library) -> tuple[str, str]:
     return "fresh", f"{got[0]} rows match the catalog"
 
 
-def _matrix(lib: Library) -> tuple[str, str]:
+def _matrix(lib: Catalog) -> tuple[str, str]:
     """``index/matrix``: per parameter set and channel, the string id of every motion."""
-    from .. import _search_matrix as sm
+    from ..search import _matrix as sm
 
     meta_path = lib.path / "index" / sm.MATRIX_DIR / "meta.json"
     if not meta_path.exists():
@@ -298,9 +298,9 @@ def _matrix(lib: Library) -> tuple[str, str]:
     return "fresh", f"{n} channel columns match the catalog"
 
 
-def _retrieval(lib: Library) -> tuple[str, str]:
+def _retrieval(lib: Catalog) -> tuple[str, str]:
     """``index/effectors.pkl``: fingerprint, then positions and ids against ``effectors``."""
-    from .. import _retrieval as rt
+    from ..simulate import _retrieval as rt
 
     path = rt.index_path(lib.path)
     if not path.exists():

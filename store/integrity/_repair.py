@@ -33,8 +33,8 @@ import numpy as np
 
 from analysis import MotionLibError
 
-from .. import _frames
-from .._library import Library
+from ..library import _frames
+from ..library._catalog import Catalog
 from ._check import CheckReport, check_open
 
 QUARANTINE_DIR = "quarantine"
@@ -72,7 +72,7 @@ class RepairReport:
                 "motions_checked": self.check.motions_checked}
 
 
-def repair(lib: Library, *, on_progress: Callable[[int, int], None] | None = None
+def repair(lib: Catalog, *, on_progress: Callable[[int, int], None] | None = None
            ) -> RepairReport:
     """Check ``lib`` (a writer) and restore or mark every damaged motion; see the module."""
     lib._require_writer()
@@ -109,7 +109,7 @@ class _CannotRestore(Exception):
     """Why one motion cannot be restored (becomes part of its damage note)."""
 
 
-def _restore(lib: Library, mid: int) -> tuple[str, str]:
+def _restore(lib: Catalog, mid: int) -> tuple[str, str]:
     """Re-read motion ``mid`` from its source, prove it bit for bit, store it; returns
     ``(new frames file, source path)``."""
     row = lib.con.execute(
@@ -188,7 +188,7 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _variant_notes(lib: Library, mid: int, name: str) -> list[str]:
+def _variant_notes(lib: Catalog, mid: int, name: str) -> list[str]:
     rows = lib.con.execute(
         "SELECT v.motion_id, m.name, v.kind FROM variants v JOIN motions m ON m.id = v.motion_id "
         "WHERE v.source_motion_id = ? ORDER BY v.motion_id", [mid]).fetchall()
@@ -197,7 +197,7 @@ def _variant_notes(lib: Library, mid: int, name: str) -> list[str]:
             "source's" for vid, vname, kind in rows]
 
 
-def _quarantine(lib: Library, before: set[str]) -> list[str]:
+def _quarantine(lib: Catalog, before: set[str]) -> list[str]:
     """Move frames files the repair left unreferenced into ``quarantine/``."""
     now = {r[0] for r in lib.con.execute("SELECT DISTINCT frames_file FROM motions").fetchall()}
     moved = []
@@ -211,10 +211,12 @@ def _quarantine(lib: Library, before: set[str]) -> list[str]:
     return moved
 
 
-def _rebuild_indexes(lib: Library, report: CheckReport) -> list[str]:
+def _rebuild_indexes(lib: Catalog, report: CheckReport) -> list[str]:
     """Rebuild the indexes check found damaged (derived data: their files are replaced;
     stale ones rebuild themselves on their next use)."""
-    from .. import _retrieval, _search, _search_matrix
+    from ..search import _matrix as _search_matrix
+    from ..search import _search
+    from ..simulate import _retrieval
 
     rebuilt = []
     states = {k: v["state"] for k, v in report.indexes.items()}
