@@ -26,10 +26,10 @@ from click.testing import CliRunner
 
 from analysis import DamagedLibrary, DamagedMotion, NotFound
 from store import Library
-from store.ingest import analyze, ingest
-from store.library._frames import FrameReader, FrameRef, frames_dir
 from store.cli import main
+from store.ingest import analyze, ingest
 from store.integrity import check
+from store.library._frames import FrameReader, FrameRef, frames_dir
 
 
 @pytest.fixture(scope="module")
@@ -319,8 +319,8 @@ def test_damaged_catalog_is_one_clear_line_and_check_reports_it(pristine, tmp_pa
 
 def test_damaged_index_is_reported_and_rebuilt(pristine, tmp_path):
     lib_dir = _copy(pristine, tmp_path / "i")
+    from store.search import search
     from store.simulate._retrieval import open_index
-    from store._search import search
 
     with Library.open(lib_dir) as lib:
         before = search(lib, 'Hips.Xrotation ~ "U"').column("id").to_pylist()
