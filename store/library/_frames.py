@@ -51,6 +51,8 @@ import pyarrow.parquet as pq
 
 from analysis import DamagedMotion
 
+from ._checkpoint import checkpoint
+
 FRAMES_DIR = "frames"
 TMP_PREFIX = ".tmp-"
 
@@ -214,6 +216,7 @@ def write_batch(lib_path: Path, tables: Sequence[pa.Table]) -> str:
         os.close(fd)
     os.replace(tmp, directory / name)
     _fsync_dir(directory)
+    checkpoint("frames-written")
     return name
 
 

@@ -158,13 +158,16 @@ PREDICTORS: dict[str, tuple[str, str, str, str]] = {
     "blend": ("blend_rms_deg", "blend_final_deg", "blend_path_cm", "blend_end_cm"),
 }
 METRICS = ("rms_deg", "final_deg", "path_cm", "end_cm")
+#: Decimals the winner is decided on (the precision the tables print).
+WINNER_DIGITS = {"rms_deg": 2, "final_deg": 2, "path_cm": 1, "end_cm": 1}
 
 
 def paired_summary(rows: list[dict]) -> dict[str, Any]:
     """Means of every predictor's errors over the rows all four simulated, and the winner per metric.
 
-    A tie (equal means, e.g. blend falling back to nearest + MoM on every row) names
-    every tied predictor, joined by ``=``.
+    The winner is decided on the means rounded to the tables' precision (0.01 deg,
+    0.1 cm): a difference below it (two hand errors of a few micrometres) is a tie, and
+    tied predictors are named together, joined by ``=``.
     """
     paired = [r for r in rows if all(r.get(k) is not None for keys in PREDICTORS.values() for k in keys)]
     means = {p: {m: (float(np.mean([r[k] for r in paired])) if paired else None)
@@ -174,8 +177,9 @@ def paired_summary(rows: list[dict]) -> dict[str, Any]:
         if not paired:
             winner[m] = None
             continue
-        best = min(means[p][m] for p in PREDICTORS)
-        winner[m] = "=".join(p for p in PREDICTORS if means[p][m] <= best + 1e-9 * max(1.0, abs(best)))
+        digits = WINNER_DIGITS[m]
+        best = min(round(means[p][m], digits) for p in PREDICTORS)
+        winner[m] = "=".join(p for p in PREDICTORS if round(means[p][m], digits) == best)
     return {"n": len(paired), "rows": [{"id": r["id"], "name": r["name"]} for r in paired], "means": means, "winner": winner,
             "blend_used": sum(bool(r.get("blend_used")) for r in paired)}
 
@@ -223,7 +227,7 @@ def _put(row: dict[str, Any], predictor: str, e: Errors | None) -> None:
 
 def validate(lib: Any, where: str | None = None, *, effector: str | None = None, top: int | None = None,
              stature: float | None = None, mom_options: dict | None = None,
-             blend: int = DEFAULT_BLEND_K) -> dict[str, Any]:
+             blend: int = DEFAULT_BLEND_K, blend_scope: str = "motion") -> dict[str, Any]:
     """Leave-one-out validation over the motions matching ``where``.
 
     Parameters
@@ -238,6 +242,8 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         group, so a hidden motion goes without a prediction only when MoM refuses all).
     blend : int
         K of blend + MoM.
+    blend_scope : {"motion", "channel"}
+        Which samples share the structure (:func:`store.simulate._blend.blend_and_adapt`).
 
     Returns
     -------
@@ -288,15 +294,20 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             base_b, row["baseline_ik_error"] = None, str(e)
         pred = blended = None
         try:
-            chosen, source, result, _tw, attempts = adapt_first_feasible(lib, cands, target, mom_options)
+            chosen, source, result, _tw, attempts = adapt_first_feasible(lib, cands, target, mom_options,
+                                                                         fixed_root_fallback=True)
             frame = sample_frame if chosen.motion_id == nearest.motion_id else task_frame(source)
             pred = compare(result.motion, effector_path_task_m(result.motion, chosen.joint, frame),
                            real, real_path)
             row.update(predicted_from=lib.ref(chosen.motion_id), mode=result.report.get("mode"),
                        mom_mode=result.report.get("mode"), hand_error_m=result.report.get("hand_error_m"),
                        mom_attempts=len(attempts))
+            # the blended motion gets the kinematic base the sample was adapted with
+            opts = {**(mom_options or {}), **({"mode": attempts[-1].requested_mode}
+                                              if attempts[-1].requested_mode else {})}
             b = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
-                                allowed=group_ids, exclude=[mid], mom_options=mom_options)
+                                allowed=group_ids, exclude=[mid], mom_options=opts,
+                                scope=blend_scope)
             row.update(blend_used=b.used, blend_reason=b.reason, blend=b.as_dict())
             if b.used:
                 blended = compare(b.motion, effector_path_task_m(b.motion, chosen.joint, task_frame(b.blended)),
@@ -309,7 +320,8 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             row.update(predicted_from=None, mode=None, mom_mode=None, mom_error=str(e), blend_used=False,
                        blend_reason="no candidate could be adapted by MoM",
                        mom_failures=[{"id": a.id, "name": a.name, "kind": failure_kind(a.reason), "reason": a.reason,
-                                      "shortfall_m": a.shortfall_m} for a in e.attempts])
+                                      "shortfall_m": a.shortfall_m, "requested_mode": a.requested_mode}
+                                     for a in e.attempts])
             short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
             row["mom_shortfall_cm"] = 100.0 * min(short) if short else None
         _put(row, "mom", pred)
