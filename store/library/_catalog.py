@@ -531,9 +531,13 @@ class Catalog:
     def load_motion(self, ref: str | int) -> Motion:
         """The stored motion (frames from Parquet, skeleton and metadata from the catalog)."""
         mid = self.resolve(ref)
-        r = dict(zip(_MOTION_COLUMNS, self.con.execute(
-            f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?", [mid]).fetchone()))
-        times, values = self.frames.read(self.frame_ref(mid))
+        cols = ", ".join(f"m.{c}" for c in _MOTION_COLUMNS)
+        row = self.con.execute(  # the digest in the same statement (one statement ~ 1 ms)
+            f"SELECT {cols}, d.sha256 FROM motions m LEFT JOIN frame_digests d "
+            "ON d.motion_id = m.id WHERE m.id = ?", [mid]).fetchone()
+        r = dict(zip(_MOTION_COLUMNS, row[:-1]))
+        times, values = self.frames.read(_frames.FrameRef(
+            mid, r["name"], r["frames_file"], int(r["frames_row_group"]), row[-1]))
         return self._motion(mid, r, times, values)
 
     def _motion(self, mid: int, r: dict[str, Any], times: np.ndarray, values: Any) -> Motion:

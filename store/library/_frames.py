@@ -96,16 +96,15 @@ def _decode(k: np.ndarray, decimals: int) -> np.ndarray:
     return out
 
 
-#: Layout of the digest's input (documented in docs/integrity.md): shape header
-#: ``(n_frames, n_channels)`` as two little-endian int64, then the time row and every
-#: channel's samples, channel by channel, as little-endian float64.  SHA-256 rather than
-#: BLAKE2b: with the SHA extensions of current x86 and ARM CPUs it hashes at 1.65 GB/s
-#: here against BLAKE2b's 0.79 GB/s, and the digest is paid on every read.
-DIGEST_ALGORITHM = "sha256"
-
-
 def _digest_of_rows(rows: np.ndarray) -> str:
-    """Digest of the stacked rows ``[times, channel 0, ..., channel C-1]`` (C+1, n_frames)."""
+    """Digest of the stacked rows ``[times, channel 0, ..., channel C-1]`` (C+1, n_frames).
+
+    The layout (docs/integrity.md): shape header ``(n_frames, n_channels)`` as two
+    little-endian int64, then the time row and every channel's samples, channel by
+    channel, as little-endian float64: the array the reader assembles anyway.  SHA-256
+    rather than BLAKE2b: with the SHA extensions of current x86 and ARM CPUs it hashes at
+    1.65 GB/s here against BLAKE2b's 0.79 GB/s, and the digest is paid on every read.
+    """
     n_rows, n_frames = rows.shape
     h = hashlib.sha256(np.array([n_frames, n_rows - 1], dtype="<i8").tobytes())
     h.update(np.ascontiguousarray(rows, dtype="<f8"))

@@ -631,13 +631,18 @@ class MatrixPlan(BooleanPlan):
         return out
 
 
-_DICTS: dict[str, tuple] = {}
+_DICTS: dict[tuple[int, str], tuple] = {}
 
 
 def dictionary_lookup(con: Any, fingerprint: str):
     """A function ``(name_ids, string_ids) -> ({id: name}, {id: string})`` over the
-    dictionaries, loaded once per process and fingerprint (one statement less per search)."""
-    d = _DICTS.get(fingerprint)
+    dictionaries, loaded once per connection and fingerprint (one statement less per
+    search).  Keyed by the connection too: two libraries can have the same fingerprint
+    (the same files ingested in another order) but other dictionary ids."""
+    key = (id(con), fingerprint)
+    hit = _DICTS.get(key)
+    # the entry keeps its connection object alive, so its id cannot be reused meanwhile
+    d = hit[1] if hit is not None and hit[0] is con else None
     if d is None:
         cur = con.cursor()
         try:
@@ -651,7 +656,7 @@ def dictionary_lookup(con: Any, fingerprint: str):
         d = (names, t.column("string").combine_chunks(), where)
         if len(_DICTS) > 4:
             _DICTS.clear()
-        _DICTS[fingerprint] = d
+        _DICTS[key] = (con, d)
     names, strings, where = d
 
     def lookup(nids: list[int], sids: list[int]) -> tuple[dict, dict]:
