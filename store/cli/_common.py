@@ -38,6 +38,15 @@ class _Command(click.Command):
             return super().invoke(ctx)
         except MotionLibError as e:
             raise click.ClickException(cli_message(e, self)) from e
+        except duckdb.Error as e:
+            # DuckDB verifies a checksum per storage block when it reads it: a damaged
+            # catalog file can surface in any query, long after the library opened
+            text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            if "corrupt" not in text.lower() and "checksum" not in text.lower():
+                raise
+            raise click.ClickException(
+                f"the library catalog is damaged ({text}); run `motionlib check` for a full "
+                "report; the catalog must be restored from a backup") from e
 
 
 class _Group(click.Group):
@@ -51,15 +60,6 @@ class _Group(click.Group):
             return super().invoke(ctx)
         except MotionLibError as e:  # raised by the group itself, not by a command
             raise click.ClickException(str(e)) from e
-        except duckdb.Error as e:
-            # DuckDB verifies a checksum per storage block when it reads it: a damaged
-            # catalog file can surface in any query, long after the library opened
-            text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
-            if "corrupt" not in text.lower() and "checksum" not in text.lower():
-                raise
-            raise click.ClickException(
-                f"the library catalog is damaged ({text}); run `motionlib check` for a full "
-                "report; the catalog must be restored from a backup") from e
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})
