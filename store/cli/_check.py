@@ -7,8 +7,8 @@ from pathlib import Path
 
 import click
 
-from ._common import echo_json, lib_option, main, note
-from ._library import _open, _Progress
+from ._common import echo_json, lib_option, main, note, open_library
+from ._library import _Progress
 
 
 def _problems(report) -> list[str]:
@@ -91,7 +91,7 @@ def repair_cmd(lib: Path, as_json: bool) -> None:
             bar.append(_Progress(total, "motion"))
         bar[0](done)
 
-    with _open(lib) as library:
+    with open_library(lib) as library:
         try:
             report = library.repair(on_progress=on_progress)
         finally:

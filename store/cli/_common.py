@@ -142,6 +142,9 @@ def open_library(lib: Path, *, read_only: bool = False, write_if_possible: bool 
         note(f"applied migrations {', '.join(library.migrated)} to {library.path}")
     if library.removed_orphans:
         note(f"removed {len(library.removed_orphans)} frames file(s) left by an interrupted run")
+    if library.backfilled:
+        note(f"recorded the frames digests of {library.backfilled} motion(s) stored before "
+             "digests existed (docs/integrity.md)")
     return library
 
 

@@ -188,9 +188,9 @@ class Catalog:
                     # Migrating needs the write lock: do it, then reopen read-only.
                     lib.close()
                     with cls.open(path, migrate=True) as writer:
-                        migrated = writer.migrated
+                        migrated, backfilled = writer.migrated, writer.backfilled
                     lib = cls(path, _connect(catalog, True), True)
-                    lib.migrated = migrated
+                    lib.migrated, lib.backfilled = migrated, backfilled
                 else:
                     lib.migrated = _migrate.upgrade(lib.engine)
             if not read_only and (at_head or _migrate.current(lib.engine) == _migrate.head()):
