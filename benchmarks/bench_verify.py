@@ -14,9 +14,12 @@ each repeat (so that a change of the machine's load hits both alike):
 
 "verified" is the default reader (Parquet page CRC-32 checks and the SHA-256 digest of the
 decoded frames); "unverified" is ``FrameReader(verify=False)``, which exists for this
-comparison only.  Printed: best and median of N repeats, motions/s, MB of decoded float64
-per second, the cost in per cent, and the load average (the 2 cores are shared with other
-work: compare the two columns of one run, not runs).  Goal: <= 10 % on export and analyze.
+comparison only.  Printed: best and median of N repeats of the process's CPU time and of
+the wall-clock time, motions/s, MB of decoded float64 per second (both from the best CPU
+time), the cost in per cent, and the load average.  On a machine shared with other work
+the CPU time is the figure to compare (wall-clock time then measures mostly the other
+processes); compare the two modes of one run, not runs.  Goal: <= 10 % on export and
+analyze.
 """
 
 from __future__ import annotations
@@ -45,10 +48,11 @@ def _reader(lib: Library, verify: bool) -> None:
     lib.frames = FrameReader(lib.path, verify=verify)
 
 
-def _time(fn: Callable[[], None]) -> float:
-    t0 = time.perf_counter()
+def _time(fn: Callable[[], None]) -> tuple[float, float]:
+    """Wall-clock and CPU seconds of this process (everything runs in it: jobs=1)."""
+    w0, c0 = time.perf_counter(), time.process_time()
     fn()
-    return time.perf_counter() - t0
+    return time.perf_counter() - w0, time.process_time() - c0
 
 
 def main() -> None:
@@ -99,7 +103,8 @@ def main() -> None:
                 return run
 
             tasks = {"read": lambda v: read, "export": lambda v: export, "analyze": analyse}
-            times: dict[str, dict[bool, list[float]]] = {k: {True: [], False: []} for k in tasks}
+            times: dict[str, dict[bool, list[tuple[float, float]]]] = {
+                k: {True: [], False: []} for k in tasks}
             loads = []
             for rep in range(args.repeats):
                 for name, make in tasks.items():
@@ -111,19 +116,28 @@ def main() -> None:
             _reader(lib, True)
         print("load average (1, 5, 15 min) at the end of each repeat: "
               + "; ".join(", ".join(f"{v:.2f}" for v in la) for la in loads))
-        print(f"{'task':8} {'mode':10} {'best s':>8} {'median s':>9} {'motions/s':>10} "
-              f"{'MB/s':>7} {'cost best':>10} {'cost median':>12}")
+        print(f"{'task':8} {'mode':10} {'cpu best':>9} {'cpu med':>8} {'wall best':>10} "
+              f"{'wall med':>9} {'motions/s':>10} {'MB/s':>7} {'cost cpu best':>14} "
+              f"{'cpu med':>8} {'wall best':>10}")
         for name, by in times.items():
-            base_best, base_med = min(by[False]), statistics.median(by[False])
+            base = _stats(by[False])
             for verify in (False, True):
-                best, med = min(by[verify]), statistics.median(by[verify])
-                cost = "" if not verify else f"{100 * (best / base_best - 1):+.1f} %"
-                cost_m = "" if not verify else f"{100 * (med / base_med - 1):+.1f} %"
-                print(f"{name:8} {'verified' if verify else 'unverified':10} {best:8.3f} "
-                      f"{med:9.3f} {len(ids) / best:10.1f} {nbytes / 1e6 / best:7.1f} "
-                      f"{cost:>10} {cost_m:>12}")
+                st = _stats(by[verify])
+                # cost: cpu best, cpu median, wall best against the unverified run
+                cost = ("" if not verify else
+                        "".join(f"{100 * (a / b - 1):+.1f} %".rjust(w)
+                                for a, b, w in zip(st, base, (14, 9, 11))))
+                print(f"{name:8} {'verified' if verify else 'unverified':10} {st[0]:9.3f} "
+                      f"{st[1]:8.3f} {st[2]:10.3f} {st[3]:9.3f} {len(ids) / st[0]:10.1f} "
+                      f"{nbytes / 1e6 / st[0]:7.1f} {cost}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _stats(runs: list[tuple[float, float]]) -> tuple[float, float, float, float]:
+    """``(cpu best, cpu median, wall best, wall median)``."""
+    wall, cpu = [r[0] for r in runs], [r[1] for r in runs]
+    return min(cpu), statistics.median(cpu), min(wall), statistics.median(wall)
 
 
 if __name__ == "__main__":

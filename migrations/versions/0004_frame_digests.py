@@ -4,7 +4,7 @@ Revision ID: 0004
 Revises: 0003
 Create Date: 2026-12-18
 
-``frame_digests`` holds the SHA-256 of each motion's decoded frames (layout in
+``frame_digests`` holds the digest (``blake3:<hex>``) of each motion's decoded frames (layout in
 docs/integrity.md), written in the same transaction as the motion; every read of the
 frames checks it.  ``damaged_motions`` lists motions whose frames failed their checks and
 could not be restored (``motionlib repair``): they stay in the catalog, out of query
@@ -29,7 +29,7 @@ def upgrade() -> None:
     op.create_table(
         "frame_digests",
         sa.Column("motion_id", sa.BigInteger, primary_key=True, autoincrement=False),
-        sa.Column("sha256", sa.String, nullable=False),
+        sa.Column("digest", sa.String, nullable=False),
     )
     op.create_table(
         "damaged_motions",

@@ -783,7 +783,7 @@ def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFA
     # frames would fail their digest; ``check`` and ``repair`` report it
     tasks = [(*r[:7], [tuple(c) for c in r[7]]) for r in lib.con.execute(
         """
-        SELECT m.id, m.name, m.frames_file, m.frames_row_group, d.sha256, m.fps, m.unit_m,
+        SELECT m.id, m.name, m.frames_file, m.frames_row_group, d.digest, m.fps, m.unit_m,
                list([n.name, n.joint, n.kind, n.axis] ORDER BY c.idx)
         FROM motions m JOIN channels c ON c.motion_id = m.id JOIN channel_names n ON n.id = c.name_id
         LEFT JOIN frame_digests d ON d.motion_id = m.id

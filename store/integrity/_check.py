@@ -171,7 +171,7 @@ def _schema(lib: Catalog, cat: dict[str, Any]) -> dict[str, Any]:
 
 def _motions(lib: Catalog, damaged: list[dict[str, Any]], unverified: list[int],
              has_digests: bool, on_progress: Progress | None) -> int:
-    digest_sql = ("(SELECT d.sha256 FROM frame_digests d WHERE d.motion_id = m.id)"
+    digest_sql = ("(SELECT d.digest FROM frame_digests d WHERE d.motion_id = m.id)"
                   if has_digests else "NULL")
     marked_sql = ("m.id IN (SELECT motion_id FROM damaged_motions)" if has_digests else "false")
     rows = lib.con.execute(

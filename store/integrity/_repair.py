@@ -114,7 +114,7 @@ def _restore(lib: Catalog, mid: int) -> tuple[str, str]:
     ``(new frames file, source path)``."""
     row = lib.con.execute(
         "SELECT m.name, m.origin, m.source_path, m.content_hash, m.first_frame, m.fps, "
-        "m.file_fps, m.frames_file, d.sha256, v.source_motion_id, v.kind FROM motions m "
+        "m.file_fps, m.frames_file, d.digest, v.source_motion_id, v.kind FROM motions m "
         "LEFT JOIN frame_digests d ON d.motion_id = m.id "
         "LEFT JOIN variants v ON v.motion_id = m.id WHERE m.id = ?", [mid]).fetchone()
     name, origin, source, content_hash, first_frame, fps, file_fps, old_file, digest, \

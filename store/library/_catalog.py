@@ -276,7 +276,7 @@ class Catalog:
     def frame_ref(self, motion_id: int) -> _frames.FrameRef:
         """Where motion ``motion_id``'s frames are and the digest they must match."""
         row = self.con.execute(
-            "SELECT m.name, m.frames_file, m.frames_row_group, d.sha256 FROM motions m "
+            "SELECT m.name, m.frames_file, m.frames_row_group, d.digest FROM motions m "
             "LEFT JOIN frame_digests d ON d.motion_id = m.id WHERE m.id = ?",
             [int(motion_id)]).fetchone()
         if row is None:
@@ -533,7 +533,7 @@ class Catalog:
         mid = self.resolve(ref)
         cols = ", ".join(f"m.{c}" for c in _MOTION_COLUMNS)
         row = self.con.execute(  # the digest in the same statement (one statement ~ 1 ms)
-            f"SELECT {cols}, d.sha256 FROM motions m LEFT JOIN frame_digests d "
+            f"SELECT {cols}, d.digest FROM motions m LEFT JOIN frame_digests d "
             "ON d.motion_id = m.id WHERE m.id = ?", [mid]).fetchone()
         r = dict(zip(_MOTION_COLUMNS, row[:-1]))
         times, values = self.frames.read(_frames.FrameRef(

@@ -26,7 +26,7 @@ unreferenced file that :func:`remove_orphans` deletes the next time a writer ope
 library.
 
 Integrity (docs/integrity.md): every page carries a Parquet CRC-32 page checksum,
-verified on each read, and each motion's decoded frames have a SHA-256 digest
+verified on each read, and each motion's decoded frames have a BLAKE3 digest
 (:func:`frames_digest`) that the catalog records at commit time.  :meth:`FrameReader.read`
 is the one place frames are decoded, so every reader (export, analyze, retarget, simulate,
 validate, vary, the report, the web server) gets both checks: a missing or unreadable file,
@@ -36,7 +36,6 @@ the library, the motion, the file and what to do.
 
 from __future__ import annotations
 
-import hashlib
 import os
 import uuid
 from collections import OrderedDict
@@ -45,6 +44,7 @@ from dataclasses import dataclass
 from itertools import pairwise
 from pathlib import Path
 
+import blake3
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
@@ -96,23 +96,29 @@ def _decode(k: np.ndarray, decimals: int) -> np.ndarray:
     return out
 
 
+#: Prefix of the digests this version writes and reads (see :func:`_digest_of_rows`).
+DIGEST_PREFIX = "blake3:"
+
+
 def _digest_of_rows(rows: np.ndarray) -> str:
     """Digest of the stacked rows ``[times, channel 0, ..., channel C-1]`` (C+1, n_frames).
 
     The layout (docs/integrity.md): shape header ``(n_frames, n_channels)`` as two
     little-endian int64, then the time row and every channel's samples, channel by
-    channel, as little-endian float64: the array the reader assembles anyway.  SHA-256
-    rather than BLAKE2b: with the SHA extensions of current x86 and ARM CPUs it hashes at
-    1.65 GB/s here against BLAKE2b's 0.79 GB/s, and the digest is paid on every read.
+    channel, as little-endian float64: the array the reader assembles anyway.  BLAKE3, a
+    cryptographic hash with SIMD: 3.3 GB/s on one core here, against 1.65 GB/s for
+    SHA-256 (with the SHA extensions) and 0.79 GB/s for BLAKE2b; the digest is paid on
+    every read.  The ``blake3:`` prefix names the algorithm, so another one can be added
+    without a migration.
     """
     n_rows, n_frames = rows.shape
-    h = hashlib.sha256(np.array([n_frames, n_rows - 1], dtype="<i8").tobytes())
-    h.update(np.ascontiguousarray(rows, dtype="<f8"))
-    return h.hexdigest()
+    h = blake3.blake3(np.array([n_frames, n_rows - 1], dtype="<i8").tobytes(), max_threads=1)
+    h.update(memoryview(np.ascontiguousarray(rows, dtype="<f8")).cast("B"))
+    return DIGEST_PREFIX + h.hexdigest()
 
 
 def frames_digest(times: np.ndarray, values: np.ndarray) -> str:
-    """Content digest (hex SHA-256) of a motion's frames, as stored in the catalog.
+    """Content digest (``blake3:<hex>``) of a motion's frames, as stored in the catalog.
 
     Parameters
     ----------

@@ -235,7 +235,8 @@ class FrameDigestRow(Base):
     __tablename__ = "frame_digests"
 
     motion_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=False)
-    sha256: Mapped[str] = mapped_column(String, nullable=False)
+    #: ``"blake3:<hex>"`` (docs/integrity.md); the prefix names the algorithm.
+    digest: Mapped[str] = mapped_column(String, nullable=False)
 
 
 class DamagedMotionRow(Base):

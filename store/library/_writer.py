@@ -292,7 +292,7 @@ def commit_batch(lib: Catalog, batch: Sequence[PreparedMotion]) -> list[int]:
             })
         _insert(con, "effectors", eff)
         _insert(con, "frame_digests", {"motion_id": pa.array(mids, pa.int64()),
-                                       "sha256": pa.array(digests, pa.string())})
+                                       "digest": pa.array(digests, pa.string())})
         var["created_at"] = pa.array(var["created_at"], ts)
         _insert(con, "variants", var)
         for old, new in superseded:

@@ -30,7 +30,7 @@ def _check_consistent(lib: Library) -> int:
     con = lib.con
     motions = con.execute("SELECT id, n_channels, n_frames, frames_file, frames_row_group "
                           "FROM motions").fetchall()
-    digests = dict(con.execute("SELECT motion_id, sha256 FROM frame_digests").fetchall())
+    digests = dict(con.execute("SELECT motion_id, digest FROM frame_digests").fetchall())
     assert set(digests) == {m[0] for m in motions}, "a motion without its frames digest"
     pid = lib.current_param_set()[0]
     per = dict(con.execute("SELECT motion_id, count(*) FROM channels GROUP BY 1").fetchall())

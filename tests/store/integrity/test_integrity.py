@@ -340,14 +340,14 @@ def test_damaged_index_is_reported_and_rebuilt(pristine, tmp_path):
 
 def test_frames_files_carry_page_checksums_and_digests_are_the_documented_layout(
         pristine, tmp_path):
-    import hashlib
+    import blake3
 
     with Library.open(pristine / "lib", read_only=True) as lib:
         ref = lib.frame_ref(lib.resolve("02_03"))
         t, v = lib.frames.read(ref)
     layout = np.vstack([t, v.T]).astype("<f8")
-    h = hashlib.sha256(np.array([v.shape[0], v.shape[1]], "<i8").tobytes() + layout.tobytes())
-    assert h.hexdigest() == ref.digest
+    h = blake3.blake3(np.array([v.shape[0], v.shape[1]], "<i8").tobytes() + layout.tobytes())
+    assert "blake3:" + h.hexdigest() == ref.digest
     # pyarrow verifies only the checksums a writer wrote: one flipped bit in the middle of
     # this motion's integer samples fails the checked read, not the unchecked one
     path = tmp_path / ref.file
