@@ -5,6 +5,10 @@
   (re-analyse a stored library under new SMSR thresholds).
 * ``_analyse``: SMSR of one motion (rotation and translation thresholds, T-pose
   skipping) and the ``structure`` report of one file.
+* ``_prepare``: the per-file half, what a worker does to a chunk of files (parse,
+  analyse, effectors, the chunk's frames file, the catalog rows it sends back).
+* ``_cluster``: the same work on a Dask distributed cluster (``cluster=`` of
+  :func:`ingest` and :func:`analyze`; docs/cluster.md).
 * ``_add``: storing one motion or one derived variant outside a bulk ingest.
 """
 
@@ -16,6 +20,7 @@ from ._analyse import (
     structure_of_file,
     structure_report,
 )
+from ._cluster import ClusterError
 from ._ingest import (
     HAND_ROLES,
     IngestOptions,
@@ -32,6 +37,7 @@ from ._ingest import (
 
 __all__ = [
     "HAND_ROLES",
+    "ClusterError",
     "IngestOptions",
     "IngestResult",
     "PreparedMotion",

@@ -178,7 +178,7 @@ def _motions(lib: Catalog, damaged: list[dict[str, Any]], unverified: list[int],
         f"SELECT m.id, m.name, m.frames_file, m.frames_row_group, {digest_sql}, m.n_frames, "
         f"m.n_channels, {marked_sql} FROM motions m "
         "ORDER BY m.frames_file, m.frames_row_group").fetchall()
-    reader = _frames.FrameReader(lib.path)
+    reader = _frames.FrameReader(lib.frames_store, library=lib.path)
     try:
         for i, (mid, name, file, rg, digest, n_frames, n_channels, marked) in enumerate(rows):
             ref = _frames.FrameRef(int(mid), name, file, int(rg), digest)
@@ -194,7 +194,7 @@ def _motions(lib: Catalog, damaged: list[dict[str, Any]], unverified: list[int],
                 problem = e.problem
             if problem is not None:
                 damaged.append({"id": int(mid), "name": name,
-                                "file": str(_frames.frames_dir(lib.path) / file),
+                                "file": lib.frames_store.location(file),
                                 "problem": problem, "marked": bool(marked)})
             if on_progress is not None:
                 on_progress(i + 1, len(rows))
@@ -204,12 +204,9 @@ def _motions(lib: Catalog, damaged: list[dict[str, Any]], unverified: list[int],
 
 
 def _orphans(lib: Catalog) -> list[str]:
-    directory = _frames.frames_dir(lib.path)
-    if not directory.is_dir():
-        return []
     referenced = {r[0] for r in lib.con.execute("SELECT DISTINCT frames_file FROM motions").fetchall()}
-    return sorted(p.name for p in directory.iterdir()
-                  if p.name.endswith(".parquet") and p.name not in referenced)
+    return sorted(n for n in lib.frames_store.names()
+                  if n.endswith(".parquet") and n not in referenced)
 
 
 # ------------------------------------------------------------------------- indexes

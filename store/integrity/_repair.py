@@ -22,7 +22,6 @@ deleted as an orphan by the next writer).  Damaged indexes are rebuilt.
 from __future__ import annotations
 
 import hashlib
-import os
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, replace
@@ -92,7 +91,7 @@ def repair(lib: Catalog, *, on_progress: Callable[[int, int], None] | None = Non
                                  "problem": f"{d['problem']}; not restored: {e}"})
         else:
             restored.append({"id": d["id"], "name": d["name"],
-                             "file": str(_frames.frames_dir(lib.path) / new_file),
+                             "file": lib.frames_store.location(new_file),
                              "source": source})
         notes.extend(_variant_notes(lib, d["id"], d["name"]))
     if unrestorable:
@@ -137,7 +136,7 @@ def _restore(lib: Catalog, mid: int) -> tuple[str, str]:
     if _frames.frames_digest(times, values) != digest:
         raise _CannotRestore(f"re-reading {source} does not reproduce the stored frames bit "
                              "for bit (the reader changed since the ingest?)")
-    new_file = _frames.write_batch(lib.path, [_frames.motion_table(mid, times, values)])
+    new_file = _frames.write_batch(lib.frames_store, [_frames.motion_table(mid, times, values)])
     try:
         # the new file decodes, page checksums and digest included, before it is referenced
         lib.frames.read(_frames.FrameRef(mid, name, new_file, 0, digest))
@@ -151,7 +150,7 @@ def _restore(lib: Catalog, mid: int) -> tuple[str, str]:
             lib.con.execute("ROLLBACK")
             raise
     except BaseException:
-        (_frames.frames_dir(lib.path) / new_file).unlink(missing_ok=True)
+        lib.frames_store.delete(new_file)
         raise
     finally:
         lib.bump_generation()
@@ -198,16 +197,22 @@ def _variant_notes(lib: Catalog, mid: int, name: str) -> list[str]:
 
 
 def _quarantine(lib: Catalog, before: set[str]) -> list[str]:
-    """Move frames files the repair left unreferenced into ``quarantine/``."""
+    """Move frames files the repair left unreferenced into ``<lib>/quarantine/`` (on S3:
+    ``<prefix>/quarantine/``, which the orphan sweep does not list)."""
     now = {r[0] for r in lib.con.execute("SELECT DISTINCT frames_file FROM motions").fetchall()}
+    store = lib.frames_store
+    present = set(store.names())
     moved = []
-    for name in sorted(before - now):
-        src = _frames.frames_dir(lib.path) / name
-        if src.exists():
-            dst = lib.path / QUARANTINE_DIR
-            dst.mkdir(exist_ok=True)
-            os.replace(src, dst / name)
-            moved.append(str(dst / name))
+    for name in sorted((before - now) & present):
+        if store.is_s3:
+            fs, base = store.filesystem()
+            fs.move(f"{base}/{name}", f"{base}/{QUARANTINE_DIR}/{name}")
+            moved.append(f"{store.uri}/{QUARANTINE_DIR}/{name}")
+            continue
+        dst = lib.path / QUARANTINE_DIR
+        dst.mkdir(exist_ok=True)
+        shutil.move(store.local_dir / name, dst / name)
+        moved.append(str(dst / name))
     return moved
 
 
