@@ -8,7 +8,7 @@
 
 from ._plots import plot_structure, plot_variant, structure_figure, variant_figure
 from ._plots_retarget import draw_retarget_figure, retarget_figure, six_targets
-from ._report import Report, render_report_html, report, write_report_html
+from ._report import Report, render_report_html, report, report_figures, write_report_html
 
 __all__ = [
     "Report",
@@ -17,6 +17,7 @@ __all__ = [
     "plot_variant",
     "render_report_html",
     "report",
+    "report_figures",
     "retarget_figure",
     "six_targets",
     "structure_figure",
