@@ -480,7 +480,7 @@ def _init_analyze(frames: FramesStore, params: SMSRParams, pos_m: float) -> None
     _STATE["pos_m"] = pos_m
 
 
-def _analyze_one(task: tuple) -> tuple[int, Any]:
+def _analyze_one(task: tuple) -> tuple[int, Any, Any]:
     return analyze_one(task, _STATE["reader"], _STATE["params"], _STATE["pos_m"])
 
 
@@ -492,7 +492,11 @@ def analyze(lib: Catalog, params: SMSRParams, *, eps_dx_position_m: float = DEFA
     Resumes an interrupted run with the same thresholds; otherwise makes a new set,
     which becomes the current one when complete.  ``cluster`` as for :func:`ingest`
     (the workers read the frames from the library's frames store).  Returns
-    ``{"param_set", "analysed", "resumed", "seconds"}``.
+    ``{"param_set", "analysed", "resumed", "seconds", "damaged"}``: a motion whose frames
+    fail their checks is listed in ``damaged`` (``{"id", "name", "file", "problem",
+    "error"}``) and the set stays incomplete (the other motions are analysed and
+    committed); after ``motionlib repair``, the same command finishes it.  Motions
+    ``repair`` marked damaged are left out (docs/integrity.md).
     """
     if cluster is not None:
         from ._cluster import connect
@@ -518,12 +522,16 @@ def _analyze(lib: Catalog, params: SMSRParams, eps_dx_position_m: float, jobs: i
     pid = int(row[0]) if resumed else lib.create_param_set(
         params, eps_dx_position_m=eps_dx_position_m, complete=False,
         note="motionlib analyze")
-    tasks = [(r[0], r[1], r[2], r[3], r[4], r[5], [tuple(c) for c in r[6]]) for r in lib.con.execute(
+    # a motion marked damaged (its frames could not be restored) is not analysed: its
+    # frames would fail their digest; ``check`` and ``repair`` report it
+    tasks = [(*r[:7], [tuple(c) for c in r[7]]) for r in lib.con.execute(
         """
-        SELECT m.id, m.name, m.frames_file, m.frames_row_group, m.fps, m.unit_m,
+        SELECT m.id, m.name, m.frames_file, m.frames_row_group, d.digest, m.fps, m.unit_m,
                list([n.name, n.joint, n.kind, n.axis] ORDER BY c.idx)
         FROM motions m JOIN channels c ON c.motion_id = m.id JOIN channel_names n ON n.id = c.name_id
+        LEFT JOIN frame_digests d ON d.motion_id = m.id
         WHERE NOT EXISTS (SELECT 1 FROM structures s WHERE s.param_set_id = ? AND s.motion_id = m.id)
+          AND NOT EXISTS (SELECT 1 FROM damaged_motions x WHERE x.motion_id = m.id)
         GROUP BY ALL ORDER BY m.frames_file, m.frames_row_group
         """, [pid]).fetchall()]
     if client is not None:
@@ -536,7 +544,12 @@ def _analyze(lib: Catalog, params: SMSRParams, eps_dx_position_m: float, jobs: i
                            (lib.frames_store, params, eps_dx_position_m))
     pending: list[tuple[int, Any]] = []
     done = 0
-    for mid, structure in results:
+    damaged: list[dict[str, Any]] = []
+    for mid, structure, error in results:
+        if error is not None:
+            damaged.append({"id": mid, "name": error.name, "file": error.file,
+                            "problem": error.problem, "error": str(error)})
+            continue
         pending.append((mid, structure))
         done += 1
         if len(pending) >= batch_motions:
@@ -545,6 +558,8 @@ def _analyze(lib: Catalog, params: SMSRParams, eps_dx_position_m: float, jobs: i
         if on_progress is not None:
             on_progress(done, len(tasks))
     lib.add_structures(pid, pending)
-    lib.con.execute("UPDATE param_sets SET complete = true WHERE id = ?", [pid])
+    if not damaged:
+        lib.con.execute("UPDATE param_sets SET complete = true WHERE id = ?", [pid])
     return {"param_set": pid, "params": params.as_dict(), "eps_dx_position_m": eps_dx_position_m,
-            "analysed": done, "resumed": resumed, "seconds": time.perf_counter() - start}
+            "analysed": done, "resumed": resumed, "seconds": time.perf_counter() - start,
+            "damaged": sorted(damaged, key=lambda d: d["id"])}

@@ -148,7 +148,7 @@ def _consistent(lib_dir: Path) -> int:
             "AND s.param_set_id = ?) FROM motions m", [pid]).fetchall()
         for mid, n_ch, n_fr, name, rg, n_c, n_s in rows:
             assert n_c == n_ch and n_s == n_ch, f"motion {mid} is partial"
-            times, values = lib.frames.read(name, rg, mid)
+            times, values = lib.frames.read(lib.frame_ref(mid))  # verified
             assert values.shape == (n_fr, n_ch) and times.shape == (n_fr,)
         assert set(lib.frames_store.names()) == {r[3] for r in rows}
         return len(rows)
