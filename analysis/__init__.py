@@ -2,6 +2,8 @@
 
 from ._errors import (
     AnalysisError,
+    DamagedLibrary,
+    DamagedMotion,
     LibraryLocked,
     MotionLibError,
     NotFound,
@@ -44,6 +46,8 @@ __all__ = [
     "TOL",
     "AnalysisError",
     "ChannelStructure",
+    "DamagedLibrary",
+    "DamagedMotion",
     "GMPParams",
     "LibraryLocked",
     "LocalFit",

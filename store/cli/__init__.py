@@ -9,6 +9,7 @@ from __future__ import annotations
 
 # Each command module registers its commands on ``main`` when imported.
 from . import (  # noqa: F401
+    _check,
     _demo,
     _library,
     _retarget,

@@ -32,10 +32,21 @@ class _Command(click.Command):
     """A command that turns library errors into one line and exit code 1."""
 
     def invoke(self, ctx: click.Context) -> Any:
+        import duckdb
+
         try:
             return super().invoke(ctx)
         except MotionLibError as e:
             raise click.ClickException(cli_message(e, self)) from e
+        except duckdb.Error as e:
+            # DuckDB verifies a checksum per storage block when it reads it: a damaged
+            # catalog file can surface in any query, long after the library opened
+            text = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            if "corrupt" not in text.lower() and "checksum" not in text.lower():
+                raise
+            raise click.ClickException(
+                f"the library catalog is damaged ({text}); run `motionlib check` for a full "
+                "report; the catalog must be restored from a backup") from e
 
 
 class _Group(click.Group):
@@ -131,6 +142,9 @@ def open_library(lib: Path, *, read_only: bool = False, write_if_possible: bool 
         note(f"applied migrations {', '.join(library.migrated)} to {library.path}")
     if library.removed_orphans:
         note(f"removed {len(library.removed_orphans)} frames file(s) left by an interrupted run")
+    if library.backfilled:
+        note(f"recorded the frames digests of {library.backfilled} motion(s) stored before "
+             "digests existed (docs/integrity.md)")
     return library
 
 

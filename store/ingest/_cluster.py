@@ -225,8 +225,9 @@ def ingest_results(client: Any, chunks: Sequence[list[tuple[Path, int]]], option
 
 
 def analyze_results(client: Any, tasks: Sequence[tuple], frames: FramesStore, params: Any,
-                    pos_m: float, per_task: int = 64) -> Iterator[tuple[int, Any]]:
-    """``(motion id, structure)`` of each stored motion, analysed on the cluster.
+                    pos_m: float, per_task: int = 64) -> Iterator[tuple[int, Any, Any]]:
+    """``(motion id, structure, None)`` of each stored motion, analysed on the cluster, or
+    ``(motion id, None, DamagedMotion)`` for one whose frames fail their checks.
 
     Motions go in tasks of ``per_task``, in frames-file order so a task reads few files.
     A task that fails stops the run (a stored motion has no per-file excuse to fail);

@@ -165,6 +165,8 @@ class _Columns:
     paths: dict[str, tuple[int, str]]
     superseded: list[tuple[int, int]]
     tables: list[pa.Table]
+    #: per motion, the digest of its frames (docs/integrity.md)
+    digests: list[str]
 
 
 def _new_entries(rows: list[CatalogRows], caches: dict[str, Any]) -> _NewEntries:
@@ -212,7 +214,7 @@ def _catalog_columns(batch: Sequence[PreparedMotion], rows: list[CatalogRows], i
         effectors={k: [] for k in ("motion_id", "effector", "joint", "x_m", "y_m", "z_m")},
         variants={k: [] for k in ("motion_id", "source_motion_id", "kind", "target", "params",
                                   "report", "created_at")},
-        versions={}, paths={}, superseded=[], tables=[])
+        versions={}, paths={}, superseded=[], tables=[], digests=[])
     st = cols.structures
     for i, (p, r, mid) in enumerate(zip(batch, rows, ids.motions)):
         version = cols.versions.get(r.name, caches["version"].get(r.name, 0)) + 1
@@ -252,6 +254,11 @@ def _catalog_columns(batch: Sequence[PreparedMotion], rows: list[CatalogRows], i
                 cols.variants[k].append(val)
         if not ids.preassigned:
             cols.tables.append(_frames.motion_table(mid, p.motion.times, p.motion.values))
+            cols.digests.append(_frames.frames_digest(p.motion.times, p.motion.values))
+        elif p.frames_digest is None:
+            raise MotionLibError(f"motion {r.name}: its frames were written without a digest")
+        else:
+            cols.digests.append(p.frames_digest)
     return cols
 
 
@@ -309,6 +316,8 @@ def _insert_rows(con: duckdb.DuckDBPyConnection, new: _NewEntries, ids: _Ids, co
                                                   pa.float64()),
         })
     _insert(con, "effectors", cols.effectors)
+    _insert(con, "frame_digests", {"motion_id": pa.array(ids.motions, pa.int64()),
+                                   "digest": pa.array(cols.digests, pa.string())})
     cols.variants["created_at"] = pa.array(cols.variants["created_at"], ts)
     _insert(con, "variants", cols.variants)
     for old, new_id in cols.superseded:
