@@ -2,8 +2,8 @@
 
 from ._body import (
     LANDMARKS,
-    SCHEME_NAMES,
     BaseOfSupport,
+    BodyMap,
     BodyModel,
     Foot,
     Segment,
@@ -12,6 +12,8 @@ from ._body import (
     center_of_mass,
     find_effector,
     find_feet,
+    resolve_body,
+    with_body_map,
 )
 from ._fk import END_SITE_SUFFIX, Pose, effector_jacobian, euler_to_matrix, forward_kinematics
 from ._ik import IKResult, chain_channels, interpolate_postures, solve_ik
@@ -30,9 +32,9 @@ __all__ = [
     "POSITION",
     "ROM_TABLE",
     "ROTATION",
-    "SCHEME_NAMES",
     "UNITS",
     "BaseOfSupport",
+    "BodyMap",
     "BodyModel",
     "Channel",
     "Foot",
@@ -62,16 +64,18 @@ __all__ = [
     "interpolate_postures",
     "mom",
     "read_rom_file",
+    "resolve_body",
     "rom_limits",
     "solve_ik",
     "task_frame",
+    "with_body_map",
     "with_units",
 ]
 
 #: Imported on first use: MoM's solvers need scipy.optimize (a third of a second to
 #: import), which commands that never retarget (ingest, search, ls, show) do not pay.
 _LAZY = {"DEFAULT_SETTINGS": "._mom", "MoMResult": "._mom", "MoMSettings": "._mom",
-         "mom": "._mom"}
+         "mom": "._conditioning"}
 
 
 def __getattr__(name: str) -> object:

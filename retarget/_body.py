@@ -1,40 +1,26 @@
 """Body model: naming schemes, segment masses, whole-body COM, base of support.
 
-Naming schemes
---------------
+Naming
+------
 The model works on anatomical *landmarks* (``left_hip`` = hip joint centre,
-``left_toe`` = ball of the foot, ``head_top`` = vertex, ...).  Each scheme lists,
-per landmark, candidate node names of a :class:`~retarget.Pose` (joints, or End
-Sites named ``"<joint>_EndSite"``); the first candidate the skeleton has wins and
-right-side names mirror the left ones.  Names match after dropping a namespace
-prefix (``mixamorig:Hips`` -> ``Hips``).  Which point each landmark is:
+``left_toe`` = ball of the foot, ``head_top`` = vertex, ...), found in a skeleton's
+joint names by rules over name tokens (:mod:`retarget._naming`; the conventions
+covered are listed in docs/body.md).  Which point each landmark is, e.g. for CMU
+cgspeed BVH: hip = ``LeftUpLeg`` (``LHipJoint`` sits at the pelvis centre), knee
+``LeftLeg``, ankle ``LeftFoot``, ball ``LeftToeBase``, toe tip its End Site; shoulder
+= ``LeftArm`` (``LeftShoulder`` is the clavicle), elbow ``LeftForeArm``, wrist
+``LeftHand``, knuckles ``LeftHandIndex1``; neck base ``Neck``, skull base ``Head``,
+vertex ``Head_EndSite``.  For ASF a joint sits at the *start* of its bone, so hip =
+``lfemur``, knee ``ltibia``, ankle ``lfoot``, ball ``ltoes``, wrist ``lwrist`` and
+knuckles ``lhand``.
 
-* CMU cgspeed BVH (MotionBuilder-friendly): hip = ``LeftUpLeg`` (``LHipJoint`` sits
-  at the pelvis centre), knee ``LeftLeg``, ankle ``LeftFoot``, ball ``LeftToeBase``,
-  toe tip its End Site; shoulder = ``LeftArm`` (``LeftShoulder`` is the clavicle),
-  elbow ``LeftForeArm``, wrist ``LeftHand``, knuckles ``LeftHandIndex1``; neck base
-  ``Neck``, skull base ``Head``, vertex ``Head_EndSite``.
-* ASF (CMU Acclaim): a joint sits at the *start* of its bone, so hip = ``lfemur``,
-  knee ``ltibia``, ankle ``lfoot``, ball ``ltoes``; shoulder ``lhumerus``, elbow
-  ``lradius``, wrist ``lwrist``, knuckles ``lhand`` (the end of the metacarpal
-  ``lwrist`` bone); neck base ``lowerneck``, skull base ``head``.
-* CMU 3dsMax-friendly / Character Studio Biped BVH: ``LeftHip|LeftUpLeg``,
-  ``LeftKnee|LeftLowLeg``, ``LeftAnkle|LeftFoot``, ``LeftToe``; here
-  ``LeftShoulder|LeftUpArm`` *is* the glenohumeral joint (``LeftCollar`` is the clavicle).
-* Mixamo / MotionBuilder HumanIK: ``LeftUpLeg``, ``LeftLeg``, ``LeftFoot``,
-  ``LeftToeBase``, ``LeftToe_End``; ``LeftArm``, ``LeftForeArm``, ``LeftHand``,
-  ``LeftHandMiddle1``; ``Neck``, ``Head``, ``HeadTop_End``.
-* Xsens MVN: ``LeftUpperLeg``, ``LeftLowerLeg``, ``LeftFoot``, ``LeftToe``;
-  ``LeftUpperArm``, ``LeftForeArm``, ``LeftHand``; ``Neck``, ``Head``
-  (``LeftShoulder`` is the clavicle, as in CMU).
-
-Any other skeleton: pass ``mapping`` (a dict or a JSON file ``{"landmark": "node"}``).
+A *body map* ``{landmark: node}`` (a dict, a JSON file, or ``Skeleton.body_map``)
+overrides or completes the rules.
 """
 
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, field
 from functools import cached_property, lru_cache
 from pathlib import Path
@@ -45,6 +31,9 @@ from analysis import MotionLibError
 
 from ._fk import END_SITE_SUFFIX, Pose
 from ._model import AXES, Skeleton
+from ._naming import BodyMap, mirror_check, resolve_names
+
+__all__ = ["BodyMap"]
 
 #: every landmark the body model knows; REQUIRED ones must be found
 LANDMARKS = (
@@ -69,75 +58,8 @@ NEEDED_BY = {
     "left_wrist": "left forearm/hand", "right_wrist": "right forearm/hand",
 }
 
-# Left-side and central candidates per scheme; right side is mirrored by _MIRROR.
-_LEFT: dict[str, dict[str, tuple[str, ...]]] = {
-    "cmu": {
-        "pelvis": ("Hips",), "neck": ("Neck",), "head": ("Head",), "head_top": ("Head_EndSite",),
-        "left_hip": ("LeftUpLeg",), "left_knee": ("LeftLeg",), "left_ankle": ("LeftFoot",),
-        "left_toe": ("LeftToeBase",), "left_toe_tip": ("LeftToeBase_EndSite",), "left_heel": (),
-        "left_shoulder": ("LeftArm",), "left_elbow": ("LeftForeArm",), "left_wrist": ("LeftHand",),
-        "left_hand_tip": ("LeftHandIndex1", "LeftFingerBase"),
-    },
-    "asf": {
-        "pelvis": ("root",), "neck": ("lowerneck",), "head": ("head",), "head_top": ("head_EndSite",),
-        "left_hip": ("lfemur",), "left_knee": ("ltibia",), "left_ankle": ("lfoot",),
-        "left_toe": ("ltoes",), "left_toe_tip": ("ltoes_EndSite",), "left_heel": (),
-        "left_shoulder": ("lhumerus",), "left_elbow": ("lradius",), "left_wrist": ("lwrist",),
-        "left_hand_tip": ("lhand", "lfingers"),
-    },
-    "cmu_3dsmax": {
-        "pelvis": ("Hips",), "neck": ("Neck",), "head": ("Head",), "head_top": ("Head_EndSite",),
-        "left_hip": ("LeftHip", "LeftUpLeg"), "left_knee": ("LeftKnee", "LeftLowLeg"),
-        "left_ankle": ("LeftAnkle", "LeftFoot"), "left_toe": ("LeftToe",),
-        "left_toe_tip": ("LeftToe_EndSite", "LeftAnkle_EndSite", "LeftFoot_EndSite"), "left_heel": (),
-        "left_shoulder": ("LeftShoulder", "LeftUpArm"), "left_elbow": ("LeftElbow", "LeftLowArm"),
-        "left_wrist": ("LeftWrist", "LeftHand"),
-        "left_hand_tip": ("LeftFinger1", "LeftFinger2", "LeftWrist_EndSite", "LeftHand_EndSite"),
-    },
-    "mixamo": {
-        "pelvis": ("Hips",), "neck": ("Neck",), "head": ("Head",),
-        "head_top": ("HeadTop_End", "Head_EndSite", "HeadTop_End_EndSite"),
-        "left_hip": ("LeftUpLeg",), "left_knee": ("LeftLeg",), "left_ankle": ("LeftFoot",),
-        "left_toe": ("LeftToeBase",),
-        "left_toe_tip": ("LeftToe_End", "LeftToeBase_EndSite", "LeftToe_End_EndSite"), "left_heel": (),
-        "left_shoulder": ("LeftArm",), "left_elbow": ("LeftForeArm",), "left_wrist": ("LeftHand",),
-        "left_hand_tip": ("LeftHandMiddle1", "LeftHandIndex1", "LeftHand_End", "LeftHand_EndSite"),
-    },
-    "xsens": {
-        "pelvis": ("Pelvis",), "neck": ("Neck",), "head": ("Head",), "head_top": ("Head_EndSite",),
-        "left_hip": ("LeftUpperLeg",), "left_knee": ("LeftLowerLeg",), "left_ankle": ("LeftFoot",),
-        "left_toe": ("LeftToe",), "left_toe_tip": ("LeftToe_EndSite",), "left_heel": (),
-        "left_shoulder": ("LeftUpperArm",), "left_elbow": ("LeftForeArm",), "left_wrist": ("LeftHand",),
-        "left_hand_tip": ("LeftHand_EndSite",),
-    },
-}
-
-#: a scheme is tried only when all names of one of its signatures are present;
-#: order matters: CMU names are a superset of HumanIK's, so CMU is tried first
-SIGNATURES: dict[str, tuple[tuple[str, ...], ...]] = {
-    "cmu": (("LHipJoint", "LowerBack", "LeftUpLeg"),),
-    "asf": (("lfemur", "ltibia"),),
-    "xsens": (("Pelvis", "T8"), ("RightUpperLeg", "RightLowerLeg")),
-    "cmu_3dsmax": (("LeftKnee",), ("LeftLowLeg",), ("LeftElbow",), ("LeftLowArm",)),
-    "mixamo": (("LeftUpLeg", "LeftForeArm"),),
-}
-SCHEME_NAMES = tuple(SIGNATURES)
-
-
-def _mirror(scheme: str, name: str) -> str:
-    if scheme == "asf":
-        return re.sub(r"^l", "r", name)
-    return name.replace("Left", "Right")
-
-
-def candidates(scheme: str) -> dict[str, tuple[str, ...]]:
-    """Landmark -> candidate node names for one scheme (both sides)."""
-    left = _LEFT[scheme]
-    out = dict(left)
-    for key, names in left.items():
-        if key.startswith("left_"):
-            out["right_" + key[5:]] = tuple(_mirror(scheme, n) for n in names)
-    return out
+#: what each landmark is for, for error messages
+PURPOSE_REQUIRED = "the body model (balance, COM)"
 
 
 def strip_namespace(name: str) -> str:
@@ -155,29 +77,6 @@ def name_lookup(node_names: tuple[str, ...] | list[str]) -> dict[str, str]:
         if plain not in lookup and len(actual) == 1:
             lookup[plain] = actual[0]
     return lookup
-
-
-def resolve(scheme: str, lookup: dict[str, str]) -> tuple[dict[str, str], list[str]]:
-    """Landmarks found for ``scheme`` and the required landmarks that are missing."""
-    found: dict[str, str] = {}
-    for key, names in candidates(scheme).items():
-        for n in names:
-            if n in lookup:
-                found[key] = lookup[n]
-                break
-    missing = [k for k in REQUIRED if k not in found]
-    return found, missing
-
-
-def matches_signature(scheme: str, lookup: dict[str, str]) -> bool:
-    return any(all(n in lookup for n in sig) for sig in SIGNATURES[scheme])
-
-
-def describe_missing(scheme: str, missing: list[str]) -> str:
-    cands = candidates(scheme)
-    parts = [f"{NEEDED_BY.get(k, k)} needs {k} ({'|'.join(cands.get(k, ())) or 'no candidate'})"
-             for k in missing]
-    return "; ".join(parts)
 
 
 # --------------------------------------------------------------------------- fractions
@@ -265,7 +164,7 @@ class BodyModel:
     Attributes
     ----------
     scheme : str
-        ``cmu``, ``asf``, ``cmu_3dsmax``, ``mixamo``, ``xsens`` or ``mapping``.
+        ``"rules"`` (names read by rules) or ``"mapping"`` (a body map gave landmarks).
     fractions : str
         ``dempster``, ``deleva`` or ``deleva_female``.
     landmarks : dict
@@ -325,25 +224,22 @@ def _foot(landmarks: dict[str, str], side: str) -> Foot:
                 toe_tip=landmarks.get(f"{side}_toe_tip"), heel=landmarks.get(f"{side}_heel"))
 
 
-def _read_mapping(mapping: dict | str | Path, lookup: dict[str, str]) -> tuple[dict[str, str], str]:
-    where = "mapping"
+def read_body_map(mapping: dict | str | Path, where: str | None = None) -> dict[str, str]:
+    """A body map ``{landmark: node}`` from a dict or a JSON file, keys checked."""
+    where = where or ("body map" if isinstance(mapping, dict) else str(mapping))
     if not isinstance(mapping, dict):
-        where = str(mapping)
         try:
             mapping = json.loads(Path(mapping).read_text(encoding="utf-8"))
         except (OSError, ValueError) as e:
-            raise MotionLibError(f"{where}: cannot read the joint mapping JSON: {e}") from e
+            raise MotionLibError(f"{where}: cannot read the body map JSON: {e}") from e
         if not isinstance(mapping, dict):
-            raise MotionLibError(f"{where}: the joint mapping must be a JSON object {{landmark: joint}}")
-    found = {}
+            raise MotionLibError(f"{where}: the body map must be a JSON object {{landmark: joint}}")
     for key, node in mapping.items():
         if key not in LANDMARKS:
             raise MotionLibError(f"{where}: unknown landmark {key!r}; known: {', '.join(LANDMARKS)}")
-        if not isinstance(node, str) or node not in lookup:
-            raise MotionLibError(f"{where}: landmark {key!r} names {node!r}, which is not a joint or "
-                                 "End Site of this skeleton")
-        found[key] = lookup[node]
-    return found, where
+        if not isinstance(node, str):
+            raise MotionLibError(f"{where}: landmark {key!r} must name a joint, got {node!r}")
+    return dict(mapping)
 
 
 @lru_cache(maxsize=512)
@@ -352,63 +248,110 @@ def _cached_lookup(names: tuple[str, ...]) -> dict[str, str]:
     return name_lookup(names)
 
 
-@lru_cache(maxsize=512)
-def _auto_landmarks(names: tuple[str, ...], scheme: str, required: tuple[str, ...]
-                    ) -> tuple[str, dict[str, str]]:
-    return _landmarks(names, scheme, None, required)
+def _parents(skeleton: Skeleton) -> tuple[int, ...]:
+    return tuple(j.parent for j in skeleton.joints)
+
+
+def resolve_body(skeleton: Skeleton, mapping: dict | str | Path | None = None, *,
+                 geometry: bool = False, posture: np.ndarray | None = None) -> BodyMap:
+    """Every landmark the rules and the body maps find, and how each was found.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+        Its ``body_map`` (stored with it in a library) overrides the rules.
+    mapping : dict or path, optional
+        A body map that overrides both.
+    geometry : bool
+        Also check left/right against the rest pose (a warning when mirrored).
+    posture : ndarray, shape (C,), optional
+        Channel values of a recorded frame to check left/right on instead of the rest
+        pose (files whose rest frames are turned have a contorted zero pose).
+    """
+    names = node_names(skeleton)
+    lookup = _cached_lookup(names)
+    fixed: dict[str, str] = {}
+    for m, where in ((dict(skeleton.body_map), "stored body map"), (mapping, None)):
+        if not m:
+            continue
+        where = where or ("body map" if isinstance(m, dict) else str(m))
+        for key, node in read_body_map(m, where).items():
+            if node not in lookup:
+                raise MotionLibError(f"{where}: landmark {key!r} names {node!r}, which is not a joint or "
+                                     "End Site of this skeleton")
+            fixed[key] = lookup[node]
+    rules = resolve_names(names, _parents(skeleton), tuple(sorted(fixed.items())))
+    if not geometry:
+        return rules
+    nodes = rules.nodes
+    warnings = list(rules.warnings)
+    if geometry:
+        from ._fk import forward_kinematics
+
+        frame = rest_values(skeleton) if posture is None else np.asarray(posture, dtype=np.float64)
+        pose = forward_kinematics(skeleton, frame[None, :])
+        rest = {n: pose.positions[0, i] for i, n in enumerate(pose.names)}
+        mirrored = mirror_check(rest, nodes)
+        if mirrored:
+            warnings.append(mirrored)
+    return BodyMap(nodes, rules.how, tuple(warnings), rules.candidates)
+
+
+def with_body_map(skeleton: Skeleton, mapping: dict | str | Path | None) -> Skeleton:
+    """The skeleton carrying ``mapping`` (over its own body map), checked against its joints."""
+    if not mapping:
+        return skeleton
+    given = read_body_map(mapping)
+    merged = {**dict(skeleton.body_map), **given}
+    out = Skeleton(skeleton.joints, body_map=merged)
+    resolve_body(out)  # every named node must exist
+    return out
+
+
+def rest_values(skeleton: Skeleton) -> np.ndarray:
+    """One frame of channel values that puts every joint at its OFFSET with no rotation."""
+    out = []
+    for j in skeleton.joints:
+        for k in j.channels:
+            kind, axis = k[1:], k[0]
+            out.append(j.offset["XYZ".index(axis)] if kind == "position" else 0.0)
+    return np.asarray(out, dtype=np.float64)
+
+
+def missing_message(body: BodyMap, missing: list[str], purpose: str) -> str:
+    """One line: each missing landmark, what needs it, and the joints that were candidates."""
+    parts = []
+    for k in missing:
+        cands = body.candidates.get(k, ())
+        parts.append(f"{k} ({NEEDED_BY.get(k, k)}; candidates: {', '.join(cands) if cands else 'none'})")
+    return (f"no joint found for landmark {'; '.join(parts)}, needed by {purpose}; "
+            f"give a body map JSON {{landmark: joint}} (--body-map)")
 
 
 def landmarks(skeleton: Skeleton, *, scheme: str = "auto", mapping: dict | str | Path | None = None,
-              required: tuple[str, ...] = REQUIRED) -> tuple[str, dict[str, str]]:
-    """Resolve anatomical landmarks to node names: ``(scheme, {landmark: node})``.
+              required: tuple[str, ...] = REQUIRED, purpose: str = PURPOSE_REQUIRED
+              ) -> tuple[str, dict[str, str]]:
+    """Resolve anatomical landmarks to node names: ``(how, {landmark: node})``.
 
-    Without a mapping the answer depends only on the node names, so it is computed once
-    per naming layout (ingest asks about every file of a folder of the same skeleton;
-    the name matching was a tenth of its time).
+    ``how`` is ``"rules"``, or ``"mapping"`` when a body map gave any landmark.
+    Without a body map the answer depends only on the names and the hierarchy, so it
+    is computed once per layout (ingest asks about every file of a folder).
 
     Raises
     ------
     MotionLibError
-        Naming the scheme(s) tried and the segments whose joints are missing.
+        One line naming each missing landmark, ``purpose`` and the candidate joints.
     """
-    names = node_names(skeleton)
-    if mapping is None:
-        used, found = _auto_landmarks(names, scheme, tuple(required))
-        return used, dict(found)
-    return _landmarks(names, scheme, mapping, tuple(required))
-
-
-def _landmarks(names: tuple[str, ...], scheme: str, mapping: dict | str | Path | None, required: tuple[str, ...]
-               ) -> tuple[str, dict[str, str]]:
-    lookup = _cached_lookup(names)
-    if mapping is not None:
-        found, where = _read_mapping(mapping, lookup)
-        missing = [k for k in required if k not in found]
-        if missing:
-            raise MotionLibError(f"{where}: the joint mapping lacks {', '.join(missing)} "
-                                 f"(needed for {', '.join(NEEDED_BY.get(k, k) for k in missing)})")
-        return "mapping", found
-    if scheme != "auto":
-        if scheme not in SIGNATURES:
-            raise MotionLibError(f"unknown naming scheme {scheme!r}; known: {', '.join(SCHEME_NAMES)}")
-        tried = [scheme]
-    else:
-        tried = [s for s in SCHEME_NAMES if matches_signature(s, lookup)]
-    problems = []
-    for s in tried:
-        found, _missing_all = resolve(s, lookup)
-        missing = [k for k in required if k not in found]
-        if not missing:
-            return s, found
-        problems.append(f"scheme {s}: {describe_missing(s, missing)}")
-    if problems:
-        raise MotionLibError("skeleton joints do not cover the body model: " + " / ".join(problems)
-                             + "; give a joint mapping JSON {landmark: joint}")
-    raise MotionLibError(
-        f"skeleton (root {names[0]!r}, {sum(not n.endswith(END_SITE_SUFFIX) for n in names)} joints) "
-        "matches no known naming "
-        f"scheme ({', '.join(SCHEME_NAMES)}); give a joint mapping JSON {{landmark: joint}} with "
-        f"landmarks {', '.join(REQUIRED)}")
+    if scheme not in ("auto", "rules"):
+        raise MotionLibError(f"unknown naming scheme {scheme!r}: joint names are read by rules "
+                             "(scheme 'auto'); give a body map for anything they miss")
+    body = resolve_body(skeleton, mapping)
+    missing = [k for k in required if k not in body.nodes]
+    if missing:
+        raise MotionLibError(f"{skeleton.root.name}-rooted skeleton: "
+                             + missing_message(body, missing, purpose))
+    used = "mapping" if "body map" in body.how.values() else "rules"
+    return used, dict(body.nodes)
 
 
 def body_model(skeleton: Skeleton, scheme: str = "auto", mapping: dict | str | Path | None = None,
@@ -419,9 +362,10 @@ def body_model(skeleton: Skeleton, scheme: str = "auto", mapping: dict | str | P
     ----------
     skeleton : Skeleton
     scheme : str
-        ``"auto"`` (detect) or one of ``cmu``, ``asf``, ``cmu_3dsmax``, ``mixamo``, ``xsens``.
+        ``"auto"``: names are read by rules (:mod:`retarget._naming`).
     mapping : dict or path, optional
-        ``{landmark: node}`` (or a JSON file of it) for other skeletons; see ``LANDMARKS``.
+        A body map ``{landmark: node}`` (or a JSON file of it) overriding the rules and
+        the skeleton's own ``body_map``; see ``LANDMARKS``.
     fractions : str
         ``"dempster"`` (Winter's table, default), ``"deleva"`` (male) or ``"deleva_female"``.
     """
@@ -465,21 +409,24 @@ def find_effector(skeleton: Skeleton, effector: str = "right_hand") -> str:
     name (``"head_top"``) or joint / End Site name is accepted too.
     """
     lookup = _cached_lookup(node_names(skeleton))
-    if effector in lookup:
-        return lookup[effector]
     key = {"right_hand": "right_wrist", "left_hand": "left_wrist",
            "right_foot": "right_ankle", "left_foot": "left_ankle"}.get(effector, effector)
+    # a role or landmark name means the landmark even where a joint has that name
+    # (SMPL's ``right_hand`` joint is the hand, the role is the wrist)
+    if key not in LANDMARKS and effector in lookup:
+        return lookup[effector]
     if key not in LANDMARKS:
         raise MotionLibError(f"no joint or End Site {effector!r} in the skeleton, and it is not one of "
                              "right_hand, left_hand or a landmark name")
-    _, marks = landmarks(skeleton, required=(key,))
+    _, marks = landmarks(skeleton, required=(key,), purpose=f"the effector {effector}")
     return marks[key]
 
 
 def find_feet(skeleton: Skeleton, *, scheme: str = "auto",
               mapping: dict | str | Path | None = None) -> dict[str, Foot]:
     """Left and right foot contact points (ankle, toe, toe tip, heel) of a skeleton."""
-    _, marks = landmarks(skeleton, scheme=scheme, mapping=mapping, required=("left_ankle", "right_ankle"))
+    _, marks = landmarks(skeleton, scheme=scheme, mapping=mapping, required=("left_ankle", "right_ankle"),
+                         purpose="the feet (base of support, support foot)")
     return {s: _foot(marks, s) for s in ("left", "right")}
 
 

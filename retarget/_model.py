@@ -129,11 +129,18 @@ class Joint:
 
 @dataclass(frozen=True, eq=False)
 class Skeleton:
-    """A joint hierarchy; joints are in depth-first order, parents before children."""
+    """A joint hierarchy; joints are in depth-first order, parents before children.
+
+    ``body_map`` holds the user's ``(landmark, node)`` pairs that override the naming
+    rules of the body model (``--body-map``); a library stores it with the skeleton.
+    """
 
     joints: tuple[Joint, ...]
+    body_map: tuple[tuple[str, str], ...] = ()
 
     def __post_init__(self) -> None:
+        bmap = self.body_map.items() if isinstance(self.body_map, dict) else self.body_map
+        object.__setattr__(self, "body_map", tuple(sorted((str(k), str(v)) for k, v in bmap)))
         joints = tuple(self.joints)
         object.__setattr__(self, "joints", joints)
         if not joints:

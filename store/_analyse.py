@@ -103,9 +103,11 @@ def structure_report(motion: Motion, structure: MotionStructure, *, file: str | 
 
 def structure_of_file(path: str | Path, *, skip_frames: str | int = "auto",
                       params: SMSRParams = DEFAULT_PARAMS, units: str | None = None,
-                      up: str | None = None) -> tuple[dict[str, Any], list[str]]:
+                      up: str | None = None, body_map: Any = None) -> tuple[dict[str, Any], list[str]]:
     """Load and analyse one motion file; returns the JSON document and notes for the user."""
-    from retarget import with_units
+    from dataclasses import replace
+
+    from retarget import with_body_map, with_units
 
     from .formats import load
 
@@ -115,6 +117,8 @@ def structure_of_file(path: str | Path, *, skip_frames: str | int = "auto",
     if msg:
         notes.append(msg)
     motion = motion.drop_frames(n)
+    if body_map and motion.skeleton is not None:
+        motion = replace(motion, skeleton=with_body_map(motion.skeleton, body_map))
     if motion.skeleton is not None:
         motion, unit_report = with_units(motion, units=units, up=up)
         if isinstance(unit_report, dict) and unit_report.get("summary"):

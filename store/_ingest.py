@@ -97,6 +97,8 @@ class IngestOptions:
     up: str | None = None
     metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
     skip_frames: str | int = "auto"
+    #: ``{landmark: joint}`` over the naming rules, stored with each skeleton
+    body_map: dict[str, str] | None = None
 
 
 @dataclass
@@ -410,6 +412,8 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
                      f"{file_fps:g} fps")
     sub = None
     if motion.skeleton is not None:
+        motion, body_notes = _apply_body_map(motion, options.body_map)
+        notes.extend(body_notes)
         sub = subsample_pose(motion)
         motion, note = resolve_units(motion, options.units, options.up, sub)
         notes.append(note)
@@ -420,6 +424,27 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
         eps_dx_position_m=options.eps_dx_position_m, metadata=meta, content_hash=content_hash,
         file_size=size, source_path=str(path), file_fps=file_fps, notes=notes, sub=sub)
     return "ok", prepared
+
+
+def _apply_body_map(motion: Motion, body_map: dict[str, str] | None) -> tuple[Motion, list[str]]:
+    """The motion with the user's body map on its skeleton, and notes on the landmarks
+    (found only by the chain, topology, a mirrored rest pose)."""
+    from retarget import resolve_body, with_body_map
+
+    path = motion.source or motion.name
+    try:
+        if body_map:
+            motion = replace(motion, skeleton=with_body_map(motion.skeleton, body_map))
+        # left/right on the first frame: a recorded posture is upright, a rest pose of
+        # turned joint frames need not be
+        body = resolve_body(motion.skeleton, geometry=True, posture=motion.values[0])
+    except MotionLibError as e:
+        raise MotionLibError(f"{path}: {e}") from e
+    notes = [f"body: {w}" for w in body.warnings]
+    if body.weak:
+        notes.append("body: found only by their place in the hierarchy: "
+                     + ", ".join(f"{k} = {body.nodes[k]}" for k in body.weak))
+    return motion, notes
 
 
 _STATE: dict[str, Any] = {}
@@ -641,7 +666,7 @@ def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[li
 
 def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | None = None,
            jobs: int | None = None, units: str | None = None, up: str | None = None,
-           on_progress: Callable[[int, int], None] | None = None,
+           body_map: str | Path | dict | None = None, on_progress: Callable[[int, int], None] | None = None,
            batch_motions: int = BATCH_MOTIONS) -> IngestResult:
     """Ingest files and folders into ``lib``; see the module docstring.
 
@@ -653,8 +678,12 @@ def ingest(lib: Library, paths: Sequence[str | Path], *, metadata: str | Path | 
     files, missing = collect_paths(paths, exclude=[metadata] if metadata else [])
     result.failed.extend(missing)
     pid, params, pos_m = lib.param_set()
+    if body_map:
+        from retarget._body import read_body_map
+
+        body_map = read_body_map(body_map)
     options = IngestOptions(params=params, param_set_id=pid, eps_dx_position_m=pos_m,
-                            units=units, up=up, metadata=meta)
+                            units=units, up=up, metadata=meta, body_map=body_map or None)
     known = frozenset(lib.known_hashes())
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
     # Ids are reserved up front so workers can write frames under their final ids

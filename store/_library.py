@@ -104,13 +104,29 @@ def skeleton_to_json(skeleton: Skeleton) -> list[dict[str, Any]]:
     } for j in skeleton.joints]
 
 
-def skeleton_from_json(joints: list[dict[str, Any]]) -> Skeleton:
-    return Skeleton(tuple(Joint(
+def skeleton_from_json(joints: list[dict[str, Any]], body_map: dict[str, str] | None = None) -> Skeleton:
+    return Skeleton(body_map=body_map or (), joints=tuple(Joint(
         name=j["name"], parent=int(j["parent"]), offset=np.array(j["offset"], dtype=float),
         channels=tuple(j["channels"]),
         end_site=None if j["end_site"] is None else np.array(j["end_site"], dtype=float),
         axis=None if j["axis"] is None else np.array(j["axis"], dtype=float),
     ) for j in joints))
+
+
+def angle_parameterisation(motion: Motion) -> dict[str, Any]:
+    """Which angles SMSR strings and MoM work on for this motion (see docs/mom.md).
+
+    SMSR (and so search) always analyses the file's channels: what is exported, what
+    a user reads.  MoM, IK, ROM and balance work on angles relative to the motion's
+    mean posture for joints whose Euler channels sit near gimbal lock.
+    """
+    from retarget._conditioning import MIDDLE_DEG, ill_conditioned
+
+    joints = list(ill_conditioned(motion))
+    return {"smsr": "file channels",
+            "mom": "relative to the motion's mean posture of each converted joint" if joints else "file channels",
+            "converted_joints": joints,
+            "rule": f"a joint is converted when the median |middle Euler angle| exceeds {MIDDLE_DEG:g} deg"}
 
 
 def _connect(catalog: Path, read_only: bool) -> duckdb.DuckDBPyConnection:
@@ -412,10 +428,10 @@ class Library:
     def _skeleton(self, skeleton_id: int | None) -> Skeleton | None:
         if skeleton_id is None:
             return None
-        row = self.con.execute("SELECT joints FROM skeletons WHERE id = ?", [skeleton_id]).fetchone()
+        row = self.con.execute("SELECT joints, body_map FROM skeletons WHERE id = ?", [skeleton_id]).fetchone()
         if row is None:
             raise SchemaError(f"skeleton {skeleton_id} is missing from the catalog")
-        return skeleton_from_json(json.loads(row[0]))
+        return skeleton_from_json(json.loads(row[0]), json.loads(row[1]) if row[1] else None)
 
     def _channels(self, mid: int) -> list[Channel]:
         rows = self.con.execute(
@@ -461,6 +477,30 @@ class Library:
             boundary_values=np.asarray(r[4], dtype=np.float64)) for r in rows)
         return MotionStructure(channels=channels, params=params)
 
+    def skeleton(self, ref: str | int) -> dict[str, Any]:
+        """The ``skeleton --json`` document of a motion's skeleton: the landmark mapping in
+        force (rules, completed or overridden by the stored body map) and how each
+        landmark was found, the landmarks missing with their candidate joints, and
+        warnings (topology, a mirrored rest pose)."""
+        from retarget import LANDMARKS, resolve_body
+
+        mid = self.resolve(ref)
+        row = self.con.execute("SELECT m.name, m.skeleton_id FROM motions m WHERE m.id = ?", [mid]).fetchone()
+        sk = self._skeleton(row[1])
+        if sk is None:
+            raise NotFound(f"motion {ref} has no skeleton (a joint-angle table)")
+        motion = self.load_motion(mid)
+        body = resolve_body(sk, geometry=True, posture=motion.values[0])
+        return {
+            "id": mid, "name": row[0], "skeleton_id": row[1], "root": sk.root.name,
+            "n_joints": len(sk.joints), "body_map": dict(sk.body_map),
+            "landmarks": {k: {"joint": body.nodes[k], "how": body.how[k]} for k in LANDMARKS
+                          if k in body.nodes},
+            "missing": {k: list(body.candidates.get(k, ())) for k in LANDMARKS if k not in body.nodes},
+            "weak": list(body.weak), "warnings": list(body.warnings),
+            "angles": angle_parameterisation(motion),
+        }
+
     def show(self, ref: str | int, param_set: int | None = None) -> dict[str, Any]:
         """The ``show --json`` document: ``structure --json``'s shape plus the metadata."""
         from ._analyse import structure_report
@@ -472,6 +512,8 @@ class Library:
                                file=info["source_path"] or info["id"])
         doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
         doc["param_set"] = pid
+        if motion.skeleton is not None:
+            doc["angles"] = angle_parameterisation(motion)
         doc.update({k: v for k, v in info.items() if k not in doc})
         return doc
 

@@ -70,6 +70,8 @@ class SkeletonRow(Base):
     up_axis: Mapped[str | None] = mapped_column(String)
     #: JSON {role: joint}, e.g. {"right_hand": "RightHand", "left_foot": "LeftToeBase"}.
     segment_map: Mapped[str] = mapped_column(String, nullable=False)
+    #: JSON {landmark: node} given by the user (``--body-map``), NULL when none.
+    body_map: Mapped[str | None] = mapped_column(String)
     created_at: Mapped[datetime] = mapped_column(DateTime, nullable=False)
 
 

@@ -28,9 +28,10 @@ ROM_SAMPLE_STRIDE = 4
 FRAMES = ("task", "world")
 
 
-def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto") -> Source:
+def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
+                body_map: Any = None) -> Source:
     """A motion with a skeleton, from a file or a library ID (see :mod:`store._source`)."""
-    return _load_source(ref, lib, skip_frames=skip_frames, require_skeleton=True)
+    return _load_source(ref, lib, skip_frames=skip_frames, require_skeleton=True, body_map=body_map)
 
 
 def library_samples(lib: Path, motion: Any, exclude: int | None = None) -> dict[str, np.ndarray]:
@@ -90,7 +91,7 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
                     effector: str | None = None, support: str = "auto", mode: str = "support",
                     rom_file: Path | None = None, lib: Path | None = None, store: bool = False,
                     output: Path | None = None, skip_frames: str | int = "auto",
-                    margin_deg: float = 20.0) -> dict[str, Any]:
+                    margin_deg: float = 20.0, body_map: Any = None) -> dict[str, Any]:
     """Run MoM on a motion file or library motion and write/store the result.
 
     Returns the verification report of :func:`retarget.mom` plus ``target_task_m``,
@@ -100,7 +101,7 @@ def retarget_motion(ref: str, *, target: tuple[float, float, float] | None = Non
     from retarget import find_effector, mom, rom_limits
 
     t0 = time.perf_counter()
-    src = load_source(ref, lib, skip_frames=skip_frames)
+    src = load_source(ref, lib, skip_frames=skip_frames, body_map=body_map)
     motion = src.motion
     eff = find_effector(motion.skeleton, effector or "right_hand")
     goal = world_target(motion, eff, target=target, offset=offset, frame=frame)

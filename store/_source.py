@@ -27,7 +27,7 @@ class Source:
 
 
 def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
-                require_skeleton: bool = True) -> Source:
+                require_skeleton: bool = True, body_map: dict | str | Path | None = None) -> Source:
     """A motion file (units guessed, converter T-pose dropped) or a library motion by ID.
 
     Raises
@@ -36,8 +36,13 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
         ``ref`` is neither a file nor an ID of the library at ``lib``.
     RetargetError
         ``require_skeleton`` and the motion is a bare angle table.
+
+    ``body_map`` (``--body-map``) overrides the landmarks of the rules and of the body
+    map stored with a library motion's skeleton.
     """
-    from retarget import with_units
+    from dataclasses import replace
+
+    from retarget import with_body_map, with_units
 
     from ._analyse import resolve_skip_frames
 
@@ -66,6 +71,8 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
             origin = f"{library.path}:{library.motion_info(motion_id)['id']}"
     if require_skeleton and motion.skeleton is None:
         raise RetargetError(f"{origin}: MoM needs a skeleton (BVH or ASF/AMC), this motion has none")
+    if body_map and motion.skeleton is not None:
+        motion = replace(motion, skeleton=with_body_map(motion.skeleton, body_map))
     if motion.skeleton is not None and (motion.unit_m is None or motion.up_axis is None):
         motion, report = with_units(motion)
         notes.append(report["summary"])

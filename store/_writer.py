@@ -27,9 +27,12 @@ if TYPE_CHECKING:
     from ._ingest import PreparedMotion
 
 
-def _skeleton_hash(doc: list[dict[str, Any]], unit_m: float | None, up_axis: str | None) -> str:
-    canon = json.dumps({"joints": doc, "unit_m": unit_m, "up_axis": up_axis}, sort_keys=True,
-                       separators=(",", ":"))
+def _skeleton_hash(doc: list[dict[str, Any]], unit_m: float | None, up_axis: str | None,
+                   body_map: tuple[tuple[str, str], ...] = ()) -> str:
+    fields: dict[str, Any] = {"joints": doc, "unit_m": unit_m, "up_axis": up_axis}
+    if body_map:  # a skeleton without a body map keeps the hash it always had
+        fields["body_map"] = dict(body_map)
+    canon = json.dumps(fields, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canon.encode()).hexdigest()
 
 
@@ -85,10 +88,11 @@ def catalog_rows(p: PreparedMotion) -> CatalogRows:
     skeleton = None
     if m.skeleton is not None:
         doc = skeleton_to_json(m.skeleton)
-        skeleton = (_skeleton_hash(doc, m.unit_m, m.up_axis), {
+        skeleton = (_skeleton_hash(doc, m.unit_m, m.up_axis, m.skeleton.body_map), {
             "n_joints": len(doc), "root": m.skeleton.root.name, "joints": _doc_json(doc),
             "channel_layout": [c.name for c in m.skeleton.channels()], "unit_m": m.unit_m,
-            "up_axis": m.up_axis, "segment_map": to_json(p.segment_map)})
+            "up_axis": m.up_axis, "segment_map": to_json(p.segment_map),
+            "body_map": to_json(dict(m.skeleton.body_map)) if m.skeleton.body_map else None})
     motion = {
         "name": m.name, "origin": p.origin, "source_path": p.source_path,
         "content_hash": p.content_hash, "file_size": p.file_size, "format": m.format or "",
@@ -247,6 +251,7 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
             "unit_m": pa.array([s["unit_m"] for s in new_skel.values()], pa.float64()),
             "up_axis": pa.array([s["up_axis"] for s in new_skel.values()], pa.string()),
             "segment_map": [s["segment_map"] for s in new_skel.values()],
+            "body_map": pa.array([s["body_map"] for s in new_skel.values()], pa.string()),
             "created_at": pa.array([now] * len(new_skel), ts),
         })
         _insert(con, "channel_names", {

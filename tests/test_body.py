@@ -58,23 +58,22 @@ def test_fractions_sum_to_one_and_match_the_tables():
     assert winter["{s}_foot"] == (0.0145, 0.5) and winter["{s}_hand"] == (0.006, 0.506)
 
 
-@pytest.mark.parametrize("source, scheme", [
-    ("cmu/bvh/02/02_06.bvh", "cmu"),
-    ("cmu/asfamc/01_01.amc", "asf"),
-    ("bvh-quirks/bvhtoolbox_mixamo_colons.bvh", "mixamo"),
-    ("bvh-quirks/bvhio_example.bvh", "cmu_3dsmax"),
-    ("bvh-quirks/pymo_walk_xyz.bvh", "mixamo"),
-    ("bvh-quirks/bvhtoolbox_walk01_scientific.bvh", "mixamo"),
-    ("bvh-quirks/pybvh_mixed_orders.bvh", "mixamo"),
+@pytest.mark.parametrize("source, expected", [
+    ("cmu/bvh/02/02_06.bvh", "RightHand"),
+    ("cmu/asfamc/01_01.amc", "rwrist"),
+    ("bvh-quirks/bvhtoolbox_mixamo_colons.bvh", "RightHand"),
+    ("bvh-quirks/bvhio_example.bvh", "RightHand"),
+    ("bvh-quirks/pymo_walk_xyz.bvh", "RightHand"),
+    ("bvh-quirks/bvhtoolbox_walk01_scientific.bvh", "RightHand"),
+    ("bvh-quirks/pybvh_mixed_orders.bvh", "RightHand"),
 ])
-def test_schemes_are_detected(shared_data, source, scheme):
+def test_real_skeletons_are_recognised(shared_data, source, expected):
     path = shared_data / source
     motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
     body = body_model(motion.skeleton)
-    assert body.scheme == scheme
+    assert body.scheme == "rules"
     assert len(body.segments) == 14
     right = find_effector(motion.skeleton, "right_hand")
-    expected = {"cmu": "RightHand", "asf": "rwrist", "mixamo": "RightHand", "cmu_3dsmax": "RightHand"}[scheme]
     assert right.rsplit(":", 1)[-1] == expected
     feet = find_feet(motion.skeleton)
     assert feet["left"].ankle.rsplit(":", 1)[-1] in ("LeftFoot", "lfoot")
@@ -89,28 +88,25 @@ def test_mixamo_namespaced_names(shared_data):
     assert find_effector(motion.skeleton, "LeftHand") == "mixamorig:LeftHand"
 
 
-@pytest.mark.parametrize("rename, scheme", [(TO_XSENS, "xsens"), (TO_3DSMAX, "cmu_3dsmax")])
-def test_renamed_cmu_skeleton_gives_the_same_body(samples_dir, rename, scheme):
+@pytest.mark.parametrize("rename", [TO_XSENS, TO_3DSMAX])
+def test_renamed_cmu_skeleton_gives_the_same_body(samples_dir, rename):
     motion = bvh.load(samples_dir / "02_06.bvh")
     renamed = _renamed(motion.skeleton, rename)
     body, ref = body_model(renamed), body_model(motion.skeleton)
-    assert body.scheme == scheme
     back = {v: k for k, v in rename.items()}
     back.update({f"{v}_EndSite": f"{k}_EndSite" for k, v in rename.items()})
     same = {k: back.get(v, v) for k, v in body.landmarks.items()}
-    # every landmark lands on the same joint; the fingers keep CMU names neither scheme
-    # knows, so the hand COM falls back to the wrist (said in the notes)
-    assert same == {k: v for k, v in ref.landmarks.items() if not k.endswith("hand_tip")}
-    assert "left_hand: left_hand_tip not found, used left_wrist" in body.notes
+    # every landmark lands on the same joint (the fingers keep CMU's names)
+    assert same == ref.landmarks
+    assert body.notes == ref.notes
     pose, pose_ref = forward_kinematics(renamed, motion.values), forward_kinematics(motion.skeleton, motion.values)
-    # the hands' 1.2 % of the mass moves by under 10 cm: under 1.2 mm (0.02 units)
-    np.testing.assert_allclose(center_of_mass(body, pose), center_of_mass(ref, pose_ref), atol=0.02)
+    np.testing.assert_allclose(center_of_mass(body, pose), center_of_mass(ref, pose_ref), atol=1e-9)
     assert find_effector(renamed, "left_hand") == rename.get("LeftHand", "LeftHand")
 
 
 def test_unknown_skeleton_errors_and_user_mapping(samples_dir, shared_data, tmp_path):
     chain = bvh.load(shared_data / "bvh-quirks" / "fairmotion_sinusoidal.bvh")
-    with pytest.raises(MotionLibError, match=r"matches no known naming scheme \(cmu, asf, xsens"):
+    with pytest.raises(MotionLibError, match=r"no joint found for landmark head \(head\+neck; candidates: none\)"):
         body_model(chain.skeleton)
     motion = bvh.load(samples_dir / "02_06.bvh")
     anonymous = {j.name: f"J{i}" for i, j in enumerate(motion.skeleton.joints)}
@@ -125,9 +121,14 @@ def test_unknown_skeleton_errors_and_user_mapping(samples_dir, shared_data, tmp_
     pose = forward_kinematics(sk, motion.values[:50])
     np.testing.assert_allclose(center_of_mass(body, pose),
                                center_of_mass(ref, forward_kinematics(motion.skeleton, motion.values[:50])))
+    # a landmark the map leaves out is completed by the chain rules
     del mapping["left_knee"]
     path.write_text(json.dumps(mapping))
-    with pytest.raises(MotionLibError, match=r"map\.json: the joint mapping lacks left_knee \(needed for left thigh/shank\)"):
+    assert body_model(sk, mapping=path).landmarks["left_knee"] == ref.landmarks["left_knee"].replace(
+        "LeftLeg", anonymous["LeftLeg"])
+    del mapping["left_ankle"]
+    path.write_text(json.dumps(mapping))
+    with pytest.raises(MotionLibError, match=r"landmark left_knee \(left thigh/shank; candidates: J"):
         body_model(sk, mapping=path)
     path.write_text(json.dumps({"left_knee": "Nope"}))
     with pytest.raises(MotionLibError, match="'Nope', which is not a joint"):
@@ -136,8 +137,12 @@ def test_unknown_skeleton_errors_and_user_mapping(samples_dir, shared_data, tmp_
 
 def test_missing_segments_are_named(samples_dir):
     motion = bvh.load(samples_dir / "02_06.bvh")
-    no_arm = _renamed(motion.skeleton, {"RightForeArm": "RightElbowThing"})
-    with pytest.raises(MotionLibError, match=r"scheme cmu: right upper arm/forearm needs right_elbow \(RightForeArm\)"):
+    # an unnamed elbow between a named shoulder and wrist is found by its place
+    thing = _renamed(motion.skeleton, {"RightForeArm": "RightElbowThing"})
+    assert body_model(thing).landmarks["right_elbow"] == "RightElbowThing"
+    no_arm = _renamed(motion.skeleton, {"RightForeArm": "RightElbowThing", "RightHand": "RightPart"})
+    with pytest.raises(MotionLibError, match=r"landmark right_elbow \(right upper arm/forearm; candidates: "
+                       r"RightElbowThing\); right_wrist \(right forearm/hand; candidates: RightElbowThing, RightPart, "):
         body_model(no_arm)
 
 

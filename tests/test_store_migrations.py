@@ -44,8 +44,8 @@ def _schema(con: duckdb.DuckDBPyConnection) -> dict:
 def test_migrations_produce_the_models_schema(tmp_path):
     migrated = duckdb.connect(str(tmp_path / "migrated.duckdb"))
     applied = _migrate.upgrade(_engine(migrated))
-    assert applied == ["0001", "0002", "0003"] == _migrate.revisions()
-    assert _migrate.current(_engine(migrated)) == _migrate.head() == "0003"
+    assert applied == ["0001", "0002", "0003", "0004"] == _migrate.revisions()
+    assert _migrate.current(_engine(migrated)) == _migrate.head() == "0004"
     # the documented view for plain DuckDB exists from the start (it is not in the models)
     view_cols = [r[0] for r in migrated.execute(
         "SELECT column_name FROM information_schema.columns WHERE table_name = 'motion_strings' "
@@ -72,7 +72,7 @@ def test_downgrade_to_base_removes_everything(tmp_path):
     con = duckdb.connect(str(tmp_path / "c.duckdb"))
     eng = _engine(con)
     _migrate.upgrade(eng)
-    assert _migrate.downgrade(eng, "base") == ["0003", "0002", "0001"]
+    assert _migrate.downgrade(eng, "base") == ["0004", "0003", "0002", "0001"]
     left = con.execute("SELECT table_name FROM information_schema.tables").fetchall()
     assert left == [("alembic_version",)]
     assert con.execute("SELECT count(*) FROM duckdb_sequences()").fetchone()[0] == 0
@@ -106,14 +106,14 @@ def test_populated_library_survives_downgrade_and_upgrade(tmp_path, samples_dir)
         strings_before = lib.structure("02_01").strings()
         assert len(before["structures"]) == 2 * 96
 
-        assert _migrate.downgrade(lib.engine, "0001") == ["0003", "0002"]
+        assert _migrate.downgrade(lib.engine, "0001") == ["0004", "0003", "0002"]
         inline = lib.con.execute(
             "SELECT motion_id, channel_idx, string, n_segments FROM structures ORDER BY ALL").fetchall()
         assert len(inline) == len(before["structures"])
         assert {r[2] for r in inline} == {r[0] for r in before["strings"]}
         assert all(len(r[2]) == r[3] for r in inline)
 
-        assert _migrate.upgrade(lib.engine) == ["0002", "0003"]
+        assert _migrate.upgrade(lib.engine) == ["0002", "0003", "0004"]
         assert _snapshot(lib.con) == before
 
     # The re-upgraded library works as before, including a new ingest (sequences intact).
@@ -138,8 +138,8 @@ def test_open_applies_pending_migrations(tmp_path):
     with pytest.raises(Exception, match="db upgrade"):
         Library.open(lib_dir, migrate=False)
     with Library.open(lib_dir, read_only=True) as lib:
-        assert lib.migrated == ["0002", "0003"]
-        assert lib.revision() == "0003"
+        assert lib.migrated == ["0002", "0003", "0004"]
+        assert lib.revision() == "0004"
         assert lib.current_param_set()[0] == 1
 
 
@@ -155,11 +155,11 @@ def test_db_commands(tmp_path, samples_dir):
     assert run(main, ["ingest", str(samples_dir / "02_01.bvh"), "--lib", lib,
                       "--jobs", "1"]).exit_code == 0
     res = run(main, ["db", "current", "--lib", lib])
-    assert res.exit_code == 0 and res.output.startswith("0003 (head 0003, up to date)")
+    assert res.exit_code == 0 and res.output.startswith("0004 (head 0004, up to date)")
     res = run(main, ["db", "downgrade", "0001", "--lib", lib])
-    assert res.exit_code == 0 and "reverted 0003, 0002; now at 0001" in res.output, res.output
+    assert res.exit_code == 0 and "reverted 0004, 0003, 0002; now at 0001" in res.output, res.output
     res = run(main, ["db", "current", "--lib", lib])
-    assert "pending 0002, 0003" in res.output and "motionlib db upgrade" in res.output, res.output
+    assert "pending 0002, 0003, 0004" in res.output and "motionlib db upgrade" in res.output, res.output
     # any other command migrates by itself and says so
     res = run(main, ["show", "02_01", "--lib", lib, "--json"])
     assert res.exit_code == 0, res.output

@@ -40,6 +40,15 @@ def default_lib() -> str:
     return os.environ.get("MOTIONLIB_LIB") or "./library"
 
 
+def body_map_option(f: Callable) -> Callable:
+    """``--body-map FILE.json``: ``{landmark: joint}`` over the naming rules."""
+    return click.option(
+        "--body-map", "body_map", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+        help="JSON {landmark: joint} overriding or completing the joint-naming rules "
+             "(see `motionlib skeleton`).",
+    )(f)
+
+
 def lib_option(f: Callable) -> Callable:
     """``--lib DIR`` (default: $MOTIONLIB_LIB, else ./library)."""
     return click.option(

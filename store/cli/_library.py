@@ -15,7 +15,17 @@ import click
 
 from analysis import SMSRParams
 
-from ._common import echo_csv, echo_json, echo_table, is_tty, lib_option, main, note, output_options
+from ._common import (
+    body_map_option,
+    echo_csv,
+    echo_json,
+    echo_table,
+    is_tty,
+    lib_option,
+    main,
+    note,
+    output_options,
+)
 
 
 def _open(lib: Path, *, read_only: bool = False):
@@ -158,8 +168,9 @@ def db_current(lib: Path) -> None:
 @click.option("--up", type=click.Choice(["x", "y", "z"], case_sensitive=False), default=None,
               help="Up axis (default: guessed).")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@body_map_option
 def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: int | None,
-               units: str | None, up: str | None, as_json: bool) -> None:
+               units: str | None, up: str | None, as_json: bool, body_map: Path | None) -> None:
     """Add motion files (folders are walked recursively) to the library.
 
     Files already present (same content) are skipped; a changed file at the same path
@@ -174,7 +185,7 @@ def ingest_cmd(paths: tuple[Path, ...], lib: Path, metadata: Path | None, jobs: 
         progress = _Progress(len(files), "file")
         try:
             result = ingest(library, paths, metadata=metadata, jobs=jobs, units=units,
-                            up=up.upper() if up else None, on_progress=progress)
+                            up=up.upper() if up else None, body_map=body_map, on_progress=progress)
         finally:
             progress.close()
         ids = library.display_ids(result.motions)
@@ -304,11 +315,44 @@ def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
         click.echo(f"  {role} ({e['joint']}) final position: ({x:.3f}, {y:.3f}, {z:.3f}) m")
     for n in doc["notes"]:
         click.echo(f"  note: {n}")
+    if doc.get("angles"):
+        a = doc["angles"]
+        click.echo(f"  angles: SMSR on {a['smsr']}; MoM on {a['mom']}"
+                   + (f" ({len(a['converted_joints'])} joints)" if a["converted_joints"] else ""))
     p = doc["params"]
     click.echo(f"  parameter set {doc['param_set']}: eps_slope={p['eps_slope']:g} "
                f"eps_time={p['eps_time']:g} eps_dx={p['eps_dx']:g}")
     echo_table([{"channel": c["name"], "segments": len(c["string"]), "string": c["string"]}
                 for c in doc["channels"]])
+
+
+@main.command("skeleton")
+@click.argument("ref")
+@lib_option
+@click.option("--json", "as_json", is_flag=True, help="Print the document as JSON.")
+def skeleton_cmd(ref: str, lib: Path, as_json: bool) -> None:
+    """Show the body landmarks of a motion's skeleton and how each was found.
+
+    The mapping in force is the naming rules' answer, completed or overridden by the
+    body map stored at ingest (``ingest --body-map``).
+
+    Example: motionlib skeleton 02_06 --json
+    """
+    with _open(lib, read_only=True) as library:
+        doc = library.skeleton(ref)
+    if as_json:
+        echo_json(doc)
+        return
+    click.echo(f"{doc['name']} (id {doc['id']}): skeleton {doc['skeleton_id']}, root {doc['root']}, "
+               f"{doc['n_joints']} joints" + (", with a stored body map" if doc["body_map"] else ""))
+    echo_table([{"landmark": k, "joint": v["joint"], "how": v["how"]} for k, v in doc["landmarks"].items()])
+    for k, cands in doc["missing"].items():
+        click.echo(f"  not found: {k} (candidates: {', '.join(cands) or 'none'})")
+    for w in doc["warnings"]:
+        click.echo(f"  warning: {w}")
+    a = doc["angles"]
+    click.echo(f"  angles: SMSR on {a['smsr']}; MoM on {a['mom']}"
+               + (f" ({', '.join(a['converted_joints'])})" if a["converted_joints"] else ""))
 
 
 @main.command("export")

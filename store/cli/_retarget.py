@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from ._common import default_lib, echo_json, main, note
+from ._common import body_map_option, default_lib, echo_json, main, note
 from ._search import plot
 
 _TRIPLE = click.Tuple([float, float, float])
@@ -41,10 +41,11 @@ def _lib_given(ctx: click.Context) -> bool:
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Output BVH.")
 @click.option("--json", "as_json", is_flag=True, help="Print the verification report as JSON.")
+@body_map_option
 @click.pass_context
 def retarget_cmd(ctx: click.Context, ref: str, target, offset, frame: str, effector: str | None,
                  support: str, mode: str, rom_file: Path | None, rom_margin: float, skip_frames: str,
-                 lib: Path, output: Path, as_json: bool) -> None:
+                 lib: Path, output: Path, as_json: bool, body_map: Path | None) -> None:
     """Adapt a motion (file or library ID) so that the hand reaches a new target (MoM).
 
     Keeps every constrained channel's structure string, the joints' normal range of
@@ -58,7 +59,7 @@ def retarget_cmd(ctx: click.Context, ref: str, target, offset, frame: str, effec
     report = retarget_motion(ref, target=target, offset=offset, frame=frame, effector=effector,
                              support=support, mode=mode, rom_file=rom_file, lib=lib,
                              store=_lib_given(ctx), output=output, skip_frames=skip_frames,
-                             margin_deg=rom_margin)
+                             margin_deg=rom_margin, body_map=body_map)
     if as_json:
         echo_json(report)
         return

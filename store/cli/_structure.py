@@ -9,7 +9,7 @@ import click
 from analysis import DEFAULT_PARAMS, SMSRParams
 
 from .._analyse import structure_of_file
-from ._common import echo_json, echo_table, main, note
+from ._common import body_map_option, echo_json, echo_table, main, note
 
 
 def params_options(f):
@@ -33,15 +33,16 @@ def params_options(f):
 @click.option("--up", type=click.Choice(["x", "y", "z"], case_sensitive=False), default=None,
               help="Up axis (default: guessed).")
 @params_options
+@body_map_option
 def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None, up: str | None,
-                  eps_slope: float, eps_time: float, eps_dx: float) -> None:
+                  eps_slope: float, eps_time: float, eps_dx: float, body_map: Path | None) -> None:
     """Print each channel's SMSR string for one motion file.
 
     Example: motionlib structure 02_06.bvh --json
     """
     params = SMSRParams(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx)
     doc, notes = structure_of_file(file, skip_frames=skip_frames, params=params, units=units,
-                                   up=up.upper() if up else None)
+                                   up=up.upper() if up else None, body_map=body_map)
     if as_json:
         echo_json(doc)
         return
