@@ -158,7 +158,7 @@ def frame_nodes(skeleton: Skeleton, effectors: tuple[str, ...] = ("right_hand", 
 
     nodes: set[str] = set()
     marks = _marks(skeleton)
-    if marks is not None:
+    if not isinstance(marks, str):
         nodes.update([marks.top, *marks.feet])
     try:
         nodes.update(f.toe or f.toe_tip or f.ankle for f in find_feet(skeleton).values())

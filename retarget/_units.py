@@ -46,11 +46,13 @@ class _Marks:
         self.feet = [marks[k] for k in feet if k in marks]
 
 
-def _marks(skeleton: Skeleton) -> _Marks | None:
+def _marks(skeleton: Skeleton) -> _Marks | str:
+    """The landmarks of the guesses, or the one-line reason they are not found."""
     try:
-        _, marks = landmarks(skeleton, required=("head", "left_ankle", "right_ankle"))
-    except MotionLibError:
-        return None
+        _, marks = landmarks(skeleton, required=("head", "left_ankle", "right_ankle"),
+                             purpose="the units and up-axis guesses (standing height, head above feet)")
+    except MotionLibError as e:
+        return str(e)
     return _Marks(marks)
 
 
@@ -95,8 +97,8 @@ def guess_up_axis(skeleton: Skeleton, values: np.ndarray, *, pose: Pose | None =
         ``axis`` is ``"X"``, ``"Y"`` or ``"Z"``.
     """
     marks = _marks(skeleton)
-    if marks is None:
-        return "Y", "no head and feet joints recognised; assumed the BVH convention (Y up)"
+    if isinstance(marks, str):
+        return "Y", f"{marks}; assumed the BVH convention (Y up)"
     pose = pose if pose is not None else forward_kinematics(skeleton, values)
     head = pose.positions[:, pose.index(marks.top)]
     feet = pose.positions[:, [pose.index(n) for n in marks.feet]].mean(axis=1)
@@ -122,9 +124,9 @@ def guess_unit_m(skeleton: Skeleton, values: np.ndarray, *, up_axis: str | None 
         ``None`` when the skeleton has no recognisable head and feet.
     """
     marks = _marks(skeleton)
-    if marks is None:
+    if isinstance(marks, str):
         # a joint chain's extent is no body height: better no unit than a wrong one
-        return None, "no head and feet joints recognised: no standing height to measure; give the units"
+        return None, f"no standing height to measure: {marks}; or give the units"
     pose = pose if pose is not None else forward_kinematics(skeleton, values)
     if up_axis is None:
         up_axis = guess_up_axis(skeleton, values, pose=pose)[0]

@@ -484,7 +484,8 @@ class Library:
     def _skeleton(self, skeleton_id: int | None) -> Skeleton | None:
         if skeleton_id is None:
             return None
-        row = self.con.execute("SELECT joints, body_map FROM skeletons WHERE id = ?", [skeleton_id]).fetchone()
+        row = self.con.execute("SELECT s.joints, b.body_map FROM skeletons s LEFT JOIN skeleton_body_maps b "
+                               "ON b.skeleton_id = s.id WHERE s.id = ?", [skeleton_id]).fetchone()
         if row is None:
             raise SchemaError(f"skeleton {skeleton_id} is missing from the catalog")
         return skeleton_from_json(json.loads(row[0]), json.loads(row[1]) if row[1] else None)

@@ -70,9 +70,17 @@ class SkeletonRow(Base):
     up_axis: Mapped[str | None] = mapped_column(String)
     #: JSON {role: joint}, e.g. {"right_hand": "RightHand", "left_foot": "LeftToeBase"}.
     segment_map: Mapped[str] = mapped_column(String, nullable=False)
-    #: JSON {landmark: node} given by the user (``--body-map``), NULL when none.
-    body_map: Mapped[str | None] = mapped_column(String)
     created_at: Mapped[datetime] = mapped_column(DateTime, nullable=False)
+
+
+class SkeletonBodyMapRow(Base):
+    """The user's body map of a skeleton (``ingest --body-map``); no row: the rules alone."""
+
+    __tablename__ = "skeleton_body_maps"
+
+    skeleton_id: Mapped[int] = mapped_column(BigInteger, ForeignKey("skeletons.id"), primary_key=True)
+    #: JSON {landmark: node}.
+    body_map: Mapped[str] = mapped_column(String, nullable=False)
 
 
 class MotionRow(Base):
@@ -229,7 +237,7 @@ class VariantRow(Base):
 
 
 #: Tables in dependency order (parents first), for copying and row counts.
-TABLES = ("skeletons", "motions", "channel_names", "channels", "param_sets", "strings",
+TABLES = ("skeletons", "skeleton_body_maps", "motions", "channel_names", "channels", "param_sets", "strings",
           "structures", "effectors", "variants")
 
 metadata = Base.metadata

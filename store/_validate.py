@@ -141,11 +141,18 @@ def ik_baseline(sample: Any, joint: str, target_world: np.ndarray) -> tuple[Any,
         Same frames, times and skeleton as ``sample``.
     ik : retarget._ik.IKResult
     """
+    from retarget._conditioning import condition
     from retarget._ik import interpolate_postures, solve_ik
 
-    ik = solve_ik(sample.skeleton, sample.values[-1], joint, target_world, unit_m=sample.unit_m)
-    rotation = np.asarray([c.kind == "rotation" for c in sample.channels])
-    values = interpolate_postures(sample.values[0], ik.values, sample.n_frames, rotation=rotation)
+    # joints near gimbal lock: IK and the interpolation in angles relative to the mean
+    # posture, as MoM does (docs/mom.md), then back to the file's channels
+    cond = condition(sample)
+    base = sample if cond is None else cond.internal
+    ik = solve_ik(base.skeleton, base.values[-1], joint, target_world, unit_m=sample.unit_m)
+    rotation = np.asarray([c.kind == "rotation" for c in base.channels])
+    values = interpolate_postures(base.values[0], ik.values, sample.n_frames, rotation=rotation)
+    if cond is not None:
+        values = cond.to_file(values)
     return sample.with_values(values, name=f"{sample.name}-ik"), ik
 
 

@@ -251,8 +251,12 @@ def commit_batch(lib: Library, batch: Sequence[PreparedMotion]) -> list[int]:
             "unit_m": pa.array([s["unit_m"] for s in new_skel.values()], pa.float64()),
             "up_axis": pa.array([s["up_axis"] for s in new_skel.values()], pa.string()),
             "segment_map": [s["segment_map"] for s in new_skel.values()],
-            "body_map": pa.array([s["body_map"] for s in new_skel.values()], pa.string()),
             "created_at": pa.array([now] * len(new_skel), ts),
+        })
+        maps = [(skel_ids[h], s["body_map"]) for h, s in new_skel.items() if s["body_map"]]
+        _insert(con, "skeleton_body_maps", {
+            "skeleton_id": pa.array([m[0] for m in maps], pa.int64()),
+            "body_map": pa.array([m[1] for m in maps], pa.string()),
         })
         _insert(con, "channel_names", {
             "id": pa.array([chan_ids[k] for k in new_chan], pa.int32()),

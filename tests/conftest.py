@@ -72,7 +72,7 @@ def _audit(event: str, args: tuple) -> None:
 sys.addaudithook(_audit)
 
 
-def pytest_sessionfinish(session, exitstatus):  # noqa: ARG001 (pytest hook signature)
+def pytest_sessionfinish(session, exitstatus):
     if _outside_reads:
         session.exitstatus = 1
         print(f"\nERROR: the tests read {len(_outside_reads)} file(s) outside the checkout, "

@@ -14,11 +14,11 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from gimbal import turned_zxy
 
 from analysis import RetargetError
 from retarget import forward_kinematics, mom, rom_limits, task_frame, with_units
 from retarget._conditioning import condition, ill_conditioned, middle_angles
-from gimbal import turned_zxy
 from store.formats import bvh, load
 
 DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (-1, 0, 0),

@@ -89,6 +89,11 @@ def test_show_by_id_and_by_name(lib, ls_rows) -> None:
     for c in by_name["channels"]:
         _has(c, {"name": str, "kind": str, "string": str, "boundary_frames": list,
                  "boundary_times": list, "boundary_values": list})
+    skel = _run("skeleton", str(r["id"]), "--json", lib=lib[0])
+    _has(skel, {"id": int, "name": str, "skeleton_id": int, "landmarks": dict, "missing": dict,
+                "warnings": list, "angles": dict})
+    assert (skel["id"], skel["name"]) == (r["id"], "02_06") and skel["skeleton_id"] == r["skeleton_id"]
+    assert skel["angles"] == by_name["angles"]
 
 
 def test_search_similar_report_join_on_ids(lib, ls_rows) -> None:
@@ -196,6 +201,6 @@ def test_a_motion_named_with_digits_is_reached_with_the_name_prefix(tmp_path, sa
 
 def test_json_doc_lists_every_command_with_json_output() -> None:
     text = (REPO / "docs" / "json.md").read_text()
-    for cmd in ("ingest", "analyze", "ls", "show", "structure", "search", "similar", "report",
+    for cmd in ("ingest", "analyze", "ls", "show", "skeleton", "structure", "search", "similar", "report",
                 "simulate", "validate", "retarget", "vary"):
         assert f"### `{cmd}" in text, cmd

@@ -355,8 +355,55 @@ def test_body_map_on_ingest_is_stored_and_used(cmu, tmp_path):
     res = run(main, ["retarget", "odd", "--lib", lib2, "--offset", "0", "0", "0.05", "-o", str(out), "--json"])
     assert res.exit_code == 0, res.output
     assert json.loads(res.output)["hand_error_m"] < 1e-3
+    res = run(main, ["structure", str(path), "--body-map", str(bmap), "--json"])
+    assert res.exit_code == 0 and json.loads(res.output)["unit_m"] == pytest.approx(info["unit_m"])
     # a bad map is one line naming the file and the joint
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"right_wrist": "Nope"}))
     res = run(main, ["ingest", str(path), "--lib", lib3, "--jobs", "1", "--body-map", str(bad)])
     assert res.exit_code == 1 and "landmark 'right_wrist' names 'Nope'" in res.output
+
+
+def test_a_library_in_every_convention_ingests_and_validates(cmu, tmp_path):
+    """Two takes per convention (a take and its cut, renamed): each file ingests with both
+    hand effectors and the units guessed, and ``validate`` simulates the rows of a
+    convention with no flags (three conventions: by words, by the chain, by prefixes)."""
+    from click.testing import CliRunner
+
+    from retarget import Channel, Motion
+    from store.cli import main
+
+    src = cmu.drop_frames(1)
+    takes = {"": src.with_values(src.values[:360], times=src.times[:360]),
+             "_cut": src.with_values(src.values[:300], times=src.times[:300])}
+    folder = tmp_path / "files"
+    folder.mkdir()
+    meta = ["stem,description"]
+    for conv, names in CONVENTIONS.items():
+        # BVH names are one token: tools write Biped's spaces as underscores
+        names = {k: v.replace(" ", "_") for k, v in names.items()}
+        sk = _renamed(src.skeleton, names)
+        channels = tuple(Channel.from_bvh(names.get(c.joint, c.joint), c.keyword) for c in src.channels)
+        for suffix, take in takes.items():
+            bvh.save(Motion(conv + suffix, channels, take.values, take.times, take.fps, skeleton=sk),
+                     folder / f"{conv}{suffix}.bvh")
+            meta.append(f"{conv}{suffix},{conv}")
+    (tmp_path / "meta.csv").write_text("\n".join(meta) + "\n")
+    lib = str(tmp_path / "lib")
+    run = CliRunner().invoke
+    assert run(main, ["init", "--lib", lib]).exit_code == 0
+    res = run(main, ["ingest", str(folder), "--metadata", str(tmp_path / "meta.csv"), "--lib", lib,
+                     "--jobs", "1", "--json"])
+    assert res.exit_code == 0, res.output
+    assert json.loads(res.output)["ingested"] == 2 * len(CONVENTIONS)
+    rows = json.loads(run(main, ["ls", "--lib", lib, "--json"]).output)
+    ref = with_units(src)[0].unit_m
+    for r in rows:
+        assert r["unit_m"] == pytest.approx(ref), r["name"]
+        show = json.loads(run(main, ["show", str(r["id"]), "--lib", lib, "--json"]).output)
+        assert set(show["effectors"]) == {"left_hand", "right_hand"}, r["name"]
+    for conv in ("unreal", "rigify", "motive"):
+        res = run(main, ["validate", "--lib", lib, "--where", f'description = "{conv}"', "--top", "1", "--json"])
+        assert res.exit_code == 0, res.output
+        summary = json.loads(res.stdout)["summary"]
+        assert summary["n"] == 2 and summary["n_simulated"] == 2, conv

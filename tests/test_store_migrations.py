@@ -163,11 +163,11 @@ def test_db_commands(tmp_path, samples_dir):
     # any other command migrates by itself and says so
     res = run(main, ["show", "02_01", "--lib", lib, "--json"])
     assert res.exit_code == 0, res.output
-    assert "applied migrations 0002, 0003" in res.stderr, res.stderr
+    assert "applied migrations 0002, 0003, 0004" in res.stderr, res.stderr
     assert json.loads(res.stdout)["n_frames"] == 343  # 344 in the file minus the T-pose frame
     assert run(main, ["db", "downgrade", "base", "--lib", lib]).exit_code == 0
     res = run(main, ["db", "upgrade", "--lib", lib])
-    assert res.exit_code == 0 and "applied 0001, 0002, 0003; now at 0003" in res.output
+    assert res.exit_code == 0 and "applied 0001, 0002, 0003, 0004; now at 0004" in res.output
     res = run(main, ["db", "downgrade", "0099", "--lib", lib])
     assert res.exit_code == 1 and "unknown revision" in res.output
 

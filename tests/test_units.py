@@ -88,7 +88,8 @@ def test_non_human_chains_get_no_unit(shared_data, name):
     motion = bvh.load(shared_data / "bvh-quirks" / name)
     out, report = with_units(motion)
     assert report["unit_m"] is None and out.unit_m is None
-    assert "no head and feet" in report["unit_reason"]
+    assert report["unit_reason"].startswith("no standing height to measure: ")
+    assert "needed by the units and up-axis guesses" in report["unit_reason"]
     assert report["up_axis"] == "Y" and "BVH convention" in report["up_reason"]
     out, report = with_units(motion, units="cm")
     assert out.unit_m == 0.01 and report["unit_source"] == "user"
