@@ -50,9 +50,9 @@ def _hand_height_peaks(motion) -> list[int]:
 
 def build(lib_dir: Path) -> dict[str, str]:
     """The library and its groups (name -> --where query)."""
-    from store._ingest import ingest
-    from store._library import Library
+    from store import Library
     from store.cli._vary import vary_motion
+    from store.ingest import ingest
 
     with Library.open(lib_dir, create=True) as lib:
         res = ingest(lib, sorted((DATA / "bvh").rglob("*.bvh")), metadata=DATA / "trials.csv", jobs=1)
@@ -93,8 +93,8 @@ def main() -> None:
     ap.add_argument("--blend", type=int, default=4)
     ap.add_argument("--only", default=None, help="run one group")
     args = ap.parse_args()
-    from store._library import Library
-    from store._validate import validate
+    from store import Library
+    from store.simulate._validate import validate
 
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
