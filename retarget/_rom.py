@@ -94,7 +94,11 @@ def skeleton_scheme(skeleton: Skeleton | None) -> str | None:
     if skeleton is None:
         return None
     if skeleton.has("RightForeArm") and skeleton.has("LowerBack"):
-        return "cmu_bvh"
+        # the table's ranges are of CMU's own Euler channels: a file with CMU's names but
+        # other rotation orders or turned frames (see docs/mom.md) is not CMU's skeleton
+        if all(j.rotation_order == "ZYX" and j.axis is None for j in skeleton.joints):
+            return "cmu_bvh"
+        return None
     if skeleton.has("rradius") and skeleton.has("lowerback"):
         return "asf"
     return None

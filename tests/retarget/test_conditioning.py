@@ -19,6 +19,7 @@ from gimbal import turned_zxy
 from analysis import RetargetError
 from retarget import forward_kinematics, mom, rom_limits, task_frame, with_units
 from retarget._conditioning import condition, ill_conditioned, middle_angles
+from retarget._rom import skeleton_scheme
 from store.formats import bvh, load
 
 DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (-1, 0, 0),
@@ -40,6 +41,8 @@ def test_the_derived_file_is_the_same_motion_near_gimbal_lock(pair):
     assert np.median(list(mids.values())) > 80.0
     assert ill_conditioned(motion) == ()  # CMU's own channels need no conversion here
     assert len(ill_conditioned(turned)) >= 0.9 * len(mids)
+    # CMU's names, not CMU's channels: the anatomical ROM table does not apply
+    assert skeleton_scheme(motion.skeleton) == "cmu_bvh" and skeleton_scheme(turned.skeleton) is None
 
 
 def test_conversion_keeps_the_motion_and_round_trips(pair):
