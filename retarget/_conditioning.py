@@ -79,6 +79,28 @@ def matrix_to_euler(r: np.ndarray, order: str) -> np.ndarray:
     return flat.reshape(r.shape[:-2] + (3,))
 
 
+#: Euler sequence of the relative rotations: the joint's principal axes of motion in the
+#: order (largest, smallest, middle), so that the middle angle turns least
+_INNER = "XYZ"
+
+
+def _principal_axes(rel: np.ndarray) -> np.ndarray:
+    """Columns: the axes about which the relative rotations turn most, least, in between.
+
+    From the covariance of the rotation vectors.  A joint that bends mostly about one
+    anatomical axis (elbow, knee flexion) gets that axis first, as CMU's channels have it,
+    so a channel's structure string follows one movement, not a mixture of three.
+    """
+    from scipy.spatial.transform import Rotation
+
+    w = Rotation.from_matrix(rel).as_rotvec()
+    _, vecs = np.linalg.eigh(w.T @ w / max(len(w), 1))   # ascending variance
+    axes = np.column_stack([vecs[:, 2], vecs[:, 0], vecs[:, 1]])
+    if np.linalg.det(axes) < 0:
+        axes[:, 2] *= -1
+    return axes
+
+
 def _nearest_branch(angles: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """Per frame, the Euler triple equal to ``angles`` (same rotation) nearest ``ref``."""
     a = angles
@@ -109,7 +131,7 @@ class Conditioning:
     source: Motion
     internal: Motion
     joints: tuple[str, ...]
-    _frames: dict  # joint -> (C_parent, C_joint, R_ref, A0)
+    _frames: dict  # joint -> (C_parent, C_joint, R_ref, A0, principal axes)
 
     def to_file(self, internal_values: np.ndarray) -> np.ndarray:
         """Channel values of the internal skeleton -> the file's channels."""
@@ -118,13 +140,14 @@ class Conditioning:
         out = np.empty((v.shape[0], src.n_channels))
         inner = self.internal
         for j in src.skeleton.joints:
-            c_parent, _c_joint, r_ref, a0 = self._frames[j.name]
+            c_parent, _c_joint, r_ref, a0, axes = self._frames[j.name]
             ij = inner.skeleton.joints[inner.skeleton.index(j.name)]
             cols = {k: inner.channel_index(f"{j.name}.{k}") for k in ij.channels}
             rot = [k for k in j.channels if k.endswith(ROTATION)]
             if j.name in self.joints:
                 order = "".join(k[0] for k in rot)
-                rel = euler_to_matrix(v[:, [cols[k] for k in rot]], order)
+                inner_rot = [k for k in ij.channels if k.endswith(ROTATION)]
+                rel = axes @ euler_to_matrix(v[:, [cols[k] for k in inner_rot]], _INNER) @ axes.T
                 q = r_ref @ rel
                 local = np.swapaxes(a0, -1, -2) @ q @ a0 if a0 is not None else q
                 ang = matrix_to_euler(local, order)
@@ -135,7 +158,7 @@ class Conditioning:
                 ang[np.abs(ang - ref) < 1e-9] = ref[np.abs(ang - ref) < 1e-9]
                 # frames MoM left as they were come back bit for bit
                 if len(v) == inner.n_frames:
-                    rc = [cols[k] for k in rot]
+                    rc = [cols[k] for k in inner_rot]
                     same = np.all(v[:, rc] == inner.values[:, rc], axis=1)
                     ang[same] = ref[same]
                 for n, k in enumerate(rot):
@@ -209,18 +232,20 @@ def condition(motion: Motion, joints: tuple[str, ...] | None = None) -> Conditio
             r = euler_to_matrix(motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]], order)
             q = a0 @ r @ a0.T if a0 is not None else r
             r_ref = _chordal_mean(q)
+            rel = np.swapaxes(r_ref, 0, 1)[None] @ q
+            axes = _principal_axes(rel)
             c_joint = r_ref.T @ c_parent
-            axis = c_parent.T @ r_ref
-            rel = matrix_to_euler(np.swapaxes(r_ref, 0, 1)[None] @ q, order)
-            rot_block = rel
+            axis = c_parent.T @ r_ref @ axes
+            rot_block = matrix_to_euler(axes.T[None] @ rel @ axes[None], _INNER)
+            rot = [f"{a}rotation" for a in _INNER]
         else:
-            r_ref = None
+            r_ref = axes = None
             c_joint = c_parent
             axis = c_parent.T @ a0 if a0 is not None else c_parent.T
             rot_block = motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]] if rot \
                 else np.zeros((n, 0))
         turn.append(c_joint)
-        frames[j.name] = (c_parent, c_joint, r_ref, a0)
+        frames[j.name] = (c_parent, c_joint, r_ref, a0, axes)
         offset = c_parent.T @ j.offset
         end = c_joint.T @ j.end_site if j.end_site is not None else None
         channels = tuple(rot)

@@ -50,7 +50,7 @@ def test_conversion_keeps_the_motion_and_round_trips(pair):
     cond = condition(turned)
     np.testing.assert_allclose(forward_kinematics(cond.internal.skeleton, cond.internal.values).positions,
                                forward_kinematics(turned.skeleton, turned.values).positions, atol=1e-9)
-    assert max(middle_angles(cond.internal)[j] for j in cond.joints) < 30.0
+    assert max(middle_angles(cond.internal)[j] for j in cond.joints) < 15.0
     np.testing.assert_array_equal(cond.to_file(cond.internal.values), turned.values)
     # a changed posture comes back as the same rotation in the file's channels
     moved = cond.internal.values + 0.5
@@ -100,18 +100,21 @@ def test_converted_rom_limits_bound_the_relative_angles(pair):
 
 
 def test_validate_simulates_as_many_rows(shared_data, tmp_path):
+    """Leave-one-out over three real takes (the lift, a walk, a dribble) and a take of each
+    ending earlier (0.5 s for the lift, 0.1 s otherwise), once as the files are and once
+    turned: the same rows are simulated, from the same samples."""
     from store import Library
     from store.ingest import ingest
     from store.simulate import validate
 
     cmu = shared_data / "cmu" / "bvh"
     originals = []
-    for f in (cmu / "02" / "02_06.bvh", cmu / "06" / "06_03.bvh", cmu / "06" / "06_05.bvh"):
+    for f in (cmu / "02" / "02_06.bvh", cmu / "02" / "02_01.bvh", cmu / "06" / "06_03.bvh"):
         m, _ = with_units(load(f))
-        originals.append(replace(m.drop_frames(1), unit_m=None, up_axis=None))
-    cut = originals[0]
-    originals.append(replace(cut, name="02_06_cut", values=cut.values[:-60], times=cut.times[:-60]))
-    summaries = {}
+        m = replace(m.drop_frames(1), unit_m=None, up_axis=None)
+        k = 60 if m.name == "02_06" else 12
+        originals += [m, replace(m, name=m.name + "_cut", values=m.values[:-k], times=m.times[:-k])]
+    outcomes = {}
     for kind in ("original", "turned"):
         folder = tmp_path / kind
         folder.mkdir()
@@ -120,11 +123,12 @@ def test_validate_simulates_as_many_rows(shared_data, tmp_path):
             bvh.save(out, folder / f"{m.name}.bvh")
         with Library.open(tmp_path / f"lib_{kind}", create=True) as lib:
             res = ingest(lib, [folder], jobs=1)
-            assert res.ingested == 4 and not res.failed
+            assert res.ingested == len(originals) and not res.failed
             doc = validate(lib, top=1)
             angles = lib.skeleton("02_06")["angles"]
-        summaries[kind] = doc["summary"]
         assert angles["smsr"] == "file channels"
         assert (len(angles["converted_joints"]) > 25) == (kind == "turned")
-    assert summaries["turned"]["n"] == summaries["original"]["n"] == 4
-    assert summaries["turned"]["n_simulated"] == summaries["original"]["n_simulated"] >= 2
+        assert doc["summary"]["n"] == len(originals)
+        outcomes[kind] = {r["name"]: (r["predicted_from"] or {}).get("name") for r in doc["rows"]}
+    simulated = sum(v is not None for v in outcomes["original"].values())
+    assert outcomes["turned"] == outcomes["original"] and simulated >= 4
