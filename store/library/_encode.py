@@ -51,7 +51,7 @@ def _utcnow() -> datetime:
     return datetime.now(UTC).replace(tzinfo=None)
 
 
-def skeleton_to_json(skeleton: Skeleton) -> list[dict[str, Any]]:
+def json_from_skeleton(skeleton: Skeleton) -> list[dict[str, Any]]:
     """Plain-JSON form of a skeleton (offsets in file units)."""
     return [{
         "name": j.name,
@@ -64,7 +64,7 @@ def skeleton_to_json(skeleton: Skeleton) -> list[dict[str, Any]]:
 
 
 def skeleton_from_json(joints: list[dict[str, Any]], body_map: dict[str, str] | None = None) -> Skeleton:
-    """The skeleton of :func:`skeleton_to_json`, with the body map stored beside it."""
+    """The skeleton of :func:`json_from_skeleton`, with the body map stored beside it."""
     return Skeleton(body_map=body_map or (), joints=tuple(Joint(
         name=j["name"], parent=int(j["parent"]), offset=np.array(j["offset"], dtype=float),
         channels=tuple(j["channels"]),

@@ -22,7 +22,7 @@ from analysis import MotionLibError
 
 from . import _frames
 from ._checkpoint import checkpoint
-from ._encode import _MOTION_COLUMNS, _utcnow, skeleton_to_json, to_json
+from ._encode import _MOTION_COLUMNS, _utcnow, json_from_skeleton, to_json
 
 if TYPE_CHECKING:
     from ..ingest import PreparedMotion
@@ -89,7 +89,7 @@ def catalog_rows(p: PreparedMotion) -> CatalogRows:
     m = p.motion
     skeleton = None
     if m.skeleton is not None:
-        doc = skeleton_to_json(m.skeleton)
+        doc = json_from_skeleton(m.skeleton)
         skeleton = (_skeleton_hash(doc, m.unit_m, m.up_axis, m.skeleton.body_map), {
             "n_joints": len(doc), "root": m.skeleton.root.name, "joints": _doc_json(doc),
             "channel_layout": [c.name for c in m.skeleton.channels()], "unit_m": m.unit_m,
@@ -236,7 +236,7 @@ def commit_batch(lib: Catalog, batch: Sequence[PreparedMotion]) -> list[int]:
 
     frames_file = None
     if not preassigned:
-        frames_file = _frames.write_batch(lib.path, tables)
+        frames_file = _frames.write_batch(lib.frames_store, tables)
         motions["frames_file"] = [frames_file] * len(batch)
     ts = pa.timestamp("us")
     con = lib.con
@@ -305,7 +305,7 @@ def commit_batch(lib: Catalog, batch: Sequence[PreparedMotion]) -> list[int]:
             con.execute("ROLLBACK")
         finally:
             if frames_file is not None:
-                (_frames.frames_dir(lib.path) / frames_file).unlink(missing_ok=True)
+                lib.frames_store.delete(frames_file)
         raise
     # Only now do the caches learn about the batch (a rollback must not leave stale ids).
     for h in new_skel:
