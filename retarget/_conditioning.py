@@ -30,7 +30,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ._fk import euler_to_matrix
+from ._fk import matrix_from_euler
 from ._model import POSITION, ROTATION, Joint, Motion, Skeleton
 
 #: a joint whose middle Euler angle has a median magnitude above this is converted
@@ -69,7 +69,7 @@ def _chordal_mean(rs: np.ndarray) -> np.ndarray:
     return r
 
 
-def matrix_to_euler(r: np.ndarray, order: str) -> np.ndarray:
+def euler_from_matrix(r: np.ndarray, order: str) -> np.ndarray:
     """Intrinsic Euler angles (degrees, file order) of rotation matrices ``(..., 3, 3)``."""
     from scipy.spatial.transform import Rotation
 
@@ -147,10 +147,10 @@ class Conditioning:
             if j.name in self.joints:
                 order = "".join(k[0] for k in rot)
                 inner_rot = [k for k in ij.channels if k.endswith(ROTATION)]
-                rel = axes @ euler_to_matrix(v[:, [cols[k] for k in inner_rot]], _INNER) @ axes.T
+                rel = axes @ matrix_from_euler(v[:, [cols[k] for k in inner_rot]], _INNER) @ axes.T
                 q = r_ref @ rel
                 local = np.swapaxes(a0, -1, -2) @ q @ a0 if a0 is not None else q
-                ang = matrix_to_euler(local, order)
+                ang = euler_from_matrix(local, order)
                 ref = src.values[:, [src.channel_index(f"{j.name}.{k}") for k in rot]]
                 if len(ref) != len(ang):
                     ref = np.broadcast_to(ref[-1], ang.shape)
@@ -229,14 +229,14 @@ def condition(motion: Motion, joints: tuple[str, ...] | None = None) -> Conditio
         convert = j.name in joints and len(rot) == 3
         if convert:
             order = "".join(k[0] for k in rot)
-            r = euler_to_matrix(motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]], order)
+            r = matrix_from_euler(motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]], order)
             q = a0 @ r @ a0.T if a0 is not None else r
             r_ref = _chordal_mean(q)
             rel = np.swapaxes(r_ref, 0, 1)[None] @ q
             axes = _principal_axes(rel)
             c_joint = r_ref.T @ c_parent
             axis = c_parent.T @ r_ref @ axes
-            rot_block = matrix_to_euler(axes.T[None] @ rel @ axes[None], _INNER)
+            rot_block = euler_from_matrix(axes.T[None] @ rel @ axes[None], _INNER)
             rot = [f"{a}rotation" for a in _INNER]
         else:
             r_ref = axes = None

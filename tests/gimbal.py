@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from retarget import Joint, Motion, Skeleton, euler_to_matrix
+from retarget import Joint, Motion, Skeleton, matrix_from_euler
 
 ZXY = ("Zrotation", "Xrotation", "Yrotation")
 
@@ -33,10 +33,10 @@ def turned_zxy(motion: Motion, middle_deg: float = 88.0, spread_deg: float = 2.5
     for j in sk.joints:
         c_parent = turn[j.parent] if j.parent >= 0 else np.eye(3)
         rot = [k for k in j.channels if k.endswith("rotation")]
-        q = euler_to_matrix(motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]],
+        q = matrix_from_euler(motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]],
                             "".join(k[0] for k in rot))
         a, b = rng.uniform(-150, 150, size=2)
-        m = euler_to_matrix(np.array([a, middle_deg + rng.uniform(-spread_deg, spread_deg), b]), "ZXY")
+        m = matrix_from_euler(np.array([a, middle_deg + rng.uniform(-spread_deg, spread_deg), b]), "ZXY")
         c_joint = _mean_rotation(q).T @ c_parent @ m
         turn.append(c_joint)
         local = np.swapaxes(c_parent, 0, 1)[None] @ q @ c_joint[None]
