@@ -79,6 +79,8 @@ class IngestOptions:
     up: str | None = None
     metadata: dict[str, dict[str, Any]] = field(default_factory=dict)
     skip_frames: str | int = "auto"
+    #: ``{landmark: joint}`` over the naming rules, stored with each skeleton
+    body_map: dict[str, str] | None = None
 
 
 # ------------------------------------------------------------------ analysis bits
@@ -253,6 +255,27 @@ def _read_and_hash(path: Path) -> tuple[str, int, bytes | None]:
     return hashlib.sha256(raw).hexdigest(), len(raw), raw
 
 
+def _apply_body_map(motion: Motion, body_map: dict[str, str] | None) -> tuple[Motion, list[str]]:
+    """The motion with the user's body map on its skeleton, and notes on the landmarks
+    (found only by the chain, topology, a mirrored posture)."""
+    from retarget import resolve_body, with_body_map
+
+    path = motion.source or motion.name
+    try:
+        if body_map:
+            motion = replace(motion, skeleton=with_body_map(motion.skeleton, body_map))
+        # left/right on the first frame: a recorded posture is upright, a rest pose of
+        # turned joint frames need not be
+        body = resolve_body(motion.skeleton, geometry=True, posture=motion.values[0])
+    except MotionLibError as e:
+        raise MotionLibError(f"{path}: {e}") from e
+    notes = [f"body: {w}" for w in body.warnings]
+    if body.weak:
+        notes.append("body: found only by their place in the hierarchy: "
+                     + ", ".join(f"{k} = {body.nodes[k]}" for k in body.weak))
+    return motion, notes
+
+
 def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = frozenset()
                  ) -> tuple[str, Any]:
     """Parse and analyse one file: ``("ok", PreparedMotion)`` or ``("skip", hash)``."""
@@ -280,6 +303,8 @@ def prepare_file(path: Path, options: IngestOptions, known: frozenset[str] = fro
                      f"{file_fps:g} fps")
     sub = None
     if motion.skeleton is not None:
+        motion, body_notes = _apply_body_map(motion, options.body_map)
+        notes.extend(body_notes)
         sub = subsample_pose(motion)
         motion, note = resolve_units(motion, options.units, options.up, sub)
         notes.append(note)

@@ -73,6 +73,16 @@ class SkeletonRow(Base):
     created_at: Mapped[datetime] = mapped_column(DateTime, nullable=False)
 
 
+class SkeletonBodyMapRow(Base):
+    """The user's body map of a skeleton (``ingest --body-map``); no row: the rules alone."""
+
+    __tablename__ = "skeleton_body_maps"
+
+    skeleton_id: Mapped[int] = mapped_column(BigInteger, ForeignKey("skeletons.id"), primary_key=True)
+    #: JSON {landmark: node}.
+    body_map: Mapped[str] = mapped_column(String, nullable=False)
+
+
 class MotionRow(Base):
     """A stored motion: an ingested file version or a MoM variant."""
 
@@ -253,7 +263,8 @@ class DamagedMotionRow(Base):
 
 
 #: Tables in dependency order (parents first), for copying and row counts.
-TABLES = ("skeletons", "motions", "channel_names", "channels", "param_sets", "strings",
-          "structures", "effectors", "variants", "frame_digests", "damaged_motions")
+TABLES = ("skeletons", "skeleton_body_maps", "motions", "channel_names", "channels",
+          "param_sets", "strings", "structures", "effectors", "variants", "frame_digests",
+          "damaged_motions")
 
 metadata = Base.metadata
