@@ -12,8 +12,11 @@ Groups (all from ``tests/data/cmu``, nothing outside the checkout):
   over +-1 s above the motion's mean height) into one motion per cycle, each ending with
   the arm up at a different place: real lifts of one subject with different targets.
 - ``vary lifts``: GMP variants (``analysis.vary``: amplitude 0.85-1.15 of the spine and
-  right-arm channels about their start, boundary values jittered by up to 0.5 deg) of the
-  first lift cycle: a synthetic family of one structure with different reach targets.
+  right-arm channels about their start, boundary values jittered by up to 0.5 deg; the
+  variants that keep every string) of the first lift cycle: a synthetic family of one
+  structure with different reach targets.
+- ``phase-jittered vary lifts``: the same with the interior boundary times also jittered
+  by up to 0.05 s (phases that do not follow the target).
 
 Usage: python benchmarks/bench_validate.py [--json OUT] [--blend K]
 """
@@ -67,20 +70,24 @@ def build(lib_dir: Path) -> dict[str, str]:
             cycles.append(seg)
         _, params, pos_m = lib.param_set()
         base = cycles[0]
-        n_var = 0
-        for j, amp in enumerate((0.85, 0.9, 0.95, 1.05, 1.1, 1.15)):
-            out, _ = vary_motion(base, params, pos_m, duration_scale=1.0, amplitude_scale=amp,
-                                 jitter_time=0.0, jitter_angle=0.5, n=1, seed=j,
-                                 patterns=("Right*", "Spine*", "LowerBack"))
-            for v, ok, _reason in out:
-                if ok and v is not None:
-                    n_var += 1
-                    lib.add_motion(replace(v, name=f"lift1_vary{n_var}"),
-                                   metadata={"description": "vary lift of 02_06", "subject": "2"})
-        lib.add_motion(replace(base, name="lift1_vary0"),
-                       metadata={"description": "vary lift of 02_06", "subject": "2"})
+        # two synthetic families from the first cycle: boundary values only, and values
+        # plus interior boundary times (phases)
+        for label, jitter_time in (("vary lift", 0.0), ("phase-jittered vary lift", 0.05)):
+            meta = {"description": f"{label} of 02_06", "subject": "2"}
+            prefix = "lift1_vary" if jitter_time == 0 else "lift1_phase"
+            n_var = 0
+            for j, amp in enumerate((0.85, 0.9, 0.95, 1.05, 1.1, 1.15)):
+                out, _ = vary_motion(base, params, pos_m, duration_scale=1.0, amplitude_scale=amp,
+                                     jitter_time=jitter_time, jitter_angle=0.5, n=1, seed=j,
+                                     patterns=("Right*", "Spine*", "LowerBack"))
+                for v, ok, _reason in out:
+                    if ok and v is not None:
+                        n_var += 1
+                        lib.add_motion(replace(v, name=f"{prefix}{n_var}"), metadata=meta)
+            lib.add_motion(replace(base, name=f"{prefix}0"), metadata=meta)
     return {"walk": 'description ~ "^walk$"', "forward dribble": 'description ~ "forward dribble$"',
-            "lift cycles": 'description ~ "^lift cycle"', "vary lifts": 'description ~ "^vary lift"'}
+            "lift cycles": 'description ~ "^lift cycle"', "vary lifts": 'description ~ "^vary lift"',
+            "phase-jittered vary lifts": 'description ~ "^phase-jittered vary lift"'}
 
 
 def _fmt(v, d=2):

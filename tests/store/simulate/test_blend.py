@@ -122,8 +122,9 @@ def _first_lift_end(motion) -> int:
 @pytest.fixture(scope="module")
 def family(shared_data, tmp_path_factory):
     """02_06 and a synthetic lift family: its first scoop-and-lift cycle and GMP variants
-    of it (spine and right arm scaled 0.9-1.1 about the start, 0.5 deg jitter), all of
-    one structure with the final hand in different places."""
+    of it (spine and right arm scaled 0.85-1.15 about the start, boundary values jittered
+    by 0.5 deg and interior boundary times by 0.05 s), all of one structure with the
+    final hand in different places."""
     from store import Library
     from store.cli._vary import vary_motion
     from store.ingest import ingest
@@ -140,9 +141,9 @@ def family(shared_data, tmp_path_factory):
         lib.add_motion(cycle, metadata=meta)
         _, params, pos_m = lib.param_set()
         n = 0
-        for j, amp in enumerate((0.9, 0.95, 1.05, 1.1)):
+        for j, amp in enumerate((0.85, 0.9, 0.95, 1.05, 1.1, 1.15)):
             out, _ = vary_motion(cycle, params, pos_m, duration_scale=1.0, amplitude_scale=amp,
-                                 jitter_time=0.0, jitter_angle=0.5, n=1, seed=j,
+                                 jitter_time=0.05, jitter_angle=0.5, n=1, seed=j,
                                  patterns=("Right*", "Spine*", "LowerBack"))
             for v, ok, _ in out:
                 if ok:
