@@ -1,4 +1,4 @@
-"""Structure search, structural similarity and the ``motion_strings`` SQL view (issue 5).
+"""Structure search, structural similarity and the ``motion_strings`` SQL view.
 
 How a search runs
 -----------------
@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -82,15 +83,15 @@ def _lib_dir(lib: Any) -> Path | None:
     return None
 
 
-def _param_set(lib: Any, param_set: int | None, cache: dict | None = None) -> int:
+def _param_set(lib: Any, param_set: int | None, cache: SearchCache | None = None) -> int:
     if param_set is not None:
         return int(param_set)
-    if cache is not None and "param_set" in cache:
-        return cache["param_set"]
+    if cache is not None and cache.param_set is not None:
+        return cache.param_set
     if hasattr(lib, "current_param_set"):
         ps = int(lib.current_param_set()[0])
         if cache is not None:
-            cache["param_set"] = ps
+            cache.param_set = ps
         return ps
     row = _con(lib).execute("SELECT max(id) FROM param_sets").fetchall()[0][0]
     if row is None:
@@ -154,7 +155,40 @@ def _catalog_signature(d: Path) -> tuple:
     return tuple(out)
 
 
-def _lib_cache(lib: Any) -> dict | None:
+@dataclass(eq=False)
+class SearchCache:
+    """What the searches of one open library keep while its catalog is unchanged.
+
+    It lives on the library object (``lib.search_cache``, see :func:`_lib_cache`) and is
+    replaced whole when ``key`` (the write generation and the catalog files' signature)
+    changes.
+
+    Attributes
+    ----------
+    key : tuple
+        ``(generation, catalog signature)`` the contents are valid for.
+    state : dict or None
+        The :func:`_state` dict, set once a search found the matrix fresh.
+    param_set : int or None
+        The current parameter set.
+    names, strings : dict
+        Glob and regex results per pattern (see :class:`_Resolver`).
+    lookup : object or None
+        The result dictionaries (:func:`store.search._matrix.dictionary_lookup`).
+    meta : tuple or None
+        Sorted motion ids and their result metadata (:func:`_motion_meta`).
+    """
+
+    key: tuple
+    state: dict | None = None
+    param_set: int | None = None
+    names: dict = field(default_factory=dict)
+    strings: dict = field(default_factory=dict)
+    lookup: Any = None
+    meta: Any = None
+
+
+def _lib_cache(lib: Any) -> SearchCache | None:
     """What a search of ``lib`` read before, valid while the catalog is unchanged.
 
     Only for objects with a write ``generation`` counter and a directory (a
@@ -165,21 +199,17 @@ def _lib_cache(lib: Any) -> dict | None:
     calls), which also catches SQL written through ``lib.con`` directly.  The cache lives
     on the object itself: a closed and reopened library starts empty.  A bare DuckDB
     connection gets no cache (the state is read on every search, as before).
-
-    Keys: ``state`` (the :func:`_state` dict, set once a search found the matrix fresh),
-    ``param_set`` (the current parameter set), ``names`` / ``strings`` (glob and regex
-    results per pattern, see :class:`_Resolver`), ``lookup`` (the result dictionaries).
     """
     gen = getattr(lib, "generation", None)
     d = _lib_dir(lib)
     if gen is None or d is None or not hasattr(lib, "con"):
         return None
     key = (gen, _catalog_signature(d))
-    c = getattr(lib, "_search_cache", None)
-    if c is None or c["key"] != key:
-        c = {"key": key, "state": None, "names": {}, "strings": {}, "lookup": None}
+    c = getattr(lib, "search_cache", None)
+    if c is None or c.key != key:
+        c = SearchCache(key)
         try:
-            lib._search_cache = c
+            lib.search_cache = c
         except AttributeError:
             return None
     return c
@@ -188,10 +218,10 @@ def _lib_cache(lib: Any) -> dict | None:
 def forget_patterns(lib: Any) -> None:
     """Drop the per-pattern results cached for ``lib`` (the next search of each pattern
     evaluates it on the dictionary again; the benchmark's "cold" numbers use this)."""
-    c = getattr(lib, "_search_cache", None)
+    c = getattr(lib, "search_cache", None)
     if c is not None:
-        c["names"].clear()
-        c["strings"].clear()
+        c.names.clear()
+        c.strings.clear()
 
 
 # --------------------------------------------------------------------------- index
@@ -246,8 +276,8 @@ def rebuild_search_index(lib: Any) -> str:
     """(Re)build ``<lib>/index/search.duckdb``; returns the table name to search."""
     con = _con(lib)
     d = _lib_dir(lib)
-    if getattr(lib, "_search_cache", None) is not None:
-        lib._search_cache = None  # a forced rebuild: read everything again
+    if getattr(lib, "search_cache", None) is not None:
+        lib.search_cache = None  # a forced rebuild: read everything again
     if d is None or _lib_read_only(lib):
         return "structures"
     path = d / "index" / "search.duckdb"
@@ -311,9 +341,9 @@ class _Resolver:
         self.con = con
         #: with a library cache (:func:`_lib_cache`) the results outlive the query: they
         #: depend only on the dictionaries, which change only with the catalog
-        self.names_cache: dict[str, list[int]] = {} if cache is None else cache["names"]
+        self.names_cache: dict[str, list[int]] = {} if cache is None else cache.names
         self.strings_cache: dict[tuple, tuple[list[int], list[float | None]]] = (
-            {} if cache is None else cache["strings"])
+            {} if cache is None else cache.strings)
 
     def __call__(self, what: str, obj: Any) -> list[int]:
         if what == "names":
@@ -603,12 +633,12 @@ def _matrix_result(con: Any, mplan: Any, ast: Node, state: dict, current_only: b
 _META_SQL = "SELECT id, name, version, category, description, duration_s FROM motions"
 
 
-def _motion_meta(con: Any, cache: dict) -> Any:
+def _motion_meta(con: Any, cache: SearchCache) -> Any:
     """``ids -> {id: (name, version, category, description, duration_s)}`` from a copy of
     those ``motions`` columns kept in the library cache (loaded on the first search that
     hits the cache, ~60 ms and ~70 MB per 10^6 motions): the top rows' ids are scattered
     over the table, so the SQL lookup reads a row group per id (3-4 ms on 10^6)."""
-    m = cache.get("meta")
+    m = cache.meta
     if m is None:
         cur = con.cursor()
         try:
@@ -619,7 +649,7 @@ def _motion_meta(con: Any, cache: dict) -> Any:
         if len(ids) > 1 and not bool((ids[1:] > ids[:-1]).all()):
             order = np.argsort(ids, kind="stable")
             t, ids = t.take(order), ids[order]
-        m = cache["meta"] = (ids, t.combine_chunks())
+        m = cache.meta = (ids, t.combine_chunks())
     ids_sorted, table = m
 
     def fetch(ids: list[int]) -> dict[int, tuple] | None:
@@ -638,7 +668,7 @@ def _remember(lib: Any, state: dict) -> None:
     ``ensure_views``, whose CREATE VIEW is itself a write)."""
     cache = _lib_cache(lib)
     if cache is not None:
-        cache["state"] = dict(state, view=True)
+        cache.state = dict(state, view=True)
 
 
 def search(lib: Any, query: str | Node, *, limit: int | None = None,
@@ -672,45 +702,64 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
     cache = _lib_cache(lib)
     ps = _param_set(lib, param_set, cache)
     spec = _sm.cached_matrix(_lib_dir(lib))
-    if (cache is not None and cache["state"] is not None and spec is not None
-            and spec.fingerprint == cache["state"]["fingerprint"]):
-        # the catalog has not changed since a search found this matrix fresh: no SQL
-        # but the regexes of patterns not evaluated yet and the result rows' metadata
-        state = cache["state"]
-        res = _Resolver(con, cache)
-        res.prefetch(ast)
-        mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
-        if cache["lookup"] is None:
-            cache["lookup"] = _sm.dictionary_lookup(con, state["fingerprint"])
-        return _matrix_result(con, mplan, ast, state, current_only, limit, ps,
-                              lookup=cache["lookup"], motion_meta=_motion_meta(con, cache))
+    if (cache is not None and cache.state is not None and spec is not None
+            and spec.fingerprint == cache.state["fingerprint"]):
+        return _search_unchanged(con, cache, spec, ast, ps, current_only, limit)
     if spec is not None:
-        # Speculatively evaluate on the matrix this process holds while the library's
-        # state (fingerprint, superseded motions) is read on a cursor of its own: the
-        # two overlap (DuckDB and numpy release the GIL).  A changed fingerprint throws
-        # the evaluation away.
-        res = _Resolver(con, cache)
-        mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
-        cur = con.cursor()
-        try:
-            fut = _executor().submit(_state, cur)
-            try:
-                res.prefetch(ast)
-                sel = mplan.node(ast, True)
-            finally:
-                state = fut.result()  # before an error propagates: the cursor is busy
-        finally:
-            cur.close()
-        if state["fingerprint"] == spec.fingerprint:
-            if not state["view"]:
-                ensure_views(lib)
-            out = _matrix_result(con, mplan, ast, state, current_only, limit, ps, sel)
-            _remember(lib, state)
+        state, out = _search_speculative(lib, con, cache, spec, ast, ps, current_only, limit)
+        if out is not None:
             return out
     else:
         state = _state(con)
-    # a fresh string-id matrix answers without touching the index tables (it was built
-    # from the index under the same fingerprint)
+    return _search_fresh(lib, con, cache, state, ast, ps, current_only, limit)
+
+
+def _search_unchanged(con: Any, cache: SearchCache, spec: Any, ast: Node, ps: int,
+                      current_only: bool, limit: int | None) -> pa.Table:
+    """The catalog has not changed since a search found this matrix fresh: no SQL but the
+    regexes of patterns not evaluated yet and the result rows' metadata."""
+    state = cache.state
+    res = _Resolver(con, cache)
+    res.prefetch(ast)
+    mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
+    if cache.lookup is None:
+        cache.lookup = _sm.dictionary_lookup(con, state["fingerprint"])
+    return _matrix_result(con, mplan, ast, state, current_only, limit, ps,
+                          lookup=cache.lookup, motion_meta=_motion_meta(con, cache))
+
+
+def _search_speculative(lib: Any, con: Any, cache: SearchCache | None, spec: Any, ast: Node,
+                        ps: int, current_only: bool, limit: int | None
+                        ) -> tuple[dict, pa.Table | None]:
+    """Evaluate on the matrix this process holds while the library's state (fingerprint,
+    superseded motions) is read on a cursor of its own: the two overlap (DuckDB and numpy
+    release the GIL).  ``(state, result)``; the result is None when the fingerprint
+    changed, and the evaluation is thrown away."""
+    res = _Resolver(con, cache)
+    mplan = _sm.MatrixPlan(con, ps, f"{INDEX_DB}.search_index", res, spec)
+    cur = con.cursor()
+    try:
+        fut = _executor().submit(_state, cur)
+        try:
+            res.prefetch(ast)
+            sel = mplan.node(ast, True)
+        finally:
+            state = fut.result()  # before an error propagates: the cursor is busy
+    finally:
+        cur.close()
+    if state["fingerprint"] != spec.fingerprint:
+        return state, None
+    if not state["view"]:
+        ensure_views(lib)
+    out = _matrix_result(con, mplan, ast, state, current_only, limit, ps, sel)
+    _remember(lib, state)
+    return state, out
+
+
+def _search_fresh(lib: Any, con: Any, cache: SearchCache | None, state: dict, ast: Node,
+                  ps: int, current_only: bool, limit: int | None) -> pa.Table:
+    """A search that reads the index: on the string-id matrix when one is fresh (it was
+    built from the index under the same fingerprint), else on the index tables."""
     mat = _sm.load_matrix(_lib_dir(lib), state["fingerprint"])
     if mat is None:
         source = ensure_search_index(lib, state)
@@ -728,42 +777,19 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
         if source.endswith("search_index"):
             _remember(lib, state)
         return out
-    plan = _MaskPlan(con, ps, source, res, state["max_id"])
+    return _search_masks(con, _MaskPlan(con, ps, source, res, state["max_id"]), res, ast, state,
+                         current_only, limit, ps, source)
+
+
+def _search_masks(con: Any, plan: _MaskPlan, res: _Resolver, ast: Node, state: dict,
+                  current_only: bool, limit: int | None, ps: int, source: str) -> pa.Table:
+    """The SQL path: boolean masks over motion ids, then the ranking and the result rows."""
     sel = plan.node(ast, True)  # every mask is a subset of the motion ids
     if current_only and state["superseded"]:
         sel &= ~plan.mask(np.asarray(state["superseded"], dtype=np.int64))
     cand = np.flatnonzero(sel)
     total = len(cand)
-
-    # score: per (motion, channel) the best coverage, summed over channels
-    score = np.zeros(plan.size)
-    nmatch = np.zeros(plan.size, dtype=np.int64)
-    rk = [r for r in plan.ranked if len(r[0])]
-    if rk:
-        mid = np.concatenate([r[0] for r in rk])
-        nid = np.concatenate([r[1] for r in rk])
-        sid = np.concatenate([r[2] for r in rk])
-        cov = np.concatenate([r[3] for r in rk])
-        keep = sel[mid]
-        mid, nid, sid, cov = mid[keep], nid[keep], sid[keep], cov[keep]
-        key = mid.astype(np.int64) * (int(nid.max(initial=0)) + 1) + nid
-        order = np.lexsort((-cov, key))
-        key, mid, nid, sid, cov = key[order], mid[order], nid[order], sid[order], cov[order]
-        first = np.ones(len(key), dtype=bool)
-        first[1:] = key[1:] != key[:-1]
-        mid, nid, sid, cov = mid[first], nid[first], sid[first], cov[first]
-        score = np.bincount(mid, weights=cov, minlength=plan.size)
-        nmatch = np.bincount(mid, minlength=plan.size)
-        ranked_rows = (mid, nid, sid, cov)
-        if limit is not None and 0 < int(limit) < len(cand):
-            # only motions scoring at least the limit-th best score can make the top
-            thr = np.partition(score[cand], len(cand) - int(limit))[len(cand) - int(limit)]
-            cand = cand[score[cand] >= thr]
-        order = np.lexsort((cand, -nmatch[cand], -score[cand]))
-        top = cand[order]
-    else:
-        ranked_rows = None
-        top = cand
+    score, ranked_rows, top = _rank_by_coverage(plan, sel, cand, limit)
     if limit is not None:
         top = top[: int(limit)]
     top_ids = [int(i) for i in top]
@@ -782,6 +808,38 @@ def search(lib: Any, query: str | Node, *, limit: int | None = None,
                 pairs.append((r[0], r[1], r[2], None))
     return _sm.result_table(con, top_ids, {i: float(score[i]) for i in top_ids}, pairs, total,
                             ps, source, "sql")
+
+
+def _rank_by_coverage(plan: _MaskPlan, sel: np.ndarray, cand: np.ndarray, limit: int | None
+                      ) -> tuple[np.ndarray, tuple | None, np.ndarray]:
+    """Score per motion: per (motion, channel) the best coverage, summed over channels.
+
+    Returns ``(score, ranked rows (motion, name, string, coverage) or None, candidates
+    best first)``; with a limit only motions scoring at least the limit-th best are kept.
+    """
+    score = np.zeros(plan.size)
+    rk = [r for r in plan.ranked if len(r[0])]
+    if not rk:
+        return score, None, cand
+    mid = np.concatenate([r[0] for r in rk])
+    nid = np.concatenate([r[1] for r in rk])
+    sid = np.concatenate([r[2] for r in rk])
+    cov = np.concatenate([r[3] for r in rk])
+    keep = sel[mid]
+    mid, nid, sid, cov = mid[keep], nid[keep], sid[keep], cov[keep]
+    key = mid.astype(np.int64) * (int(nid.max(initial=0)) + 1) + nid
+    order = np.lexsort((-cov, key))
+    key, mid, nid, sid, cov = key[order], mid[order], nid[order], sid[order], cov[order]
+    first = np.ones(len(key), dtype=bool)
+    first[1:] = key[1:] != key[:-1]
+    mid, nid, sid, cov = mid[first], nid[first], sid[first], cov[first]
+    score = np.bincount(mid, weights=cov, minlength=plan.size)
+    nmatch = np.bincount(mid, minlength=plan.size)
+    if limit is not None and 0 < int(limit) < len(cand):
+        thr = np.partition(score[cand], len(cand) - int(limit))[len(cand) - int(limit)]
+        cand = cand[score[cand] >= thr]
+    order = np.lexsort((cand, -nmatch[cand], -score[cand]))
+    return score, (mid, nid, sid, cov), cand[order]
 
 
 def search_rows(table: pa.Table) -> list[dict]:
