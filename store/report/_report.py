@@ -300,6 +300,12 @@ def _png(fig: Any) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
 
 
+def report_figures(doc: dict) -> dict[str, str]:
+    """The report's figures (string lengths, symbols, segment durations) as PNG data
+    URLs by name: what the HTML page embeds and the web server's library page shows."""
+    return _figures(doc)
+
+
 def _figures(doc: dict) -> dict[str, str]:
     import matplotlib
 

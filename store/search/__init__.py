@@ -12,7 +12,7 @@
 See docs/search.md.
 """
 
-from ._query import compile_filter, compile_query, parse
+from ._query import compile_filter, compile_query, matched_spans, parse
 from ._results import Match, Matches, Neighbour, Neighbours
 from ._search import (
     ensure_search_index,
@@ -33,6 +33,7 @@ __all__ = [
     "compile_query",
     "ensure_search_index",
     "ensure_views",
+    "matched_spans",
     "parse",
     "rebuild_search_index",
     "search",
