@@ -122,8 +122,14 @@ def open_library(lib: Path, *, read_only: bool = False, write_if_possible: bool 
     ``write_if_possible`` opens it for writing when the directory is writable, else
     read-only (``simulate`` stores its result only where it may).
     """
-    from .._api import Library
+    from analysis import NotFound
 
+    from .._api import Library
+    from ..library import CATALOG
+
+    path = Path(lib).expanduser().resolve()
+    if not (path / CATALOG).exists():
+        raise NotFound(f"no library at {path}; create one with `motionlib init --lib {path}`")
     if write_if_possible:
         read_only = not os.access(lib, os.W_OK)
     library = Library.open(lib, read_only=read_only)

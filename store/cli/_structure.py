@@ -8,7 +8,7 @@ import click
 
 from analysis import DEFAULT_PARAMS, SMSRParams
 
-from ._common import echo_json, echo_table, main, note
+from ._common import echo_table, emit, main, note, output_options
 
 
 def params_options(f):
@@ -24,7 +24,7 @@ def params_options(f):
 
 @main.command("structure")
 @click.argument("file", type=click.Path(exists=True, dir_okay=False, path_type=Path))
-@click.option("--json", "as_json", is_flag=True, help="Print the full structure as JSON.")
+@output_options
 @click.option("--skip-frames", default="auto", show_default=True,
               help="Leading frames to drop: a number, or 'auto' to drop a converter's T-pose frame.")
 @click.option("--units", type=click.Choice(["m", "cm", "mm", "in", "cmu"]), default=None,
@@ -32,7 +32,7 @@ def params_options(f):
 @click.option("--up", type=click.Choice(["x", "y", "z"], case_sensitive=False), default=None,
               help="Up axis (default: guessed).")
 @params_options
-def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None, up: str | None,
+def structure_cmd(file: Path, fmt: str, skip_frames: str, units: str | None, up: str | None,
                   eps_slope: float, eps_time: float, eps_dx: float) -> None:
     """Print each channel's SMSR string for one motion file.
 
@@ -45,8 +45,9 @@ def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None
     params = SMSRParams(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx)
     doc, notes = structure_of_file(file, skip_frames=skip_frames, params=params, units=units,
                                    up=up.upper() if up else None)
-    if as_json:
-        echo_json(doc)
+    rows = [{"channel": c["name"], "kind": c["kind"], "segments": len(c["string"]),
+             "string": c["string"]} for c in doc["channels"]]
+    if emit(fmt, doc, rows):
         return
     for n in notes:
         note(n)
@@ -57,6 +58,4 @@ def structure_cmd(file: Path, as_json: bool, skip_frames: str, units: str | None
         return
     click.echo(f"{doc['file']}: {doc['n_frames']} frames at {doc['fps']:g} fps "
                f"(first analysed frame {doc['first_frame']})")
-    rows = [{"channel": c["name"], "kind": c["kind"], "segments": len(c["string"]),
-             "string": c["string"]} for c in doc["channels"]]
     echo_table(rows)

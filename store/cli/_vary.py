@@ -14,7 +14,7 @@ import click
 
 from analysis import MotionLibError, SMSRParams
 
-from ._common import echo_json, echo_table, lib_option, main, note, open_library
+from ._common import echo_table, emit, lib_option, main, note, open_library, output_options
 
 
 def _load(ref: str, lib: Path, skip_frames: str,
@@ -130,11 +130,11 @@ def _changed_when_written(path: Path, motion: Any, params: SMSRParams, eps_dx_po
 @click.option("--add", "add", is_flag=True,
               help="Also store the written variants in the library (ID only), as variants "
                    "of their source.")
-@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
+@output_options
 @lib_option
 def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_time: float,
              jitter_angle: float, n: int, seed: int, out_dir: Path, patterns: tuple[str, ...],
-             skip_frames: str, add: bool, as_json: bool, lib: Path) -> None:
+             skip_frames: str, add: bool, fmt: str, lib: Path) -> None:
     """Write GMP variants of a motion: same structure, new duration/magnitude/jitter.
 
     Boundary points move (docs/analysis.md) and every variant is re-analysed by SMSR; a
@@ -182,8 +182,7 @@ def vary_cmd(ref: str, duration_scale: float, amplitude_scale: float, jitter_tim
            "out_dir": str(out_dir), "params": params.as_dict(),
            "gmp": gmp,
            "notes": notes, "variants": rows}
-    if as_json:
-        echo_json(doc)
+    if emit(fmt, doc, rows):
         return
     for msg in notes:
         note(msg)

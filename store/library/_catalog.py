@@ -159,7 +159,8 @@ class Catalog:
         catalog = path / CATALOG
         if not catalog.exists():
             if not create:
-                raise NotFound(f"no library at {path}; create one with `motionlib init --lib {path}`")
+                raise NotFound(f"no library at {path}; open it with create=True to make one",
+                               params=("create",))
             if read_only:
                 raise MotionLibError("cannot create a library read-only")
             path.mkdir(parents=True, exist_ok=True)
@@ -528,8 +529,8 @@ class Catalog:
             "WHERE s.param_set_id = ? AND s.motion_id = ? ORDER BY s.channel_idx",
             [pid, mid]).fetchall()
         if not rows:
-            raise NotFound(f"motion {ref} has no structures under parameter set {pid}; run "
-                           f"`motionlib analyze --lib {self.path}` with that set's thresholds")
+            raise NotFound(f"motion {ref} has no structures under parameter set {pid}; analyze "
+                           f"the library {self.path} with that set's thresholds")
         channels = tuple(ChannelStructure(
             name=r[0], string=r[1], boundary_frames=np.asarray(r[2], dtype=np.int64),
             boundary_times=np.asarray(r[3], dtype=np.float64),
