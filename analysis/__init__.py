@@ -2,6 +2,8 @@
 
 from ._errors import (
     AnalysisError,
+    DamagedLibrary,
+    DamagedMotion,
     LibraryLocked,
     MotionLibError,
     NotFound,
@@ -42,6 +44,8 @@ __all__ = [
     "TOL",
     "AnalysisError",
     "ChannelStructure",
+    "DamagedLibrary",
+    "DamagedMotion",
     "GMPParams",
     "LibraryLocked",
     "LocalFit",

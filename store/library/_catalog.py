@@ -24,6 +24,8 @@ from analysis import (
     ANALYSIS_VERSION,
     DEFAULT_EPS_DX_POSITION_M,
     DEFAULT_PARAMS,
+    DamagedLibrary,
+    DamagedMotion,
     LibraryLocked,
     MotionLibError,
     NotFound,
@@ -66,6 +68,9 @@ FROM motions m LEFT JOIN cur ON cur.name = m.name
 #: Prefix that makes a motion reference a name even when it is all digits.
 NAME_PREFIX = "name:"
 
+#: Ids of the motions marked damaged, for ``NOT IN`` in query results.
+DAMAGED_IDS_SQL = "SELECT motion_id FROM damaged_motions"
+
 
 def _connect(catalog: Path, read_only: bool) -> duckdb.DuckDBPyConnection:
     try:
@@ -78,7 +83,18 @@ def _connect(catalog: Path, read_only: bool) -> duckdb.DuckDBPyConnection:
             raise LibraryLocked(
                 f"library {catalog.parent} is in use by another motionlib process{who}; "
                 "try again when it has finished") from None
-        raise SchemaError(f"cannot open library catalog {catalog}: {text}") from e
+        raise catalog_damaged(catalog, e) from e
+    except duckdb.Error as e:
+        raise catalog_damaged(catalog, e) from e
+
+
+def catalog_damaged(catalog: Path, error: BaseException) -> DamagedLibrary:
+    """The one-line error for a catalog file DuckDB cannot read (header, block checksum)."""
+    text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+    return DamagedLibrary(
+        f"library {catalog.parent}: the catalog {catalog} is damaged or not a DuckDB file "
+        f"({text}); `motionlib check --lib {catalog.parent}` reports what it can read; the "
+        "frames files are intact, but the catalog must be restored from a backup")
 
 
 class Catalog:
@@ -106,7 +122,7 @@ class Catalog:
         self._engine: Any = None
         #: Where the frames files are (``<lib>/frames``, a shared directory or S3).
         self.frames_store = _frames.library_store(path)
-        self.frames = _frames.FrameReader(self.frames_store)
+        self.frames = _frames.FrameReader(self.frames_store, library=path)
         self._caches: dict[str, Any] | None = None
         #: What ``store.search`` keeps between searches while the catalog is unchanged
         #: (a :class:`store.search._search.SearchCache`, made by the first search).
@@ -119,6 +135,8 @@ class Catalog:
         self.removed_orphans: list[str] = []
         #: Migrations applied at open.
         self.migrated: list[str] = []
+        #: Digests computed at open for motions stored before digests existed.
+        self.backfilled = 0
 
     @property
     def engine(self) -> Any:
@@ -187,9 +205,9 @@ class Catalog:
                     # Migrating needs the write lock: do it, then reopen read-only.
                     lib.close()
                     with cls.open(path, migrate=True) as writer:
-                        migrated = writer.migrated
+                        migrated, backfilled = writer.migrated, writer.backfilled
                     lib = cls(path, _connect(catalog, True), True)
-                    lib.migrated = migrated
+                    lib.migrated, lib.backfilled = migrated, backfilled
                 else:
                     lib.migrated = _migrate.upgrade(lib.engine)
             if not read_only and (at_head or _migrate.current(lib.engine) == _migrate.head()):
@@ -197,10 +215,90 @@ class Catalog:
                 referenced = [r[0] for r in lib.con.execute(
                     "SELECT DISTINCT frames_file FROM motions").fetchall()]
                 lib.removed_orphans = _frames.remove_orphans(lib.frames_store, referenced)
+                lib.backfilled = lib._backfill_digests()
+        except duckdb.Error as e:
+            lib.close()
+            if isinstance(e, duckdb.IOException) or "corrupt" in str(e).lower():
+                raise catalog_damaged(catalog, e) from e
+            raise
         except BaseException:
             lib.close()
             raise
         return lib
+
+    def _backfill_digests(self) -> int:
+        """Record the digest of every motion stored before digests existed; returns how many.
+
+        Two counts (catalog metadata, no scan) tell whether anything is missing.  The
+        digest certifies the frames as they decode now (page checksums are verified where
+        the file has them); a motion whose frames cannot be read is marked damaged.
+        """
+        n_motions, n_digests = self.con.execute(
+            "SELECT (SELECT count(*) FROM motions), (SELECT count(*) FROM frame_digests)"
+        ).fetchone()
+        if n_motions == n_digests:
+            return 0
+        rows = self.con.execute(
+            "SELECT m.id, m.name, m.frames_file, m.frames_row_group FROM motions m "
+            "WHERE NOT EXISTS (SELECT 1 FROM frame_digests d WHERE d.motion_id = m.id) "
+            "ORDER BY m.frames_file, m.frames_row_group").fetchall()
+        digests, damaged = [], []
+        for mid, name, file, rg in rows:
+            try:
+                times, values = self.frames.read(_frames.FrameRef(mid, name, file, rg, None))
+            except DamagedMotion as e:
+                damaged.append((mid, e.problem))
+                continue
+            digests.append((mid, _frames.frames_digest(times, values)))
+        self.con.execute("BEGIN TRANSACTION")
+        try:
+            if digests:
+                self.con.executemany("INSERT INTO frame_digests VALUES (?, ?)", digests)
+            if damaged:
+                self.mark_damaged(damaged, commit=False)
+            self.con.execute("COMMIT")
+        except BaseException:
+            self.con.execute("ROLLBACK")
+            raise
+        self.bump_generation()
+        return len(digests)
+
+    def mark_damaged(self, items: Sequence[tuple[int, str]], *, commit: bool = True) -> None:
+        """Record motions whose frames cannot be restored: they leave query results."""
+        self._require_writer()
+        now = _utcnow()
+        rows = [(int(mid), str(problem), now) for mid, problem in items]
+        if commit:
+            self.con.execute("BEGIN TRANSACTION")
+        try:
+            self.con.executemany("DELETE FROM damaged_motions WHERE motion_id = ?",
+                                 [(r[0],) for r in rows])
+            self.con.executemany("INSERT INTO damaged_motions VALUES (?, ?, ?)", rows)
+            if commit:
+                self.con.execute("COMMIT")
+        except BaseException:
+            if commit:
+                self.con.execute("ROLLBACK")
+            raise
+        self.bump_generation()
+
+    def damaged(self) -> list[dict[str, Any]]:
+        """Motions marked damaged (by ``repair`` or an upgrade): ``{"id", "name", "problem",
+        "found_at"}``; they are kept in the catalog but left out of query results."""
+        rows = self.con.execute(
+            "SELECT m.id, m.name, d.problem, d.found_at FROM damaged_motions d "
+            "JOIN motions m ON m.id = d.motion_id ORDER BY m.id").fetchall()
+        return [{"id": r[0], "name": r[1], "problem": r[2], "found_at": str(r[3])} for r in rows]
+
+    def frame_ref(self, motion_id: int) -> _frames.FrameRef:
+        """Where motion ``motion_id``'s frames are and the digest they must match."""
+        row = self.con.execute(
+            "SELECT m.name, m.frames_file, m.frames_row_group, d.digest FROM motions m "
+            "LEFT JOIN frame_digests d ON d.motion_id = m.id WHERE m.id = ?",
+            [int(motion_id)]).fetchone()
+        if row is None:
+            raise NotFound(f"no motion with id {motion_id}")
+        return _frames.FrameRef(int(motion_id), row[0], row[1], int(row[2]), row[3])
 
     def close(self) -> None:
         self.frames.close()
@@ -363,7 +461,8 @@ class Catalog:
         """Rows for ``motionlib ls``, ordered by name and version.
 
         ``where`` is a structure query handed to ``store.search`` (the search part);
-        ``ids`` restricts to given motion ids.  ``after`` / ``before`` (a motion id) page
+        ``ids`` restricts to given motion ids (damaged ones included; without ``ids``,
+        motions marked damaged, :meth:`damaged`, are left out).  ``after`` / ``before`` (a motion id) page
         through the rows in id order instead, ``limit`` rows at a time: keyset paging,
         which reads only the row groups past the key (~12 ms a page at any depth of 10^6
         motions, where OFFSET 500,000 in name order took 0.9 s).  Rows come in ascending
@@ -371,7 +470,8 @@ class Catalog:
         """
         if limit is not None and int(limit) < 0:
             raise MotionLibError(f"limit must be non-negative, got {limit}")
-        cond, args = self._motion_filter(include_superseded, where, param_set)
+        cond, args = self._motion_filter(include_superseded, where, param_set,
+                                         include_damaged=ids is not None)
         sql = _LIST_SQL + cond
         keyset = after is not None or before is not None
         for key, op in ((after, ">"), (before, "<")):
@@ -408,11 +508,14 @@ class Catalog:
                 self.con.unregister(view)
 
     def _motion_filter(self, include_superseded: bool, where: str | None,
-                       param_set: int | None) -> tuple[str, list[Any]]:
+                       param_set: int | None, *, include_damaged: bool = False
+                       ) -> tuple[str, list[Any]]:
         """`` WHERE ...`` over ``motions m`` (or "") and its parameters."""
         conds, args = [], []
         if not include_superseded:
             conds.append("m.superseded_by IS NULL")
+        if not include_damaged:
+            conds.append(f"m.id NOT IN ({DAMAGED_IDS_SQL})")
         if where:
             conds.append(self._where_sql(where, param_set, args))
         return (" WHERE " + " AND ".join(conds) if conds else ""), args
@@ -482,6 +585,9 @@ class Catalog:
             "source": self.ref(var[0]), "kind": var[1], "target": json.loads(var[2]),
             "params": json.loads(var[3]), "report": json.loads(var[4])}
         info["ingested_at"] = str(info["ingested_at"])
+        damage = self.con.execute("SELECT problem FROM damaged_motions WHERE motion_id = ?",
+                                  [mid]).fetchone()
+        info["damaged"] = None if damage is None else damage[0]
         return info
 
     # ------------------------------------------------------------------ reads
@@ -502,10 +608,18 @@ class Catalog:
     def load_motion(self, ref: str | int) -> Motion:
         """The stored motion (frames from Parquet, skeleton and metadata from the catalog)."""
         mid = self.resolve(ref)
-        r = dict(zip(_MOTION_COLUMNS, self.con.execute(
-            f"SELECT {', '.join(_MOTION_COLUMNS)} FROM motions WHERE id = ?", [mid]).fetchone()))
-        times, values = self.frames.read(r["frames_file"], r["frames_row_group"], mid)
-        meta = json.loads(r["meta"])
+        cols = ", ".join(f"m.{c}" for c in _MOTION_COLUMNS)
+        row = self.con.execute(  # the digest in the same statement (one statement ~ 1 ms)
+            f"SELECT {cols}, d.digest FROM motions m LEFT JOIN frame_digests d "
+            "ON d.motion_id = m.id WHERE m.id = ?", [mid]).fetchone()
+        r = dict(zip(_MOTION_COLUMNS, row[:-1]))
+        times, values = self.frames.read(_frames.FrameRef(
+            mid, r["name"], r["frames_file"], int(r["frames_row_group"]), row[-1]))
+        return self._motion(mid, r, times, values)
+
+    def _motion(self, mid: int, r: dict[str, Any], times: np.ndarray, values: Any) -> Motion:
+        """The Motion of catalog row ``r`` (``meta`` as JSON text or already parsed)."""
+        meta = dict(r["meta"]) if isinstance(r["meta"], dict) else json.loads(r["meta"])
         for key in ("subject", "trial", "description", "category"):
             if r[key] is not None:
                 meta.setdefault(key, r[key])
