@@ -31,6 +31,22 @@ if TYPE_CHECKING:
     from .integrity import CheckReport, RepairReport
 
 
+def angle_parameterisation(motion: Motion) -> dict[str, Any]:
+    """Which angles SMSR strings and MoM work on for this motion (see docs/mom.md).
+
+    SMSR (and so search) always analyses the file's channels: what is exported, what
+    a user reads.  MoM, IK, ROM and balance work on angles relative to the motion's
+    mean posture for joints whose Euler channels sit near gimbal lock.
+    """
+    from retarget._conditioning import MIDDLE_DEG, ill_conditioned
+
+    joints = list(ill_conditioned(motion))
+    return {"smsr": "file channels",
+            "mom": "relative to the motion's mean posture of each converted joint" if joints else "file channels",
+            "converted_joints": joints,
+            "rule": f"a joint is converted when the median |middle Euler angle| exceeds {MIDDLE_DEG:g} deg"}
+
+
 class Library(Catalog):
     """An open motion library; use :meth:`open` and close it (or use ``with``).
 
@@ -56,6 +72,7 @@ class Library(Catalog):
     def ingest(self, paths: Sequence[str | Path] | str | Path, *,
                metadata: str | Path | None = None, jobs: int | None = None,
                units: str | None = None, up: str | None = None,
+               body_map: str | Path | dict | None = None,
                on_progress: Callable[[int, int], None] | None = None,
                cluster: Any = None) -> IngestResult:
         """Ingest motion files and folders (BVH, ASF/AMC, .mot, CSV/Parquet, C3D).
@@ -71,6 +88,9 @@ class Library(Catalog):
         units, up : str, optional
             Length unit (``"m"``, ``"cm"``, ``"mm"``, ``"in"``, ``"cmu"``) and up axis
             of every file (default: guessed per file).
+        body_map : path or dict, optional
+            ``{landmark: joint}`` overriding or completing the joint-naming rules, stored
+            with each skeleton (docs/body.md).
         on_progress : callable, optional
             Called with ``(files done, bytes done)``.
         cluster : str or distributed.Client, optional
@@ -87,7 +107,7 @@ class Library(Catalog):
         if isinstance(paths, (str, Path)):
             paths = [paths]
         return ingest(self, list(paths), metadata=metadata, jobs=jobs, units=units, up=up,
-                      on_progress=on_progress, cluster=cluster)
+                      body_map=body_map, on_progress=on_progress, cluster=cluster)
 
     def check(self, *, on_progress: Callable[[int, int], None] | None = None) -> CheckReport:
         """Verify the whole library (``motionlib check``, docs/integrity.md).
@@ -174,8 +194,35 @@ class Library(Catalog):
                                file=info["source_path"] or info["name"])
         doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
         doc["param_set"] = pid
+        if motion.skeleton is not None:
+            doc["angles"] = angle_parameterisation(motion)
         doc.update({k: v for k, v in info.items() if k not in doc})
         return doc
+
+    def skeleton(self, ref: str | int) -> dict[str, Any]:
+        """The ``skeleton --json`` document of a motion's skeleton: the landmark mapping in
+        force (rules, completed or overridden by the stored body map) and how each
+        landmark was found, the landmarks missing with their candidate joints, warnings
+        (topology, mirrored left/right) and the angles MoM works on (docs/body.md)."""
+        from analysis import NotFound
+        from retarget import LANDMARKS, resolve_body
+
+        info = self.motion_info(ref)
+        motion = self.load_motion(info["id"])
+        sk = motion.skeleton
+        if sk is None:
+            raise NotFound(f"motion {ref} has no skeleton (a joint-angle table)")
+        # left/right on the first frame: a recorded posture is upright (see ingest)
+        body = resolve_body(sk, geometry=True, posture=motion.values[0])
+        return {
+            "id": info["id"], "name": info["name"], "skeleton_id": info["skeleton_id"],
+            "root": sk.root.name, "n_joints": len(sk.joints), "body_map": dict(sk.body_map),
+            "landmarks": {k: {"joint": body.nodes[k], "how": body.how[k]} for k in LANDMARKS
+                          if k in body.nodes},
+            "missing": {k: list(body.candidates.get(k, ())) for k in LANDMARKS if k not in body.nodes},
+            "weak": list(body.weak), "warnings": list(body.warnings),
+            "angles": angle_parameterisation(motion),
+        }
 
     # ---------------------------------------------------------------- finding motions
     def search(self, query: str, *, limit: int | None = None, param_set: int | None = None,
@@ -229,7 +276,8 @@ class Library(Catalog):
                  offset: Iterable[float] | None = None, frame: str = "task",
                  effector: str | None = None, support: str = "auto", mode: str = "support",
                  rom_file: str | Path | None = None, rom_margin_deg: float = 20.0,
-                 store: bool = False, output: str | Path | None = None) -> Retargeted:
+                 store: bool = False, output: str | Path | None = None,
+                 body_map: dict | str | Path | None = None) -> Retargeted:
         """Adapt a stored motion so that the effector reaches a new target (MoM).
 
         Keeps every constrained channel's structure string, the joints' normal range of
@@ -257,6 +305,8 @@ class Library(Catalog):
             Store the result as a variant of ``ref`` (the library must be writable).
         output : path, optional
             Also write the result as BVH here.
+        body_map : dict or path, optional
+            ``{landmark: joint}`` over the rules and the stored body map (docs/body.md).
 
         Returns
         -------
@@ -273,7 +323,7 @@ class Library(Catalog):
             target=None if target is None else _triple(target),
             offset=None if offset is None else _triple(offset), frame=frame, effector=effector,
             support=support, mode=mode, rom_file=None if rom_file is None else Path(rom_file),
-            margin_deg=rom_margin_deg)
+            margin_deg=rom_margin_deg, body_map=body_map)
 
     def simulate(self, target: Iterable[float], *, effector: str | None = None,
                  where: str | None = None, like: str | int | None = None,

@@ -75,6 +75,15 @@ def default_lib() -> str:
     return os.environ.get("MOTIONLIB_LIB") or "./library"
 
 
+def body_map_option(f: Callable) -> Callable:
+    """``--body-map FILE.json``: ``{landmark: joint}`` over the naming rules."""
+    return click.option(
+        "--body-map", "body_map", type=click.Path(exists=True, dir_okay=False, path_type=Path), default=None,
+        help="JSON {landmark: joint} overriding or completing the joint-naming rules "
+             "(see `motionlib skeleton`).",
+    )(f)
+
+
 def lib_option(f: Callable) -> Callable:
     """``--lib DIR`` (default: $MOTIONLIB_LIB, else ./library)."""
     return click.option(
@@ -133,8 +142,14 @@ def open_library(lib: Path, *, read_only: bool = False, write_if_possible: bool 
     ``write_if_possible`` opens it for writing when the directory is writable, else
     read-only (``simulate`` stores its result only where it may).
     """
-    from .._api import Library
+    from analysis import NotFound
 
+    from .._api import Library
+    from ..library import CATALOG
+
+    path = Path(lib).expanduser().resolve()
+    if not (path / CATALOG).exists():
+        raise NotFound(f"no library at {path}; create one with `motionlib init --lib {path}`")
     if write_if_possible:
         read_only = not os.access(lib, os.W_OK)
     library = Library.open(lib, read_only=read_only)

@@ -361,27 +361,36 @@ def _chunks(items: list[tuple[Path, int]], jobs: int, max_files: int) -> list[li
 def ingest(lib: Catalog, paths: Sequence[str | Path], *, metadata: str | Path | None = None,
            jobs: int | None = None, units: str | None = None, up: str | None = None,
            on_progress: Callable[[int, int], None] | None = None,
-           batch_motions: int = BATCH_MOTIONS, cluster: Any = None) -> IngestResult:
+           batch_motions: int = BATCH_MOTIONS, cluster: Any = None,
+           body_map: str | Path | dict | None = None) -> IngestResult:
     """Ingest files and folders into ``lib``; see the module docstring.
+
+    ``body_map`` (a JSON file or dict ``{landmark: joint}``) overrides or completes the
+    joint-naming rules of every file's skeleton and is stored with it (docs/body.md).
 
     ``on_progress(files_done, bytes_done)`` is called after each worker chunk.
     ``cluster`` (``"tcp://HOST:PORT"``, ``"local:N"`` or a ``distributed.Client``) runs
     the per-file work on a Dask cluster instead of local worker processes (``jobs`` is
     then ignored); this process stays the one catalog writer (see docs/cluster.md).
     """
+    if body_map:
+        from retarget._body import read_body_map
+
+        body_map = read_body_map(body_map)
     if cluster is not None:
         from ._cluster import connect
 
         with connect(cluster) as client:
             return _ingest(lib, paths, metadata, jobs, units, up, on_progress, batch_motions,
-                           client)
-    return _ingest(lib, paths, metadata, jobs, units, up, on_progress, batch_motions, None)
+                           client, body_map=body_map or None)
+    return _ingest(lib, paths, metadata, jobs, units, up, on_progress, batch_motions, None,
+                   body_map=body_map or None)
 
 
 def _ingest(lib: Catalog, paths: Sequence[str | Path], metadata: str | Path | None,
             jobs: int | None, units: str | None, up: str | None,
             on_progress: Callable[[int, int], None] | None, batch_motions: int,
-            client: Any) -> IngestResult:
+            client: Any, body_map: dict[str, str] | None = None) -> IngestResult:
     start = time.perf_counter()
     result = IngestResult()
     meta = read_metadata(metadata) if metadata else {}
@@ -389,7 +398,7 @@ def _ingest(lib: Catalog, paths: Sequence[str | Path], metadata: str | Path | No
     result.failed.extend(missing)
     pid, params, pos_m = lib.param_set()
     options = IngestOptions(params=params, param_set_id=pid, eps_dx_position_m=pos_m,
-                            units=units, up=up, metadata=meta)
+                            units=units, up=up, metadata=meta, body_map=body_map)
     known = frozenset(lib.known_hashes())
     if client is not None:
         from ._cluster import threads

@@ -177,7 +177,8 @@ class Catalog:
         catalog = path / CATALOG
         if not catalog.exists():
             if not create:
-                raise NotFound(f"no library at {path}; create one with `motionlib init --lib {path}`")
+                raise NotFound(f"no library at {path}; open it with create=True to make one",
+                               params=("create",))
             if read_only:
                 raise MotionLibError("cannot create a library read-only")
             path.mkdir(parents=True, exist_ok=True)
@@ -593,10 +594,11 @@ class Catalog:
     def _skeleton(self, skeleton_id: int | None) -> Skeleton | None:
         if skeleton_id is None:
             return None
-        row = self.con.execute("SELECT joints FROM skeletons WHERE id = ?", [skeleton_id]).fetchone()
+        row = self.con.execute("SELECT s.joints, b.body_map FROM skeletons s LEFT JOIN skeleton_body_maps b "
+                               "ON b.skeleton_id = s.id WHERE s.id = ?", [skeleton_id]).fetchone()
         if row is None:
             raise SchemaError(f"skeleton {skeleton_id} is missing from the catalog")
-        return skeleton_from_json(json.loads(row[0]))
+        return skeleton_from_json(json.loads(row[0]), json.loads(row[1]) if row[1] else None)
 
     def _channels(self, mid: int) -> list[Channel]:
         rows = self.con.execute(
@@ -642,8 +644,8 @@ class Catalog:
             "WHERE s.param_set_id = ? AND s.motion_id = ? ORDER BY s.channel_idx",
             [pid, mid]).fetchall()
         if not rows:
-            raise NotFound(f"motion {ref} has no structures under parameter set {pid}; run "
-                           f"`motionlib analyze --lib {self.path}` with that set's thresholds")
+            raise NotFound(f"motion {ref} has no structures under parameter set {pid}; analyze "
+                           f"the library {self.path} with that set's thresholds")
         channels = tuple(ChannelStructure(
             name=r[0], string=r[1], boundary_frames=np.asarray(r[2], dtype=np.int64),
             boundary_times=np.asarray(r[3], dtype=np.float64),

@@ -63,8 +63,9 @@ def json_from_skeleton(skeleton: Skeleton) -> list[dict[str, Any]]:
     } for j in skeleton.joints]
 
 
-def skeleton_from_json(joints: list[dict[str, Any]]) -> Skeleton:
-    return Skeleton(tuple(Joint(
+def skeleton_from_json(joints: list[dict[str, Any]], body_map: dict[str, str] | None = None) -> Skeleton:
+    """The skeleton of :func:`json_from_skeleton`, with the body map stored beside it."""
+    return Skeleton(body_map=body_map or (), joints=tuple(Joint(
         name=j["name"], parent=int(j["parent"]), offset=np.array(j["offset"], dtype=float),
         channels=tuple(j["channels"]),
         end_site=None if j["end_site"] is None else np.array(j["end_site"], dtype=float),

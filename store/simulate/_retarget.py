@@ -237,27 +237,27 @@ def _timed(r: Retargeted, t0: float) -> Retargeted:
 
 
 def retarget_file(path: str | Path, *, skip_frames: str | int = "auto",
-                  output: str | Path | None = None, **options: Any) -> Retargeted:
+                  output: str | Path | None = None, body_map: Any = None, **options: Any) -> Retargeted:
     """Retarget a motion file outside any library (converter T-pose dropped, units guessed).
 
     ``options`` are those of :func:`retarget_source`; ``output`` a BVH path to write.
     """
     t0 = time.perf_counter()
-    src = source_from_file(Path(path), skip_frames=skip_frames, require_skeleton=True)
+    src = source_from_file(Path(path), skip_frames=skip_frames, require_skeleton=True, body_map=body_map)
     r = retarget_source(src, **options)
     _write(r, output, src.motion)
     return _timed(r, t0)
 
 
 def retarget_stored(lib: Catalog, ref: str | int, *, store: bool = False,
-                    output: str | Path | None = None, **options: Any) -> Retargeted:
+                    output: str | Path | None = None, body_map: Any = None, **options: Any) -> Retargeted:
     """Retarget a motion of the open library ``lib``; see :meth:`store.Library.retarget`.
 
     The ROM percentiles pool the library's motions with the same channels; with
     ``store`` the result is stored as a variant of its source (``lib`` writable).
     """
     t0 = time.perf_counter()
-    src = source_from_library(lib, ref, require_skeleton=True)
+    src = source_from_library(lib, ref, require_skeleton=True, body_map=body_map)
     samples = library_samples(lib, src.motion, exclude=src.motion_id)
     r = retarget_source(src, samples=samples, **options)
     _write(r, output, src.motion)

@@ -32,7 +32,7 @@ class Source:
 
 
 def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
-                require_skeleton: bool = True) -> Source:
+                require_skeleton: bool = True, body_map: Any = None) -> Source:
     """A motion file (units guessed, converter T-pose dropped) or a library motion by ID.
 
     Opens the library at ``lib`` read-only for an ID; with a library already open use
@@ -44,21 +44,25 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
         ``ref`` is neither a file nor an ID of the library at ``lib``.
     RetargetError
         ``require_skeleton`` and the motion is a bare angle table.
+
+    ``body_map`` (``--body-map``) overrides the landmarks of the naming rules and of the
+    body map stored with a library motion's skeleton (docs/body.md).
     """
     path = Path(ref)
     if path.is_file():
-        return source_from_file(path, skip_frames=skip_frames, require_skeleton=require_skeleton)
+        return source_from_file(path, skip_frames=skip_frames, require_skeleton=require_skeleton,
+                                body_map=body_map)
     from ..library import CATALOG, Catalog
 
     if lib is None or not (Path(lib) / CATALOG).exists():
         raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
                        "(give a motion file, or a library with that ID)")
     with Catalog.open(lib, read_only=True) as library:
-        return source_from_library(library, ref, require_skeleton=require_skeleton)
+        return source_from_library(library, ref, require_skeleton=require_skeleton, body_map=body_map)
 
 
 def source_from_file(path: Path, *, skip_frames: str | int = "auto",
-                     require_skeleton: bool = True) -> Source:
+                     require_skeleton: bool = True, body_map: Any = None) -> Source:
     """A motion file, its converter T-pose dropped and its units guessed."""
     from ..formats import load
     from ..ingest import resolve_skip_frames
@@ -70,24 +74,29 @@ def source_from_file(path: Path, *, skip_frames: str | int = "auto",
         notes.append(msg)
     motion = motion.drop_frames(n)
     return _finish(motion, str(path), None, notes, DEFAULT_PARAMS, DEFAULT_EPS_DX_POSITION_M,
-                   require_skeleton)
+                   require_skeleton, body_map)
 
 
-def source_from_library(lib: Any, ref: str | int, *, require_skeleton: bool = True) -> Source:
+def source_from_library(lib: Any, ref: str | int, *, require_skeleton: bool = True,
+                        body_map: Any = None) -> Source:
     """A motion of the open library ``lib`` (a :class:`~store.library.Catalog`), by reference."""
     motion_id = lib.resolve(ref)
     motion = lib.load_motion(motion_id)
     _, params, pos_m = lib.param_set()
     origin = f"{lib.path}:{lib.display_ids([motion_id])[0]}"
-    return _finish(motion, origin, motion_id, [], params, pos_m, require_skeleton)
+    return _finish(motion, origin, motion_id, [], params, pos_m, require_skeleton, body_map)
 
 
 def _finish(motion: Any, origin: str, motion_id: int | None, notes: list[str],
-            params: SMSRParams, pos_m: float, require_skeleton: bool) -> Source:
-    from retarget import with_units
+            params: SMSRParams, pos_m: float, require_skeleton: bool, body_map: Any = None) -> Source:
+    from dataclasses import replace
+
+    from retarget import with_body_map, with_units
 
     if require_skeleton and motion.skeleton is None:
         raise RetargetError(f"{origin}: MoM needs a skeleton (BVH or ASF/AMC), this motion has none")
+    if body_map and motion.skeleton is not None:
+        motion = replace(motion, skeleton=with_body_map(motion.skeleton, body_map))
     if motion.skeleton is not None and (motion.unit_m is None or motion.up_axis is None):
         motion, report = with_units(motion)
         notes.append(report["summary"])
