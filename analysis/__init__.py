@@ -2,6 +2,8 @@
 
 from ._errors import (
     AnalysisError,
+    DamagedLibrary,
+    DamagedMotion,
     LibraryLocked,
     MotionLibError,
     NotFound,
@@ -21,6 +23,7 @@ from ._generalize import (
     variant_times,
 )
 from ._params import ANALYSIS_VERSION, DEFAULT_EPS_DX_POSITION_M, DEFAULT_PARAMS, TOL, SMSRParams
+from ._precision import BVH_DECIMALS, rounding_margin, written_values
 from ._smsr import (
     ChannelStructure,
     MotionStructure,
@@ -36,12 +39,15 @@ from ._vary import GMPParams, Variant, vary
 
 __all__ = [
     "ANALYSIS_VERSION",
+    "BVH_DECIMALS",
     "DEFAULT_EPS_DX_POSITION_M",
     "DEFAULT_PARAMS",
     "SAFETY_MARGIN",
     "TOL",
     "AnalysisError",
     "ChannelStructure",
+    "DamagedLibrary",
+    "DamagedMotion",
     "GMPParams",
     "LibraryLocked",
     "LocalFit",
@@ -64,10 +70,12 @@ __all__ = [
     "local_linear_fit",
     "pose_structure",
     "reachable_final_interval",
+    "rounding_margin",
     "smsr_steps",
     "structure_from_trajectory",
     "structures_from_motion",
     "validate_trajectory",
     "variant_times",
     "vary",
+    "written_values",
 ]

@@ -13,6 +13,8 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from analysis import SMSRParams
 from retarget import Motion
 
@@ -25,6 +27,8 @@ from .simulate._blend import DEFAULT_BLEND_K
 
 if TYPE_CHECKING:
     from analysis import MotionStructure
+
+    from .integrity import CheckReport, RepairReport
 
 
 def angle_parameterisation(motion: Motion) -> dict[str, Any]:
@@ -105,6 +109,23 @@ class Library(Catalog):
         return ingest(self, list(paths), metadata=metadata, jobs=jobs, units=units, up=up,
                       body_map=body_map, on_progress=on_progress, cluster=cluster)
 
+    def check(self, *, on_progress: Callable[[int, int], None] | None = None) -> CheckReport:
+        """Verify the whole library (``motionlib check``, docs/integrity.md).
+
+        ``store.integrity.check(path)`` does the same from a path and also reports a
+        catalog that does not open.
+        """
+        from .integrity import check_open
+
+        return check_open(self, on_progress=on_progress)
+
+    def repair(self, *, on_progress: Callable[[int, int], None] | None = None) -> RepairReport:
+        """Restore damaged motions bit for bit from their source files and mark the rest
+        damaged (``motionlib repair``, docs/integrity.md)."""
+        from .integrity import repair
+
+        return repair(self, on_progress=on_progress)
+
     def add_motion(self, motion: Motion, *, structure: MotionStructure | None = None,
                    metadata: dict[str, Any] | None = None, origin: str = "file",
                    content_hash: str | None = None, file_size: int | None = None,
@@ -159,9 +180,15 @@ class Library(Catalog):
         return self.load_motion(ref)
 
     def show(self, ref: str | int, param_set: int | None = None) -> dict[str, Any]:
-        """The ``show --json`` document: ``structure --json``'s shape plus the metadata."""
+        """The ``show --json`` document: ``structure --json``'s shape plus the metadata
+        (``damaged``: why the motion's frames are lost, or None)."""
         info = self.motion_info(ref)
-        motion = self.load_motion(info["id"])
+        # The document needs the channels and frame counts, not the samples: the frames
+        # are not decoded, so a motion marked damaged still shows its catalog entry.  A
+        # broadcast zero stands in for the samples.
+        n = info["n_frames"]
+        motion = self._motion(info["id"], info, np.zeros(n),
+                              np.broadcast_to(0.0, (n, info["n_channels"])))
         pid = self.param_set(param_set)[0]
         doc = structure_report(motion, self.structure(info["id"], pid),
                                file=info["source_path"] or info["name"])

@@ -18,7 +18,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from analysis import DEFAULT_EPS_DX_POSITION_M, DEFAULT_PARAMS, MotionLibError, SMSRParams
+from analysis import (
+    DEFAULT_EPS_DX_POSITION_M,
+    DEFAULT_PARAMS,
+    DamagedMotion,
+    MotionLibError,
+    SMSRParams,
+)
 from retarget import Channel, Motion
 
 from ..library._checkpoint import checkpoint
@@ -54,6 +60,8 @@ class PreparedMotion:
     #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
     motion_id: int | None = None
     frames: tuple[str, int] | None = None
+    #: With ``frames``: the digest of the written frames (``_frames.frames_digest``).
+    frames_digest: str | None = None
     #: The catalog rows, computed by the worker (see _slim).
     catalog: CatalogRows | None = None
 
@@ -341,7 +349,7 @@ def work_chunk(chunk: list[tuple[Path, int]], state: dict[str, Any]
     ``("ok", path, PreparedMotion with catalog rows)``, ``("skip", path, hash)`` or
     ``("fail", path, message)``.
     """
-    from ..library._frames import motion_table, write_batch
+    from ..library._frames import frames_digest, motion_table, write_batch
 
     results = [_work(path, state) for path, _ in chunk]
     ok = [(i, mid) for i, ((_, mid), r) in enumerate(zip(chunk, results)) if r[0] == "ok"]
@@ -351,7 +359,9 @@ def work_chunk(chunk: list[tuple[Path, int]], state: dict[str, Any]
             for i, mid in ok])
         for rg, (i, mid) in enumerate(ok):
             status, path, value, size = results[i]
-            results[i] = (status, path, _slim(replace(value, motion_id=mid, frames=(name, rg))), size)
+            digest = frames_digest(value.motion.times, value.motion.values)
+            results[i] = (status, path, _slim(replace(value, motion_id=mid, frames=(name, rg),
+                                                      frames_digest=digest)), size)
     return results
 
 
@@ -374,10 +384,18 @@ def _size(path: Path) -> int:
         return 0
 
 
-def analyze_one(task: tuple, reader: Any, params: SMSRParams, pos_m: float) -> tuple[int, Any]:
-    """``(motion id, structure)`` of one stored motion, from its frames (``reader``)."""
-    mid, name, frames_file, row_group, fps, unit_m, channels = task
-    times, values = reader.read(frames_file, row_group, mid)
+def analyze_one(task: tuple, reader: Any, params: SMSRParams, pos_m: float
+                ) -> tuple[int, Any, DamagedMotion | None]:
+    """``(motion id, structure, None)`` of one stored motion, from its frames (``reader``,
+    which verifies them), or ``(motion id, None, error)`` when they are damaged: one
+    damaged motion must not stop the analysis of the others."""
+    from ..library._frames import FrameRef
+
+    mid, name, frames_file, row_group, digest, fps, unit_m, channels = task
+    try:
+        times, values = reader.read(FrameRef(mid, name, frames_file, row_group, digest))
+    except DamagedMotion as e:
+        return mid, None, e
     motion = Motion(name=name, channels=tuple(Channel(*c) for c in channels), values=values,
                     times=times, fps=fps, unit_m=unit_m)
-    return mid, analyse(motion, params, pos_m)
+    return mid, analyse(motion, params, pos_m), None

@@ -121,6 +121,37 @@ def world_target(motion: Any, effector: str, *, target: tuple[float, float, floa
             "given": {"target" if target is not None else "offset": vec.tolist()}}
 
 
+def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, Any]:
+    """The written file read back by the project's reader and re-analysed by SMSR.
+
+    MoM verifies its output at the writer's precision and returns exactly those values,
+    so the file must give the source's string on every constrained channel; this is the
+    end-to-end check of that (docs/mom.md, "Exact in the file").  Returns
+    ``{"strings_equal", "changed", "not_in_file"}`` (the path is the report's ``output``); ``not_in_file`` lists
+    channels the format re-parameterises (an ASF joint with an ``axis`` is written to
+    BVH as axis-folded Euler angles, whose strings are not the source channel's).
+    """
+    from analysis import SMSRParams, structures_from_motion
+
+    from ..formats import load
+    from ..ingest._analyse import channel_eps_dx
+
+    params = SMSRParams(**{k: report["params"][k] for k in ("eps_slope", "eps_time", "eps_dx")})
+    back = load(path)
+    back = back.with_values(back.values, unit_m=source.unit_m)
+    names = [n for n in report["constrained_channels"] if n in back.channel_names]
+    cols_src = [source.channel_index(n) for n in names]
+    cols_back = [back.channel_index(n) for n in names]
+    eps_src = channel_eps_dx(source, params)[cols_src]
+    want = structures_from_motion(source.values[:, cols_src], source.times, names=names, params=params,
+                                  eps_dx=eps_src)
+    got = structures_from_motion(back.values[:, cols_back], back.times, names=names, params=params,
+                                 eps_dx=channel_eps_dx(back, params)[cols_back])
+    changed = [a.name for a, b in zip(want, got) if a.string != b.string]
+    return {"strings_equal": not changed, "changed": changed,
+            "not_in_file": [n for n in report["constrained_channels"] if n not in back.channel_names]}
+
+
 def retarget_source(src: Source, *, target: tuple[float, float, float] | None = None,
                     offset: tuple[float, float, float] | None = None, frame: str = "task",
                     effector: str | None = None, support: str = "auto", mode: str = "support",
@@ -185,9 +216,16 @@ def retarget_source(src: Source, *, target: tuple[float, float, float] | None = 
     return Retargeted(motion=result.motion, report=report)
 
 
-def _write(r: Retargeted, output: str | Path | None) -> None:
+def _write(r: Retargeted, output: str | Path | None, source: Motion) -> None:
     if output is not None:
-        r.report["output"] = str(r.save(output))
+        path = r.save(output)
+        r.report["file_check"] = check_written(path, source, r.report)
+        if r.report["file_check"]["changed"]:
+            # never ship a file whose strings differ from what the report says
+            path.unlink()
+            raise RetargetError(f"{path}: the written file changes the strings of "
+                                f"{', '.join(r.report['file_check']['changed'][:5])}; not written")
+        r.report["output"] = str(path)
     r.report["variant"] = None
 
 
@@ -207,7 +245,7 @@ def retarget_file(path: str | Path, *, skip_frames: str | int = "auto",
     t0 = time.perf_counter()
     src = source_from_file(Path(path), skip_frames=skip_frames, require_skeleton=True, body_map=body_map)
     r = retarget_source(src, **options)
-    _write(r, output)
+    _write(r, output, src.motion)
     return _timed(r, t0)
 
 
@@ -222,7 +260,7 @@ def retarget_stored(lib: Catalog, ref: str | int, *, store: bool = False,
     src = source_from_library(lib, ref, require_skeleton=True, body_map=body_map)
     samples = library_samples(lib, src.motion, exclude=src.motion_id)
     r = retarget_source(src, samples=samples, **options)
-    _write(r, output)
+    _write(r, output, src.motion)
     if store:
         from ..ingest import add_variant
 

@@ -411,6 +411,10 @@ def _active_sql(con: Any) -> str:
     # a pose (one frame) is a posture, not a motion MoM could adapt to a new target
     if "n_frames" in cols:
         cond.append("m.n_frames > 1")
+    # a motion marked damaged (its frames are lost) cannot be handed to MoM
+    if con.execute("SELECT count(*) FROM duckdb_tables() WHERE table_name = 'damaged_motions' "
+                   "AND database_name = current_database()").fetchall()[0][0]:
+        cond.append("m.id NOT IN (SELECT motion_id FROM damaged_motions)")
     return " AND ".join(cond) or "true"
 
 

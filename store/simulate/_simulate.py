@@ -430,6 +430,16 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         from ..formats import save
 
         save(motion_out, str(output))
+        from ._retarget import check_written
+
+        # the file against the nearest sample's strings (a blend is checked by its own MoM run)
+        check = None if motion_out is not result.motion else check_written(Path(output), source, report)
+        report["file_check"] = check
+        if check is not None and check["changed"]:
+            # never ship a file whose strings differ from what the report says
+            Path(output).unlink()
+            raise RetargetError(f"{output}: the written file changes the strings of "
+                                f"{', '.join(check['changed'][:5])}; not written")
         out_path = str(output)
     if blended is not None and blended.used:
         # the blended motion has its own task frame (its frame-0 posture may differ)

@@ -63,6 +63,18 @@ def six(m0206, frame, final_task):
     return out
 
 
+def _file_strings_kept(motion, result, tmp_path):
+    """The BVH as written, read back by the naive reader: naive SMSR of every constrained
+    channel gives the source's string."""
+    from naive import naive_smsr, read_bvh_motion
+
+    path = tmp_path / "out.bvh"
+    bvh.save(result.motion, path)
+    cols, values, _ = read_bvh_motion(path)
+    for n in result.report["constrained_channels"]:
+        assert naive_smsr(values[:, cols.index(n)], motion.times)[0] == naive_smsr(motion.column(n), motion.times)[0], n
+
+
 def _independent_checks(motion, result, goal):
     """Every constraint recomputed from the output alone."""
     out = result.motion
@@ -93,7 +105,7 @@ def _independent_checks(motion, result, goal):
 
 
 @pytest.mark.parametrize("label", list(DIRS))
-def test_paper_experiment_six_targets(six, m0206, label):
+def test_paper_experiment_six_targets(six, m0206, label, tmp_path):
     goal, result = six[label]
     if isinstance(result, RetargetError):
         # an infeasible target: the error gives the reason and the closest point ...
@@ -108,12 +120,13 @@ def test_paper_experiment_six_targets(six, m0206, label):
         free = RomLimits(names=r.names, lower=np.full(len(r.names), -1e6),
                          upper=np.full(len(r.names), 1e6), origin=r.origin)
         unbounded = mom(m0206, goal, rom=free)
-        assert unbounded.report["hand_error_m"] < 1e-3
-        assert max(unbounded.report["rom_max_excess_deg"], 0) >= 0
+        hand = forward_kinematics(m0206.skeleton, unbounded.motion.values[-1:]).position("RightHand")[0]
+        assert np.linalg.norm(hand - goal) * m0206.unit_m < 1e-3
         excess = r.excess(unbounded.motion.values)
         assert excess.max() > 1e-3, "the unbounded solution must leave the normal ROM"
     else:
         _independent_checks(m0206, result, goal)
+        _file_strings_kept(m0206, result, tmp_path)
 
 
 def test_most_targets_succeed(six):
@@ -162,6 +175,22 @@ def test_written_bvh_reaches_target_in_pybvh(six, m0206, tmp_path):
     assert [a.string for a in s_in] == [b.string for b in s_back]
 
 
+def _written_pose_tolerance(motion, joint):
+    """How far the writer's rounding (every value to 6 decimals, h = 5e-7) can move a
+    joint that MoM keeps on its recorded pose: the root translation by sqrt(3) h, and
+    each rotation channel on the path by h (in radians) times the joint's distance from
+    the root (an upper bound on the lever); the rotation by h per channel."""
+    sk = motion.skeleton
+    h = 0.5e-6
+    path, j = [], sk.index(joint)
+    while j >= 0:
+        path.append(j)
+        j = sk.joints[j].parent
+    reach = sum(float(np.linalg.norm(sk.joints[k].offset)) for k in path)
+    n_rot = sum(sum(ch.endswith("rotation") for ch in sk.joints[k].channels) for k in path)
+    return np.sqrt(3) * h + n_rot * np.radians(h) * reach, n_rot * np.radians(h)
+
+
 def test_support_mode_keeps_support_joint_and_derives_root(m0206, frame, final_task):
     # 02_06's feet move; an explicit support joint still keeps its recorded world pose
     goal = frame.to_world(final_task + [0.3, 0.0, 0.0])
@@ -171,8 +200,9 @@ def test_support_mode_keeps_support_joint_and_derives_root(m0206, frame, final_t
     pose_in = forward_kinematics(m0206.skeleton, m0206.values)
     pose_out = forward_kinematics(m0206.skeleton, result.motion.values)
     s = pose_in.index("LeftToeBase")
-    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < 1e-9
-    assert np.abs(pose_out.rotation(s) - pose_in.rotation(s)).max() < 1e-9
+    pos_tol, rot_tol = _written_pose_tolerance(m0206, "LeftToeBase")
+    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < pos_tol
+    assert np.abs(pose_out.rotation(s) - pose_in.rotation(s)).max() < rot_tol
     # legs are free: both legs' channels are constrained, the root is derived
     assert any(n.startswith("LeftLeg.") for n in rep["constrained_channels"])
     assert any(n.startswith("RightLeg.") for n in rep["constrained_channels"])
@@ -191,6 +221,37 @@ def test_far_target_is_out_of_reach_with_closest_point(m0206, frame, final_task)
     assert 1.0 < e.closest_distance_m < 2.0
     closer = frame.to_task(e.closest_world)
     assert closer[0] > final_task[0]  # it did move towards the target
+
+
+def _chain_reach(skeleton, base, tip):
+    """Longest distance ``tip`` can be from joint ``base`` (sum of the bone lengths between)."""
+    j = skeleton.index(tip)
+    b = skeleton.index(base)
+    path = []
+    while j != b:
+        path.append(j)
+        j = skeleton.joints[j].parent
+        assert j >= 0, f"{base} is not an ancestor of {tip}"
+    return sum(float(np.linalg.norm(skeleton.joints[k].offset)) for k in path)
+
+
+def test_refused_far_target_is_beyond_every_chain(m0206, frame, final_task):
+    """3 m from the hand: the test shows it infeasible itself.  Fixed-root keeps the
+    root and legs as recorded, so the hand is at most the LowerBack->RightHand bone
+    lengths from LowerBack's final position; support modes keep a toe on its recorded
+    pose, so the hand is at most the toe->root->hand bone lengths from that toe."""
+    sk = m0206.skeleton
+    goal = frame.to_world(final_task + [3.0, 0.0, 0.0])
+    pose = forward_kinematics(sk, m0206.values[-1:])
+    unit = m0206.unit_m
+    arm = _chain_reach(sk, "LowerBack", "RightHand")
+    assert np.linalg.norm(goal - pose.position("LowerBack")[0]) > arm + 1e-6
+    for toe in ("LeftToeBase", "RightToeBase"):
+        legs = _chain_reach(sk, "Hips", toe) + _chain_reach(sk, "Hips", "RightHand")
+        assert np.linalg.norm(goal - pose.position(toe)[0]) > legs + 1e-6
+    with pytest.raises(RetargetError, match="infeasible") as info:
+        mom(m0206, goal)
+    assert info.value.closest_distance_m > (np.linalg.norm(goal - pose.position("LowerBack")[0]) - arm) * unit - 1e-6
 
 
 def test_bad_input_is_one_clear_error(m0206):
@@ -214,6 +275,7 @@ def test_cli_retarget_json_and_infeasible(shared_data, tmp_path):
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output[res.output.index("{"):])
     assert doc["output"] == str(out) and out.exists()
+    assert doc["file_check"] == {"strings_equal": True, "changed": [], "not_in_file": []}
     assert doc["hand_error_m"] < 1e-3 and doc["frames_out_of_balance"] == 0
     assert all(doc["strings_equal"].values())
     np.testing.assert_allclose(np.array(doc["target_task_m"]) - np.array(doc["final_effector_task_m_original"]),
@@ -261,7 +323,8 @@ def _independent_checks_support(motion, result):
     pose_in = forward_kinematics(motion.skeleton, motion.values)
     pose_out = forward_kinematics(motion.skeleton, result.motion.values)
     s = pose_in.index(rep["support"])
-    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < 1e-9
+    assert np.abs(pose_out.positions[:, s] - pose_in.positions[:, s]).max() < _written_pose_tolerance(
+        motion, rep["support"])[0]
     root = [c for c, ch in enumerate(motion.channels) if ch.joint == "Hips"]
     assert np.abs(result.motion.values[:, root] - motion.values[:, root]).max() > 1e-3  # derived
     assert rep["hand_error_m"] < 1e-3 and rep["rom_max_excess_deg"] <= 1e-6

@@ -1,7 +1,7 @@
 """``skeleton_body_maps``: the user's landmark -> joint map stored with a skeleton.
 
-Revision ID: 0004
-Revises: 0003
+Revision ID: 0005
+Revises: 0004
 Create Date: 2026-12-18
 
 ``motionlib ingest --body-map FILE.json`` gives landmarks the naming rules miss or
@@ -17,8 +17,8 @@ from __future__ import annotations
 import sqlalchemy as sa
 from alembic import op
 
-revision = "0004"
-down_revision = "0003"
+revision = "0005"
+down_revision = "0004"
 branch_labels = None
 depends_on = None
 
