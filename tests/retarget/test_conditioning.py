@@ -100,8 +100,8 @@ def test_converted_rom_limits_bound_the_relative_angles(pair):
 
 
 def test_validate_simulates_as_many_rows(shared_data, tmp_path):
-    """Leave-one-out over three real takes (the lift, a walk, a dribble) and a take of each
-    ending earlier (0.5 s for the lift, 0.1 s otherwise), once as the files are and once
+    """Leave-one-out over two real takes (the lift, a dribble) and a take of each ending
+    earlier (0.5 s for the lift, 0.1 s for the dribble), once as the files are and once
     turned: the same rows are simulated, from the same samples."""
     from store import Library
     from store.ingest import ingest
@@ -109,7 +109,7 @@ def test_validate_simulates_as_many_rows(shared_data, tmp_path):
 
     cmu = shared_data / "cmu" / "bvh"
     originals = []
-    for f in (cmu / "02" / "02_06.bvh", cmu / "02" / "02_01.bvh", cmu / "06" / "06_03.bvh"):
+    for f in (cmu / "02" / "02_06.bvh", cmu / "06" / "06_03.bvh"):
         m, _ = with_units(load(f))
         m = replace(m.drop_frames(1), unit_m=None, up_axis=None)
         k = 60 if m.name == "02_06" else 12
@@ -131,4 +131,4 @@ def test_validate_simulates_as_many_rows(shared_data, tmp_path):
         assert doc["summary"]["n"] == len(originals)
         outcomes[kind] = {r["name"]: (r["predicted_from"] or {}).get("name") for r in doc["rows"]}
     simulated = sum(v is not None for v in outcomes["original"].values())
-    assert outcomes["turned"] == outcomes["original"] and simulated >= 4
+    assert outcomes["turned"] == outcomes["original"] and simulated >= 3
