@@ -91,7 +91,7 @@ def throughput(files: list[Path], repeats: int) -> dict[str, float]:
     out["local pool, 2 processes"] = min(_ingest_seconds(files, jobs=2) for _ in range(repeats))
     for n in (1, 2):
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                          dashboard_address=None) as cluster, Client(cluster) as client:
+                          dashboard_address=":0") as cluster, Client(cluster) as client:
             _ingest_seconds(files, cluster=client)  # the workers load their code
             out[f"cluster, {n} worker{'s' if n > 1 else ''}"] = min(
                 _ingest_seconds(files, cluster=client) for _ in range(repeats))

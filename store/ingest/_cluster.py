@@ -69,7 +69,7 @@ def connect(cluster: Any) -> Iterator[Any]:
         if n < 1:
             raise ClusterError(f"--cluster {text}: local:N needs a worker count N >= 1")
         local = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                         dashboard_address=None)
+                                         dashboard_address=":0")
         try:
             client = distributed.Client(local)
             try:

@@ -362,7 +362,7 @@ def commit_batch(lib: Catalog, batch: Sequence[PreparedMotion]) -> list[int]:
     cols = _catalog_columns(batch, rows, ids, caches, now, bool(new.strings))
     frames_file = None
     if not ids.preassigned:
-        frames_file = _frames.write_batch(lib.path, cols.tables)
+        frames_file = _frames.write_batch(lib.frames_store, cols.tables)
         cols.motions["frames_file"] = [frames_file] * len(batch)
     con = lib.con
     con.execute("BEGIN TRANSACTION")
@@ -375,7 +375,7 @@ def commit_batch(lib: Catalog, batch: Sequence[PreparedMotion]) -> list[int]:
             con.execute("ROLLBACK")
         finally:
             if frames_file is not None:
-                (_frames.frames_dir(lib.path) / frames_file).unlink(missing_ok=True)
+                lib.frames_store.delete(frames_file)  # a directory or S3
         raise
     _learn(caches, new, ids, cols)
     checkpoint("committed")

@@ -201,3 +201,22 @@ def test_cluster_workers_write_frames_to_s3(libraries, s3_server, tmp_path, samp
                 assert lib.load_motion(name).values.tobytes() == \
                     lo.load_motion(name).values.tobytes()
     assert files == _keys(s3_server, "cluster/")
+
+
+def test_a_failed_commit_removes_its_frames_object(libraries, s3_server, samples_dir,
+                                                   monkeypatch):
+    """The writer's own frames file (a variant, add_motion) is deleted from S3 when its
+    transaction rolls back, and the original error is what the caller sees."""
+    from store.formats import load
+    from store.library import _writer
+
+    _, remote = libraries
+    before = _keys(s3_server, "lab/frames/")
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("disk full (simulated inside the transaction)")
+
+    monkeypatch.setattr(_writer, "_insert_rows", broken)
+    with Library.open(remote) as lib, pytest.raises(RuntimeError, match="disk full"):
+        lib.add_motion(load(samples_dir / "02_02.bvh"), origin="synthetic")
+    assert _keys(s3_server, "lab/frames/") == before
