@@ -44,7 +44,13 @@ def browser():
     from playwright.sync_api import sync_playwright
 
     if not Path(CHROMIUM).exists():
-        raise FileNotFoundError(f"{CHROMIUM} is missing: apt-get install chromium (.ci/run does)")
+        # CI (.ci/run, CI=true) installs Debian's chromium, so there a missing browser is a
+        # failure; on a developer's machine with only Python the browser tests are skipped
+        # with the one command that enables them.
+        msg = f"{CHROMIUM} is missing: apt-get install chromium (.ci/run does)"
+        if os.environ.get("CI"):
+            raise FileNotFoundError(msg)
+        pytest.skip(msg)
     profile = tempfile.mkdtemp(prefix="motionlib-chromium-")
     with sync_playwright() as p:
         ctx = p.chromium.launch_persistent_context(
