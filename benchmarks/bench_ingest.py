@@ -152,6 +152,8 @@ def stages(files: list[Path], work: Path, sample: int) -> None:
     from store.formats import bvh
     from store.formats._common import read_bytes
     from store.ingest import _ingest as ing
+    from store.ingest._prepare import _slim
+    from store.library._frames import frames_digest
     from store.ingest import resolve_skip_frames
     from store.library import frames_dir, motion_table, write_batch
 
@@ -163,7 +165,7 @@ def stages(files: list[Path], work: Path, sample: int) -> None:
     with Library.open(lib_dir, create=True) as lib:
         pid, params, pos_m = lib.param_set()
         stage_names = ("read+hash", "parse", "T-pose rule", "FK subsample", "unit guess",
-                       "SMSR", "hand effectors", "frames encode", "frames write+fsync",
+                       "SMSR", "hand effectors", "frames encode", "frames digest", "frames write+fsync",
                        "catalog commit")
         wall, cpu = dict.fromkeys(stage_names, 0.0), dict.fromkeys(stage_names, 0.0)
         ids = lib._next_ids("motions_id_seq", len(picked))
@@ -193,13 +195,15 @@ def stages(files: list[Path], work: Path, sample: int) -> None:
                                    content_hash=digest, file_size=len(raw),
                                    source_path=str(path), sub=sub)
             tables.append(clock("frames encode", motion_table, mid, motion.times, motion.values))
+            p = replace(p, frames_digest=clock("frames digest", frames_digest, motion.times,
+                                               motion.values))
             prepared.append(p)
         # as a worker does: one frames file per task of up to BATCH_MOTIONS files, and
         # one catalog transaction per batch
         for lo in range(0, len(prepared), ing.BATCH_MOTIONS):
             part = slice(lo, lo + ing.BATCH_MOTIONS)
             name = clock("frames write+fsync", write_batch, lib.path, tables[part])
-            batch = [ing._slim(replace(p, motion_id=mid, frames=(name, rg)))
+            batch = [_slim(replace(p, motion_id=mid, frames=(name, rg)))
                      for rg, (p, mid) in enumerate(zip(prepared[part], ids[part]))]
             clock("catalog commit", lib.commit_batch, batch)
         n_files = len(list(frames_dir(lib.path).iterdir()))
