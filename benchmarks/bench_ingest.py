@@ -152,10 +152,10 @@ def stages(files: list[Path], work: Path, sample: int) -> None:
     from store.formats import bvh
     from store.formats._common import read_bytes
     from store.ingest import _ingest as ing
-    from store.ingest._prepare import _slim
-    from store.library._frames import frames_digest
     from store.ingest import resolve_skip_frames
+    from store.ingest._prepare import _slim
     from store.library import frames_dir, motion_table, write_batch
+    from store.library._frames import frames_digest
 
     warnings.simplefilter("ignore")
     picked = files[:: max(1, len(files) // sample)][:sample]
