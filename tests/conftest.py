@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED_DATA = REPO / "tests" / "data"
+DATA_DIR = REPO / "tests" / "data"
 SAMPLES = REPO / "store" / "data" / "samples"
 
 
@@ -28,13 +28,13 @@ def _require(path: Path) -> Path:
 
 
 @pytest.fixture(scope="session")
-def shared_data() -> Path:
-    return _require(SHARED_DATA)
+def data_dir() -> Path:
+    return _require(DATA_DIR)
 
 
 @pytest.fixture(scope="session")
 def cmu_bvh_files() -> list[Path]:
-    files = sorted(_require(SHARED_DATA / "cmu" / "bvh").rglob("*.bvh"))
+    files = sorted(_require(DATA_DIR / "cmu" / "bvh").rglob("*.bvh"))
     assert len(files) == 23
     return files
 
@@ -43,8 +43,8 @@ def cmu_bvh_files() -> list[Path]:
 def all_bvh_files() -> list[Path]:
     """Every public BVH in tests/data: 23 CMU trials and 8 quirk files (not the files cut
     down from them in ``derived/``)."""
-    files = sorted(p for p in _require(SHARED_DATA).rglob("*.bvh")
-                   if "derived" not in p.relative_to(SHARED_DATA).parts)
+    files = sorted(p for p in _require(DATA_DIR).rglob("*.bvh")
+                   if "derived" not in p.relative_to(DATA_DIR).parts)
     assert len(files) == 31
     return files
 
@@ -55,15 +55,15 @@ def samples_dir() -> Path:
 
 
 @pytest.fixture(scope="session")
-def cmu_lib_dir(tmp_path_factory, shared_data):
+def cmu_lib_dir(tmp_path_factory, data_dir):
     """A library of the 23 CMU BVH trials with their metadata (ingested once per run)."""
     from store import Library
     from store.ingest import ingest
 
     d = tmp_path_factory.mktemp("cmu_search") / "lib"
     with Library.open(d, create=True) as lib:
-        result = ingest(lib, [shared_data / "cmu" / "bvh"],
-                        metadata=shared_data / "cmu" / "trials.csv", jobs=1)
+        result = ingest(lib, [data_dir / "cmu" / "bvh"],
+                        metadata=data_dir / "cmu" / "trials.csv", jobs=1)
         assert result.ingested == 23 and not result.failed
     return d
 

@@ -24,8 +24,8 @@ from retarget._body import FRACTIONS
 from store.formats import asfamc, bvh
 
 
-def _load(shared_data, trial):
-    motion = bvh.load(shared_data / "cmu" / "bvh" / trial[:2] / f"{trial}.bvh").drop_frames(1)  # T-pose
+def _load(data_dir, trial):
+    motion = bvh.load(data_dir / "cmu" / "bvh" / trial[:2] / f"{trial}.bvh").drop_frames(1)  # T-pose
     return with_units(motion)[0]
 
 
@@ -67,8 +67,8 @@ def test_fractions_sum_to_one_and_match_the_tables():
     ("bvh-quirks/bvhtoolbox_walk01_scientific.bvh", "RightHand"),
     ("bvh-quirks/pybvh_mixed_orders.bvh", "RightHand"),
 ])
-def test_real_skeletons_are_recognised(shared_data, source, expected):
-    path = shared_data / source
+def test_real_skeletons_are_recognised(data_dir, source, expected):
+    path = data_dir / source
     motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
     body = body_model(motion.skeleton)
     assert body.scheme == "rules"
@@ -79,8 +79,8 @@ def test_real_skeletons_are_recognised(shared_data, source, expected):
     assert feet["left"].ankle.rsplit(":", 1)[-1] in ("LeftFoot", "lfoot")
 
 
-def test_mixamo_namespaced_names(shared_data):
-    motion = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_mixamo_colons.bvh")
+def test_mixamo_namespaced_names(data_dir):
+    motion = bvh.load(data_dir / "bvh-quirks" / "bvhtoolbox_mixamo_colons.bvh")
     body = body_model(motion.skeleton)
     assert body.landmarks["head_top"] == "mixamorig:HeadTop_End"
     assert body.landmarks["left_toe_tip"] == "mixamorig:LeftToeBase_EndSite"
@@ -104,8 +104,8 @@ def test_renamed_cmu_skeleton_gives_the_same_body(samples_dir, rename):
     assert find_effector(renamed, "left_hand") == rename.get("LeftHand", "LeftHand")
 
 
-def test_unknown_skeleton_errors_and_user_mapping(samples_dir, shared_data, tmp_path):
-    chain = bvh.load(shared_data / "bvh-quirks" / "fairmotion_sinusoidal.bvh")
+def test_unknown_skeleton_errors_and_user_mapping(samples_dir, data_dir, tmp_path):
+    chain = bvh.load(data_dir / "bvh-quirks" / "fairmotion_sinusoidal.bvh")
     with pytest.raises(MotionLibError, match=r"no joint found for landmark head \(head\+neck; candidates: none\)"):
         body_model(chain.skeleton)
     motion = bvh.load(samples_dir / "02_06.bvh")
@@ -158,8 +158,8 @@ def _naive_com(body, pose):
 
 
 @pytest.mark.parametrize("fractions", ["dempster", "deleva", "deleva_female"])
-def test_com_equals_the_segment_sum(shared_data, fractions):
-    motion = _load(shared_data, "02_06")
+def test_com_equals_the_segment_sum(data_dir, fractions):
+    motion = _load(data_dir, "02_06")
     body = body_model(motion.skeleton, fractions=fractions)
     pose = forward_kinematics(motion.skeleton, motion.values)
     np.testing.assert_allclose(center_of_mass(body, pose), _naive_com(body, pose), atol=1e-9)
@@ -199,8 +199,8 @@ def _naive_margin(points2d, contact, q):
 
 
 @pytest.mark.parametrize("trial", ["02_01", "02_06"])
-def test_margin_matches_a_naive_hull(shared_data, trial):
-    motion = _load(shared_data, trial)
+def test_margin_matches_a_naive_hull(data_dir, trial):
+    motion = _load(data_dir, trial)
     body = body_model(motion.skeleton)
     pose = forward_kinematics(motion.skeleton, motion.values[::5])
     bos = base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, fps=motion.fps / 5)
@@ -223,11 +223,11 @@ def test_margin_matches_a_naive_hull(shared_data, trial):
                                                   - poly[:, 1] * np.roll(poly[:, 0], -1))), hull.volume)
 
 
-def test_standing_com_is_inside_the_base_of_support(shared_data):
+def test_standing_com_is_inside_the_base_of_support(data_dir):
     """02_06 stands on both feet (one short step near the end) and 02_10 ("wash
     self") throughout: the COM is inside in every double-support frame, with room."""
     for trial, min_margin_cm in (("02_06", 2.0), ("02_10", 1.0)):
-        motion = _load(shared_data, trial)
+        motion = _load(data_dir, trial)
         body = body_model(motion.skeleton)
         pose = forward_kinematics(motion.skeleton, motion.values)
         bos = base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, fps=motion.fps)
@@ -244,8 +244,8 @@ def _runs(labels):
     return [(labels[s], e - s) for s, e in zip(starts, ends)]
 
 
-def test_walking_alternates_single_and_double_support(shared_data):
-    motion = _load(shared_data, "02_01")
+def test_walking_alternates_single_and_double_support(data_dir):
+    motion = _load(data_dir, "02_01")
     body = body_model(motion.skeleton)
     pose = forward_kinematics(motion.skeleton, motion.values)
     bos = base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, fps=motion.fps)
@@ -274,9 +274,9 @@ def test_walking_alternates_single_and_double_support(shared_data):
     assert 10 <= transitions <= 14       # in and out once per double-support phase (12 measured)
 
 
-def test_flight_has_no_support(shared_data):
+def test_flight_has_no_support(data_dir):
     """02_03 (run/jog) has flight phases: no contact, margin -inf, never inside."""
-    motion = _load(shared_data, "02_03")
+    motion = _load(data_dir, "02_03")
     body = body_model(motion.skeleton)
     pose = forward_kinematics(motion.skeleton, motion.values)
     bos = base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, fps=motion.fps)
@@ -285,11 +285,11 @@ def test_flight_has_no_support(shared_data):
     assert np.all(np.isneginf(bos.margin(center_of_mass(body, pose))[flight]))
 
 
-def test_height_alone_cannot_tell_swing_from_stance(shared_data):
+def test_height_alone_cannot_tell_swing_from_stance(data_dir):
     """Why the contact rule has a speed test: in 02_01 the swing toe stays within 5 cm
     of the floor, so without it the right foot never seems to leave the ground and
     single support shrinks from three quarters of the walk (with it) to under a fifth."""
-    motion = _load(shared_data, "02_01")
+    motion = _load(data_dir, "02_01")
     body = body_model(motion.skeleton)
     pose = forward_kinematics(motion.skeleton, motion.values)
     bos = base_of_support(body, pose, motion.up_axis, unit_m=motion.unit_m, fps=motion.fps,

@@ -27,8 +27,8 @@ DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (
 
 
 @pytest.fixture(scope="module")
-def pair(shared_data):
-    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"))
+def pair(data_dir):
+    motion, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh"))
     motion = motion.drop_frames(1)
     return motion, turned_zxy(motion)
 
@@ -99,7 +99,7 @@ def test_converted_rom_limits_bound_the_relative_angles(pair):
     assert rom.excess(cond.internal.values)[c] == 0.0
 
 
-def test_validate_simulates_as_many_rows(shared_data, tmp_path):
+def test_validate_simulates_as_many_rows(data_dir, tmp_path):
     """Leave-one-out over two real takes (the lift, a dribble) and a take of each ending
     earlier (0.5 s for the lift, 0.1 s for the dribble), once as the files are and once
     turned: the same rows are simulated, from the same samples."""
@@ -107,7 +107,7 @@ def test_validate_simulates_as_many_rows(shared_data, tmp_path):
     from store.ingest import ingest
     from store.simulate import validate
 
-    cmu = shared_data / "cmu" / "bvh"
+    cmu = data_dir / "cmu" / "bvh"
     originals = []
     for f in (cmu / "02" / "02_06.bvh", cmu / "06" / "06_03.bvh"):
         m, _ = with_units(load(f))

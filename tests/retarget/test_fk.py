@@ -1,6 +1,6 @@
 """Forward kinematics against independent implementations on the real files.
 
-Oracles: pybvh's world positions (every BVH in shared/data), a plainly-correct
+Oracles: pybvh's world positions (every BVH in tests/data), a plainly-correct
 per-frame loop built on scipy's rotations (orientations too, ASF axes), CMU's own
 BVH conversion of the ASF/AMC trial 01_01, and central finite differences for the
 analytic Jacobian.
@@ -91,8 +91,8 @@ def test_fk_matches_pybvh_on_every_bvh(all_bvh_files):
 
 @pytest.mark.parametrize("name", ["pybvh_mixed_orders.bvh", "pybvh_rotation_first_root.bvh",
                                   "bvhio_example.bvh", "fairmotion_sinusoidal.bvh"])
-def test_fk_matches_naive_loop_positions_and_orientations(shared_data, name):
-    motion = bvh.load(shared_data / "bvh-quirks" / name)
+def test_fk_matches_naive_loop_positions_and_orientations(data_dir, name):
+    motion = bvh.load(data_dir / "bvh-quirks" / name)
     rng = np.random.default_rng(7)
     # the file's frames plus random postures, so every channel is exercised
     values = np.vstack([motion.values, motion.values[:1] + rng.uniform(-90, 90, size=(5, motion.n_channels))])
@@ -103,8 +103,8 @@ def test_fk_matches_naive_loop_positions_and_orientations(shared_data, name):
     np.testing.assert_allclose(pose.rotation(3), rot[:, 3], atol=1e-12)
 
 
-def test_fk_matches_naive_loop_with_asf_axes(shared_data):
-    motion = asfamc.load(shared_data / "cmu" / "asfamc" / "01_01.amc")
+def test_fk_matches_naive_loop_with_asf_axes(data_dir):
+    motion = asfamc.load(data_dir / "cmu" / "asfamc" / "01_01.amc")
     assert sum(j.axis is not None for j in motion.skeleton.joints) == len(motion.skeleton.joints)
     values = motion.values[::400]
     pose = forward_kinematics(motion.skeleton, values)
@@ -113,10 +113,10 @@ def test_fk_matches_naive_loop_with_asf_axes(shared_data):
     np.testing.assert_allclose(pose.rotations, rot, atol=1e-12)
 
 
-def test_translation_channels_replace_the_offset(shared_data):
+def test_translation_channels_replace_the_offset(data_dir):
     """pymo_walk_xyz's root OFFSET is (11.3, 35.4, -54.3) and its channels hold the
     absolute hip position (Y 35.6 at frame 0): the hips are at the channel values."""
-    motion = bvh.load(shared_data / "bvh-quirks" / "pymo_walk_xyz.bvh")
+    motion = bvh.load(data_dir / "bvh-quirks" / "pymo_walk_xyz.bvh")
     assert np.abs(motion.skeleton.root.offset).max() > 10
     pose = forward_kinematics(motion.skeleton, motion.values)
     cols = [motion.channel_index(f"Hips.{a}position") for a in "XYZ"]
@@ -162,9 +162,9 @@ LOWER_BODY = ("root", "lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "ltoes_
 
 
 @pytest.fixture(scope="module")
-def asf_bvh(shared_data):
-    a = asfamc.load(shared_data / "cmu" / "asfamc" / "01_01.amc")
-    b = bvh.load(shared_data / "cmu" / "bvh" / "01" / "01_01.bvh")
+def asf_bvh(data_dir):
+    a = asfamc.load(data_dir / "cmu" / "asfamc" / "01_01.amc")
+    b = bvh.load(data_dir / "cmu" / "bvh" / "01" / "01_01.bvh")
     assert b.n_frames == a.n_frames + 1
     return a, b.drop_frames(1)
 
@@ -233,8 +233,8 @@ def _fd_jacobian(skeleton, values, effector, cols, h=1e-5):
     ("bvh-quirks/pybvh_mixed_orders.bvh", "LeftHand"),
     ("cmu/asfamc/01_01.amc", "rwrist"),
 ])
-def test_effector_jacobian_matches_finite_differences(shared_data, source, effector):
-    path = shared_data / source
+def test_effector_jacobian_matches_finite_differences(data_dir, source, effector):
+    path = data_dir / source
     motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
     values = motion.values[min(3, motion.n_frames - 1)]
     cols = np.arange(motion.n_channels)
@@ -262,11 +262,11 @@ def test_effector_jacobian_zero_off_chain_and_batched(samples_dir):
 @pytest.mark.parametrize("source", ["cmu/bvh/02/02_06.bvh", "cmu/asfamc/01_01.amc",
                                     "bvh-quirks/pybvh_rotation_first_root.bvh",
                                     "bvh-quirks/pybvh_mixed_orders.bvh", "bvh-quirks/pymo_walk_xyz.bvh"])
-def test_few_frame_kernel_equals_the_numpy_path(shared_data, source):
+def test_few_frame_kernel_equals_the_numpy_path(data_dir, source):
     """Calls of up to 16 frames go through a compiled kernel; same numbers as numpy."""
     from retarget._fk import _numpy_fk
 
-    path = shared_data / source
+    path = data_dir / source
     motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
     for frames in (slice(0, 1), slice(1, 4), slice(0, 16)):
         values = motion.values[frames]
@@ -279,12 +279,12 @@ def test_few_frame_kernel_equals_the_numpy_path(shared_data, source):
 @pytest.mark.parametrize("source", ["cmu/bvh/02/02_06.bvh", "cmu/asfamc/01_01.amc",
                                     "bvh-quirks/pybvh_rotation_first_root.bvh",
                                     "bvh-quirks/pybvh_mixed_orders.bvh", "bvh-quirks/pymo_walk_xyz.bvh"])
-def test_long_motion_positions_kernel_and_node_subsets_equal_the_numpy_path(shared_data, source):
+def test_long_motion_positions_kernel_and_node_subsets_equal_the_numpy_path(data_dir, source):
     """Long calls take positions from the compiled frame-by-frame pass, and ``nodes=``
     computes only the chains above the asked nodes: same numbers as the numpy path."""
     from retarget._fk import _numpy_fk
 
-    path = shared_data / source
+    path = data_dir / source
     motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
     values = np.tile(motion.values, (-(-40 // motion.n_frames), 1))  # short quirk files too
     ref = _numpy_fk(motion.skeleton, values)

@@ -15,8 +15,8 @@ CMU_UNIT_M = 0.0254 / 0.45
 
 
 @pytest.fixture(scope="module")
-def reach(shared_data):
-    m = load(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh")
+def reach(data_dir):
+    m = load(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh")
     return m.drop_frames(leading_tpose_frames(m))
 
 

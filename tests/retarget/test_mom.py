@@ -36,8 +36,8 @@ DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (
 
 
 @pytest.fixture(scope="module")
-def m0206(shared_data):
-    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"))
+def m0206(data_dir):
+    motion, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh"))
     return motion.drop_frames(1)  # the converter's T-pose
 
 
@@ -266,10 +266,10 @@ def test_bad_input_is_one_clear_error(m0206):
         mom(bare, [0.0, 0.0, 0.0])
 
 
-def test_cli_retarget_json_and_infeasible(shared_data, tmp_path):
+def test_cli_retarget_json_and_infeasible(data_dir, tmp_path):
     from store.cli import main
 
-    src = str(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh")
+    src = str(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh")
     out = tmp_path / "fwd.bvh"
     res = CliRunner().invoke(main, ["retarget", src, "--offset", "0.3", "0", "0", "-o", str(out), "--json"])
     assert res.exit_code == 0, res.output
@@ -373,11 +373,11 @@ def test_world_target_frames_and_offsets(m0206, frame, final_task):
         world_target(m0206, "RightHand", target=(1, 2, 3), offset=(0, 0, 0), frame="task")
 
 
-def test_cli_rom_file_is_enforced(shared_data, tmp_path):
+def test_cli_rom_file_is_enforced(data_dir, tmp_path):
     """A user ROM that forbids the move: the target becomes infeasible, naming the limit."""
     from store.cli import main
 
-    src = str(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh")
+    src = str(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh")
     rom = tmp_path / "rom.csv"
     names = ["LowerBack", "Spine", "Spine1", "RightShoulder", "RightArm", "RightForeArm", "RightHand"]
     recorded = load(src).drop_frames(1)

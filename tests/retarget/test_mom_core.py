@@ -21,8 +21,8 @@ from store.formats import load
 
 
 @pytest.fixture(scope="module")
-def m0206(shared_data):
-    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"))
+def m0206(data_dir):
+    motion, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh"))
     return motion.drop_frames(1)
 
 

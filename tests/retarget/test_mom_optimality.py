@@ -19,8 +19,8 @@ from store.formats import load
 
 
 @pytest.fixture(scope="module")
-def case(shared_data):
-    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"))
+def case(data_dir):
+    motion, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh"))
     motion = motion.drop_frames(1)
     tf = task_frame(motion)
     hand = tf.to_task(forward_kinematics(motion.skeleton, motion.values[-1:]).position("RightHand")[0])

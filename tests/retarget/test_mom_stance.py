@@ -68,8 +68,8 @@ def _check_file(motion, result, goal, path, source_path=None, first=0):
 
 
 @pytest.fixture(scope="module")
-def m0108(shared_data):
-    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "01" / "01_08.bvh"))
+def m0108(data_dir):
+    motion, _ = with_units(load(data_dir / "cmu" / "bvh" / "01" / "01_08.bvh"))
     return motion.drop_frames(1)
 
 
@@ -103,7 +103,7 @@ def test_the_stance_window_is_found_independently(m0108):
     assert final_contact_start(np.array([True, True, False])) is None
 
 
-def test_stance_window_result_from_the_file(stance, m0108, shared_data, tmp_path):
+def test_stance_window_result_from_the_file(stance, m0108, data_dir, tmp_path):
     goal, result = stance
     rep = result.report
     assert rep["mode"] == "stance-window", rep["mode_reason"]
@@ -114,7 +114,7 @@ def test_stance_window_result_from_the_file(stance, m0108, shared_data, tmp_path
     assert sw["end_s"] - sw["start_s"] >= 1 / 6 - 1e-9
     path = _written(result, tmp_path, "stance")
     values, pos, names, lost = _check_file(m0108, result, goal, path,
-                                           source_path=shared_data / "cmu" / "bvh" / "01" / "01_08.bvh", first=1)
+                                           source_path=data_dir / "cmu" / "bvh" / "01" / "01_08.bvh", first=1)
     assert lost == 0
     # every frame before the window is the recording, number for number; the window
     # starts on the recorded frame (x_hat(t_w) = x(t_w), the root to the writer's precision)
@@ -125,7 +125,7 @@ def test_stance_window_result_from_the_file(stance, m0108, shared_data, tmp_path
     toe = pos[w:, names.index("RightToeBase")] * m0108.unit_m
     drift = np.linalg.norm(toe - toe[0], axis=1).max()
     assert drift <= 0.02 and drift == pytest.approx(sw["foot_drift_m"], abs=1e-6)
-    rec, _ = _pybvh(shared_data / "cmu" / "bvh" / "01" / "01_08.bvh")
+    rec, _ = _pybvh(data_dir / "cmu" / "bvh" / "01" / "01_08.bvh")
     assert np.abs(rec[1 + w:, names.index("RightToeBase")] - pos[w:, names.index("RightToeBase")]).max() \
         * m0108.unit_m < 1e-5
     # legs free and root derived inside the window
@@ -151,9 +151,9 @@ def test_support_mode_from_the_file(m0108, tmp_path):
     assert np.abs(pos[:, names.index("RightToeBase")] - rec).max() * sub.unit_m < 1e-5
 
 
-def test_a_window_too_short_falls_back_to_fixed_root(shared_data):
+def test_a_window_too_short_falls_back_to_fixed_root(data_dir):
     """02_03 ends with its stillest toe settled for 0.04 s only: fixed-root, and why."""
-    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "02" / "02_03.bvh"))
+    motion, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_03.bvh"))
     motion = motion.drop_frames(1)
     tf = task_frame(motion)
     hand = tf.to_task(forward_kinematics(motion.skeleton, motion.values[-1:]).position("RightHand")[0])

@@ -152,8 +152,8 @@ def test_every_convention_finds_the_cmu_landmarks(cmu, convention):
     assert find_effector(renamed, "right_hand") == names["RightHand"]
 
 
-def test_real_files_resolve_as_before(shared_data):
-    """The shared files keep the landmarks the old per-tool tables gave (written out)."""
+def test_real_files_resolve_as_before(data_dir):
+    """The real test files keep the landmarks the old per-tool tables gave (written out)."""
     cases = {
         "cmu/bvh/02/02_06.bvh": {"pelvis": "Hips", "neck": "Neck", "head": "Head", "head_top": "Head_EndSite",
                                  "left_hip": "LeftUpLeg", "left_knee": "LeftLeg", "left_ankle": "LeftFoot",
@@ -190,7 +190,7 @@ def test_real_files_resolve_as_before(shared_data):
             "left_hand_tip": "LeftHand_EndSite"},
     }
     for source, left in cases.items():
-        path = shared_data / source
+        path = data_dir / source
         motion = asfamc.load(path) if path.suffix == ".amc" else bvh.load(path)
         got = resolve_body(motion.skeleton, geometry=True)
         want = dict(left)

@@ -12,8 +12,8 @@ from store.formats import asfamc, load
 
 
 @pytest.fixture(scope="module")
-def m0206(shared_data):
-    motion, _ = with_units(load(shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"))
+def m0206(data_dir):
+    motion, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_06.bvh"))
     return motion.drop_frames(1)
 
 
@@ -109,8 +109,8 @@ def test_override_unknown_channel(m0206):
         rom_limits(m0206, overrides={"Tail.Xrotation": (0.0, 1.0)})
 
 
-def test_asf_mapping(shared_data):
-    motion = asfamc.load(shared_data / "cmu" / "asfamc" / "01_01.amc", shared_data / "cmu" / "asfamc" / "01.asf")
+def test_asf_mapping(data_dir):
+    motion = asfamc.load(data_dir / "cmu" / "asfamc" / "01_01.amc", data_dir / "cmu" / "asfamc" / "01.asf")
     assert skeleton_scheme(motion.skeleton) == "asf"
     rom = rom_limits(motion)
     c = motion.channel_index("ltibia.Xrotation")

@@ -10,13 +10,13 @@ from retarget import final_effector_task_m, forward_kinematics, task_frame, with
 from store.formats import asfamc, bvh
 
 
-def _load(shared_data, trial):
-    return bvh.load(shared_data / "cmu" / "bvh" / trial[:2] / f"{trial}.bvh").drop_frames(1)
+def _load(data_dir, trial):
+    return bvh.load(data_dir / "cmu" / "bvh" / trial[:2] / f"{trial}.bvh").drop_frames(1)
 
 
 @pytest.fixture(scope="module")
-def reach(shared_data):
-    motion = _load(shared_data, "02_06")
+def reach(data_dir):
+    motion = _load(data_dir, "02_06")
     pose = forward_kinematics(motion.skeleton, motion.values)
     return motion, pose, task_frame(motion, pose=pose)
 
@@ -67,9 +67,9 @@ def test_02_06_right_hand_lifts_forward_and_up_then_rests(reach):
     assert left[1] > final[1] + 0.3                                             # left hand is on the left
 
 
-def test_walking_forward_is_plus_x(shared_data):
+def test_walking_forward_is_plus_x(data_dir):
     """02_01 walks about 3 m straight ahead: the final hands are 2.6-3.2 m along +X."""
-    motion = _load(shared_data, "02_01")
+    motion = _load(data_dir, "02_01")
     frame = task_frame(motion)
     for hand in ("right_hand", "left_hand"):
         pos = final_effector_task_m(motion, hand, frame=frame)
@@ -87,18 +87,18 @@ def test_support_is_selectable(reach):
         task_frame(motion, pose=pose, support="Tail")
 
 
-def test_asf_task_frame_agrees_with_its_bvh(shared_data):
+def test_asf_task_frame_agrees_with_its_bvh(data_dir):
     """01_01 as ASF and as CMU's BVH: same support foot and the same frame (the BVH's
     missing thorax bone moves the hands, not the hips or the toes)."""
-    a = asfamc.load(shared_data / "cmu" / "asfamc" / "01_01.amc")
-    b = with_units(bvh.load(shared_data / "cmu" / "bvh" / "01" / "01_01.bvh").drop_frames(1))[0]
+    a = asfamc.load(data_dir / "cmu" / "asfamc" / "01_01.amc")
+    b = with_units(bvh.load(data_dir / "cmu" / "bvh" / "01" / "01_01.bvh").drop_frames(1))[0]
     fa, fb = task_frame(a), task_frame(b)
     assert fa.support_side == fb.support_side == "right"
     np.testing.assert_allclose(fa.axes, fb.axes, atol=1e-4)
     np.testing.assert_allclose(fa.origin, fb.origin, atol=2e-4)
 
 
-def test_task_frame_needs_a_skeleton_and_a_unit(shared_data):
-    motion = bvh.load(shared_data / "bvh-quirks" / "fairmotion_sinusoidal.bvh")
+def test_task_frame_needs_a_skeleton_and_a_unit(data_dir):
+    motion = bvh.load(data_dir / "bvh-quirks" / "fairmotion_sinusoidal.bvh")
     with pytest.raises(MotionLibError, match="length unit is unknown"):
         task_frame(motion)

@@ -34,13 +34,13 @@ def test_every_cmu_bvh_is_cmu_units_and_y_up(cmu_bvh_files):
         assert f"over {motion.n_frames} frames" in up_reason  # all frames, not frame 0
 
 
-def test_asf_declares_its_unit_and_the_guess_agrees(shared_data):
-    motion = asfamc.load(shared_data / "cmu" / "asfamc" / "01_01.amc")
+def test_asf_declares_its_unit_and_the_guess_agrees(data_dir):
+    motion = asfamc.load(data_dir / "cmu" / "asfamc" / "01_01.amc")
     out, report = with_units(motion)
     assert report["unit_source"] == "file" and out.unit_m == pytest.approx(CMU_UNIT)
     assert report["unit_guess"] == pytest.approx(CMU_UNIT)
     # the ASF keeps the 2.06-unit (11.7 cm) thorax bone that CMU's BVH drops
-    b_report = with_units(bvh.load(shared_data / "cmu" / "bvh" / "01" / "01_01.bvh"))[1]
+    b_report = with_units(bvh.load(data_dir / "cmu" / "bvh" / "01" / "01_01.bvh"))[1]
     taller = _height_m(report["unit_reason"]) - _height_m(b_report["unit_reason"])
     assert 0.09 <= taller <= 0.14
     assert report["up_axis"] == "Y" and report["up_source"] == "guess"
@@ -63,8 +63,8 @@ QUIRKS = [
 
 
 @pytest.mark.parametrize("name, unit, up", QUIRKS)
-def test_quirk_files_guess_plausibly(shared_data, name, unit, up):
-    motion = bvh.load(shared_data / "bvh-quirks" / name)
+def test_quirk_files_guess_plausibly(data_dir, name, unit, up):
+    motion = bvh.load(data_dir / "bvh-quirks" / name)
     out, report = with_units(motion)
     assert report["unit_m"] == UNITS[unit], report["unit_reason"]
     assert report["up_axis"] == up, report["up_reason"]
@@ -72,8 +72,8 @@ def test_quirk_files_guess_plausibly(shared_data, name, unit, up):
     assert report["unit_source"] == report["up_source"] == "guess"
 
 
-def test_pymo_hips_height_supports_inches(shared_data):
-    motion = bvh.load(shared_data / "bvh-quirks" / "pymo_walk_xyz.bvh")
+def test_pymo_hips_height_supports_inches(data_dir):
+    motion = bvh.load(data_dir / "bvh-quirks" / "pymo_walk_xyz.bvh")
     pose = forward_kinematics(motion.skeleton, motion.values)
     feet = pose.positions[:, [pose.index(n) for n in ("LeftToeBase", "RightToeBase")], 1].min(axis=1)
     hips = np.median(pose.position("Hips")[:, 1] - feet)
@@ -83,9 +83,9 @@ def test_pymo_hips_height_supports_inches(shared_data):
 
 @pytest.mark.parametrize("name", ["fairmotion_sinusoidal.bvh", "fairmotion_sinusoidal_2.bvh",
                                   "pybvh_rotation_first_root.bvh"])
-def test_non_human_chains_get_no_unit(shared_data, name):
+def test_non_human_chains_get_no_unit(data_dir, name):
     """4-6 joint test chains have no head and feet: no unit is better than a wrong one."""
-    motion = bvh.load(shared_data / "bvh-quirks" / name)
+    motion = bvh.load(data_dir / "bvh-quirks" / name)
     out, report = with_units(motion)
     assert report["unit_m"] is None and out.unit_m is None
     assert report["unit_reason"].startswith("no standing height to measure: ")

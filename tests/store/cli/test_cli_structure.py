@@ -66,14 +66,14 @@ def test_structure_table_output_and_params(samples_dir):
     assert n_coarse < n_fine
 
 
-def test_structure_of_a_table_without_skeleton(shared_data):
-    doc = json.loads(_run("structure", str(shared_data / "opensim" / "inverse_kin.mot"), "--json").output)
+def test_structure_of_a_table_without_skeleton(data_dir):
+    doc = json.loads(_run("structure", str(data_dir / "opensim" / "inverse_kin.mot"), "--json").output)
     assert doc["fps"] > 0 and doc["first_frame"] == 0
     kinds = {c["name"]: c["kind"] for c in doc["channels"]}
     assert kinds["thorax_tilt"] == "rotation" and kinds["thorax_tx"] == "position"
 
 
-def test_structure_errors_are_one_line(tmp_path, samples_dir, shared_data):
+def test_structure_errors_are_one_line(tmp_path, samples_dir, data_dir):
     text = (samples_dir / "02_03.bvh") if (samples_dir / "02_03.bvh").exists() else (samples_dir / "02_01.bvh")
     lines = text.read_text().splitlines()
     bad = tmp_path / "cut.bvh"
@@ -84,5 +84,5 @@ def test_structure_errors_are_one_line(tmp_path, samples_dir, shared_data):
     assert len(res.output.strip().splitlines()) == 1
     res = CliRunner().invoke(main, ["structure", str(samples_dir / "02_01.bvh"), "--eps-time", "-1"])
     assert res.exit_code == 1 and "eps_time" in res.output
-    res = CliRunner().invoke(main, ["structure", str(shared_data / "c3d" / "sample_static.c3d")])
+    res = CliRunner().invoke(main, ["structure", str(data_dir / "c3d" / "sample_static.c3d")])
     assert res.exit_code == 1 and "inverse kinematics" in res.output

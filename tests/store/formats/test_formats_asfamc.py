@@ -67,9 +67,9 @@ def reference_fk(skeleton, values):
 
 @pytest.fixture(scope="module")
 def asfamc_dir() -> Path:
-    from conftest import SHARED_DATA
+    from conftest import DATA_DIR
 
-    return SHARED_DATA / "cmu" / "asfamc"
+    return DATA_DIR / "cmu" / "asfamc"
 
 
 @pytest.fixture(scope="module")
@@ -111,8 +111,8 @@ def test_amc_values_and_metadata(amc, asfamc_dir):
     assert slow.fps == 60.0 and slow.times[1] == pytest.approx(1 / 60)
 
 
-def test_amc_matches_the_bvh_of_the_same_trial(amc, shared_data):
-    ref = bvh.load(shared_data / "cmu" / "bvh" / "01" / "01_01.bvh", skip_frames=1)
+def test_amc_matches_the_bvh_of_the_same_trial(amc, data_dir):
+    ref = bvh.load(data_dir / "cmu" / "bvh" / "01" / "01_01.bvh", skip_frames=1)
     assert ref.n_frames == amc.n_frames
     pa, ra = reference_fk(amc.skeleton, amc.values)
     pb, _ = reference_fk(ref.skeleton, ref.values)
@@ -130,9 +130,9 @@ def test_amc_matches_the_bvh_of_the_same_trial(amc, shared_data):
     assert np.linalg.norm(thorax) > 2.0
 
 
-def test_other_composition_orders_do_not_match(amc, shared_data):
+def test_other_composition_orders_do_not_match(amc, data_dir):
     """The dof order must be reversed and C·M·C⁻¹ used: the alternatives move the feet by units."""
-    ref = bvh.load(shared_data / "cmu" / "bvh" / "01" / "01_01.bvh", skip_frames=1)
+    ref = bvh.load(data_dir / "cmu" / "bvh" / "01" / "01_01.bvh", skip_frames=1)
     joints = []
     for j in amc.skeleton.joints:
         rot = [k for k in j.channels if k.endswith("rotation")]

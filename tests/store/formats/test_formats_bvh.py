@@ -1,4 +1,4 @@
-"""BVH reader/writer on every real BVH in shared/data, its quirk files, and broken copies."""
+"""BVH reader/writer on every real BVH in tests/data, its quirk files, and broken copies."""
 
 from __future__ import annotations
 
@@ -89,21 +89,21 @@ def test_cmu_files_follow_the_documented_layout(cmu_bvh_files):
 
 # --------------------------------------------------------------------------- quirk files
 
-def test_bvhio_zxy_two_frames(shared_data):
-    m = bvh.load(shared_data / "bvh-quirks" / "bvhio_example.bvh")
+def test_bvhio_zxy_two_frames(data_dir):
+    m = bvh.load(data_dir / "bvh-quirks" / "bvhio_example.bvh")
     assert m.n_frames == 2
     assert {j.rotation_order for j in m.skeleton.joints} == {"ZXY"}
     np.testing.assert_allclose(m.values[:, :3], [[8.03, 35.01, 88.36], [7.81, 35.10, 86.47]])
 
 
-def test_pybvh_mixed_orders(shared_data):
-    m = bvh.load(shared_data / "bvh-quirks" / "pybvh_mixed_orders.bvh")
+def test_pybvh_mixed_orders(data_dir):
+    m = bvh.load(data_dir / "bvh-quirks" / "pybvh_mixed_orders.bvh")
     orders = {j.rotation_order for j in m.skeleton.joints}
     assert {"XZY", "YZX", "ZYX", "XYZ"} <= orders
 
 
-def test_pybvh_rotation_first_root(shared_data):
-    m = bvh.load(shared_data / "bvh-quirks" / "pybvh_rotation_first_root.bvh")
+def test_pybvh_rotation_first_root(data_dir):
+    m = bvh.load(data_dir / "bvh-quirks" / "pybvh_rotation_first_root.bvh")
     assert m.skeleton.root.channels[:3] == ("Zrotation", "Xrotation", "Yrotation")
     # columns stay in file order: the first three numbers of each frame are the root's Z, X, Y rotation
     np.testing.assert_array_equal(m.column("Hips.Zrotation"), [5, 6, 7, 8])
@@ -111,8 +111,8 @@ def test_pybvh_rotation_first_root(shared_data):
     np.testing.assert_array_equal(m.column("Hips.Zposition"), [-20, -19, -18, -17])
 
 
-def test_bvhtoolbox_scientific_notation_and_tab_frames(shared_data):
-    path = shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh"
+def test_bvhtoolbox_scientific_notation_and_tab_frames(data_dir):
+    path = data_dir / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh"
     assert "Frames:\t101" in path.read_text()
     m = bvh.load(path)
     lines = _lines(path)
@@ -124,8 +124,8 @@ def test_bvhtoolbox_scientific_notation_and_tab_frames(shared_data):
     assert abs(m.values[row - first, col]) < 1e-3
 
 
-def test_mixamo_colon_names(shared_data):
-    m = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_mixamo_colons.bvh")
+def test_mixamo_colon_names(data_dir):
+    m = bvh.load(data_dir / "bvh-quirks" / "bvhtoolbox_mixamo_colons.bvh")
     assert len(m.skeleton.joints) == 55
     assert m.skeleton.root.name == "mixamorig:Hips"
     assert m.channel_names[0] == "mixamorig:Hips.Xposition"
@@ -134,8 +134,8 @@ def test_mixamo_colon_names(shared_data):
 
 @pytest.mark.parametrize("name, x0, child1", [("fairmotion_sinusoidal.bvh", -3.0, 5.0),
                                               ("fairmotion_sinusoidal_2.bvh", -4.0, 2.0)])
-def test_fairmotion_triangle_wave_known_by_construction(shared_data, name, x0, child1):
-    m = bvh.load(shared_data / "bvh-quirks" / name)
+def test_fairmotion_triangle_wave_known_by_construction(data_dir, name, x0, child1):
+    m = bvh.load(data_dir / "bvh-quirks" / name)
     assert m.skeleton.names == ("base", "child1", "child2", "child3")
     assert all(j.end_site is None for j in m.skeleton.joints)
     np.testing.assert_array_equal(m.skeleton.joints[1].offset, [0.0, child1, 0.0])
@@ -148,8 +148,8 @@ def test_fairmotion_triangle_wave_known_by_construction(shared_data, name, x0, c
     assert m.fps == pytest.approx(60.0)
 
 
-def test_pymo_xyz_end_joints(shared_data):
-    m = bvh.load(shared_data / "bvh-quirks" / "pymo_walk_xyz.bvh")
+def test_pymo_xyz_end_joints(data_dir):
+    m = bvh.load(data_dir / "bvh-quirks" / "pymo_walk_xyz.bvh")
     assert m.n_frames == 1064
     assert {j.rotation_order for j in m.skeleton.joints} == {"XYZ"}
     end_joints = [j for j in m.skeleton.joints if j.name.endswith("_End")]
@@ -165,21 +165,21 @@ def test_leading_tpose_rule_on_every_file(all_bvh_files):
         assert formats.leading_tpose_frames(m) == expected, path.name
 
 
-def test_skip_frames_auto(shared_data):
-    path = shared_data / "cmu" / "bvh" / "02" / "02_03.bvh"
+def test_skip_frames_auto(data_dir):
+    path = data_dir / "cmu" / "bvh" / "02" / "02_03.bvh"
     full = bvh.load(path)
     m = bvh.load(path, skip_frames="auto")
     assert m.first_frame == 1 and m.n_frames == full.n_frames - 1
     np.testing.assert_array_equal(m.values, full.values[1:])
     assert m.times[0] == 0.0
-    quirk = bvh.load(shared_data / "bvh-quirks" / "fairmotion_sinusoidal.bvh", skip_frames="auto")
+    quirk = bvh.load(data_dir / "bvh-quirks" / "fairmotion_sinusoidal.bvh", skip_frames="auto")
     assert quirk.first_frame == 0 and quirk.n_frames == 120
 
 
 # --------------------------------------------------------------------------- format variants
 
-def test_crlf_tabs_to_spaces_and_brace_on_joint_line_parse_the_same(shared_data, tmp_path):
-    path = shared_data / "cmu" / "bvh" / "02" / "02_03.bvh"
+def test_crlf_tabs_to_spaces_and_brace_on_joint_line_parse_the_same(data_dir, tmp_path):
+    path = data_dir / "cmu" / "bvh" / "02" / "02_03.bvh"
     ref = bvh.load(path)
     text = path.read_text()
     crlf = tmp_path / "crlf.bvh"
@@ -194,8 +194,8 @@ def test_crlf_tabs_to_spaces_and_brace_on_joint_line_parse_the_same(shared_data,
         assert [j.offset.tolist() for j in m.skeleton.joints] == [j.offset.tolist() for j in ref.skeleton.joints]
 
 
-def test_one_frame_and_frame_time_forms(shared_data, tmp_path):
-    lines = _lines(shared_data / "cmu" / "bvh" / "02" / "02_03.bvh")
+def test_one_frame_and_frame_time_forms(data_dir, tmp_path):
+    lines = _lines(data_dir / "cmu" / "bvh" / "02" / "02_03.bvh")
     at = _line_of(lines, r"^Frames:")
     one = lines[:at] + ["Frames: 1", "Frame Time: 0.0083333", lines[at + 2]]
     m = bvh.load(_write(tmp_path, one, "one.bvh"))
@@ -207,9 +207,9 @@ def test_one_frame_and_frame_time_forms(shared_data, tmp_path):
     assert bvh.load(_write(tmp_path, odd, "odd.bvh")).fps == pytest.approx(1 / 0.0123)
 
 
-def test_six_channel_joint_below_root(shared_data, tmp_path):
+def test_six_channel_joint_below_root(data_dir, tmp_path):
     """Give Spine (not the root) position channels in front of its rotations."""
-    src = shared_data / "bvh-quirks" / "pybvh_rotation_first_root.bvh"
+    src = data_dir / "bvh-quirks" / "pybvh_rotation_first_root.bvh"
     lines = _lines(src)
     spine = _line_of(lines, r"JOINT Spine")
     ch = _line_of(lines, r"CHANNELS", spine)
@@ -225,8 +225,8 @@ def test_six_channel_joint_below_root(shared_data, tmp_path):
     np.testing.assert_array_equal(m.column("Spine.Zrotation"), bvh.load(src).column("Spine.Zrotation"))
 
 
-def test_loads_matches_load(shared_data):
-    path = shared_data / "bvh-quirks" / "bvhio_example.bvh"
+def test_loads_matches_load(data_dir):
+    path = data_dir / "bvh-quirks" / "bvhio_example.bvh"
     m = bvh.loads(path.read_text(), str(path))
     np.testing.assert_array_equal(m.values, bvh.load(path).values)
     assert m.name == "bvhio_example"
@@ -235,8 +235,8 @@ def test_loads_matches_load(shared_data):
 # --------------------------------------------------------------------------- malformed copies
 
 @pytest.fixture()
-def cmu_lines(shared_data) -> list[str]:
-    return _lines(shared_data / "cmu" / "bvh" / "02" / "02_03.bvh")
+def cmu_lines(data_dir) -> list[str]:
+    return _lines(data_dir / "cmu" / "bvh" / "02" / "02_03.bvh")
 
 
 def test_truncated_mid_frame(cmu_lines, tmp_path):
@@ -385,12 +385,12 @@ def test_round_trip_every_file(all_bvh_files, tmp_path):
         assert back.meta["frame_time"] == m.meta["frame_time"]
 
 
-def test_save_precision_and_no_skeleton(shared_data, tmp_path):
-    m = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
+def test_save_precision_and_no_skeleton(data_dir, tmp_path):
+    m = bvh.load(data_dir / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
     out = tmp_path / "p2.bvh"
     bvh.save(m, out, precision=2)
     np.testing.assert_allclose(bvh.load(out).values, m.values, atol=0.005 + 1e-12)
-    table = formats.load(shared_data / "opensim" / "inverse_kin.mot")
+    table = formats.load(data_dir / "opensim" / "inverse_kin.mot")
     with pytest.raises(MotionLibError, match="BVH needs a skeleton"):
         bvh.save(table, tmp_path / "x.bvh")
 

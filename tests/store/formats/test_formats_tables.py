@@ -14,9 +14,9 @@ from store.formats import c3d, opensim, table
 
 @pytest.fixture(scope="module")
 def mot_path() -> Path:
-    from conftest import SHARED_DATA
+    from conftest import DATA_DIR
 
-    return SHARED_DATA / "opensim" / "inverse_kin.mot"
+    return DATA_DIR / "opensim" / "inverse_kin.mot"
 
 
 def _csv_rows(path: Path) -> tuple[list[str], np.ndarray]:
@@ -82,8 +82,8 @@ def test_opensim_malformed(mot_path, tmp_path):
     check(lambda n: n.__setitem__(end, "end"), len(lines), "no 'endheader'")
 
 
-def test_table_round_trips(shared_data, mot_path, tmp_path):
-    skel = formats.load(shared_data / "bvh-quirks" / "bvhio_example.bvh")
+def test_table_round_trips(data_dir, mot_path, tmp_path):
+    skel = formats.load(data_dir / "bvh-quirks" / "bvhio_example.bvh")
     formats.save(skel, tmp_path / "a.csv")
     back = table.load(tmp_path / "a.csv")
     assert back.skeleton is None and back.format == "csv"
@@ -104,7 +104,7 @@ def test_table_round_trips(shared_data, mot_path, tmp_path):
     assert again.meta["time_start"] == 1.56 and again.meta["separator"] == "\t"
 
 
-def test_table_frame_column_and_errors(shared_data, tmp_path):
+def test_table_frame_column_and_errors(data_dir, tmp_path):
     p = tmp_path / "frames.csv"
     p.write_text("frame,knee,hip_tx\n10,1.5,0.1\n11,2.5,0.2\n12,3.5,0.3\n")
     with pytest.raises(ParseError, match="pass fps="):
@@ -122,11 +122,11 @@ def test_table_frame_column_and_errors(shared_data, tmp_path):
     with pytest.raises(ParseError, match="column 'knee' is string"):
         table.load(text)
     with pytest.raises(ParseError, match="needs a 'time' column"):
-        formats.load(shared_data / "cmu" / "trials.csv")
+        formats.load(data_dir / "cmu" / "trials.csv")
 
 
-def test_c3d_files_are_refused_with_an_explanation(shared_data):
-    files = sorted((shared_data / "c3d").glob("*.c3d"))
+def test_c3d_files_are_refused_with_an_explanation(data_dir):
+    files = sorted((data_dir / "c3d").glob("*.c3d"))
     assert len(files) == 5
     for path in files:
         data = c3d.read_markers(path)
@@ -136,28 +136,28 @@ def test_c3d_files_are_refused_with_an_explanation(shared_data):
         assert str(path) in msg and "marker trajectories only" in msg and "inverse kinematics" in msg
         assert f"{len(data.labels)} markers at {data.rate:g} Hz, {data.n_frames} frames" in msg
         assert data.positions.shape == (data.n_frames, len(data.labels), 3)
-    opti = c3d.read_markers(shared_data / "c3d" / "walkingOptiTrack.c3d")
+    opti = c3d.read_markers(data_dir / "c3d" / "walkingOptiTrack.c3d")
     assert opti.units == "mm" and opti.rate == 160.0 and len(opti.labels) == 12
-    assert c3d.read_markers(shared_data / "c3d" / "sample_propulsion.c3d").rate == pytest.approx(69.9926, abs=1e-4)
+    assert c3d.read_markers(data_dir / "c3d" / "sample_propulsion.c3d").rate == pytest.approx(69.9926, abs=1e-4)
 
 
-def test_trc_is_refused_with_an_explanation(shared_data):
-    path = shared_data / "opensim" / "markers.trc"
+def test_trc_is_refused_with_an_explanation(data_dir):
+    path = data_dir / "opensim" / "markers.trc"
     data = c3d.read_markers(path)
     assert data.positions.shape == (93, 51, 3) and data.units == "mm" and data.labels[0] == "ASISl"
     with pytest.raises(ParseError, match="TRC files hold marker trajectories only"):
         formats.load(path)
 
 
-def test_dispatcher(shared_data, tmp_path):
+def test_dispatcher(data_dir, tmp_path):
     assert {".bvh", ".amc", ".asf", ".mot", ".sto", ".csv", ".parquet", ".c3d"} <= set(formats.SUPPORTED_EXTENSIONS)
     with pytest.raises(MotionLibError, match=r"cannot read extension '\.fbx'") as info:
         formats.load(tmp_path / "x.fbx")
     assert not isinstance(info.value, ParseError)
-    m = formats.load(shared_data / "bvh-quirks" / "bvhio_example.bvh")
+    m = formats.load(data_dir / "bvh-quirks" / "bvhio_example.bvh")
     with pytest.raises(MotionLibError, match=r"cannot write extension '\.c3d'"):
         formats.save(m, tmp_path / "x.c3d")
     formats.save(m, tmp_path / "x.bvh")
     np.testing.assert_allclose(formats.load(tmp_path / "x.bvh").values, m.values, atol=5e-7)
     with pytest.raises(MotionLibError, match="skip_frames must be an integer or 'auto'"):
-        formats.load(shared_data / "bvh-quirks" / "bvhio_example.bvh", skip_frames="first")
+        formats.load(data_dir / "bvh-quirks" / "bvhio_example.bvh", skip_frames="first")

@@ -155,21 +155,21 @@ def _consistent(lib_dir: Path) -> int:
 
 
 @pytest.fixture(scope="module")
-def local_library(tmp_path_factory, cmu_bvh_files, shared_data):
+def local_library(tmp_path_factory, cmu_bvh_files, data_dir):
     lib_dir = tmp_path_factory.mktemp("local") / "lib"
     with Library.open(lib_dir, create=True) as lib:
-        res = ingest(lib, cmu_bvh_files, metadata=shared_data / "cmu" / "trials.csv", jobs=2)
+        res = ingest(lib, cmu_bvh_files, metadata=data_dir / "cmu" / "trials.csv", jobs=2)
         assert res.ingested == 23 and not res.failed
         yield _snapshot(lib)
 
 
 def test_cli_ingest_on_a_cluster_equals_a_local_ingest(tmp_path, dask_scheduler, local_library,
-                                                       cmu_bvh_files, shared_data):
+                                                       cmu_bvh_files, data_dir):
     lib_dir = tmp_path / "lib"
     runner = CliRunner()
     assert runner.invoke(main, ["init", "--lib", str(lib_dir)]).exit_code == 0
     res = runner.invoke(main, ["ingest", *map(str, cmu_bvh_files), "--metadata",
-                               str(shared_data / "cmu" / "trials.csv"), "--lib", str(lib_dir),
+                               str(data_dir / "cmu" / "trials.csv"), "--lib", str(lib_dir),
                                "--cluster", dask_scheduler, "--json"])
     assert res.exit_code == 0, res.output
     report = json.loads(res.stdout)
@@ -177,7 +177,7 @@ def test_cli_ingest_on_a_cluster_equals_a_local_ingest(tmp_path, dask_scheduler,
     with Library.open(lib_dir, read_only=True) as lib:
         _assert_same(_snapshot(lib), local_library)
     # a re-run skips everything by content hash, on the cluster too
-    again = json.loads(runner.invoke(main, ["ingest", str(shared_data / "cmu" / "bvh"), "--lib",
+    again = json.loads(runner.invoke(main, ["ingest", str(data_dir / "cmu" / "bvh"), "--lib",
                                             str(lib_dir), "--cluster", dask_scheduler, "--json"]
                                      ).stdout)
     assert (again["ingested"], again["skipped"], again["failed"]) == (0, 23, [])
@@ -199,7 +199,7 @@ def test_cli_ingest_on_a_cluster_equals_a_local_ingest(tmp_path, dask_scheduler,
 
 
 def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path, dask_scheduler, local_library,
-                                                  cmu_bvh_files, shared_data):
+                                                  cmu_bvh_files, data_dir):
     """SIGKILL one worker process when the first chunk is in and others are running:
     Dask reruns its task, the catalog gets every motion once and whole."""
     killed: list[int] = []
@@ -218,7 +218,7 @@ def test_a_worker_killed_mid_ingest_loses_nothing(tmp_path, dask_scheduler, loca
         lib_dir = tmp_path / "lib"
         with Library.open(lib_dir, create=True) as lib:
             # two files per chunk: a dozen tasks, so work is in flight at the first result
-            res = ingest(lib, cmu_bvh_files, metadata=shared_data / "cmu" / "trials.csv",
+            res = ingest(lib, cmu_bvh_files, metadata=data_dir / "cmu" / "trials.csv",
                          cluster=dask_scheduler, on_progress=on_progress, batch_motions=2)
         assert killed, "no worker was busy when the first chunk came in"
         assert res.failed == [] and res.ingested == 23 and res.skipped == 0

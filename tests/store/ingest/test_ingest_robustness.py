@@ -113,14 +113,14 @@ def test_same_name_from_two_folders_is_ambiguous(tmp_path, samples_dir, cmu_bvh_
             assert lib.resolve(label) == r["id"] == lib.resolve(str(r["id"]))
 
 
-def test_bad_files_fail_with_a_reason_and_leave_no_rows(tmp_path, samples_dir, shared_data):
+def test_bad_files_fail_with_a_reason_and_leave_no_rows(tmp_path, samples_dir, data_dir):
     src = tmp_path / "batch"
     src.mkdir()
     shutil.copy(samples_dir / "02_02.bvh", src / "good.bvh")
     text = (samples_dir / "02_01.bvh").read_text()
     (src / "truncated.bvh").write_text(text[: int(len(text) * 0.6)].rsplit(" ", 1)[0])
     (src / "empty.bvh").write_text("")
-    shutil.copy(shared_data / "c3d" / "sample_static.c3d", src / "markers.c3d")
+    shutil.copy(data_dir / "c3d" / "sample_static.c3d", src / "markers.c3d")
     lib_dir = tmp_path / "lib"
     CliRunner().invoke(main, ["init", "--lib", str(lib_dir)])
     res = CliRunner().invoke(main, ["ingest", str(src), "--lib", str(lib_dir), "--json",

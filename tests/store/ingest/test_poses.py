@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from conftest import SHARED_DATA
+from conftest import DATA_DIR
 
 from analysis import ChannelStructure, MotionStructure, QueryError, pose_structure
 from store import Library
@@ -25,8 +25,8 @@ from store.formats import bvh
 from store.search import search, search_rows, similar
 from store.simulate._retrieval import open_index
 
-POSE = SHARED_DATA / "derived" / "02_06_tpose.bvh"
-SOURCE = SHARED_DATA / "cmu" / "bvh" / "02" / "02_06.bvh"
+POSE = DATA_DIR / "derived" / "02_06_tpose.bvh"
+SOURCE = DATA_DIR / "cmu" / "bvh" / "02" / "02_06.bvh"
 
 
 def _cli(*args: str) -> tuple[int, str]:

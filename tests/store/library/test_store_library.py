@@ -201,7 +201,7 @@ def _reference_decimals(values: np.ndarray, max_decimals: int = 6) -> int | None
     return None
 
 
-def test_decimal_encoding_kernel_matches_the_plain_numpy_search(shared_data):
+def test_decimal_encoding_kernel_matches_the_plain_numpy_search(data_dir):
     """Per channel, the compiled pass finds the same smallest decimal count as trying
     each count on the whole column, gives k with k / 10**d == value, and leaves as
     float what int32 cannot hold exactly."""
@@ -209,7 +209,7 @@ def test_decimal_encoding_kernel_matches_the_plain_numpy_search(shared_data):
     from store.library._frames import MAX_DECIMALS, NEG_ZERO
     from store.library._frames_kernel import decimal_encoding
 
-    cmu = bvh.load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh").values
+    cmu = bvh.load(data_dir / "cmu" / "bvh" / "02" / "02_01.bvh").values
     rng = np.random.default_rng(7)
     columns = {
         "cmu": cmu[:, 5],
@@ -237,14 +237,14 @@ def test_decimal_encoding_kernel_matches_the_plain_numpy_search(shared_data):
         assert np.array_equal(np.where(zero_neg, 0, row) / 10.0 ** d[c], col), c
 
 
-def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, shared_data):
+def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, data_dir):
     """Integer rows for printed decimals (with -0.0 kept), float rows otherwise; bit for bit."""
     from store.formats import bvh
     from store.library._frames import FrameReader, FrameRef, frames_digest, motion_table, write_batch
 
-    cmu = bvh.load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh")
+    cmu = bvh.load(data_dir / "cmu" / "bvh" / "02" / "02_01.bvh")
     assert np.any((cmu.values == 0) & np.signbit(cmu.values))  # and "-0.0000" in places
-    sci = bvh.load(shared_data / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
+    sci = bvh.load(data_dir / "bvh-quirks" / "bvhtoolbox_walk01_scientific.bvh")
     noisy = cmu.values + np.random.default_rng(1).normal(0, 1e-3, cmu.values.shape)
     mixed = cmu.values.copy()  # a variant: three channels computed, the rest as printed
     mixed[:, [3, 40, 41]] *= 1.0 + 1e-9

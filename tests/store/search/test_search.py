@@ -1,7 +1,7 @@
 """Structure search and similarity on a library ingested from the real CMU BVH files.
 
 The library fixture (shared with test_query, test_report and test_plots) ingests the 23
-CMU trials of ../shared/data/cmu/bvh with the CMU trial index as metadata.  Results are
+CMU trials of tests/data/cmu/bvh with the CMU trial index as metadata.  Results are
 checked against a plain Python evaluation of the query over every (motion, channel,
 string) row (``reference_eval``), never against hard-coded answers.  ``reference_eval``
 walks the project's own parse of the query; the oracle that shares nothing with the
@@ -348,16 +348,16 @@ def test_matrix_path_equals_sql_path(cmu_lib, monkeypatch, posting_cost):
     _assert_matrix_equals_sql(cmu_lib, MATRIX_QUERIES)
 
 
-def test_matrix_with_motions_lacking_channels(tmp_path, shared_data):
+def test_matrix_with_motions_lacking_channels(tmp_path, data_dir):
     """CMU walks beside BVH files of other skeletons (other channel names): the sentinel
     "no such channel" must behave like a missing row of the SQL path."""
     from store.ingest import ingest
 
     d = tmp_path / "mixed"
-    quirks = shared_data / "bvh-quirks"
-    files = [shared_data / "cmu" / "bvh" / "02" / "02_01.bvh", quirks / "fairmotion_sinusoidal.bvh",
+    quirks = data_dir / "bvh-quirks"
+    files = [data_dir / "cmu" / "bvh" / "02" / "02_01.bvh", quirks / "fairmotion_sinusoidal.bvh",
              quirks / "pymo_walk_xyz.bvh", quirks / "bvhtoolbox_walk01_scientific.bvh"]
-    files = [f if f.exists() else next((shared_data / "cmu" / "bvh").rglob(f.name), f) for f in files]
+    files = [f if f.exists() else next((data_dir / "cmu" / "bvh").rglob(f.name), f) for f in files]
     with Library.open(d, create=True) as lib:
         result = ingest(lib, files, jobs=1)
         assert result.ingested >= 3, result

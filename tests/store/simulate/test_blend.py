@@ -120,7 +120,7 @@ def _first_lift_end(motion) -> int:
 
 
 @pytest.fixture(scope="module")
-def family(shared_data, tmp_path_factory):
+def family(data_dir, tmp_path_factory):
     """02_06 and a synthetic lift family: its first scoop-and-lift cycle and GMP variants
     of it (spine and right arm scaled 0.85-1.15 about the start, boundary values jittered
     by 0.5 deg and interior boundary times by 0.05 s), all of one structure with the
@@ -131,8 +131,8 @@ def family(shared_data, tmp_path_factory):
 
     path = tmp_path_factory.mktemp("blendlib") / "lib"
     with Library.open(path, create=True) as lib:
-        res = ingest(lib, [shared_data / "cmu" / "bvh" / "02" / "02_06.bvh"],
-                     metadata=shared_data / "cmu" / "trials.csv", jobs=1)
+        res = ingest(lib, [data_dir / "cmu" / "bvh" / "02" / "02_06.bvh"],
+                     metadata=data_dir / "cmu" / "trials.csv", jobs=1)
         assert res.ingested == 1
         m = lib.load_motion("02_06")
         end = _first_lift_end(m)

@@ -14,8 +14,8 @@ from store.simulate._validate import compare, joint_angle_columns, resample_norm
 
 
 @pytest.fixture(scope="module")
-def walk(shared_data):
-    m = load(shared_data / "cmu" / "bvh" / "02" / "02_01.bvh")
+def walk(data_dir):
+    m = load(data_dir / "cmu" / "bvh" / "02" / "02_01.bvh")
     return m.drop_frames(leading_tpose_frames(m))
 
 
@@ -70,18 +70,18 @@ def test_wrap() -> None:
 
 
 @pytest.fixture(scope="module")
-def val_lib(shared_data, tmp_path_factory):
+def val_lib(data_dir, tmp_path_factory):
     """The reach/lift 02_06 and a copy cut 0.5 s short (final hands 6 mm apart: MoM's
     easy case), and two forward-dribble takes 42 cm apart (MoM, fixed-root because the
     feet move, may or may not reach: the row then carries MoM's reason)."""
     from store import Library
     from store.ingest import ingest
 
-    cmu = shared_data / "cmu" / "bvh"
+    cmu = data_dir / "cmu" / "bvh"
     files = [cmu / "02" / "02_06.bvh", cmu / "06" / "06_03.bvh", cmu / "06" / "06_05.bvh"]
     path = tmp_path_factory.mktemp("vallib") / "lib"
     with Library.open(path, create=True) as lib:
-        res = ingest(lib, files, metadata=shared_data / "cmu" / "trials.csv", jobs=1)
+        res = ingest(lib, files, metadata=data_dir / "cmu" / "trials.csv", jobs=1)
         assert res.ingested == 3 and not res.failed
         m = lib.load_motion("02_06")
         cut = replace(m, name="02_06_cut", source=None, values=m.values[:-60], times=m.times[:-60])
