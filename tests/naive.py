@@ -508,3 +508,16 @@ def levenshtein(a: str, b: str) -> int:
             cur.append(min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (ca != cb)))
         prev = cur
     return prev[-1]
+
+
+def catalog_strings(lib) -> dict[int, dict[str, str]]:
+    """Per motion id, each channel's string under the current parameter set, read with plain
+    SQL from the catalog (the search references compare against this, not the index)."""
+    ps = lib.current_param_set()[0]
+    strings: dict[int, dict[str, str]] = {}
+    for mid, ch, s in lib.con.execute(
+            "SELECT s.motion_id, cn.name, st.string FROM structures s "
+            "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
+            "WHERE s.param_set_id = ?", [ps]).fetchall():
+        strings.setdefault(mid, {})[ch] = s
+    return strings

@@ -19,6 +19,7 @@ import duckdb
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from naive import catalog_strings
 
 from analysis import NotFound, QueryError
 from store import Library
@@ -36,13 +37,7 @@ from store.search._search import (
 # --------------------------------------------------------------------------- reference
 
 def library_rows(lib) -> tuple[dict[int, dict[str, str]], dict[int, dict]]:
-    ps = lib.current_param_set()[0]
-    strings: dict[int, dict[str, str]] = {}
-    for mid, ch, s in lib.con.execute(
-            "SELECT s.motion_id, cn.name, st.string FROM structures s "
-            "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
-            "WHERE s.param_set_id = ?", [ps]).fetchall():
-        strings.setdefault(mid, {})[ch] = s
+    strings = catalog_strings(lib)
     cur = lib.con.execute("SELECT id, name, category, description, subject, trial, duration_s, fps, "
                           "n_frames, origin, superseded_by FROM motions")
     cols = [d[0] for d in cur.description]

@@ -10,7 +10,17 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from naive import QAnd, QCount, QMatch, QMeta, QNot, QOr, naive_query_holds, naive_query_text
+from naive import (
+    QAnd,
+    QCount,
+    QMatch,
+    QMeta,
+    QNot,
+    QOr,
+    catalog_strings,
+    naive_query_holds,
+    naive_query_text,
+)
 
 from store import Library
 from store.search import search
@@ -70,13 +80,7 @@ def catalog(cmu_lib_dir):
     """The open library and, per current motion, its strings and metadata, read with plain
     SQL from the catalog."""
     lib = Library.open(cmu_lib_dir, read_only=True)
-    ps = lib.current_param_set()[0]
-    strings: dict[int, dict[str, str]] = {}
-    for mid, ch, s in lib.con.execute(
-            "SELECT s.motion_id, cn.name, st.string FROM structures s "
-            "JOIN channel_names cn ON cn.id = s.name_id JOIN strings st ON st.id = s.string_id "
-            "WHERE s.param_set_id = ?", [ps]).fetchall():
-        strings.setdefault(mid, {})[ch] = s
+    strings = catalog_strings(lib)
     cur = lib.con.execute("SELECT id, category, description, subject, trial, duration_s, "
                           "n_frames, fps FROM motions WHERE superseded_by IS NULL")
     cols = [d[0] for d in cur.description]
