@@ -275,24 +275,44 @@ def _matrix(lib: Catalog) -> tuple[str, str]:
     mat = sm.load_matrix(lib.path, fp)
     if mat is None:
         return "damaged", f"{meta_path.parent} claims to be current but does not load"
+    d = meta_path.parent
+    ids = np.sort(np.asarray(lib.con.execute("SELECT id FROM motions").fetchnumpy()["id"],
+                             dtype=np.int64))
+    if not np.array_equal(mat.motion_ids, ids):
+        return "damaged", f"{d}: its motions differ from the catalog's"
+    if mat.size and (mat.bounds[0] != 0 or mat.bounds[-1] != mat.size
+                     or (np.diff(mat.bounds) <= 0).any()):
+        return "damaged", f"{d}: its partitions do not cover the motions once"
+    every = np.arange(mat.size)
     n = 0
     for ps, columns in mat.columns.items():
         for nid, col in columns.items():
             rows = lib.con.execute(
                 "SELECT motion_id, string_id FROM structures WHERE param_set_id = ? AND "
                 "name_id = ?", [ps, nid]).fetchall()
-            want = np.full(len(col), mat.sentinel, dtype=np.asarray(col).dtype)
+            want = np.full(mat.size, mat.sentinel, dtype=np.int64)
             if rows:
-                ids = np.array([r[0] for r in rows], dtype=np.int64)
-                pos = np.minimum(np.searchsorted(mat.motion_ids, ids), max(mat.size - 1, 0))
-                if not mat.size or np.any(mat.motion_ids[pos] != ids):
-                    return "damaged", f"{meta_path.parent} lacks motions the catalog has"
+                rid = np.array([r[0] for r in rows], dtype=np.int64)
+                pos = np.minimum(np.searchsorted(mat.motion_ids, rid), max(mat.size - 1, 0))
+                if not mat.size or np.any(mat.motion_ids[pos] != rid):
+                    return "damaged", f"{d} lacks motions the catalog has"
                 want[pos] = [r[1] for r in rows]
-            if not np.array_equal(np.asarray(col), want):
-                return "damaged", (f"{meta_path.parent}: parameter set {ps}, channel id {nid} "
-                                   "differs from the catalog")
+            where = f"{d}: parameter set {ps}, channel id {nid}"
+            if (any(len(c) != hi - lo for c, lo, hi in zip(col.codes, mat.bounds[:-1],
+                                                            mat.bounds[1:]))
+                    or any(int(np.asarray(c).max(initial=0)) > col.absent for c in col.codes)):
+                return "damaged", f"{where}: a partition holds codes out of range"
+            if not np.array_equal(mat.take(col, col.strings, every), want):
+                return "damaged", f"{where} differs from the catalog"
+            for k, (post, offs) in enumerate(col.postings):
+                # each partition's postings: its positions grouped by code, ascending
+                codes = np.asarray(col.codes[k])
+                counts = np.bincount(codes, minlength=col.absent + 1)
+                if not (offs[0] == 0 and np.array_equal(offs[1:], np.cumsum(counts))
+                        and np.array_equal(post, np.argsort(codes, kind="stable"))):
+                    return "damaged", f"{where}: the postings of partition {k} are wrong"
             n += 1
-    return "fresh", f"{n} channel columns match the catalog"
+    return "fresh", (f"{n} channel columns in {mat.n_parts} partitions match the catalog")
 
 
 def _retrieval(lib: Catalog) -> tuple[str, str]:

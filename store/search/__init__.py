@@ -5,7 +5,10 @@
 * ``_search``: :func:`search` over the ``motion_strings`` view and the sorted search
   index, :func:`similar` (edit distance between structure strings) and
   :func:`structure_groups`.
-* ``_matrix``: the string-id matrix the engine evaluates boolean queries on.
+* ``_matrix``: the evaluation of boolean queries on the string-id matrix;
+  ``_partitions``: the matrix on disk (per channel codes in row-block partitions,
+  memory-mapped, with postings) and its per-partition operations; ``_kernels``: their
+  numba loops.
 * ``_results``: :class:`Match` / :class:`Neighbour` records (what :class:`store.Library`
   returns; the functions return Arrow tables).
 

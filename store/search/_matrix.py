@@ -8,28 +8,24 @@ string ids over a dense motion index (position ``p`` = the ``p``-th smallest mot
 * its dictionary work -- the channel glob over ``channel_names`` and the regex over
   ``strings``, done once per *distinct* string by :class:`store.search._search._Resolver` --
   turned into a boolean lookup table over string ids (the sentinel's slot False), and
-* one numpy gather per named channel, ``lut.take(column)``: ~1 ms per 10^6 motions,
-  with no SQL statement, no hash table and no per-row regex.
+* one pass per named channel over its codes through that table (the table translated to
+  the channel's codes, :meth:`~store.search._partitions.Column.local`), partition by
+  partition on every core: no SQL statement, no hash table and no per-row regex.
 
-``segments()``/``count()`` totals are sums of ``weights.take(column)`` (the dictionary's
-symbol counts, 0 at the sentinel).  The evaluation mirrors ``_MaskPlan`` of
+``segments()``/``count()`` totals are sums of the dictionary's symbol counts over the
+same passes (0 for "no such channel").  The evaluation mirrors ``_MaskPlan`` of
 :mod:`store.search._search` step for step (the same candidate restriction inside ``and``, the
 same rows ranked and listed), so results, ranking and ``matches`` are identical.
 
-Files: ``<lib>/index/matrix/{meta.json, motions.npy, ps<ID>.npy}``; ``ps<ID>.npy`` is a
-``(channels, motions)`` array (uint16 when every string id fits, else int32) memory-mapped
-read-only, so a command-line search pages in only the channels it names.  It is built
-from the sorted search index at index (re)build time and carries the same fingerprint; a
-stale or missing matrix is never used (the SQL path answers instead).
+The files (per channel its codes in row-block partitions, memory-mapped, and postings) are
+:mod:`store.search._partitions`'; they are built from the sorted search index at index
+(re)build time and carry the same fingerprint; a stale or missing matrix is never used
+(the SQL path answers instead).
 """
 
 from __future__ import annotations
 
-import json
-import os
-import shutil
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import duckdb
@@ -38,204 +34,39 @@ import pyarrow as pa
 
 from analysis import QueryError
 
+from ._partitions import (
+    _CACHE,
+    MATRIX_DIR,
+    MATRIX_FORMAT,
+    Column,
+    StringMatrix,
+    build_matrix,
+    cached_matrix,
+    load_matrix,
+    matrix_built,
+)
 from ._query import Count, Match, Node, Selector, _Compiler
 
 __all__ = [
+    "MATRIX_DIR",
     "MATRIX_FORMAT",
     "MatrixPlan",
     "StringMatrix",
     "build_matrix",
+    "cached_matrix",
     "dictionary_lookup",
     "load_matrix",
     "matrix_built",
     "matrix_search",
 ]
 
-MATRIX_FORMAT = 2
-MATRIX_DIR = "matrix"
+_ = (_CACHE, Column)  # re-exported: the integrity check and repair reach them through here
+
 #: candidates at most this many: later terms of an ``and`` read only their positions
 #: (the same rule as the SQL path, so that the same rows are ranked)
 RESTRICT_MAX = 200_000
 #: reading one posting (a scattered write) costs about this many gathered motions
 _POSTING_COST = 8
-
-
-@dataclass(frozen=True)
-class StringMatrix:
-    """A loaded (memory-mapped) string-id matrix.
-
-    Attributes
-    ----------
-    fingerprint : str
-        The library fingerprint the matrix was built for.
-    motion_ids : numpy.ndarray, shape (n_motions,)
-        Every motion id, ascending; position ``p`` of a column is motion ``motion_ids[p]``.
-    sentinel : int
-        String id stored for "no such channel" (the largest string id + 1).
-    columns : dict
-        ``{param_set_id: {name_id: column}}``, each column shape (n_motions,).
-    postings : dict
-        ``{param_set_id: {name_id: (positions, offsets)}}``: the column's positions grouped
-        by string id, shape (n_motions,), and ``offsets`` shape (sentinel + 2,): the
-        positions holding string ``i`` are ``positions[offsets[i]:offsets[i + 1]]``.
-    """
-
-    fingerprint: str
-    motion_ids: np.ndarray
-    sentinel: int
-    columns: dict
-    postings: dict
-
-    @property
-    def size(self) -> int:
-        return len(self.motion_ids)
-
-    def positions(self, ids: np.ndarray) -> np.ndarray:
-        """Positions of the given motion ids (ids not in the matrix are dropped)."""
-        ids = np.asarray(ids, dtype=np.int64)
-        pos = np.searchsorted(self.motion_ids, ids)
-        pos = np.minimum(pos, max(self.size - 1, 0))
-        return pos[self.motion_ids[pos] == ids] if self.size else pos[:0]
-
-
-_CACHE: dict[str, StringMatrix] = {}
-
-
-def _dir(lib_dir: Path) -> Path:
-    return lib_dir / "index" / MATRIX_DIR
-
-
-def load_matrix(lib_dir: Path | None, fingerprint: str) -> StringMatrix | None:
-    """The matrix of ``lib_dir`` if it was built for ``fingerprint``, else None.
-
-    Cached per process (the columns stay memory-mapped between searches).
-    """
-    if lib_dir is None:
-        return None
-    d = _dir(Path(lib_dir))
-    key = str(d)
-    hit = _CACHE.get(key)
-    if hit is not None and hit.fingerprint == fingerprint:
-        return hit
-    try:
-        meta = json.loads((d / "meta.json").read_text())
-    except (OSError, ValueError):
-        return None
-    if (meta.get("format") != MATRIX_FORMAT or meta.get("fingerprint") != fingerprint
-            or not meta.get("usable")):
-        return None
-    try:
-        motion_ids = np.load(d / "motions.npy")
-        cols: dict[int, dict[int, np.ndarray]] = {}
-        posts: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {}
-        for ps, names in meta["param_sets"].items():
-            arr = np.load(d / f"ps{int(ps)}.npy", mmap_mode="r")
-            post = np.load(d / f"ps{int(ps)}_postings.npy", mmap_mode="r")
-            offs = np.load(d / f"ps{int(ps)}_offsets.npy")
-            cols[int(ps)] = {int(n): arr[k] for k, n in enumerate(names)}
-            posts[int(ps)] = {int(n): (post[k], offs[k]) for k, n in enumerate(names)}
-    except (OSError, ValueError, KeyError):  # half-replaced by a concurrent rebuild
-        return None
-    m = StringMatrix(fingerprint, motion_ids, int(meta["sentinel"]), cols, posts)
-    _CACHE[key] = m
-    return m
-
-
-def matrix_built(lib_dir: Path | None, fingerprint: str) -> bool:
-    """Whether a matrix (usable or not) was built for ``fingerprint``: no rebuild needed."""
-    if lib_dir is None:
-        return False
-    try:
-        meta = json.loads((_dir(Path(lib_dir)) / "meta.json").read_text())
-    except (OSError, ValueError):
-        return False
-    return meta.get("format") == MATRIX_FORMAT and meta.get("fingerprint") == fingerprint
-
-
-def build_matrix(con: Any, table: str, lib_dir: Path, fingerprint: str) -> bool:
-    """Build ``<lib>/index/matrix`` from the sorted index ``table``; True if usable.
-
-    One statement per (parameter set, channel) reads that channel's rows (zonemap-pruned
-    in the sorted index) and scatters them into the channel's column.  A library where
-    one motion has two channels of the same name cannot be a matrix: the matrix is then
-    marked unusable (searches take the SQL path) rather than silently dropping a row.
-    """
-    d = _dir(Path(lib_dir))
-    tmp = d.with_name(f"{MATRIX_DIR}.tmp-{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    cur = con.cursor()
-    try:
-        motion_ids = np.sort(np.asarray(cur.sql("SELECT id FROM motions").fetchnumpy()["id"],
-                                        dtype=np.int64))
-        n = len(motion_ids)
-        max_sid = int(cur.execute("SELECT coalesce(max(id), 0) FROM strings").fetchall()[0][0])
-        sentinel = max_sid + 1
-        dtype = np.uint16 if sentinel <= np.iinfo(np.uint16).max else np.int32
-        pairs = cur.execute(f"SELECT DISTINCT param_set_id, name_id FROM {table} "
-                            "ORDER BY ALL").fetchall()
-        # motion id -> position: a dense table when the ids are dense (the usual case)
-        dense = n and int(motion_ids[-1]) < 4 * n + 1024
-        if dense:
-            pos_of = np.full(int(motion_ids[-1]) + 1, -1, dtype=np.int64)
-            pos_of[motion_ids] = np.arange(n)
-        by_ps: dict[int, list[int]] = {}
-        for ps, nid in pairs:
-            by_ps.setdefault(int(ps), []).append(int(nid))
-        usable = True
-        for ps, names in by_ps.items():
-            arr = np.lib.format.open_memmap(tmp / f"ps{ps}.npy", mode="w+", dtype=dtype,
-                                            shape=(len(names), n))
-            post = np.lib.format.open_memmap(tmp / f"ps{ps}_postings.npy", mode="w+",
-                                             dtype=np.int32 if n < 2**31 else np.int64,
-                                             shape=(len(names), n))
-            offs = np.lib.format.open_memmap(tmp / f"ps{ps}_offsets.npy", mode="w+",
-                                             dtype=np.int64, shape=(len(names), sentinel + 2))
-            for k, nid in enumerate(names):
-                t = cur.sql(f"SELECT motion_id, string_id FROM {table} WHERE param_set_id = ? "
-                            "AND name_id = ?", params=[ps, nid]).to_arrow_table()
-                mid = t.column("motion_id").to_numpy().astype(np.int64, copy=False)
-                sid = t.column("string_id").to_numpy()
-                if dense:
-                    pos = pos_of[np.minimum(mid, len(pos_of) - 1)]
-                else:
-                    pos = np.minimum(np.searchsorted(motion_ids, mid), max(n - 1, 0))
-                col = np.full(n, sentinel, dtype=dtype)
-                col[pos] = sid
-                # a duplicate (motion, name) or a row of an unknown motion: not a matrix
-                if (len(mid) and (motion_ids[pos] != mid).any()) or \
-                        int(np.count_nonzero(col != sentinel)) != len(mid):
-                    usable = False
-                    break
-                arr[k] = col
-                # postings: the positions grouped by string id (a stable radix sort of
-                # the column), offsets[sid] .. offsets[sid + 1] delimiting each string's
-                post[k] = np.argsort(col, kind="stable")
-                offs[k, 0] = 0
-                np.cumsum(np.bincount(col, minlength=sentinel + 1), out=offs[k, 1:])
-            for a in (arr, post, offs):
-                a.flush()
-            del arr, post, offs
-            if not usable:
-                break
-        np.save(tmp / "motions.npy", motion_ids)
-        meta = {"format": MATRIX_FORMAT, "fingerprint": fingerprint, "usable": usable,
-                "sentinel": sentinel, "motions": n,
-                "param_sets": {str(ps): names for ps, names in by_ps.items()} if usable else {}}
-        (tmp / "meta.json").write_text(json.dumps(meta))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    finally:
-        cur.close()
-    # replace the old matrix: readers holding its memory maps keep the old files' inodes
-    old = d.with_name(f"{MATRIX_DIR}.old-{os.getpid()}")
-    if d.exists():
-        d.rename(old)
-    tmp.rename(d)
-    shutil.rmtree(old, ignore_errors=True)
-    _CACHE.pop(str(d), None)
-    return usable
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -287,9 +118,10 @@ class BooleanPlan:
             saved = self.restrict
             out = self.node(n.items[0], positive)
             for x in n.items[1:]:
-                cand = np.flatnonzero(out)
-                if len(cand) <= RESTRICT_MAX and (saved is None or len(cand) < len(saved)):
-                    self.restrict = cand
+                # counted first: listing the positions of a mask of 10^7 costs ~10x more
+                c = int(np.count_nonzero(out))
+                if c <= RESTRICT_MAX and (saved is None or c < len(saved)):
+                    self.restrict = self.nonzero(out)
                 out &= self.node(x, positive)
             self.restrict = saved
             return out
@@ -315,6 +147,9 @@ class BooleanPlan:
         if isinstance(n, Count) and n.quant is None:
             return self.total(n, positive)
         return self.term(n, positive)
+
+    def nonzero(self, mask: np.ndarray) -> np.ndarray:
+        return np.flatnonzero(mask)
 
     def complement(self, mask: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -396,10 +231,6 @@ class MatrixPlan(BooleanPlan):
             _WEIGHTS[key] = w
         return w
 
-    def here(self, col: np.ndarray) -> np.ndarray:
-        """The column at the current candidates (all positions when unrestricted)."""
-        return col if self.restrict is None else col.take(self.restrict)
-
     def spread(self, local: np.ndarray) -> np.ndarray:
         """A mask over the current candidates as a mask over every position."""
         if self.restrict is None:
@@ -411,7 +242,14 @@ class MatrixPlan(BooleanPlan):
     def n_here(self) -> int:
         return self.size if self.restrict is None else len(self.restrict)
 
+    def sids(self, col: Column, pos: np.ndarray) -> np.ndarray:
+        """The (global) string ids of the column at ``pos``, the sentinel where absent."""
+        return self.mat.take(col, col.strings, pos)
+
     # ---------------------------------------------------------------- algebra
+    def nonzero(self, mask: np.ndarray) -> np.ndarray:
+        return self.mat.nonzero(mask)
+
     def complement(self, mask: np.ndarray) -> np.ndarray:
         return ~mask
 
@@ -428,22 +266,17 @@ class MatrixPlan(BooleanPlan):
         w = self.weights(n.symbol)
         k = self.n_here()
         cols = self.columns(n.selector)
-        # the narrowest totals that cannot overflow: less memory traffic per gather
+        # the narrowest totals that cannot overflow: less memory traffic per pass
         top = int(w.max(initial=0)) * max(len(cols), 1)
         dt = next(t for t in (np.int16, np.int32, np.int64) if top < np.iinfo(t).max)
         w = w.astype(dt, copy=False)
         total = np.zeros(k, dtype=dt)
         zero_passes = bool(_np_cmp(n.op, np.zeros(1), n.value)[0])
         has = np.zeros(k, dtype=bool) if zero_passes else None
-        # a reused output buffer: each fresh 10^6-element temporary costs ~1 ms of page
-        # faults; mode="clip" because numpy copies `out` under the default "raise" (the
-        # ids are in range by construction: every id <= sentinel < len(w))
-        val = np.empty(k, dtype=w.dtype)
-        for _, col in cols:
-            c = self.here(col)
-            total += w.take(c, out=val, mode="clip")
-            if has is not None:
-                has |= c != self.sentinel
+        self.mat.add_into([(col, col.local(w)) for _, col in cols], total, self.restrict)
+        if has is not None:
+            present = [(col, np.arange(col.absent + 1) != col.absent) for _, col in cols]
+            self.mat.or_into(present, has, self.restrict)
         out = _np_cmp(n.op, total, n.value)
         if has is not None:  # a total of 0 passes: only motions that have such a channel
             out &= has
@@ -461,11 +294,11 @@ class MatrixPlan(BooleanPlan):
         rows = None
         if n.quant == "all":  # type: ignore[union-attr]
             bad_any = np.zeros(k, dtype=bool)
-            for _, col in cols:
-                c = self.here(col)
-                g = ok.take(c)
-                good_any |= g
-                bad_any |= ~g & (c != self.sentinel)
+            good = [(col, col.local(ok)) for _, col in cols]
+            # not accepted, and present (the "no such channel" code is not a bad string)
+            bad = [(col, ~g & (np.arange(col.absent + 1) != col.absent)) for col, g in good]
+            self.mat.or_into(good, good_any, self.restrict)
+            self.mat.or_into(bad, bad_any, self.restrict)
             holds = self.spread(good_any & ~bad_any)
             # a copy: and/or combine the returned mask in place
             allowed: np.ndarray | None = holds.copy()
@@ -473,9 +306,8 @@ class MatrixPlan(BooleanPlan):
             holds, rows = self._postings(ids, cols, cov if positive and pattern else None)
             allowed = None
         else:
-            g = np.empty(k, dtype=bool)  # reused: see _total
-            for _, col in cols:
-                good_any |= ok.take(self.here(col), out=g, mode="clip")
+            self.mat.or_into([(col, col.local(ok)) for _, col in cols], good_any,
+                             self.restrict)
             holds = self.spread(good_any)
             allowed = None if self.restrict is None else self.mask(self.restrict)
         if positive:
@@ -491,26 +323,11 @@ class MatrixPlan(BooleanPlan):
 
     def n_rows(self, a: np.ndarray, cols: tuple) -> int:
         """Rows of the channels ``cols`` holding one of the string ids ``a`` (offsets)."""
-        posts = self.mat.postings[self.ps]
-        return sum(int((posts[nid][1][a + 1] - posts[nid][1][a]).sum()) for nid, _ in cols)
-
-    def rows(self, nid: int, a: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Positions of channel ``nid`` holding a string id of ``a`` (from the postings),
-        and per string id of ``a`` its number of such positions, and ``a`` itself, both
-        restricted to the ids present."""
-        positions, offs = self.mat.postings[self.ps][nid]
-        start, length = offs[a], offs[a + 1] - offs[a]
-        nz = length > 0
-        start, length, a = start[nz], length[nz], a[nz]
-        total = int(length.sum())
-        # every row index of the ranges [start, start + length), vectorised
-        first = np.cumsum(length) - length
-        idx = np.arange(total, dtype=np.int64) + np.repeat(start - first, length)
-        return positions.take(idx), length, a
+        return sum(self.mat.postings_count(col, col.codes_of(a)) for _, col in cols)
 
     def _few(self, ids: list[int], cols: tuple) -> bool:
         """Whether the term's rows are few enough to read from the postings (cost grows
-        with the matching rows) rather than to gather every motion's string id."""
+        with the matching rows) rather than to pass over every motion's code."""
         return self.n_rows(self.ids(ids), cols) * _POSTING_COST < self.size * len(cols)
 
     def _postings(self, ids: list[int], cols: tuple, cov: np.ndarray | None,
@@ -521,24 +338,24 @@ class MatrixPlan(BooleanPlan):
         a = self.ids(ids)
         rows: dict = {}
         if len(a):
-            for nid, _ in cols:
-                at, length, present = self.rows(nid, a)
+            for nid, col in cols:
+                at, code = self.mat.postings_rows(col, col.codes_of(a))
                 out[at] = True
                 if cov is not None:  # intp: numpy's fancy indexing converts otherwise
-                    rows[nid] = (at.astype(np.intp), np.repeat(cov[present], length))
+                    rows[nid] = (at.astype(np.intp), col.local(cov).take(code))
         return out, rows
 
     # ---------------------------------------------------------------- ranking
     def best(self, pos: np.ndarray):
         """Per ranked channel (ascending name id): ``(name_id, string ids, best coverage)``
         at ``pos``, coverage -1 where the channel matched no positive term."""
-        by_name: dict[int, list[tuple[np.ndarray, _Ranked]]] = {}
+        by_name: dict[int, list[tuple[Column, _Ranked]]] = {}
         for r in self.ranked:
             for nid, col in r.columns:
                 by_name.setdefault(nid, []).append((col, r))
         for nid in sorted(by_name):
             entries = by_name[nid]
-            sid = entries[0][0].take(pos)
+            sid = self.sids(entries[0][0], pos)
             if len(entries) == 1 and entries[0][1].allowed is None:
                 # the usual case: one gather of a table "coverage, or -1 if not accepted"
                 yield nid, sid, entries[0][1].best.take(sid)
@@ -555,7 +372,7 @@ class MatrixPlan(BooleanPlan):
 
     def _simple(self) -> dict[int, _Ranked] | None:
         """``{name_id: term}`` when every ranked channel has one term accepting it
-        everywhere (the usual case): one lookup-table gather per channel then suffices."""
+        everywhere (the usual case): one lookup-table pass per channel then suffices."""
         out: dict[int, _Ranked] = {}
         for r in self.ranked:
             if r.allowed is not None:
@@ -583,24 +400,15 @@ class MatrixPlan(BooleanPlan):
                                minlength=self.size)
             return full.take(pos)
         if simple is not None:
-            val = np.empty(len(pos))  # reused buffer: see _total
-            for nid, sid in self._simple_ids(simple, pos):
+            val = np.empty(len(pos))  # reused buffer
+            for nid in sorted(simple):
+                col = self.cols[nid]
                 # a channel that matched no term adds 0.0: the same float sums
-                score += simple[nid].gain.take(sid, out=val, mode="clip")
+                score += self.mat.take(col, col.local(simple[nid].gain), pos, out=val)
             return score
         for _, _, best in self.best(pos):
             score += np.maximum(best, 0.0)
         return score
-
-    def _simple_ids(self, simple: dict, pos: np.ndarray):
-        """``(name_id, string ids at pos)`` per ranked channel, in name order, through one
-        reused buffer (consume each before the next)."""
-        sid = None
-        for nid in sorted(simple):
-            col = self.cols[nid]
-            sid = np.empty(len(pos), dtype=col.dtype) if sid is None else sid
-            col.take(pos, out=sid, mode="clip")
-            yield nid, sid
 
     def nmatch(self, pos: np.ndarray) -> np.ndarray:
         """Number of matched (ranked) channels at ``pos``."""
@@ -608,8 +416,9 @@ class MatrixPlan(BooleanPlan):
         simple = self._simple()
         if simple is not None:
             hit = np.empty(len(pos), dtype=bool)
-            for nid, sid in self._simple_ids(simple, pos):
-                n += simple[nid].ok.take(sid, out=hit, mode="clip")
+            for nid in sorted(simple):
+                col = self.cols[nid]
+                n += self.mat.take(col, col.local(simple[nid].ok), pos, out=hit)
             return n
         for _, _, best in self.best(pos):
             n += best >= 0
@@ -625,7 +434,7 @@ class MatrixPlan(BooleanPlan):
                                                       best[hit].tolist())]
         for sel in self.listed:
             for nid, col in self.columns(sel):
-                sid = col.take(pos)
+                sid = self.sids(col, pos)
                 hit = sid != self.sentinel
                 out += [(m, nid, s, None) for m, s in zip(mids[hit].tolist(), sid[hit].tolist())]
         return out
@@ -699,11 +508,6 @@ def _top(score: np.ndarray, nmatch: Any, k: int) -> np.ndarray:
     return np.sort(np.concatenate([above, ties]))
 
 
-def cached_matrix(lib_dir: Path | None) -> StringMatrix | None:
-    """The matrix this process last loaded for ``lib_dir`` (freshness unchecked)."""
-    return None if lib_dir is None else _CACHE.get(str(_dir(Path(lib_dir))))
-
-
 def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: bool,
                   limit: int | None, sel: np.ndarray | None = None,
                   ) -> tuple[np.ndarray, np.ndarray, list, int]:
@@ -713,7 +517,7 @@ def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: b
         sel = plan.node(ast, True)
     if current_only and superseded:
         sel &= ~plan.mask(plan.mat.positions(np.asarray(superseded, dtype=np.int64)))
-    cand = np.flatnonzero(sel)
+    cand = plan.nonzero(sel)
     total = len(cand)
     if plan.ranked:
         score = plan.score(cand)

@@ -9,8 +9,9 @@ How a search runs
    until its catalog changes: see :func:`_lib_cache`, which also keeps the library state,
    so that repeated searches of an unchanged library run no SQL but new patterns' lookups).
 3. With a fresh **string-id matrix** (:mod:`store.search._matrix`: per channel a column
-   of string ids over every motion, plus postings) each term is a lookup table over the
-   string ids gathered over its channels' columns: no SQL on the big table at all.
+   of string codes over every motion in row-block partitions, plus postings) each term is
+   a lookup table over the string ids passed over its channels' codes, partition by
+   partition on every core: no SQL on the big table at all.
    Otherwise only those ids meet the **search index**: a copy of ``structures(param_set_id,
    name_id, string_id, motion_id)`` sorted by those columns, in ``<lib>/index/search.duckdb``
    (zonemaps let a term read only its channels' row groups).  Both are rebuilt when the

@@ -338,6 +338,45 @@ def test_damaged_index_is_reported_and_rebuilt(pristine, tmp_path):
     assert check(lib_dir).ok
 
 
+def test_partitioned_matrix_is_checked_per_partition_and_rebuilt(pristine, tmp_path,
+                                                                 monkeypatch):
+    """A matrix cut into several partitions: check reads every partition's codes and
+    postings against the catalog; one code changed on disk (to another valid code) is
+    damage naming the channel, repair rebuilds it, and searches answer as before."""
+    import store.search._partitions as sp
+    from store.search import search
+
+    lib_dir = _copy(pristine, tmp_path / "m")
+    monkeypatch.setattr(sp, "PART_ROWS", 2)
+    with Library.open(lib_dir) as lib:
+        before = search(lib, 'Hips.Xrotation ~ "U"')
+    report = check(lib_dir)
+    meta = json.loads((lib_dir / "index" / "matrix" / "meta.json").read_text())
+    assert len(meta["parts"]) > 1 and report.ok
+    assert report.indexes["matrix"]["state"] == "fresh"
+    assert f"in {len(meta['parts'])} partitions" in report.indexes["matrix"]["detail"]
+    # a channel holding two codes at least: move one motion of the last partition to
+    # the other code (still in range, so only the comparison with the catalog sees it)
+    ps, spec = next(iter(meta["param_sets"].items()))
+    j = next(i for i, c in enumerate(spec["n_codes"]) if c >= 2)
+    k = len(meta["parts"]) - 1
+    path = lib_dir / "index" / "matrix" / f"part{k}" / f"ps{ps}.codes"
+    data = bytearray(path.read_bytes())
+    at = spec["codes_at"][k][j]
+    assert spec["dtypes"][j] == "|u1"
+    data[at] = 1 if data[at] != 1 else 0
+    path.write_bytes(bytes(data))
+    sp._CACHE.clear()
+    report = check(lib_dir)
+    assert report.indexes["matrix"]["state"] == "damaged" and not report.ok
+    assert f"channel id {spec['names'][j]}" in report.indexes["matrix"]["detail"]
+    with Library.open(lib_dir) as lib:
+        assert "search" in lib.repair().indexes_rebuilt
+        after = search(lib, 'Hips.Xrotation ~ "U"')
+        assert after.to_pylist() == before.to_pylist()
+    assert check(lib_dir).ok
+
+
 def test_frames_files_carry_page_checksums_and_digests_are_the_documented_layout(
         pristine, tmp_path):
     import blake3

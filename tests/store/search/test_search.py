@@ -539,3 +539,62 @@ def test_batched_dictionary_lookups_report_the_failing_regex(cmu_lib):
             search(cmu_lib, q)
     ok = 'LeftUpLeg.Xrotation ~ "^UD" and RightArm.Xrotation ~ "U"'
     assert _comparable(search(cmu_lib, ok)) == _comparable(_fresh(cmu_lib, ok))
+
+
+# --------------------------------------------------------------------------- partitions
+
+def partitioned_copy(src, dst, rows: int, monkeypatch):
+    """A copy of the library ``src`` whose matrix is rebuilt in partitions of ``rows``
+    motions (so the 23 CMU motions span several row blocks)."""
+    import store.search._partitions as sp
+
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("matrix"))
+    monkeypatch.setattr(sp, "PART_ROWS", rows)
+    with Library.open(dst) as lib:
+        assert search(lib, 'Hips.Xrotation ~ ""').schema.metadata[b"engine"] == b"matrix"
+    meta = json.loads((dst / "index" / "matrix" / "meta.json").read_text())
+    n = meta["motions"]
+    assert [tuple(p) for p in meta["parts"]] == [(lo, min(lo + rows, n))
+                                                  for lo in range(0, n, rows)]
+    return meta
+
+
+@pytest.mark.parametrize("kernels", [False, True])
+@pytest.mark.parametrize("rows", [1, 5])
+def test_partitioned_matrix_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch, kernels, rows):
+    """Cut into partitions of 1 or 5 motions, and evaluated with numpy or with the numba
+    loops on the thread pool (forced on this small library), the matrix returns the SQL
+    path's tables: ids, order, scores, matches, totals."""
+    import store.search._matrix as sm
+    import store.search._partitions as sp
+
+    meta = partitioned_copy(cmu_lib_dir, tmp_path / "p", rows, monkeypatch)
+    assert len(meta["parts"]) == -(-meta["motions"] // rows) > 1
+    if kernels:
+        monkeypatch.setattr(sp, "KERNEL_MIN", 0)
+    with Library.open(tmp_path / "p") as lib:
+        for cost in (0, 8, 10**9):  # postings for every term / the size rule / passes
+            monkeypatch.setattr(sm, "_POSTING_COST", cost)
+            _assert_matrix_equals_sql(lib, MATRIX_QUERIES)
+        strings, meta_rows = library_rows(lib)
+        for q in MATRIX_QUERIES:
+            want = {m for m in meta_rows if meta_rows[m]["superseded_by"] is None
+                    and reference_eval(parse(q), strings.get(m, {}), meta_rows[m])}
+            assert set(search(lib, q).column("id").to_pylist()) == want, q
+
+
+def test_partition_codes_use_the_narrowest_dtype(cmu_lib_dir, tmp_path, monkeypatch):
+    from store.search._partitions import _code_dtype
+
+    assert [_code_dtype(k).itemsize for k in (0, 255, 256, 65535, 65536)] == [1, 1, 2, 2, 4]
+    meta = partitioned_copy(cmu_lib_dir, tmp_path / "p", 7, monkeypatch)
+    for spec in meta["param_sets"].values():
+        # a CMU channel of 23 motions holds at most 23 distinct strings: one byte per code
+        assert max(spec["n_codes"]) <= 23 and set(spec["dtypes"]) == {"|u1"}
+    with Library.open(tmp_path / "p") as lib:
+        ps = lib.current_param_set()[0]
+        for nid, n_codes in zip(meta["param_sets"][str(ps)]["names"],
+                                meta["param_sets"][str(ps)]["n_codes"]):
+            want = lib.con.execute("SELECT count(DISTINCT string_id) FROM structures WHERE "
+                                   "param_set_id = ? AND name_id = ?", [ps, nid]).fetchall()[0][0]
+            assert n_codes == want

@@ -120,3 +120,41 @@ def test_the_oracle_sees_precedence(catalog):
     assert _want(left, strings, meta) != _want(right, strings, meta)
     assert naive_query_text(QNot(QAnd((a, c))), upper=True) == 'NOT (category = "walk" AND duration > 10)'
     assert _want(QNot(QAnd((a, c))), strings, meta) != _want(QAnd((QNot(a), c)), strings, meta)
+
+
+@pytest.fixture(scope="module")
+def partitioned(cmu_lib_dir, tmp_path_factory):
+    """The same library with its matrix cut into partitions of 4 motions, evaluated with
+    the numba loops on the thread pool (forced on this small library)."""
+    import shutil
+
+    import store.search._partitions as sp
+
+    d = tmp_path_factory.mktemp("partitioned") / "lib"
+    shutil.copytree(cmu_lib_dir, d, ignore=shutil.ignore_patterns("matrix"))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(sp, "PART_ROWS", 4)
+        mp.setattr(sp, "KERNEL_MIN", 0)
+        with Library.open(d) as w:  # builds the partitioned matrix
+            assert search(w, 'Hips.Xrotation ~ ""').schema.metadata[b"engine"] == b"matrix"
+        lib = Library.open(d, read_only=True)
+        assert sp.load_matrix(d, sp.cached_matrix(d).fingerprint).n_parts > 1
+        strings = catalog_strings(lib)
+        cur = lib.con.execute("SELECT id, category, description, subject, trial, duration_s, "
+                              "n_frames, fps FROM motions WHERE superseded_by IS NULL")
+        cols = [c[0] for c in cur.description]
+        meta = {r[0]: dict(zip(cols, r)) for r in cur.fetchall()}
+        yield lib, strings, meta
+        lib.close()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(tree=queries)
+def test_generated_queries_on_a_partitioned_matrix_agree_with_the_oracle(partitioned, tree):
+    lib, strings, meta = partitioned
+    text = naive_query_text(tree)
+    table = search(lib, text)
+    assert table.schema.metadata[b"engine"] == b"matrix"
+    want = _want(tree, strings, meta)
+    assert set(table.column("id").to_pylist()) == want, text
+    assert int(table.schema.metadata[b"total_matches"]) == len(want)
