@@ -67,6 +67,9 @@ _ = (_CACHE, Column)  # re-exported: the integrity check and repair reach them t
 RESTRICT_MAX = 200_000
 #: reading one posting (a scattered write) costs about this many gathered motions
 _POSTING_COST = 8
+#: ... and this many times more against the numba passes (~0.6 ms per 2^20 codes, while a
+#: posting costs its scattered write, its coverage and a share of the ranking's bincount)
+_KERNEL_FACTOR = 4
 
 
 # --------------------------------------------------------------------------- evaluation
@@ -328,7 +331,8 @@ class MatrixPlan(BooleanPlan):
     def _few(self, ids: list[int], cols: tuple) -> bool:
         """Whether the term's rows are few enough to read from the postings (cost grows
         with the matching rows) rather than to pass over every motion's code."""
-        return self.n_rows(self.ids(ids), cols) * _POSTING_COST < self.size * len(cols)
+        cost = _POSTING_COST * (_KERNEL_FACTOR if self.mat.kernels() is not None else 1)
+        return self.n_rows(self.ids(ids), cols) * cost < self.size * len(cols)
 
     def _postings(self, ids: list[int], cols: tuple, cov: np.ndarray | None,
                   ) -> tuple[np.ndarray, dict]:
@@ -400,11 +404,10 @@ class MatrixPlan(BooleanPlan):
                                minlength=self.size)
             return full.take(pos)
         if simple is not None:
-            val = np.empty(len(pos))  # reused buffer
-            for nid in sorted(simple):
-                col = self.cols[nid]
-                # a channel that matched no term adds 0.0: the same float sums
-                score += self.mat.take(col, col.local(simple[nid].gain), pos, out=val)
+            # per position the channels' gains added in name-id order (a channel that
+            # matched no term adds 0.0): the same float sums
+            self.mat.add_into([(self.cols[nid], self.cols[nid].local(simple[nid].gain))
+                               for nid in sorted(simple)], score, pos)
             return score
         for _, _, best in self.best(pos):
             score += np.maximum(best, 0.0)
@@ -415,10 +418,8 @@ class MatrixPlan(BooleanPlan):
         n = np.zeros(len(pos), dtype=np.int64)
         simple = self._simple()
         if simple is not None:
-            hit = np.empty(len(pos), dtype=bool)
-            for nid in sorted(simple):
-                col = self.cols[nid]
-                n += self.mat.take(col, col.local(simple[nid].ok), pos, out=hit)
+            self.mat.add_into([(self.cols[nid], self.cols[nid].local(simple[nid].ok)
+                                .astype(np.int64)) for nid in sorted(simple)], n, pos)
             return n
         for _, _, best in self.best(pos):
             n += best >= 0
@@ -508,6 +509,21 @@ def _top(score: np.ndarray, nmatch: Any, k: int) -> np.ndarray:
     return np.sort(np.concatenate([above, ties]))
 
 
+def _first(mask: np.ndarray, k: int) -> np.ndarray:
+    """The first ``k`` set positions of ``mask``, reading growing prefixes."""
+    step = max(4096, 64 * k)
+    lo = 0
+    out: list[np.ndarray] = []
+    found = 0
+    while found < k and lo < len(mask):
+        hit = np.flatnonzero(mask[lo:lo + step]) + lo
+        out.append(hit[: k - found])
+        found += len(out[-1])
+        lo += step
+        step *= 4
+    return np.concatenate(out) if out else np.zeros(0, dtype=np.int64)
+
+
 def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: bool,
                   limit: int | None, sel: np.ndarray | None = None,
                   ) -> tuple[np.ndarray, np.ndarray, list, int]:
@@ -516,7 +532,13 @@ def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: b
     if sel is None:
         sel = plan.node(ast, True)
     if current_only and superseded:
-        sel &= ~plan.mask(plan.mat.positions(np.asarray(superseded, dtype=np.int64)))
+        sel[plan.mat.positions(np.asarray(superseded, dtype=np.int64))] = False
+    if not plan.ranked and limit is not None:
+        # nothing to rank (count terms only): the answer is the first `limit` positions,
+        # the total a count; listing every match of 10^7 would cost ~10x more
+        total = int(np.count_nonzero(sel))
+        cand = _first(sel, int(limit))
+        return plan.mat.motion_ids[cand], np.zeros(len(cand)), plan.pairs(cand), total
     cand = plan.nonzero(sel)
     total = len(cand)
     if plan.ranked:

@@ -138,11 +138,12 @@ class StringMatrix:
 
         return _kernels
 
-    def each_part(self, fn: Any) -> list:
-        """``[fn(k) for k in partitions]``, half of them on a pool thread and half on this
-        one when the matrix is large enough for the numba loops (which release the GIL):
-        one hand-off per operation, not one per partition (each costs ~0.1-1 ms under load)."""
-        n = self.n_parts
+    def each_part(self, fn: Any, n: int | None = None) -> list:
+        """``[fn(k) for k in range(n)]`` (default: the partitions), half of them on a pool
+        thread and half on this one when the matrix is large enough for the numba loops
+        (which release the GIL): one hand-off per operation, not one per partition (each
+        costs ~0.1-1 ms under load)."""
+        n = self.n_parts if n is None else n
         if self.kernels() is None or n < 2:
             return [fn(k) for k in range(n)]
         workers = min(n, max(1, os.cpu_count() or 1))
@@ -224,12 +225,17 @@ class StringMatrix:
                         out[sl] += lut.take(col.codes[k])
             self.each_part(one)
             return
-        for k, where, local in self.split(at):
-            for col, lut in luts:
-                if kern is not None:
+        parts = self.split(at)
+        if kern is not None and parts and isinstance(parts[0][1], slice):
+            def one_at(i: int) -> None:
+                k, where, local = parts[i]
+                for col, lut in luts:
                     kern.add_lut_at(col.codes[k], lut, local, out[where])
-                else:
-                    out[where] += lut.take(col.codes[k].take(local))
+            self.each_part(one_at, len(parts))
+            return
+        for k, where, local in parts:
+            for col, lut in luts:
+                out[where] += lut.take(col.codes[k].take(local))
 
     def take(self, col: Column, lut: np.ndarray, pos: np.ndarray,
              out: np.ndarray | None = None) -> np.ndarray:
