@@ -461,14 +461,21 @@ def build_matrix(con: Any, table: str, lib_dir: Path, fingerprint: str,
                         pos = pos_of[np.minimum(mid, len(pos_of) - 1)]
                     else:
                         pos = np.minimum(np.searchsorted(motion_ids, mid), max(n - 1, 0))
-                    # a row of an unknown motion or a duplicate (motion, name): not a matrix
-                    if len(mid) and ((pos < 0).any() or (motion_ids[pos] != mid).any()):
+                    # a row of an unknown motion or string, or a duplicate (motion, name):
+                    # not a matrix
+                    if len(mid) and ((pos < 0).any() or (motion_ids[pos] != mid).any()
+                                     or sid.min() < 0 or sid.max() >= sentinel):
                         usable = False
                         break
-                    strings = np.unique(sid)
+                    # the channel's dictionary and each row's code by a count and a
+                    # lookup over the string ids (np.unique would sort 10^7 rows)
+                    strings = np.flatnonzero(np.bincount(sid, minlength=1)).astype(np.int64)
                     dt = _code_dtype(len(strings))
+                    code_of = np.zeros(sentinel + 1, dtype=dt)
+                    code_of[strings] = np.arange(len(strings), dtype=dt)
                     col = np.full(n, len(strings), dtype=dt)
-                    col[pos] = np.searchsorted(strings, sid).astype(dt)
+                    col[pos] = code_of.take(sid)
+                    del code_of
                     del mid, sid
                     if int(np.count_nonzero(col != len(strings))) != len(pos):
                         usable = False
