@@ -53,6 +53,8 @@ PART_ROWS = 1 << 20
 #: for a small library's search; the answers are the same either way)
 KERNEL_MIN = 1 << 18
 _ALIGN = 8
+#: threads a term's partitions are spread over (the calling thread and THREADS - 1 of the pool)
+THREADS = max(1, os.cpu_count() or 1)
 
 
 @dataclass(frozen=True)
@@ -146,7 +148,7 @@ class StringMatrix:
         n = self.n_parts if n is None else n
         if self.kernels() is None or n < 2:
             return [fn(k) for k in range(n)]
-        workers = min(n, max(1, os.cpu_count() or 1))
+        workers = min(n, THREADS)
         chunks = [range(n)[i::workers] for i in range(workers)]
         futs = [_pool().submit(lambda ks: [fn(k) for k in ks], c) for c in chunks[1:]]
         out: list = [None] * n
@@ -295,7 +297,7 @@ _POOL: list = []
 def _pool() -> ThreadPoolExecutor:
     # per process: a forked child (parallel ingest) inherits the pool but not its threads
     if not _POOL or _POOL[0][0] != os.getpid():
-        _POOL[:] = [(os.getpid(), ThreadPoolExecutor(max_workers=max(1, os.cpu_count() or 1),
+        _POOL[:] = [(os.getpid(), ThreadPoolExecutor(max_workers=THREADS,
                                                       thread_name_prefix="motionlib-matrix"))]
     return _POOL[0][1]
 
