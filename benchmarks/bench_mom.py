@@ -39,6 +39,8 @@ sys.path.insert(0, str(REPO))
 
 import retarget._eq7 as eq7
 import retarget._mom as mom_module
+import retarget._mom_repair as repair_module
+import retarget._mom_verify as verify_module
 from retarget import Pose, find_effector, forward_kinematics, mom, task_frame, with_units
 from store.formats import asfamc, bvh
 
@@ -86,15 +88,17 @@ class naive:
     """Context manager swapping MoM's fast paths for the naive ones."""
 
     def __enter__(self):
-        self.saved = (mom_module.solve_final_posture, mom_module.forward_kinematics, eq7.waterfill)
+        self.saved = (repair_module.solve_final_posture, mom_module.forward_kinematics,
+                      verify_module.forward_kinematics, eq7.waterfill)
         fast_solve = self.saved[0]
-        mom_module.solve_final_posture = lambda *a, **k: fast_solve(*a, **{**k, "numeric_jacobian": True})
-        mom_module.forward_kinematics = _naive_fk
+        repair_module.solve_final_posture = lambda *a, **k: fast_solve(*a, **{**k, "numeric_jacobian": True})
+        mom_module.forward_kinematics = verify_module.forward_kinematics = _naive_fk
         eq7.waterfill = _naive_waterfill
         return self
 
     def __exit__(self, *exc):
-        mom_module.solve_final_posture, mom_module.forward_kinematics, eq7.waterfill = self.saved
+        (repair_module.solve_final_posture, mom_module.forward_kinematics,
+         verify_module.forward_kinematics, eq7.waterfill) = self.saved
 
 
 def run(motion, targets, repeats: int, effector: str = "rwrist") -> tuple[list[float], list[dict]]:
