@@ -22,10 +22,9 @@ An infeasible target raises :class:`analysis.RetargetError` with the reason (out
 reach, or reachable only by changing the structure) and the closest reachable point.
 
 The steps live in :mod:`retarget._mom_setup` (input, kinematic base, the posture
-problem), :mod:`retarget._mom_repair` (the solve-and-repair rounds),
-:mod:`retarget._mom_verify` (verification, infeasibility diagnosis) and
-:mod:`retarget._mom_window` (the final stance window); this module runs them in order
-and writes the report.
+problem, the final stance window), :mod:`retarget._mom_repair` (the solve-and-repair
+rounds) and :mod:`retarget._mom_verify` (verification, infeasibility diagnosis); this
+module runs them in order and writes the report.
 """
 
 from __future__ import annotations
@@ -56,6 +55,7 @@ from ._mom_setup import (
     MoMSettings,
     Plan,
     Request,
+    Whole,
     checked_target,
     constrained_chain,
     eps_per_channel,
@@ -63,7 +63,6 @@ from ._mom_setup import (
     posture_plan,
 )
 from ._mom_verify import ROM_TOL_DEG, eq7_objective, violations
-from ._mom_window import Whole
 from ._rom import RomLimits, rom_limits
 from ._threads import single_blas_thread
 
@@ -239,7 +238,7 @@ def _stance_window_mom(motion: Motion, target: np.ndarray, base: Base, request: 
     The window is a motion of its own (frames ``w..K``, so Eq. 7's fixed start gives
     ``xhat(t_w) = x(t_w)``); support mode runs on it from the stance foot, with the
     whole trajectory's structure bounding the final values
-    (:func:`retarget._mom_window.window_intervals`) and verifying every string, and the
+    (:func:`retarget._mom_setup.window_intervals`) and verifying every string, and the
     whole motion's balance."""
     window = base.window
     params = request.params
