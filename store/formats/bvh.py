@@ -1,7 +1,9 @@
 """Biovision Hierarchy (BVH): reader and writer.
 
 The HIERARCHY part is small and parsed token by token (so a brace on the same line
-as its ``JOINT`` and any mix of tabs and spaces are fine).  The MOTION block is most
+as its ``JOINT`` and any mix of tabs and spaces are fine).  A joint's name is the rest
+of its ``ROOT``/``JOINT`` line up to a brace, spaces included (3ds Max Biped writes
+``JOINT Bip01 L Thigh``).  The MOTION block is most
 of the file and is never parsed with a Python loop per value: a numba-compiled pass
 over the bytes reads plain decimal numbers exactly (Clinger's fast path) and checks
 every line's value count; whatever it does not vouch for (a bad token, a wrong count,
@@ -17,6 +19,7 @@ Every malformed file raises one :class:`analysis.ParseError` naming the file, th
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -34,14 +37,57 @@ __all__ = ["dumps", "load", "load_bytes", "loads", "save"]
 _KEYWORDS = ", ".join(BVH_CHANNELS)
 
 
+#: a ROOT/JOINT keyword and the rest of its line up to a brace (the joint's name as
+#: written: it starts and ends with a visible character, inner spaces and tabs kept)
+_NAMED = re.compile(r"(?<![^\s{}])(?:ROOT|JOINT)[ \t]+([^\s{}](?:[^\n\r{}]*[^\s{}])?)")
+#: the same with a space inside the name: only such files need more than str.split
+_SPACED = re.compile(r"(?<![^\s{}])(?:ROOT|JOINT)[ \t]+[^\s{}]+[ \t]+[^\s{}]")
+#: a several-word "name" holding one of these is a line that lost its brace: one word is
+#: then the name, as in other readers, so that the missing brace is what gets reported
+_STRUCTURE_WORDS = frozenset({"HIERARCHY", "ROOT", "JOINT", "OFFSET", "CHANNELS", "MOTION"})
+
+
+def _plain_tokens(text: str) -> list[str]:
+    # '{' and '}' are their own tokens even when written without spaces
+    return text.replace("{", " { ").replace("}", " } ").split()
+
+
+def _hierarchy_tokens(text: str) -> list[str]:
+    """Tokens of hierarchy text, each joint name (spaces and all) one token."""
+    if _SPACED.search(text) is None:  # every name one word: the plain split is exact
+        return _plain_tokens(text)
+    out: list[str] = []
+    pos = 0
+    for m in _NAMED.finditer(text):
+        name = m.group(1)
+        words = name.split()
+        if len(words) == 1 or _STRUCTURE_WORDS.intersection(words):
+            continue  # a one-word name, or not a name: the plain split reads it
+        out += _plain_tokens(text[pos: m.start(1)])
+        out.append(name)
+        pos = m.end(1)
+    return out + _plain_tokens(text[pos:])
+
+
+def _name_problem(name: str) -> str | None:
+    """Why ``name`` would not read back as itself from ``JOINT <name>``, or None."""
+    if not name.strip() or name != name.strip():
+        return "is empty or starts or ends with white space"
+    if any(c in name for c in "{}\n\r"):
+        return "holds a brace or a line break"
+    words = set(name.split())
+    if len(words) > 1 and words & _STRUCTURE_WORDS:
+        return "holds the BVH keyword " + ", ".join(sorted(words & _STRUCTURE_WORDS))
+    return None
+
+
 class _Tokens:
     """The HIERARCHY part as a stream of ``(token, line)`` pairs."""
 
     def __init__(self, text: str, path: str, end_line: int) -> None:
         self.items: list[tuple[str, int]] = []
         for number, line in enumerate(text.split("\n"), start=1):
-            # '{' and '}' are their own tokens even when written without spaces
-            for tok in line.replace("{", " { ").replace("}", " } ").split():
+            for tok in _hierarchy_tokens(line):
                 self.items.append((tok, number))
         self.pos = 0
         self.path = path
@@ -172,7 +218,7 @@ def _fast_hierarchy(text: str) -> Skeleton | None:
     files this is 3x faster than the checking parser, whose per-token bookkeeping was
     a tenth of a BVH load.
     """
-    toks = text.replace("{", " { ").replace("}", " } ").split()
+    toks = _hierarchy_tokens(text)
     n = len(toks)
     if n < 3 or toks[0] != "HIERARCHY" or toks[1] != "ROOT":
         return None
@@ -597,6 +643,11 @@ def dumps(motion: Motion, precision: int = 6) -> str:
     if motion.skeleton is None:
         raise MotionLibError(f"{motion.source or motion.name}: BVH needs a skeleton; this motion "
                              f"({motion.format or 'table'}) has none: save it as .csv or .parquet")
+    for j in motion.skeleton.joints:
+        problem = _name_problem(j.name)
+        if problem:
+            raise MotionLibError(f"{motion.source or motion.name}: joint name {j.name!r} {problem}: "
+                                 "BVH cannot keep it (the name is the rest of the JOINT line); rename the joint")
     skeleton, values = _baked(motion)
     out = ["HIERARCHY"]
     children: dict[int, list[int]] = {i: [] for i in range(len(skeleton.joints))}

@@ -539,3 +539,84 @@ def test_fast_hierarchy_never_accepts_what_the_checking_parser_rejects(cmu_lines
             pytest.fail(f"the one-pass reader accepted a hierarchy the parser rejects: {e}")
         assert _skeleton_tuple(fast) == _skeleton_tuple(slow)
     assert accepted > 10  # some edits stay valid (a swapped offset, a changed number)
+
+
+#: 3ds Max Character Studio Biped names for CMU's joints (Biped's BVH export keeps the
+#: spaces: ``JOINT Bip01 L Thigh``); an inner tab and a brace on the line are kept too
+_BIPED = {"Hips": "Bip01 Pelvis", "LowerBack": "Bip01 Spine", "Spine": "Bip01 Spine1",
+          "Spine1": "Bip01 Spine2", "Neck": "Bip01 Neck", "Neck1": "Bip01\tNeck1", "Head": "Bip01 Head"}
+for _s, _w in (("Left", "L"), ("Right", "R")):
+    _BIPED.update({f"{_s}{k}": f"Bip01 {_w} {v}" for k, v in (
+        ("UpLeg", "Thigh"), ("Leg", "Calf"), ("Foot", "Foot"), ("ToeBase", "Toe0"),
+        ("Shoulder", "Clavicle"), ("Arm", "UpperArm"), ("ForeArm", "Forearm"), ("Hand", "Hand"),
+        ("FingerBase", "Finger1"), ("HandIndex1", "Finger11"))})
+    _BIPED[f"{_w}HipJoint"] = f"Bip01 {_w} Hip Socket"
+    _BIPED[f"{_w}Thumb"] = f"Bip01 {_w} Finger0"
+
+
+def test_joint_names_with_spaces_are_kept_and_round_trip(data_dir, tmp_path):
+    """A Biped-named copy of a real CMU file: every name is the rest of its JOINT line.
+
+    The names are checked against the renaming written here, the values and offsets
+    against the original file and against pybvh, which reads the same numbers but keeps
+    only a name's first word (every Biped joint is 'Bip01' there)."""
+    from store.formats.bvh import _fast_hierarchy, _parse_hierarchy, _Tokens
+
+    src = data_dir / "cmu" / "bvh" / "02" / "02_03.bvh"
+    ref = bvh.load(src)
+    assert set(_BIPED) == set(ref.skeleton.names)
+    lines = []
+    for i, line in enumerate(src.read_text().split("\n")):
+        m = re.match(r"(\s*)(ROOT|JOINT) (\S+)$", line)
+        if m:  # every other joint line with its brace, and a trailing space on some
+            line = f"{m[1]}{m[2]} {_BIPED[m[3]]}" + (" {" if i % 2 else "   ")
+        lines.append(line)
+    text = "\n".join(lines)
+    text = re.sub(r"( \{)\n\s*\{\n", r"\1\n", text)  # drop the brace line after an inline brace
+    assert 5 < len(re.findall(r"JOINT Bip01 [^\n]* \{\n", text)) < len(_BIPED) - 5
+    path = tmp_path / "biped.bvh"
+    path.write_text(text)
+    m = bvh.load(path)
+    assert m.skeleton.names == tuple(_BIPED[n] for n in ref.skeleton.names)
+    assert [c.name for c in m.channels] == [f"{_BIPED[c.joint]}.{c.keyword}" for c in ref.channels]
+    np.testing.assert_array_equal(m.values, ref.values)
+    for a, b in zip(m.skeleton.joints, ref.skeleton.joints):
+        assert (a.parent, a.channels, a.offset.tolist()) == (b.parent, b.channels, b.offset.tolist())
+    # both hierarchy readers agree (the one-pass reader does not decline such names)
+    head = text[: text.index("MOTION")]
+    fast = _fast_hierarchy(head)
+    assert fast is not None
+    assert _skeleton_tuple(fast) == _skeleton_tuple(_parse_hierarchy(_Tokens(head, str(path), 1)))
+    # pybvh: the same numbers, joint by joint
+    pybvh = pytest.importorskip("pybvh")
+    warnings.simplefilter("ignore")
+    theirs = pybvh.read_bvh_file(path)
+    rot = np.array([c.kind == "rotation" for c in m.channels])
+    np.testing.assert_allclose(m.values[:, rot].reshape(m.n_frames, -1, 3), np.degrees(theirs.joint_angles),
+                               atol=1e-9)
+    # the writer keeps the names (single spaces and the tab) and the reader reads them back
+    out = tmp_path / "again.bvh"
+    bvh.save(m, out)
+    assert "\tJOINT Bip01 L Thigh\n" in out.read_text()
+    back = bvh.load(out)
+    assert back.skeleton.names == m.skeleton.names
+    np.testing.assert_allclose(back.values, m.values, atol=5e-7)
+    # a name BVH cannot hold is refused by the writer, naming the joint
+    from retarget import Joint, Skeleton
+
+    for bad in ("Bip01 L Thigh ", "L {Thigh}", "Bip01 OFFSET"):
+        joints = list(m.skeleton.joints)
+        joints[1] = Joint(bad, joints[1].parent, joints[1].offset, joints[1].channels, joints[1].end_site)
+        odd = type(m)(m.name, Skeleton(tuple(joints)).channels(), m.values, m.times, m.fps,
+                      skeleton=Skeleton(tuple(joints)))
+        with pytest.raises(MotionLibError, match=re.escape(repr(bad))):
+            bvh.dumps(odd)
+
+
+def test_a_name_that_swallowed_a_lost_brace_is_still_an_error(cmu_lines, tmp_path):
+    """``JOINT A OFFSET ...`` on one line is a missing brace, not a joint named 'A OFFSET ...'."""
+    text = "\n".join(cmu_lines)
+    one_line = re.sub(r"JOINT LeftUpLeg\n\s*\{\n\s*OFFSET", "JOINT LeftUpLeg OFFSET", text)
+    assert one_line != text
+    e = _parse_error(_write(tmp_path, one_line.split("\n")))
+    assert "expected '{' after JOINT LeftUpLeg, found 'OFFSET'" in e.detail
