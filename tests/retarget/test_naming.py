@@ -364,46 +364,72 @@ def test_body_map_on_ingest_is_stored_and_used(cmu, tmp_path):
     assert res.exit_code == 1 and "landmark 'right_wrist' names 'Nope'" in res.output
 
 
-def test_a_library_in_every_convention_ingests_and_validates(cmu, tmp_path):
-    """Two takes per convention (a take and its cut, renamed): each file ingests with both
-    hand effectors and the units guessed, and ``validate`` simulates the rows of a
-    convention with no flags (three conventions: by words, by the chain, by prefixes)."""
-    from click.testing import CliRunner
+#: the library every convention is written in: two real CMU takes (02_06 "bend over,
+#: scoop up, rise, lift arm"; 02_08 "swing") and a copy of each ending 0.1 s earlier, cut
+#: to 1.5 s windows that end while the right hand is still (final hands 4-9 mm apart),
+#: so that MoM adapts every row and the suite stays fast
+LIBRARY = {"lift": ("02/02_06.bvh", 1102, 1282), "lift_cut": ("02/02_06.bvh", 1102, 1270),
+           "swing": ("02/02_08.bvh", 1317, 1497), "swing_cut": ("02/02_08.bvh", 1317, 1485)}
 
+
+def _library_outcomes(data_dir, tmp_path, names: dict[str, str]) -> dict:
+    """Write LIBRARY with joints renamed by ``names``, ingest it with no flags, check the
+    guessed units and effectors, and return what ``validate`` and ``simulate`` did."""
     from retarget import Channel, Motion
-    from store.cli import main
+    from store import Library
 
-    src = cmu.drop_frames(1)
-    takes = {"": src.with_values(src.values[:360], times=src.times[:360]),
-             "_cut": src.with_values(src.values[:300], times=src.times[:300])}
     folder = tmp_path / "files"
     folder.mkdir()
-    meta = ["stem,description"]
-    for conv, names in CONVENTIONS.items():
-        # BVH names are one token: tools write Biped's spaces as underscores
-        names = {k: v.replace(" ", "_") for k, v in names.items()}
+    for stem, (source, start, end) in LIBRARY.items():
+        src = bvh.load(data_dir / "cmu" / "bvh" / source).drop_frames(1)
         sk = _renamed(src.skeleton, names)
         channels = tuple(Channel.from_bvh(names.get(c.joint, c.joint), c.keyword) for c in src.channels)
-        for suffix, take in takes.items():
-            bvh.save(Motion(conv + suffix, channels, take.values, take.times, take.fps, skeleton=sk),
-                     folder / f"{conv}{suffix}.bvh")
-            meta.append(f"{conv}{suffix},{conv}")
-    (tmp_path / "meta.csv").write_text("\n".join(meta) + "\n")
-    lib = str(tmp_path / "lib")
-    run = CliRunner().invoke
-    assert run(main, ["init", "--lib", lib]).exit_code == 0
-    res = run(main, ["ingest", str(folder), "--metadata", str(tmp_path / "meta.csv"), "--lib", lib,
-                     "--jobs", "1", "--json"])
-    assert res.exit_code == 0, res.output
-    assert json.loads(res.output)["ingested"] == 2 * len(CONVENTIONS)
-    rows = json.loads(run(main, ["ls", "--lib", lib, "--json"]).output)
-    ref = with_units(src)[0].unit_m
-    for r in rows:
-        assert r["unit_m"] == pytest.approx(ref), r["name"]
-        show = json.loads(run(main, ["show", str(r["id"]), "--lib", lib, "--json"]).output)
-        assert set(show["effectors"]) == {"left_hand", "right_hand"}, r["name"]
-    for conv in ("unreal", "rigify", "motive"):
-        res = run(main, ["validate", "--lib", lib, "--where", f'description = "{conv}"', "--top", "1", "--json"])
-        assert res.exit_code == 0, res.output
-        summary = json.loads(res.stdout)["summary"]
-        assert summary["n"] == 2 and summary["n_simulated"] == 2, conv
+        bvh.save(Motion(stem, channels, src.values[start:end], src.times[start:end] - src.times[start],
+                        src.fps, skeleton=sk), folder / f"{stem}.bvh")
+    with Library.open(tmp_path / "lib", create=True) as lib:
+        res = lib.ingest([folder], jobs=1)
+        assert res.ingested == len(LIBRARY) and not res.failed
+        units = {}
+        for stem in LIBRARY:
+            info = lib.show(stem)
+            assert set(info["effectors"]) == {"left_hand", "right_hand"}, stem
+            assert info["effectors"]["right_hand"]["joint"] == names.get("RightHand", "RightHand")
+            assert any(n.startswith("units: ") and "(guess: standing height" in n for n in info["notes"]), stem
+            units[stem] = (info["unit_m"], info["up_axis"])
+        doc = lib.validate(top=1)
+        rows = {r["name"]: ((r["predicted_from"] or {}).get("name"), r["nearest"]["name"], r["mom_mode"],
+                            r["rms_deg"], r["hand_error_m"]) for r in doc.rows}
+        # simulate, no flags: 3 cm above the final hand of the lift
+        lift = lib.motion("lift")
+        from retarget import task_frame
+        from store.simulate._validate import effector_path_task_m
+
+        target = effector_path_task_m(lift, names.get("RightHand", "RightHand"), task_frame(lift))[-1] + [0, 0, 0.03]
+        sim = lib.simulate(target, store=False)
+        simulated = (sim.chosen, sim.report["mode"], sim.motion.values)
+    return {"units": units, "rows": rows, "n_simulated": doc.summary["n_simulated"], "simulate": simulated}
+
+
+@pytest.fixture(scope="module")
+def cmu_outcomes(data_dir, tmp_path_factory):
+    return _library_outcomes(data_dir, tmp_path_factory.mktemp("cmu_named"), {})
+
+
+@pytest.mark.parametrize("convention", sorted(CONVENTIONS))
+def test_a_library_in_every_convention_simulates_as_cmu_names_do(convention, cmu_outcomes, data_dir, tmp_path):
+    """Each convention's library (Biped's names with their spaces) ingests with both hand
+    effectors and the units guessed, and ``validate`` and ``simulate`` with no flags and
+    no body map simulate the same rows from the same samples as the CMU-named library,
+    with the same numbers: the names are only names."""
+    ref = cmu_outcomes
+    assert ref["n_simulated"] == len(LIBRARY)  # the CMU-named library: every row adapted
+    got = _library_outcomes(data_dir, tmp_path, CONVENTIONS[convention])
+    for stem, (unit_m, up) in got["units"].items():
+        assert unit_m == pytest.approx(ref["units"][stem][0], rel=1e-12) and up == ref["units"][stem][1] == "Y"
+    assert got["n_simulated"] == ref["n_simulated"]
+    for stem, row in ref["rows"].items():
+        other = got["rows"][stem]
+        assert other[:3] == row[:3], stem
+        assert other[3] == pytest.approx(row[3], abs=1e-6) and other[4] < 1e-3, stem
+    assert got["simulate"][:2] == ref["simulate"][:2]
+    np.testing.assert_allclose(got["simulate"][2], ref["simulate"][2], atol=1e-6)
