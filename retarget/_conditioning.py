@@ -178,6 +178,41 @@ class Conditioning:
                     out[:, c] = p[:, "XYZ".index(k[0])]
         return out
 
+    def from_file(self, file_values: np.ndarray) -> np.ndarray:
+        """Channel values of the file's skeleton -> the internal channels (the inverse of
+        :meth:`to_file`), with this motion's references and axes: how another posture
+        or a result reads in the angles MoM constrains.  Per frame the Euler branch
+        nearest the internal angles of the source (of its last frame when the frame
+        counts differ) is taken, so an unchanged frame reads as it did."""
+        v = np.asarray(file_values, dtype=np.float64)
+        src, inner = self.source, self.internal
+        out = np.empty((v.shape[0], inner.n_channels))
+        for j in src.skeleton.joints:
+            c_parent, _c_joint, r_ref, a0, axes = self._frames[j.name]
+            ij = inner.skeleton.joints[inner.skeleton.index(j.name)]
+            rot = [k for k in j.channels if k.endswith(ROTATION)]
+            inner_rot = [k for k in ij.channels if k.endswith(ROTATION)]
+            file_cols = [src.channel_index(f"{j.name}.{k}") for k in rot]
+            inner_cols = [inner.channel_index(f"{j.name}.{k}") for k in inner_rot]
+            if j.name in self.joints:
+                q = matrix_from_euler(v[:, file_cols], "".join(k[0] for k in rot))
+                q = a0 @ q @ a0.T if a0 is not None else q
+                rel = np.swapaxes(r_ref, 0, 1)[None] @ q
+                ang = euler_from_matrix(axes.T[None] @ rel @ axes[None], _INNER)
+                ref = inner.values[:, inner_cols]
+                if len(ref) != len(ang):
+                    ref = np.broadcast_to(ref[-1], ang.shape)
+                out[:, inner_cols] = _nearest_branch(ang, ref)
+            else:
+                out[:, inner_cols] = v[:, file_cols]
+            pos = [k for k in j.channels if k.endswith(POSITION)]
+            if pos:
+                p = np.tile(j.offset, (v.shape[0], 1))
+                for k in pos:
+                    p[:, "XYZ".index(k[0])] = v[:, src.channel_index(f"{j.name}.{k}")]
+                out[:, [inner.channel_index(f"{j.name}.{k}") for k in _POS]] = p @ c_parent
+        return out
+
     def rom_limits(self, rom):
         """ROM limits of the file's channels -> limits of the internal channels.
 

@@ -127,9 +127,13 @@ def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, 
     MoM verifies its output at the writer's precision and returns exactly those values,
     so the file must give the source's string on every constrained channel; this is the
     end-to-end check of that (docs/mom.md, "Exact in the file").  Returns
-    ``{"strings_equal", "changed", "not_in_file"}`` (the path is the report's ``output``); ``not_in_file`` lists
-    channels the format re-parameterises (an ASF joint with an ``axis`` is written to
-    BVH as axis-folded Euler angles, whose strings are not the source channel's).
+    ``{"strings_equal", "changed", "not_in_file", "angles"}`` (the path is the report's
+    ``output``); ``not_in_file`` lists channels the format re-parameterises (an ASF joint
+    with an ``axis`` is written to BVH as axis-folded Euler angles, whose strings are not
+    the source channel's).  ``angles`` says which angles were compared: where MoM worked
+    on reference-relative angles of converted joints (near gimbal lock, docs/mom.md), the
+    file's values are converted the same way (the source's references and axes) and
+    those strings, the ones MoM keeps, are compared.
     """
     from analysis import SMSRParams, structures_from_motion
 
@@ -139,16 +143,27 @@ def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, 
     params = SMSRParams(**{k: report["params"][k] for k in ("eps_slope", "eps_time", "eps_dx")})
     back = load(path)
     back = back.with_values(back.values, unit_m=source.unit_m)
+    converted = tuple((report.get("angles") or {}).get("converted_joints") or ())
+    angles = "file channels"
+    src_motion, src_values, back_values, back_times = source, source.values, back.values, back.times
+    if converted and back.channel_names == source.channel_names:
+        from retarget._conditioning import condition
+
+        cond = condition(source, joints=converted)
+        src_motion, src_values = cond.internal, cond.internal.values
+        back_values = cond.from_file(back.values)
+        back = cond.internal
+        angles = "reference-relative angles of the converted joints (as MoM)"
     names = [n for n in report["constrained_channels"] if n in back.channel_names]
-    cols_src = [source.channel_index(n) for n in names]
+    cols_src = [src_motion.channel_index(n) for n in names]
     cols_back = [back.channel_index(n) for n in names]
-    eps_src = channel_eps_dx(source, params)[cols_src]
-    want = structures_from_motion(source.values[:, cols_src], source.times, names=names, params=params,
+    eps_src = channel_eps_dx(src_motion, params)[cols_src]
+    want = structures_from_motion(src_values[:, cols_src], source.times, names=names, params=params,
                                   eps_dx=eps_src)
-    got = structures_from_motion(back.values[:, cols_back], back.times, names=names, params=params,
+    got = structures_from_motion(back_values[:, cols_back], back_times, names=names, params=params,
                                  eps_dx=channel_eps_dx(back, params)[cols_back])
     changed = [a.name for a, b in zip(want, got) if a.string != b.string]
-    return {"strings_equal": not changed, "changed": changed,
+    return {"strings_equal": not changed, "changed": changed, "angles": angles,
             "not_in_file": [n for n in report["constrained_channels"] if n not in back.channel_names]}
 
 

@@ -132,3 +132,105 @@ def test_validate_simulates_as_many_rows(data_dir, tmp_path):
         outcomes[kind] = {r["name"]: (r["predicted_from"] or {}).get("name") for r in doc["rows"]}
     simulated = sum(v is not None for v in outcomes["original"].values())
     assert outcomes["turned"] == outcomes["original"] and simulated >= 3
+
+
+def test_conditioned_angles_do_not_depend_on_the_rest_frames(pair):
+    """The angles MoM uses for a converted joint (relative to the motion's mean posture,
+    about its principal axes) are those of the original file converted the same way: the
+    turn of a rest frame drops out (up to the sign of an axis).  So on a turned file MoM
+    solves the original's motion in these angles, never in CMU's channels (docs/mom.md)."""
+    motion, turned = pair
+    ct = condition(turned)
+    co = condition(motion, joints=ct.joints)
+    assert co.joints == ct.joints and len(ct.joints) >= 25
+    for c, ch in enumerate(co.internal.channels):
+        if ch.joint in ct.joints and ch.kind == "rotation":
+            a = co.internal.values[:, c]
+            b = ct.internal.values[:, ct.internal.channel_index(ch.name)]
+            assert min(np.abs(a - b).max(), np.abs(a + b).max()) < 1e-7, ch.name
+    # from_file is the inverse of to_file
+    np.testing.assert_allclose(ct.from_file(turned.values), ct.internal.values, atol=1e-9)
+    moved = ct.internal.values[::50] + 3.0
+    np.testing.assert_allclose(ct.from_file(ct.to_file(moved)), moved, atol=1e-8)
+
+
+def test_the_walk_row_differs_by_the_strings_of_other_angles(data_dir):
+    """The validation row 02_01_cut (hidden) predicted from 02_01 (the same walk 0.1 s
+    longer): MoM adapts the CMU file (fixed-root).  Its solution, read in the angles MoM
+    uses on the turned file, stays inside their ROM but changes strings of those angles:
+    the structure MoM keeps there is another one, so the constraint sets differ and the
+    turned file's outcome may too (docs/mom.md, "Why a turned file can differ")."""
+    from analysis import DEFAULT_PARAMS, structures_from_motion
+
+    walk, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_01.bvh"))
+    walk = walk.drop_frames(1)
+    cut = replace(walk, values=walk.values[:-12], times=walk.times[:-12])
+    goal_task = task_frame(cut).to_task(forward_kinematics(cut.skeleton, cut.values[-1:]).position("RightHand")[0])
+    goal = task_frame(walk).to_world(goal_task)
+    result = mom(walk, goal, mode="fixed-root")
+    assert result.report["hand_error_m"] < 1e-3
+    cond = condition(walk, joints=ill_conditioned(turned_zxy(walk)))
+    inner = cond.from_file(result.motion.values)
+    rom = cond.rom_limits(rom_limits(walk))
+    cols = [cond.internal.channel_index(n) for n in result.report["constrained_channels"]]
+    assert rom.excess(inner)[cols].max() == 0.0
+    eps = np.full(cond.internal.n_channels, DEFAULT_PARAMS.eps_dx)  # constrained: rotations only
+    assert all(cond.internal.channels[c].kind == "rotation" for c in cols)
+    names = [cond.internal.channels[c].name for c in cols]
+    before = structures_from_motion(cond.internal.values[:, cols], walk.times, names=names,
+                                    params=DEFAULT_PARAMS, eps_dx=eps[cols])
+    after = structures_from_motion(inner[:, cols], walk.times, names=names, params=DEFAULT_PARAMS,
+                                   eps_dx=eps[cols])
+    changed = [a.name for a, b in zip(before, after) if a.string != b.string]
+    assert len(changed) >= 3, changed
+    # in CMU's own channels the same solution keeps every string (MoM's guarantee)
+    assert all(result.report["strings_equal"].values())
+
+
+def test_retarget_output_of_a_turned_file_is_checked_in_moms_angles(data_dir, tmp_path):
+    """``retarget -o`` on a converted file: MoM keeps the strings of its reference-relative
+    angles, so the written file is read back and checked in those angles (the file's own
+    ZXY channels near gimbal lock change strings, and were refused before).  A file that
+    breaks one of those strings is still caught."""
+    import json
+
+    from click.testing import CliRunner
+
+    from analysis import DEFAULT_PARAMS, structures_from_motion
+    from store.cli import main
+    from store.simulate._retarget import check_written
+
+    walk, _ = with_units(load(data_dir / "cmu" / "bvh" / "02" / "02_01.bvh"))
+    path = tmp_path / "walk_zxy.bvh"
+    bvh.save(replace(turned_zxy(walk.drop_frames(1)), unit_m=None, up_axis=None), path)
+    out = tmp_path / "out.bvh"
+    res = CliRunner().invoke(main, ["retarget", str(path), "--offset", "0", "0", "0.05", "--mode", "fixed-root",
+                                    "-o", str(out), "--json"])
+    assert res.exit_code == 0, res.output
+    doc = json.loads(res.output)
+    assert doc["angles"]["converted_joints"] and doc["file_check"]["strings_equal"]
+    assert doc["file_check"]["angles"] == "reference-relative angles of the converted joints (as MoM)"
+    source, _ = with_units(load(path))
+    written = load(out)
+    names = doc["constrained_channels"]
+    eps = np.full(len(names), DEFAULT_PARAMS.eps_dx)
+
+    def strings(motion, values):
+        cols = [motion.channel_index(n) for n in names]
+        return [c.string for c in structures_from_motion(values[:, cols], source.times, params=DEFAULT_PARAMS,
+                                                         eps_dx=eps)]
+    # the file's own channels do change strings: the old check refused every such file
+    assert strings(source, written.values) != strings(source, source.values)
+    # a bump on one of MoM's angles is caught: on the constrained angle whose string has
+    # the fewest segments, 10 deg up and back down over 100 frames
+    cond = condition(source)
+    inner = cond.from_file(written.values)
+    kept = strings(cond.internal, inner)
+    assert kept == strings(cond.internal, cond.internal.values)
+    name = names[int(np.argmin([len(k) for k in kept]))]
+    c = cond.internal.channel_index(name)
+    inner[100:200, c] += 10.0 * np.sin(np.linspace(0, np.pi, 100))
+    bumped = tmp_path / "bumped.bvh"
+    bvh.save(written.with_values(cond.to_file(inner)), bumped)
+    check = check_written(bumped, source, doc)
+    assert check["changed"] == [name]

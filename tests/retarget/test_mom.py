@@ -275,7 +275,7 @@ def test_cli_retarget_json_and_infeasible(data_dir, tmp_path):
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output[res.output.index("{"):])
     assert doc["output"] == str(out) and out.exists()
-    assert doc["file_check"] == {"strings_equal": True, "changed": [], "not_in_file": []}
+    assert doc["file_check"] == {"strings_equal": True, "changed": [], "not_in_file": [], "angles": "file channels"}
     assert doc["hand_error_m"] < 1e-3 and doc["frames_out_of_balance"] == 0
     assert all(doc["strings_equal"].values())
     np.testing.assert_allclose(np.array(doc["target_task_m"]) - np.array(doc["final_effector_task_m_original"]),
