@@ -40,8 +40,9 @@ _KEYWORDS = ", ".join(BVH_CHANNELS)
 #: a ROOT/JOINT keyword and the rest of its line up to a brace (the joint's name as
 #: written: it starts and ends with a visible character, inner spaces and tabs kept)
 _NAMED = re.compile(r"(?<![^\s{}])(?:ROOT|JOINT)[ \t]+([^\s{}](?:[^\n\r{}]*[^\s{}])?)")
-#: the same with a space inside the name: only such files need more than str.split
-_SPACED = re.compile(r"(?<![^\s{}])(?:ROOT|JOINT)[ \t]+[^\s{}]+[ \t]+[^\s{}]")
+#: a quick test for a name with a space inside (a superset of such _NAMED matches: no
+#: look-behind, which made the search 4x slower): only such files need more than str.split
+_SPACED = re.compile(r"(?:ROOT|JOINT)[ \t]+[^\s{}]+[ \t]+[^\s{}]")
 #: a several-word "name" holding one of these is a line that lost its brace: one word is
 #: then the name, as in other readers, so that the missing brace is what gets reported
 _STRUCTURE_WORDS = frozenset({"HIERARCHY", "ROOT", "JOINT", "OFFSET", "CHANNELS", "MOTION"})
