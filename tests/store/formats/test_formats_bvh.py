@@ -613,6 +613,17 @@ def test_joint_names_with_spaces_are_kept_and_round_trip(data_dir, tmp_path):
             bvh.dumps(odd)
 
 
+def test_every_test_file_tokenises_as_before(all_bvh_files):
+    """No real file here has a spaced name: names read the rest of the line, and every
+    file's hierarchy tokens are still the plain whitespace split's."""
+    from store.formats.bvh import _hierarchy_tokens
+
+    for path in all_bvh_files:
+        text = path.read_text(encoding="utf-8-sig")
+        head = text[: text.index("MOTION")]
+        assert _hierarchy_tokens(head) == head.replace("{", " { ").replace("}", " } ").split(), path.name
+
+
 def test_a_name_that_swallowed_a_lost_brace_is_still_an_error(cmu_lines, tmp_path):
     """``JOINT A OFFSET ...`` on one line is a missing brace, not a joint named 'A OFFSET ...'."""
     text = "\n".join(cmu_lines)
