@@ -328,8 +328,8 @@ class Library(Catalog):
     def simulate(self, target: Iterable[float], *, effector: str | None = None,
                  where: str | None = None, like: str | int | None = None,
                  stature: float | None = None, top: int = 5, blend: int | None = None,
-                 blend_scope: str = "motion", store: bool | None = None,
-                 output: str | Path | None = None) -> Simulation:
+                 blend_scope: str = "motion", blend_fallback: str = "posture",
+                 store: bool | None = None, output: str | Path | None = None) -> Simulation:
         """Memory-based simulation: the nearest stored sample for a target, adapted by MoM.
 
         Parameters
@@ -351,6 +351,9 @@ class Library(Catalog):
             structure, fitted to the target); None: plain MoM.
         blend_scope : {"motion", "channel"}
             Samples sharing the whole constrained structure, or each channel's own string.
+        blend_fallback : {"posture", "mom"}
+            Fewer than K samples sharing the structure: blend the final posture of the
+            K nearest samples (default), or plain MoM.
         store : bool, optional
             Store the result as a variant (default: when the library is writable).
         output : path, optional
@@ -364,11 +367,11 @@ class Library(Catalog):
         """
         return simulate(self, target, effector=effector, where=where, like=like,
                         stature=stature, top=top, output=output, store=store, blend=blend,
-                        blend_scope=blend_scope)
+                        blend_scope=blend_scope, blend_fallback=blend_fallback)
 
     def validate(self, where: str | None = None, *, effector: str | None = None,
                  top: int | None = None, blend: int = DEFAULT_BLEND_K,
-                 blend_scope: str = "motion") -> Validation:
+                 blend_scope: str = "motion", blend_fallback: str = "posture") -> Validation:
         """Leave-one-out validation of memory-based simulation on a group of motions.
 
         Each motion matching ``where`` is hidden, its final effector position simulated
@@ -381,7 +384,7 @@ class Library(Catalog):
             ``.rows`` (one per hidden motion) and ``.summary``.
         """
         doc = validate(self, where, effector=effector, top=top, blend=blend,
-                       blend_scope=blend_scope)
+                       blend_scope=blend_scope, blend_fallback=blend_fallback)
         return Validation(rows=doc["rows"], summary=doc["summary"])
 
     # ---------------------------------------------------------------- showing

@@ -29,12 +29,14 @@ def _fmt(v, digits: int = 3) -> str:
                    "structure to the target (fallback: plain MoM, said why).")
 @click.option("--blend-scope", type=click.Choice(["motion", "channel"]), default="motion", show_default=True,
               help="Samples must share every constrained channel's string (motion) or each channel's own (channel).")
+@click.option("--blend-fallback", type=click.Choice(["posture", "mom"]), default="posture", show_default=True,
+              help="Fewer than K samples sharing the structure: blend the K nearest final postures, or plain MoM.")
 @click.option("--no-store", is_flag=True, help="Do not store the result as a variant.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False, path_type=Path), required=True,
               help="Output motion file (.bvh, .csv, .parquet).")
 @lib_option
 @output_options
-def simulate_cmd(target, effector, where, like, stature, top, blend, blend_scope, no_store, output, lib,
+def simulate_cmd(target, effector, where, like, stature, top, blend, blend_scope, blend_fallback, no_store, output, lib,
                  fmt) -> None:
     """Simulate a motion for a new target: nearest stored sample, adapted by MoM.
 
@@ -46,7 +48,7 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, blend_scope
     with open_library(lib, read_only=no_store, write_if_possible=not no_store) as library:
         sim = library.simulate(target, effector=effector, where=where, like=like, stature=stature,
                                top=top, output=output, store=False if no_store else None,
-                               blend=blend, blend_scope=blend_scope)
+                               blend=blend, blend_scope=blend_scope, blend_fallback=blend_fallback)
     doc = sim.as_dict()
     if emit(fmt, doc, doc["ranking"]):
         return
@@ -64,11 +66,14 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, blend_scope
     b = doc["blend"]
     if b is not None:
         if b["used"]:
-            click.echo(f"blend of {len(b['samples'])} samples (bandwidth {_fmt(b['bandwidth_m'])} m, fit rank "
-                       f"{b['fit_rank']}; value residuals {_fmt(b['residuals']['values_wrms_deg'], 2)} deg wRMS):")
+            click.echo(f"blend of the {b['level']} of {len(b['samples'])} samples (bandwidth "
+                       f"{_fmt(b['bandwidth_m'])} m, fit rank {b['fit_rank']}; value residuals "
+                       f"{_fmt(b['residuals']['values_wrms_deg'], 2)} deg wRMS):")
             echo_table([{"id": s["id"], "name": s["name"], "distance_m": _fmt(s["distance_m"]),
                          "weight": _fmt(s["weight"]), "residual_deg": _fmt(s["residual_rms_deg"], 2),
-                         "residual_s": _fmt(s["residual_rms_s"], 3)} for s in b["samples"]])
+                         "residual_s": _fmt(s.get("residual_rms_s"), 3)} for s in b["samples"]])
+            if b["reason"]:
+                note(f"blend: {b['reason']}")
         else:
             note(f"blend not used: {b['reason']}")
     rep = doc["verification"]
@@ -90,9 +95,11 @@ def simulate_cmd(target, effector, where, like, stature, top, blend, blend_scope
               help="Samples of blend + MoM.")
 @click.option("--blend-scope", type=click.Choice(["motion", "channel"]), default="motion", show_default=True,
               help="Samples must share every constrained channel's string (motion) or each channel's own (channel).")
+@click.option("--blend-fallback", type=click.Choice(["posture", "mom"]), default="posture", show_default=True,
+              help="Fewer than K samples sharing the structure: blend the K nearest final postures, or plain MoM.")
 @lib_option
 @output_options
-def validate_cmd(where, effector, top, blend, blend_scope, lib, fmt) -> None:
+def validate_cmd(where, effector, top, blend, blend_scope, blend_fallback, lib, fmt) -> None:
     """Leave-one-out validation of memory-based simulation on a group of motions.
 
     Each motion is hidden, its final effector position simulated from the others,
@@ -104,7 +111,7 @@ def validate_cmd(where, effector, top, blend, blend_scope, lib, fmt) -> None:
     """
     with open_library(lib, read_only=True) as library:
         doc = library.validate(where, effector=effector, top=top, blend=blend,
-                               blend_scope=blend_scope).as_dict()
+                               blend_scope=blend_scope, blend_fallback=blend_fallback).as_dict()
     if emit(fmt, doc, doc["rows"]):
         return
     echo_table(validation_table(doc["rows"]))

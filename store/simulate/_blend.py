@@ -14,7 +14,7 @@ decisions (kernel, bandwidth, span, guard of the structure).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -47,6 +47,9 @@ _SHRINK = (1.0, 0.5, 0.25, 0.125, 0.0)
 #: Which samples a channel is fitted from: those sharing every constrained channel's
 #: string, or those sharing that channel's.
 SCOPES = ("motion", "channel")
+#: What the motion scope does when fewer than K samples share the structure: blend the
+#: final posture only (:func:`posture_values`) or return plain nearest-sample MoM.
+FALLBACKS = ("posture", "mom")
 #: ROM excess that counts as none (degrees; as in MoM's verification).
 _ROM_TOL_DEG = 1e-6
 
@@ -82,15 +85,24 @@ class Blend:
     scanned: int = 0
     channels_blended: tuple[str, ...] = ()
     scope: str = "motion"
+    #: What was blended: "boundary points" (every constrained channel's, Eq. 1), "final
+    #: posture" (the last boundary value of each, the fallback) or "" (nothing: plain MoM).
+    level: str = ""
     motion: Any = None
     report: dict | None = None
     blended: Any = None
+    #: The candidate the blend started from (``{"id", "name"}``; set by the caller).
+    base: dict | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {
-            "k": self.k, "scope": self.scope, "used": self.used, "reason": self.reason,
+            "k": self.k, "scope": self.scope, "used": self.used, "level": self.level if self.used else "",
+            "base": self.base,
+            "reason": self.reason,
             "channels": list(self.channels), "channels_blended": list(self.channels_blended),
             "samples": self.samples, "kernel": "gaussian exp(-d^2 / (2 h^2)), h = largest sample distance",
+            "kernel_fit": ("weighted mean (local constant)" if self.level == "final posture"
+                           else "locally weighted linear"),
             "bandwidth_m": self.bandwidth_m, "fit_rank": self.fit_rank, "residuals": self.residuals,
             "shrunk_channels": self.shrunk, "candidates_checked": self.scanned,
             "mode": (self.report or {}).get("mode") if self.used else None,
@@ -273,18 +285,24 @@ def blend_values(samples: list[tuple[Candidate, Any, Any]], target: np.ndarray, 
 def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, base_report: dict,
                     target_task_m: np.ndarray, k: int, *, allowed: np.ndarray | None = None,
                     exclude: list[int] | tuple = (), mom_options: dict | None = None,
-                    scope: str = "motion") -> Blend:
+                    scope: str = "motion", fallback: str = "posture") -> Blend:
     """Blend + MoM from ``base`` (which plain MoM adapted, with ``base_report``).
 
     ``scope``: ``"motion"`` (the samples share every constrained channel's string) or
-    ``"channel"`` (:func:`blend_per_channel`).  Never raises for an infeasible blend:
-    the returned :class:`Blend` says why it fell back (``used`` False).
+    ``"channel"`` (:func:`blend_per_channel`).  ``fallback`` (motion scope): when fewer
+    than K samples share the structure, ``"posture"`` blends the final posture of the K
+    nearest samples whatever their strings (:func:`posture_values`), ``"mom"`` returns
+    plain nearest-sample MoM.  Never raises for an infeasible blend: the returned
+    :class:`Blend` says why it fell back (``used`` False).
     """
     if k < 2:
         raise QueryError(f"blend needs K >= 2 samples, got {k}", params=("blend",))
     if scope not in SCOPES:
         raise QueryError(f"blend_scope must be one of {', '.join(SCOPES)}, got {scope!r}",
                          params=("blend_scope",))
+    if fallback not in FALLBACKS:
+        raise QueryError(f"blend_fallback must be one of {', '.join(FALLBACKS)}, got {fallback!r}",
+                         params=("blend_fallback",))
     opts = dict(mom_options or {})
     params = opts.get("params", DEFAULT_PARAMS)
     channels = list(base_report.get("constrained_channels") or [])
@@ -296,7 +314,8 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
                                          allowed=allowed, exclude=exclude, params=params)
         common = {"samples": info.get("samples", []), "residuals": info.get("residuals", {}),
                   "shrunk": info.get("shrunk", {}), "scanned": info.get("checked", 0),
-                  "channels_blended": tuple(info.get("channels_blended", ())), "scope": scope}
+                  "channels_blended": tuple(info.get("channels_blended", ())), "scope": scope,
+                  "level": "boundary points"}
         if values is None:
             why = info.get("reason") or (f"no constrained channel has {k} samples sharing its string "
                                          f"({len(channels)} channels)")
@@ -307,17 +326,169 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
     rows = [{"id": c.motion_id, "name": _name(lib, c.motion_id), "distance_m": c.distance_m,
              "final_task_m": list(c.final_task_m)} for c, _, _ in samples]
     if len(samples) < k:
-        return Blend(k, False, f"only {len(samples)} of the {k} samples asked for share the structure "
-                               f"of {rows[0]['name']} on the {len(channels)} channels MoM constrains "
-                               f"({checked} other candidates checked): plain nearest-sample MoM",
-                     tuple(channels), rows, scanned=checked)
+        why = (f"only {len(samples)} of the {k} samples asked for share the structure "
+               f"of {rows[0]['name']} on the {len(channels)} channels MoM constrains "
+               f"({checked} other candidates checked)")
+        if fallback == "mom":
+            return Blend(k, False, f"{why}: plain nearest-sample MoM", tuple(channels), rows, scanned=checked)
+        return _posture_blend(lib, index, base, base_motion, target_task_m, k, channels, opts, params,
+                              allowed, exclude, why, checked)
     values, info = blend_values(samples, np.asarray(target_task_m, dtype=np.float64), channels, params)
     for r, wgt, per in zip(rows, info["weights"], info["per_sample"]):
         r.update(weight=float(wgt), **per)
     common = {"samples": rows, "bandwidth_m": info["bandwidth_m"], "fit_rank": info["rank"],
               "residuals": info["residuals"], "shrunk": info["shrunk"], "scanned": checked,
-              "channels_blended": tuple(n for n in channels if info["shrunk"].get(n, 1.0) > 0)}
+              "channels_blended": tuple(n for n in channels if info["shrunk"].get(n, 1.0) > 0),
+              "level": "boundary points"}
     return _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common)
+
+
+def posture_samples(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, channels: list[str],
+                    target: np.ndarray, k: int, *, allowed: np.ndarray | None = None,
+                    exclude: list[int] | tuple = ()) -> list[tuple[Candidate, Any]]:
+    """The base and the K-1 nearest other samples that have every one of ``channels``.
+
+    No string has to match: a final posture is comparable across structures.  Samples
+    of another skeleton (a channel missing) are passed over.
+    """
+    skip = sorted({int(m) for m in exclude} | {base.motion_id})
+    out: list[tuple[Candidate, Any]] = [(base, base_motion)]
+    top, seen = 2 * k, set()
+    while len(out) < k:
+        cands = rank(index, target, effector=base.effector, allowed=allowed, exclude=skip, top=top)
+        for c in cands:
+            if c.motion_id in seen:
+                continue
+            seen.add(c.motion_id)
+            motion = lib.load_motion(c.motion_id)
+            if all(n in motion.channel_names for n in channels):
+                out.append((c, motion))
+                if len(out) == k:
+                    break
+        if len(cands) < top:
+            break
+        top *= 4
+    return out
+
+
+def posture_values(samples: list[tuple[Candidate, Any]], target: np.ndarray, channels: list[str],
+                   params: SMSRParams = DEFAULT_PARAMS) -> tuple[np.ndarray, dict[str, Any]]:
+    """The base's frames with each constrained channel's final value moved to the predicted posture.
+
+    The fallback of the motion scope when fewer than K samples share the structure:
+    only the last boundary value of each channel is predicted, as the kernel-weighted
+    mean of the samples' final values (each moved by whole turns to within 180 deg of
+    the base's), and the base's last segment is rescaled to it by Eq. 1; a channel
+    whose string or range of motion that would break takes a fraction of the change
+    (:func:`_apply`).  *Decision (a weighted mean, not the local linear fit)*: with K = 4
+    samples a linear function of the 3-D target interpolates them exactly and
+    extrapolates their posture noise; leave-one-out on the 02_06 lift cycles the mean
+    of the 4 nearest final postures is 3.07 deg RMS from the hidden one, the local
+    linear fit 6.74 deg and the nearest sample alone 3.95 deg (docs/simulate.md).
+
+    Returns
+    -------
+    values : ndarray, shape (F, C)
+    info : dict
+        ``weights``, ``bandwidth_m``, ``shrunk``, ``per_sample`` residuals (RMS over the
+        channels of the sample's final posture minus the prediction, deg) and
+        ``residuals`` (their weighted RMS and maximum, and the RMS predicted change).
+    """
+    from retarget import rom_limits
+
+    base_motion = samples[0][1]
+    cols0 = _columns(base_motion, channels)
+    base_struct = _strings(base_motion, cols0, params)
+    x = np.asarray([c.final_task_m for c, _ in samples], dtype=np.float64)
+    w, h = kernel_weights(np.sqrt(((x - target) ** 2).sum(axis=1)))
+    ref = base_motion.values[-1, cols0]
+    finals = np.vstack([m.values[-1, _columns(m, channels)] for _, m in samples])
+    finals = ref + (finals - ref + 180.0) % 360.0 - 180.0
+    pred = (w[:, None] * finals).sum(axis=0) / w.sum()
+    rom = rom_limits(base_motion)
+    values = base_motion.values.copy()
+    shrunk: dict[str, float] = {}
+    for j, (ch, c) in enumerate(zip(base_struct.channels, cols0)):
+        base_vec = boundary_vector(ch.boundary_times, ch.boundary_values)
+        want = base_vec.copy()
+        want[-1] = pred[j]
+        new, alpha = _apply(base_motion, ch, c, base_vec, want, rom, params)
+        values[:, c] = new
+        if alpha < 1.0:
+            shrunk[ch.name] = alpha
+    res = finals - pred
+    per = np.sqrt(np.mean(res ** 2, axis=1))
+    wn = w / w.sum()
+    info = {"weights": w, "bandwidth_m": h, "shrunk": shrunk,
+            "per_sample": [{"residual_rms_deg": float(r)} for r in per],
+            "residuals": {"values_wrms_deg": float(np.sqrt(wn @ per ** 2)), "values_max_deg": float(np.abs(res).max()),
+                          "predicted_shift_rms_deg": float(np.sqrt(np.mean((pred - ref) ** 2)))}}
+    return values, info
+
+
+def blend_first_feasible(lib: Any, index: EffectorIndex, cands: list[Candidate], chosen: Candidate,
+                         chosen_motion: Any, chosen_report: dict, target_task_m: np.ndarray, k: int, *,
+                         allowed: np.ndarray | None = None, exclude: list[int] | tuple = (),
+                         mom_options: dict | None = None, scope: str = "motion",
+                         fallback: str = "posture") -> tuple[Blend, Candidate, Any]:
+    """Blend + MoM from the nearest candidate it can adapt, up to the one plain MoM adapted.
+
+    Plain MoM takes the first candidate of the ranking it can adapt (``chosen``).  A
+    nearer candidate it refused may still be adapted once its boundary points or final
+    posture are moved to the samples' prediction for the target (the structure bounds
+    are those of the blended motion, which keeps the candidate's strings), and a nearer
+    sample is the better start: so each candidate before ``chosen`` is tried first, with
+    the channels MoM constrained on ``chosen``.
+
+    Returns
+    -------
+    blend : Blend
+    base : Candidate
+        The candidate the blend started from.
+    base_motion : Motion
+    """
+    channels = list(chosen_report.get("constrained_channels") or [])
+    for c in cands:
+        if c.motion_id == chosen.motion_id:
+            break
+        motion = lib.load_motion(c.motion_id)
+        if not channels or not all(n in motion.channel_names for n in channels):
+            continue
+        b = blend_and_adapt(lib, index, c, motion, {"constrained_channels": channels}, target_task_m, k,
+                            allowed=allowed, exclude=exclude, mom_options=mom_options, scope=scope,
+                            fallback=fallback)
+        if b.used:
+            note = (f"plain MoM could not adapt {_name(lib, c.motion_id)}, nearer to the target than "
+                    f"{_name(lib, chosen.motion_id)}; blended, it could")
+            return replace(b, reason=f"{note}; {b.reason}" if b.reason else note), c, motion
+    return (blend_and_adapt(lib, index, chosen, chosen_motion, chosen_report, target_task_m, k,
+                            allowed=allowed, exclude=exclude, mom_options=mom_options, scope=scope,
+                            fallback=fallback), chosen, chosen_motion)
+
+
+def _posture_blend(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, target_task_m: np.ndarray,
+                   k: int, channels: list[str], opts: dict, params: SMSRParams, allowed: np.ndarray | None,
+                   exclude: list[int] | tuple, why: str, checked: int) -> Blend:
+    """The fallback of the motion scope: blend the final posture of the K nearest samples."""
+    target = np.asarray(target_task_m, dtype=np.float64)
+    samples = posture_samples(lib, index, base, base_motion, channels, target, k, allowed=allowed,
+                              exclude=exclude)
+    rows = [{"id": c.motion_id, "name": _name(lib, c.motion_id), "distance_m": c.distance_m,
+             "final_task_m": list(c.final_task_m)} for c, _ in samples]
+    if len(samples) < 2:
+        return Blend(k, False, f"{why}, and no other sample has the constrained channels to blend "
+                               f"a final posture from: plain nearest-sample MoM", tuple(channels), rows,
+                     scanned=checked)
+    values, info = posture_values(samples, target, channels, params)
+    for r, wgt, per in zip(rows, info["weights"], info["per_sample"]):
+        r.update(weight=float(wgt), **per)
+    common = {"samples": rows, "bandwidth_m": info["bandwidth_m"], "fit_rank": 0,
+              "residuals": info["residuals"], "shrunk": info["shrunk"], "scanned": checked,
+              "channels_blended": tuple(n for n in channels if info["shrunk"].get(n, 1.0) > 0),
+              "level": "final posture"}
+    out = _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common)
+    note = f"{why}: the final posture of the {len(samples)} nearest samples is blended instead"
+    return replace(out, reason=note if out.used else f"{note}; {out.reason}")
 
 
 def _adapt_blended(base: Candidate, base_motion: Any, values: np.ndarray, target_task_m: np.ndarray,

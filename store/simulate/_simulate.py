@@ -357,7 +357,8 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
              where: str | None = None, like: str | None = None, stature: float | None = None,
              top: int = 5, output: str | Path | None = None, store: bool | None = None,
              index: EffectorIndex | None = None, mom_options: dict | None = None,
-             blend: int | None = None, blend_scope: str = "motion") -> Simulation:
+             blend: int | None = None, blend_scope: str = "motion",
+             blend_fallback: str = "posture") -> Simulation:
     """Memory-based simulation of a reach to ``target_task_m``.
 
     Parameters
@@ -388,6 +389,9 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         linear function of the target, drive the motion MoM adapts.  None: plain MoM.
     blend_scope : {"motion", "channel"}
         Samples sharing every constrained channel's string, or each channel's own.
+    blend_fallback : {"posture", "mom"}
+        Motion scope, fewer than K samples sharing the structure: blend the final
+        posture of the K nearest samples (default) or return plain MoM.
 
     Returns
     -------
@@ -419,10 +423,18 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
     chosen_name = motion_name(lib, chosen.motion_id)
     blended = None
     if blend is not None:
-        from ._blend import blend_and_adapt
+        from ._blend import blend_first_feasible
 
-        blended = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
-                                  allowed=allowed, mom_options=mom_options, scope=blend_scope)
+        blended, b_base, b_motion = blend_first_feasible(lib, index, cands, chosen, source, result.report,
+                                                         target, blend, allowed=allowed,
+                                                         mom_options=mom_options, scope=blend_scope,
+                                                         fallback=blend_fallback)
+        blended = replace(blended, base=lib.ref(b_base.motion_id))
+        if blended.used and b_base.motion_id != chosen.motion_id:
+            # the blend started from a nearer candidate than plain MoM could adapt: the
+            # simulation's sample (and the stored variant's source) is that candidate
+            chosen, source = b_base, b_motion
+            chosen_name = motion_name(lib, chosen.motion_id)
     motion_out = blended.motion if blended is not None and blended.used else result.motion
     report = blended.report if blended is not None and blended.used else dict(result.report)
     out_path = None

@@ -29,14 +29,14 @@ row says why and its ``blend_*`` are the nearest + MoM figures).
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from analysis import NotFound, QueryError, RetargetError
 
-from ._blend import DEFAULT_BLEND_K, blend_and_adapt
+from ._blend import DEFAULT_BLEND_K, blend_first_feasible
 from ._retrieval import allowed_ids, open_index, rank
 from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind
 
@@ -255,7 +255,8 @@ class Validation:
 
 def validate(lib: Any, where: str | None = None, *, effector: str | None = None, top: int | None = None,
              stature: float | None = None, mom_options: dict | None = None,
-             blend: int = DEFAULT_BLEND_K, blend_scope: str = "motion") -> dict[str, Any]:
+             blend: int = DEFAULT_BLEND_K, blend_scope: str = "motion",
+             blend_fallback: str = "posture") -> dict[str, Any]:
     """Leave-one-out validation over the motions matching ``where``.
 
     Parameters
@@ -272,6 +273,9 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         K of blend + MoM.
     blend_scope : {"motion", "channel"}
         Which samples share the structure (:func:`store.simulate._blend.blend_and_adapt`).
+    blend_fallback : {"posture", "mom"}
+        Fewer than K sharing the structure: blend the final posture of the K nearest
+        samples, or plain nearest-sample MoM.
 
     Returns
     -------
@@ -333,10 +337,12 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
             # the blended motion gets the kinematic base the sample was adapted with
             opts = {**(mom_options or {}), **({"mode": attempts[-1].requested_mode}
                                               if attempts[-1].requested_mode else {})}
-            b = blend_and_adapt(lib, index, chosen, source, result.report, target, blend,
-                                allowed=group_ids, exclude=[mid], mom_options=opts,
-                                scope=blend_scope)
-            row.update(blend_used=b.used, blend_reason=b.reason, blend=b.as_dict())
+            b, b_base, _ = blend_first_feasible(lib, index, cands, chosen, source, result.report, target, blend,
+                                                allowed=group_ids, exclude=[mid], mom_options=opts,
+                                                scope=blend_scope, fallback=blend_fallback)
+            b = replace(b, base=lib.ref(b_base.motion_id))
+            row.update(blend_used=b.used, blend_reason=b.reason, blend=b.as_dict(),
+                       blend_level=b.level if b.used else "", blend_from=b.base)
             if b.used:
                 blended = compare(b.motion, effector_path_task_m(b.motion, chosen.joint, task_frame(b.blended)),
                                   real, real_path)

@@ -254,11 +254,59 @@ def test_blend_falls_back_and_says_why(family) -> None:
         base_id = lib.resolve("lift_v0")
         target = finals[base_id] + np.array([0.02, 0.0, 0.02])
         n = len(finals)
-        sim = simulate(lib, target, where='description ~ "vary lift"', blend=n + 3, top=2, store=False)
+        sim = simulate(lib, target, where='description ~ "vary lift"', blend=n + 3, top=2, store=False,
+                       blend_fallback="mom")
         assert not sim.blend.used
         assert f"of the {n + 3} samples asked for" in sim.blend.reason and "plain nearest-sample MoM" in sim.blend.reason
         # the result is plain MoM of the chosen sample
         assert sim.report["hand_error_m"] < 1e-3 and sim.as_dict()["blend"]["mode"] is None
+
+
+def test_blend_falls_back_to_the_final_posture_of_the_nearest_samples(family) -> None:
+    from store import Library
+    from store.simulate._simulate import simulate
+
+    where = 'description ~ "vary lift"'
+    with Library.open(family, read_only=True) as lib:
+        finals = _finals(lib, where)
+        base_id = lib.resolve("lift_v0")
+        target = finals[base_id] + np.array([0.02, 0.0, 0.02])
+        n = len(finals)
+        sim = simulate(lib, target, where=where, blend=n + 3, top=2, store=False)
+        b = sim.blend
+        assert b.used and b.level == "final posture", b.reason
+        assert f"only {n} of the {n + 3} samples" in b.reason and "final posture of the" in b.reason
+        # every member is a sample (fewer than K exist), nearest first, Gaussian weights
+        ids = sorted(finals, key=lambda i: np.linalg.norm(finals[i] - target))
+        assert [s["id"] for s in b.samples] == [lib.ref(sim.chosen_motion_id)["id"]] + \
+            [i for i in ids if i != sim.chosen_motion_id]
+        d = [float(np.linalg.norm(finals[s["id"]] - target)) for s in b.samples]
+        w = naive_gaussian_weights(d)
+        assert np.allclose([s["weight"] for s in b.samples], w, atol=1e-12)
+        base = lib.load_motion(sim.chosen_motion_id)
+        motions = [lib.load_motion(s["id"]) for s in b.samples]
+        pos = {c: i for i, c in enumerate(base.channel_names)}
+        moved = 0
+        for name in b.channels:
+            c = pos[name]
+            ref = base.values[-1, c]
+            vals = [ref + ((m.values[-1, c] - ref + 180.0) % 360.0 - 180.0) for m in motions]
+            want = sum(wi * v for wi, v in zip(w, vals)) / sum(w)
+            got = b.blended.values[-1, c]
+            if name not in b.shrunk:
+                assert got == pytest.approx(want, abs=1e-9), name
+                moved += abs(want - ref) > 1e-6
+            else:
+                assert abs(got - ref) <= abs(want - ref) + 1e-9
+            # only the last segment moves (Eq. 1 with the last boundary value changed)
+            smsr_base = naive_smsr(base.values[:, c], base.times)
+            assert naive_smsr(b.blended.values[:, c], base.times)[0] == smsr_base[0], name
+            i0 = smsr_base[1][-2] if len(smsr_base[1]) > 1 else 0
+            assert np.allclose(b.blended.values[: i0 + 1, c], base.values[: i0 + 1, c], rtol=0, atol=1e-9), name
+        assert moved > 0
+        # MoM met the target from the blended motion and kept the base's strings
+        assert sim.report["hand_error_m"] < 1e-3
+        assert _naive_strings(sim.motion, list(b.channels)) == _naive_strings(base, list(b.channels))
 
 
 def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
@@ -384,7 +432,7 @@ def test_cli_simulate_blend_and_validate_table(family, tmp_path) -> None:
         src = lib.load_motion(doc["chosen"]["id"])
     assert _naive_strings(written, b["channels"]) == _naive_strings(src, b["channels"])
     text = CliRunner().invoke(main, args)
-    assert text.exit_code == 0 and "blend of 3 samples" in text.output
+    assert text.exit_code == 0 and "blend of the boundary points of 3 samples" in text.output
     val = CliRunner().invoke(main, ["validate", "--where", 'description ~ "vary lift"', "--blend", "3",
                                     "--top", "2", "--lib", str(family)])
     assert val.exit_code == 0, val.output
@@ -460,3 +508,56 @@ def test_validate_mom_and_blend_errors_recomputed(family) -> None:
             want = naive_errors(motion.values[:, cols], motion.times, path(motion, frame),
                                 real.values[:, cols], real.times, real_path)
             assert [row[k] for k in PREDICTORS[name]] == pytest.approx(want, rel=1e-6, abs=1e-6)
+
+
+@pytest.fixture(scope="module")
+def lift_cycles(data_dir, tmp_path_factory):
+    """CMU 02_06 cut at the peaks of the right hand's height into its scoop-and-lift
+    cycles (real lifts of one subject, each ending with the arm up somewhere else)."""
+    import itertools
+
+    from retarget import forward_kinematics, task_frame
+    from store import Library
+    from store.ingest import ingest
+
+    path = tmp_path_factory.mktemp("cycles") / "lib"
+    with Library.open(path, create=True) as lib:
+        assert ingest(lib, [data_dir / "cmu" / "bvh" / "02" / "02_06.bvh"],
+                      metadata=data_dir / "cmu" / "trials.csv", jobs=1).ingested == 1
+        m = lib.load_motion("02_06")
+        z = task_frame(m).to_task(forward_kinematics(m.skeleton, m.values).position("RightHand"))[:, 2]
+        w = round(m.fps)
+        peaks = [i for i in range(w, m.n_frames - 1) if z[i] == z[max(0, i - w): i + w + 1].max() and z[i] > z.mean()]
+        for k, (a, b) in enumerate(itertools.pairwise([0, *peaks])):
+            lib.add_motion(replace(m, name=f"cycle{k + 1}", source=None, values=m.values[a: b + 1],
+                                   times=m.times[a: b + 1] - m.times[a]),
+                           metadata={"description": "lift cycle", "subject": "2"})
+    return path
+
+
+def test_blend_starts_from_a_nearer_sample_plain_mom_refused(lift_cycles) -> None:
+    """Hidden cycle 4: plain MoM cannot adapt the nearest cycle to its final hand and
+    takes a farther one; blended to the final posture of the nearest samples, the
+    nearest one can be adapted, and the simulation starts from it."""
+    from store import Library
+    from store.simulate._simulate import simulate
+
+    with Library.open(lift_cycles, read_only=True) as lib:
+        finals = _finals(lib, 'description ~ "lift cycle"')
+        hidden = lib.resolve("cycle4")
+        target = finals[hidden]
+        where = 'description ~ "lift cycle" and not name = cycle4'
+        plain = simulate(lib, target, where=where, top=5, store=False)
+        nearest = min((i for i in finals if i != hidden), key=lambda i: np.linalg.norm(finals[i] - target))
+        assert plain.ranking[0]["id"] == nearest
+        # the situation the test is about (measured: the nearest cycle is 45 cm away and out of
+        # reach under its ROM and strings)
+        assert plain.chosen_motion_id != nearest and not plain.attempts[0].ok
+        sim = simulate(lib, target, where=where, top=5, blend=4, store=False)
+        assert sim.blend.used and sim.blend.level == "final posture", sim.blend.reason
+        assert sim.chosen_motion_id == nearest and sim.blend.base["id"] == nearest
+        assert "plain MoM could not adapt" in sim.blend.reason
+        assert sim.report["hand_error_m"] < 1e-3
+        src = lib.load_motion(nearest)
+        names = list(sim.blend.channels)
+        assert _naive_strings(sim.motion, names) == _naive_strings(src, names)
