@@ -341,7 +341,7 @@ def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
 def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
     from retarget import forward_kinematics, task_frame
     from store import Library
-    from store.simulate._validate import METRICS, PREDICTORS, joint_angle_columns, validate
+    from store.simulate._validate import METRICS, PREDICTORS, ik_baseline, joint_angle_columns, validate
 
     with Library.open(family, read_only=True) as lib:
         doc = validate(lib, 'description ~ "vary lift"', blend=3)
@@ -362,6 +362,30 @@ def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
                                 real.times, path(real))
             got = [r[k] for k in PREDICTORS["nearest"]]
             assert got == pytest.approx(want, rel=1e-6, abs=1e-6)
+            # the IK baseline: its target reached, its frames a straight line from the
+            # sample's start posture, only the arm chain changed, and its errors recomputed
+            sample_frame = task_frame(near)
+            target_world = sample_frame.to_world(np.asarray(r["target_task_m"])[None, :]).reshape(3)
+            ik_motion, ik = ik_baseline(near, "RightHand", target_world)
+            end = forward_kinematics(near.skeleton, ik_motion.values[-1:]).position("RightHand")[0]
+            assert np.linalg.norm(end - target_world) * near.unit_m < 1e-3
+            assert r["baseline_ik_error_m"] == pytest.approx(np.linalg.norm(end - target_world) * near.unit_m,
+                                                             abs=1e-9)
+            step = (ik_motion.values[-1] - near.values[0] + 180.0) % 360.0 - 180.0
+            rot = np.array([c.kind == "rotation" for c in near.channels])
+            step[~rot] = ik_motion.values[-1, ~rot] - near.values[0, ~rot]
+            s_ = np.linspace(0.0, 1.0, near.n_frames)[:, None]
+            assert np.allclose(ik_motion.values, near.values[0] + s_ * step, atol=1e-9)
+            sk, j, chain = near.skeleton, near.skeleton.index("RightHand"), set()
+            while sk.joints[j].parent >= 0:
+                chain.add(sk.joints[j].name)
+                j = sk.joints[j].parent
+            moved = {c.joint for c, a, b in zip(near.channels, ik_motion.values[-1], near.values[-1])
+                     if abs((a - b + 180.0) % 360.0 - 180.0) > 1e-9}
+            assert moved and moved <= chain
+            want_ik = naive_errors(ik_motion.values[:, cols], near.times, path(ik_motion), real.values[:, cols],
+                                   real.times, path(real))
+            assert [r[k] for k in PREDICTORS["ik"]] == pytest.approx(want_ik, rel=1e-6, abs=1e-6)
             # MoM and blend end on the hidden motion's final hand (its target)
             assert r["end_cm"] < 0.1 and r["blend_end_cm"] < 0.1
         s = doc["summary"]["paired"]
