@@ -444,8 +444,10 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         save(motion_out, str(output))
         from ._retarget import check_written
 
-        # the file against the nearest sample's strings (a blend is checked by its own MoM run)
-        check = None if motion_out is not result.motion else check_written(Path(output), source, report)
+        # the file against the strings MoM kept: the sample's, or the blended motion's (which
+        # has the sample's strings on every constrained channel it blended)
+        mom_input = blended.blended if blended is not None and blended.used else source
+        check = check_written(Path(output), mom_input, report)
         report["file_check"] = check
         if check is not None and check["changed"]:
             # never ship a file whose strings differ from what the report says

@@ -450,6 +450,8 @@ def test_cli_simulate_blend_and_validate_table(family, tmp_path) -> None:
     doc = json.loads(res.stdout)
     b = doc["blend"]
     assert b["used"] and len(b["samples"]) == 3 and b["samples"][0]["id"] == doc["chosen"]["id"]
+    # the written file was read back and re-analysed against the blended motion MoM adapted
+    assert doc["verification"]["file_check"]["changed"] == []
     # the file as written keeps the chosen sample's strings on the blended channels
     written = load(out)
     with Library.open(family, read_only=True) as lib:
