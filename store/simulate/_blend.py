@@ -371,19 +371,57 @@ def posture_samples(lib: Any, index: EffectorIndex, base: Candidate, base_motion
     return out
 
 
+def _mean_posture(motion: Any, cols: list[int], finals: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Weighted mean final posture: joint rotations averaged as rotations, other channels as numbers.
+
+    A joint whose three rotation channels are all in ``cols`` is averaged as a rotation
+    (the weighted chordal mean: the rotation nearest ``sum w_i R_i``) and written back in
+    its own Euler sequence, on the branch nearest the base's angles.  *Decision*: the
+    mean of Euler angles is the mean rotation only away from gimbal lock; near it (a
+    middle angle close to 90 deg, as in files with turned rest frames) equal rotations
+    have very different angles and their mean is another posture.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from retarget import matrix_from_euler
+
+    pred = (w[:, None] * finals).sum(axis=0) / w.sum()
+    by_joint: dict[str, list[int]] = {}
+    for j, c in enumerate(cols):
+        ch = motion.channels[c]
+        if ch.kind == "rotation":
+            by_joint.setdefault(ch.joint, []).append(j)
+    ref = finals[0]
+    for idx in by_joint.values():
+        idx = sorted(idx, key=lambda j: cols[j])
+        order = "".join(motion.channels[cols[j]].axis for j in idx)
+        if len(idx) != 3 or len(set(order)) != 3:
+            continue
+        r = (w[:, None, None] * matrix_from_euler(finals[:, idx], order)).sum(axis=0)
+        u, _, vt = np.linalg.svd(r)
+        if np.linalg.det(u @ vt) < 0:
+            u[:, -1] *= -1
+        a = Rotation.from_matrix(u @ vt).as_euler(order.upper(), degrees=True)
+        b = np.array([a[0] + 180.0, 180.0 - a[1], a[2] + 180.0])
+        best = min((ref[idx] + (e - ref[idx] + 180.0) % 360.0 - 180.0 for e in (a, b)),
+                   key=lambda e: float(np.abs(e - ref[idx]).sum()))
+        pred[idx] = best
+    return pred
+
+
 def posture_values(samples: list[tuple[Candidate, Any]], target: np.ndarray, channels: list[str],
                    params: SMSRParams = DEFAULT_PARAMS) -> tuple[np.ndarray, dict[str, Any]]:
     """The base's frames with each constrained channel's final value moved to the predicted posture.
 
     The fallback of the motion scope when fewer than K samples share the structure:
     only the last boundary value of each channel is predicted, as the kernel-weighted
-    mean of the samples' final values (each moved by whole turns to within 180 deg of
-    the base's), and the base's last segment is rescaled to it by Eq. 1; a channel
+    mean of the samples' final postures (:func:`_mean_posture`: joints as rotations,
+    single channels moved by whole turns to within 180 deg of the base's), and the base's last segment is rescaled to it by Eq. 1; a channel
     whose string or range of motion that would break takes a fraction of the change
     (:func:`_apply`).  *Decision (a weighted mean, not the local linear fit)*: with K = 4
     samples a linear function of the 3-D target interpolates them exactly and
     extrapolates their posture noise; leave-one-out on the 02_06 lift cycles the mean
-    of the 4 nearest final postures is 3.07 deg RMS from the hidden one, the local
+    of the 4 nearest final postures is 3.06 deg RMS from the hidden one, the local
     linear fit 6.74 deg and the nearest sample alone 3.95 deg (docs/simulate.md).
 
     Returns
@@ -404,7 +442,7 @@ def posture_values(samples: list[tuple[Candidate, Any]], target: np.ndarray, cha
     ref = base_motion.values[-1, cols0]
     finals = np.vstack([m.values[-1, _columns(m, channels)] for _, m in samples])
     finals = ref + (finals - ref + 180.0) % 360.0 - 180.0
-    pred = (w[:, None] * finals).sum(axis=0) / w.sum()
+    pred = _mean_posture(base_motion, cols0, finals, w)
     rom = rom_limits(base_motion)
     values = base_motion.values.copy()
     shrunk: dict[str, float] = {}

@@ -11,6 +11,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from analysis import AnalysisError
 from analysis._variability import (
@@ -286,18 +287,25 @@ def test_blend_falls_back_to_the_final_posture_of_the_nearest_samples(family) ->
         base = lib.load_motion(sim.chosen_motion_id)
         motions = [lib.load_motion(s["id"]) for s in b.samples]
         pos = {c: i for i, c in enumerate(base.channel_names)}
+        joints: dict[str, list[int]] = {}
+        for name in b.channels:
+            joints.setdefault(base.channels[pos[name]].joint, []).append(pos[name])
         moved = 0
+        for joint, cs in joints.items():
+            cs = sorted(cs)
+            order = "".join(base.channels[c].axis for c in cs)
+            assert len(cs) == 3 and len(set(order)) == 3, joint   # CMU: three rotations per joint
+            if any(base.channels[c].name in b.shrunk for c in cs):
+                continue
+            # the weighted chordal mean of the samples' final rotations, by scipy
+            mats = [Rotation.from_euler(order.upper(), m.values[-1, cs], degrees=True).as_matrix() for m in motions]
+            u, _, vt = np.linalg.svd(sum(wi * r for wi, r in zip(w, mats)))
+            want = Rotation.from_matrix(u @ vt)
+            got = Rotation.from_euler(order.upper(), b.blended.values[-1, cs], degrees=True)
+            assert np.degrees((want.inv() * got).magnitude()) < 1e-6, joint
+            moved += np.abs(b.blended.values[-1, cs] - base.values[-1, cs]).max() > 1e-6
         for name in b.channels:
             c = pos[name]
-            ref = base.values[-1, c]
-            vals = [ref + ((m.values[-1, c] - ref + 180.0) % 360.0 - 180.0) for m in motions]
-            want = sum(wi * v for wi, v in zip(w, vals)) / sum(w)
-            got = b.blended.values[-1, c]
-            if name not in b.shrunk:
-                assert got == pytest.approx(want, abs=1e-9), name
-                moved += abs(want - ref) > 1e-6
-            else:
-                assert abs(got - ref) <= abs(want - ref) + 1e-9
             # only the last segment moves (Eq. 1 with the last boundary value changed)
             smsr_base = naive_smsr(base.values[:, c], base.times)
             assert naive_smsr(b.blended.values[:, c], base.times)[0] == smsr_base[0], name
@@ -341,7 +349,13 @@ def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
 def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
     from retarget import forward_kinematics, task_frame
     from store import Library
-    from store.simulate._validate import METRICS, PREDICTORS, ik_baseline, joint_angle_columns, validate
+    from store.simulate._validate import (
+        METRICS,
+        PREDICTORS,
+        ik_baseline,
+        joint_angle_columns,
+        validate,
+    )
 
     with Library.open(family, read_only=True) as lib:
         doc = validate(lib, 'description ~ "vary lift"', blend=3)
@@ -366,7 +380,7 @@ def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
             # sample's start posture, only the arm chain changed, and its errors recomputed
             sample_frame = task_frame(near)
             target_world = sample_frame.to_world(np.asarray(r["target_task_m"])[None, :]).reshape(3)
-            ik_motion, ik = ik_baseline(near, "RightHand", target_world)
+            ik_motion, _ = ik_baseline(near, "RightHand", target_world)
             end = forward_kinematics(near.skeleton, ik_motion.values[-1:]).position("RightHand")[0]
             assert np.linalg.norm(end - target_world) * near.unit_m < 1e-3
             assert r["baseline_ik_error_m"] == pytest.approx(np.linalg.norm(end - target_world) * near.unit_m,
