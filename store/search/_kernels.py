@@ -72,3 +72,144 @@ def nonzero(mask, offset, out):  # pragma: no cover - compiled
         out[k] = i + offset
         k += m[i]
     return k
+
+
+@njit(cache=True, inline="always")
+def _gather(codes, g, o, acc, hits):  # pragma: no cover - compiled
+    for j in range(codes.shape[0]):
+        code = codes[j]
+        acc[j] += g[code]
+        hits[j] += o[code]
+
+
+#: positions per block of the rank pass: its matched-channel counts stay in L1 while
+#: the channels are counted into them and scanned
+_BLOCK = 16384
+
+
+@njit(cache=True, inline="always")
+def _better(s1, m1, p1, s2, m2, p2):  # pragma: no cover - compiled
+    # the ranking order: score desc, matched channels desc, position (= motion id) asc
+    return s1 > s2 or (s1 == s2 and (m1 > m2 or (m1 == m2 and p1 < p2)))
+
+
+@njit(cache=True, inline="always")
+def _count_into(codes, ok, hits):  # pragma: no cover - compiled
+    for i in range(hits.shape[0]):
+        hits[i] += ok[codes[i]]
+
+
+@njit(cache=True, inline="always")
+def _code(u8, u16, u32, w, at):  # pragma: no cover - compiled
+    if w == 1:
+        return np.int64(u8[at])
+    if w == 2:
+        return np.int64(u16[at])
+    return np.int64(u32[at])
+
+
+@njit(cache=True, nogil=True)
+def top_block(u8, u16, u32, start, width, gain, ok, bound, n, mask, hidden, offset,
+              top_s, top_m, top_p):  # pragma: no cover - compiled
+    """The best ``len(top_s)`` candidates of one partition, without listing them.
+
+    Channel ``c``'s codes are ``u8``/``u16``/``u32`` (the partition's codes file viewed at
+    width ``width[c]``) from element ``start[c]``.  A candidate's score is
+    ``0.0 + gain[c, code] + ...`` over the channels in their order (the same float sum as
+    the gathers of the other paths), its matched channels ``sum(ok[c, code])``.  The
+    candidates are the positions set in ``mask`` or, with an empty ``mask``, those where a
+    channel matched (a one-term query: this pass is then the term's evaluation too), minus
+    the sorted local positions ``hidden`` (only used without a mask).
+
+    Per block of ``_BLOCK`` positions, one counting pass per channel gives each position's
+    matched channels ``m``; ``bound[m]`` (``gmax`` added ``m`` times as a score is summed:
+    rounding is monotonic, so no score of ``m`` matched channels exceeds it) lets every
+    candidate that cannot reach the worst kept score skip its gathers, so that only a few
+    candidates are scored.  The kept form a binary heap whose root is the worst kept (the
+    order of ``_better``, a total order: the result does not depend on the scan order).
+    Returns ``(candidates, kept)``; the kept are ``top_*[:kept]``, in heap order, their
+    positions global (``+ offset``).
+    """
+    k = top_s.shape[0]
+    nc = start.shape[0]
+    use_mask = mask.shape[0] > 0
+    m8 = mask.view(np.uint8)
+    hits = np.empty(_BLOCK, dtype=np.uint8)  # at most 255 channels (checked by the caller)
+    nh = hidden.shape[0]
+    h = 0
+    h2 = 0
+    count = 0
+    kept = 0
+    thr = -np.inf
+    for lo in range(0, n, _BLOCK):
+        hi = min(lo + _BLOCK, n)
+        hb = hits[:hi - lo]
+        hb[:] = 0
+        for c in range(nc):
+            s0 = start[c]
+            if width[c] == 1:
+                _count_into(u8[s0 + lo:s0 + hi], ok[c], hb)
+            elif width[c] == 2:
+                _count_into(u16[s0 + lo:s0 + hi], ok[c], hb)
+            else:
+                _count_into(u32[s0 + lo:s0 + hi], ok[c], hb)
+        # branch-free but for the rare candidate that may enter (a mispredicted "no
+        # match" branch per position cost ~4x the scan): positions without a match are
+        # counted 0 and never pass the bound (bound[0] = -inf without a mask), and the
+        # others pass only when their bound reaches the worst kept score (-inf until k
+        # are kept)
+        for i in range(lo, hi):
+            nm = np.int64(hb[i - lo])
+            if use_mask:
+                count += m8[i]
+            else:
+                count += nm > 0
+            if bound[nm] < thr:
+                continue
+            if use_mask:
+                if m8[i] == 0:
+                    continue
+            elif nm == 0:
+                continue
+            if not use_mask and nh:
+                while h < nh and hidden[h] < i:
+                    h += 1
+                if h < nh and hidden[h] == i:
+                    continue  # (counted: taken out below)
+            sc = 0.0
+            for c in range(nc):
+                sc += gain[c, _code(u8, u16, u32, width[c], start[c] + i)]
+            p = i + offset
+            if kept < k:
+                j = kept
+                kept += 1
+                # sift up: a parent better than the newcomer moves down
+                while j > 0:
+                    q = (j - 1) >> 1
+                    if not _better(top_s[q], top_m[q], top_p[q], sc, nm, p):
+                        break
+                    top_s[j], top_m[j], top_p[j] = top_s[q], top_m[q], top_p[q]
+                    j = q
+                top_s[j], top_m[j], top_p[j] = sc, nm, p
+            elif _better(sc, nm, p, top_s[0], top_m[0], top_p[0]):
+                # replace the root (the worst kept) and sift down towards the worse child
+                j = 0
+                while True:
+                    a = 2 * j + 1
+                    if a >= k:
+                        break
+                    b = a + 1
+                    if b < k and _better(top_s[a], top_m[a], top_p[a], top_s[b], top_m[b], top_p[b]):
+                        a = b
+                    if not _better(sc, nm, p, top_s[a], top_m[a], top_p[a]):
+                        break
+                    top_s[j], top_m[j], top_p[j] = top_s[a], top_m[a], top_p[a]
+                    j = a
+                top_s[j], top_m[j], top_p[j] = sc, nm, p
+            if kept == k:
+                thr = top_s[0]
+        if not use_mask:
+            while h2 < nh and hidden[h2] < hi:  # the block's hidden candidates were counted
+                count -= hb[hidden[h2] - lo] > 0
+                h2 += 1
+    return count, kept

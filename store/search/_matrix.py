@@ -67,6 +67,9 @@ _ = (_CACHE, Column)  # re-exported: the integrity check and repair reach them t
 RESTRICT_MAX = 200_000
 #: reading one posting (a scattered write) costs about this many gathered motions
 _POSTING_COST = 8
+#: at most this many result rows (``limit``): ranked by per-partition top lists kept in
+#: the rank pass (:meth:`StringMatrix.top`) rather than by listing every candidate
+TOP_MAX = 4096
 #: ... and this many times more against the numba passes (~0.6 ms per 2^20 codes, while a
 #: posting costs its scattered write, its coverage and a share of the ranking's bincount)
 _KERNEL_FACTOR = 4
@@ -187,6 +190,40 @@ class MatrixPlan(BooleanPlan):
         self.restrict: np.ndarray | None = None  # positions
         self.ranked: list[_Ranked] = []
         self.listed: list[Selector] = []
+        #: the query is one ``any`` pattern term left to the rank pass (:meth:`evaluate`)
+        self.deferred = False
+
+    def evaluate(self, ast: Node, limit: int | None) -> np.ndarray | None:
+        """The query's mask over the positions (:meth:`node`), or None when the query is
+        a single ``any`` pattern term with a ``limit`` on the numba loops: the rank pass
+        (:meth:`top`) then evaluates it itself, so the term costs one pass over its
+        channels' codes, ranking included, rather than a pass, a list of every match
+        and gathers of their scores (``deferred`` is then set)."""
+        if (isinstance(ast, Match) and ast.quant == "any" and _ranks_top(limit)
+                and self.mat.kernels() is not None):
+            ids, cov_list = self.res.strings(ast)
+            ok, cov = self.lut(ids, cov_list)
+            r = _Ranked(self.columns(ast.selector), self.ids(ids), ok, cov, None, None)
+            if _rank_pass_fits(len(r.columns), r.gain):
+                self.ranked.append(r)
+                self.deferred = True
+                return None
+        return self.node(ast, True)
+
+    def top(self, limit: int, sel: np.ndarray | None, hidden: np.ndarray | None = None,
+            ) -> tuple[np.ndarray, np.ndarray, int] | None:
+        """``(positions, scores, total)`` of the best ``limit`` candidates (``sel``, or
+        the deferred term's matches minus the positions ``hidden``) by the rank pass, or
+        None when the ranking is not the simple one (one term per ranked channel,
+        accepting everywhere): the gathers at the listed candidates answer then."""
+        simple = self._simple()
+        if simple is None or self.mat.kernels() is None or (not simple and sel is not None):
+            return None  # (no ranked channel: the candidates are listed by id below)
+        terms = [(self.cols[nid], self.cols[nid].local(simple[nid].gain),
+                  self.cols[nid].local(simple[nid].ok)) for nid in sorted(simple)]
+        if not _rank_pass_fits(len(terms), *(g for _, g, _ in terms)):
+            return None
+        return self.mat.top(terms, int(limit), sel, hidden)
 
     # ---------------------------------------------------------------- helpers
     def columns(self, sel: Selector) -> tuple:
@@ -509,6 +546,18 @@ def _top(score: np.ndarray, nmatch: Any, k: int) -> np.ndarray:
     return np.sort(np.concatenate([above, ties]))
 
 
+def _ranks_top(limit: int | None) -> bool:
+    """Whether a ``limit`` is small enough for the per-partition top lists."""
+    return limit is not None and 0 < int(limit) <= TOP_MAX
+
+
+def _rank_pass_fits(n_channels: int, *gains: np.ndarray) -> bool:
+    """Whether the rank pass can take these channels: its matched-channel counts are
+    bytes, and its score bound needs finite gains (a NaN coverage ranks as the gathers
+    rank it)."""
+    return n_channels <= 255 and all(bool(np.isfinite(g).all()) for g in gains)
+
+
 def _first(mask: np.ndarray, k: int) -> np.ndarray:
     """The first ``k`` set positions of ``mask``, reading growing prefixes."""
     step = max(4096, 64 * k)
@@ -529,10 +578,20 @@ def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: b
                   ) -> tuple[np.ndarray, np.ndarray, list, int]:
     """Evaluate (unless ``sel``, the evaluated mask, is given), rank and list:
     ``(top motion ids, their scores, pairs, total)``."""
-    if sel is None:
-        sel = plan.node(ast, True)
-    if current_only and superseded:
-        sel[plan.mat.positions(np.asarray(superseded, dtype=np.int64))] = False
+    if sel is None and not plan.deferred:
+        sel = plan.evaluate(ast, limit)
+    hidden = (np.sort(plan.mat.positions(np.asarray(superseded, dtype=np.int64)))
+              if current_only and superseded else None)
+    if sel is None:  # the one-term query left to the rank pass
+        cand, score, total = plan.top(int(limit), None, hidden)  # type: ignore[misc,arg-type]
+        return plan.mat.motion_ids[cand], score, plan.pairs(cand), total
+    if hidden is not None:
+        sel[hidden] = False
+    if plan.ranked and _ranks_top(limit):
+        got = plan.top(int(limit), sel)  # type: ignore[arg-type]
+        if got is not None:
+            cand, score, total = got
+            return plan.mat.motion_ids[cand], score, plan.pairs(cand), total
     if not plan.ranked and limit is not None:
         # nothing to rank (count terms only): the answer is the first `limit` positions,
         # the total a count; listing every match of 10^7 would cost ~10x more

@@ -31,6 +31,7 @@ many partitions with the SQL path and the oracle.
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import shutil
@@ -69,11 +70,17 @@ class Column:
         Per partition, the code of each of its motions (memory-mapped).
     postings : tuple of (numpy.ndarray, numpy.ndarray)
         Per partition, its local positions grouped by code, and the offsets.
+    files : tuple of (tuple, int)
+        Per partition, the partition's whole codes file viewed as ``uint8``, ``uint16``
+        and ``uint32`` (shared by the file's channels) and where this channel's codes
+        start in units of its code width: what the one-pass ranking
+        (:meth:`StringMatrix.top`) reads several channels of mixed widths through.
     """
 
     strings: np.ndarray
     codes: tuple
     postings: tuple
+    files: tuple = ()
 
     @property
     def absent(self) -> int:
@@ -141,22 +148,32 @@ class StringMatrix:
         return _kernels
 
     def each_part(self, fn: Any, n: int | None = None) -> list:
-        """``[fn(k) for k in range(n)]`` (default: the partitions), half of them on a pool
-        thread and half on this one when the matrix is large enough for the numba loops
+        """``[fn(k) for k in range(n)]`` (default: the partitions), on this thread and
+        ``THREADS - 1`` pool threads when the matrix is large enough for the numba loops
         (which release the GIL): one hand-off per operation, not one per partition (each
-        costs ~0.1-1 ms under load)."""
+        costs ~0.1-1 ms under load).  The threads take the next partition from a shared
+        counter rather than a fixed half each: on a loaded machine a pool thread may get
+        its core late, and with fixed halves the caller then waited for it (measured
+        slower than one thread alone at load 3 on 2 cores); now the caller takes over the
+        partitions the late thread has not started."""
         n = self.n_parts if n is None else n
         if self.kernels() is None or n < 2:
             return [fn(k) for k in range(n)]
-        workers = min(n, THREADS)
-        chunks = [range(n)[i::workers] for i in range(workers)]
-        futs = [_pool().submit(lambda ks: [fn(k) for k in ks], c) for c in chunks[1:]]
         out: list = [None] * n
-        for k, v in zip(chunks[0], [fn(k) for k in chunks[0]]):
-            out[k] = v
-        for c, f in zip(chunks[1:], futs):
-            for k, v in zip(c, f.result()):
-                out[k] = v
+        nxt = itertools.count()  # next() on a count is atomic under the GIL
+
+        def work() -> None:
+            for k in iter(nxt.__next__, None):
+                if k >= n:
+                    return
+                out[k] = fn(k)
+
+        futs = [_pool().submit(work) for _ in range(min(n, THREADS) - 1)]
+        try:
+            work()
+        finally:
+            for f in futs:
+                f.result()
         return out
 
     def split(self, pos: np.ndarray) -> list[tuple[int, Any, np.ndarray]]:
@@ -266,6 +283,61 @@ class StringMatrix:
                                               out[start[k]:start[k + 1]]))
         return out
 
+    def top(self, terms: list[tuple[Column, np.ndarray, np.ndarray]], k: int,
+            mask: np.ndarray | None = None, hidden: np.ndarray | None = None,
+            ) -> tuple[np.ndarray, np.ndarray, int]:
+        """The ``k`` best candidates in one pass per partition (numba loops only).
+
+        ``terms``: per ranked channel, in the order its gains are summed, ``(column,
+        gain, ok)`` with ``gain`` (float64) and ``ok`` (bool) tables over the column's
+        codes.  Candidates: the positions set in ``mask`` (over every position), or
+        without one the positions where some channel's code is ``ok`` minus the sorted
+        positions ``hidden`` (a one-term query evaluated by this pass itself).  Each
+        partition keeps its best ``k`` by (score desc, matched channels desc, position
+        asc) and the partitions' lists are merged: the same rows, in the same order, as
+        ranking the whole candidate list.  Returns ``(positions, scores, candidates)``,
+        best first.
+        """
+        kern = self.kernels()
+        if not terms or not self.n_parts:
+            total = 0 if mask is None else int(np.count_nonzero(mask))
+            return np.zeros(0, dtype=np.int64), np.zeros(0), total
+        width = np.asarray([col.codes[0].dtype.itemsize for col, _, _ in terms], dtype=np.int64)
+        wide = max(len(g) for _, g, _ in terms)
+        gain = np.zeros((len(terms), wide))
+        ok = np.zeros((len(terms), wide), dtype=np.uint8)
+        for c, (_, g, o) in enumerate(terms):
+            gain[c, :len(g)] = g
+            ok[c, :len(o)] = o
+        # the most a candidate with m matched channels can score, summed as its score is
+        bound = np.zeros(len(terms) + 1)
+        gmax = float(gain.max(initial=0.0))
+        for m in range(1, len(terms) + 1):
+            bound[m] = bound[m - 1] + gmax
+        if mask is None:
+            bound[0] = -np.inf  # no channel matched: not a candidate
+        b = self.bounds
+        hid = np.zeros(0, dtype=np.int64) if hidden is None else np.asarray(hidden, np.int64)
+        cut = np.searchsorted(hid, b)
+        empty = np.zeros(0, dtype=bool)
+
+        def one(p: int) -> tuple:
+            views = terms[0][0].files[p][0]
+            start = np.asarray([col.files[p][1] for col, _, _ in terms], dtype=np.int64)
+            s, m, at = np.empty(k), np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64)
+            count, kept = kern.top_block(*views, start, width, gain, ok, bound,
+                                         int(b[p + 1] - b[p]),
+                                         empty if mask is None else mask[b[p]:b[p + 1]],
+                                         hid[cut[p]:cut[p + 1]] - b[p], int(b[p]), s, m, at)
+            return count, s[:kept], m[:kept], at[:kept]
+
+        parts = self.each_part(one)
+        s = np.concatenate([x[1] for x in parts])
+        m = np.concatenate([x[2] for x in parts])
+        at = np.concatenate([x[3] for x in parts])
+        order = np.lexsort((at, -m, -s))[:k]
+        return at[order], s[order], sum(x[0] for x in parts)
+
     def postings_count(self, col: Column, codes: np.ndarray) -> int:
         """Positions holding one of the codes ``codes``, over every partition."""
         return sum(int((offs[codes + 1] - offs[codes]).sum()) for _, offs in col.postings)
@@ -343,12 +415,13 @@ def load_matrix(lib_dir: Path | None, fingerprint: str) -> StringMatrix | None:
             strings = np.load(d / f"ps{int(ps)}_strings.npy")
             maps = [tuple(_map(d / f"part{k}" / f"ps{int(ps)}.{ext}")
                           for ext in ("codes", "post", "offs")) for k in range(len(parts))]
+            views = [_widths(m[0]) for m in maps]
             cols[int(ps)] = {}
             for j, nid in enumerate(spec["names"]):
                 n_codes = spec["n_codes"][j]
                 dt = np.dtype(spec["dtypes"][j])
                 s0 = spec["strings_at"][j]
-                codes, posts = [], []
+                codes, posts, files = [], [], []
                 for k, (lo, hi) in enumerate(parts):
                     m = hi - lo
                     c_at, p_at = spec["codes_at"][k][j], spec["post_at"][k][j]
@@ -357,13 +430,21 @@ def load_matrix(lib_dir: Path | None, fingerprint: str) -> StringMatrix | None:
                     codes.append(cbuf[c_at:c_at + m * dt.itemsize].view(dt))
                     posts.append((pbuf[p_at:p_at + m * 4].view(np.int32),
                                   obuf[o_at:o_at + (n_codes + 2) * 8].view(np.int64)))
+                    files.append((views[k], c_at // dt.itemsize))  # segments are aligned
                 cols[int(ps)][int(nid)] = Column(strings[s0:s0 + n_codes + 1], tuple(codes),
-                                                 tuple(posts))
+                                                 tuple(posts), tuple(files))
     except (OSError, ValueError, KeyError, IndexError):  # half-replaced by a concurrent rebuild
         return None
     m = StringMatrix(fingerprint, motion_ids, int(meta["sentinel"]), bounds, cols)
     _CACHE[key] = m
     return m
+
+
+def _widths(buf: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A codes file as ``uint8``, ``uint16`` and ``uint32`` arrays (one numba signature
+    for channels of any code width)."""
+    u8 = np.asarray(buf)
+    return u8, u8[: len(u8) // 2 * 2].view(np.uint16), u8[: len(u8) // 4 * 4].view(np.uint32)
 
 
 def _map(path: Path) -> np.ndarray:

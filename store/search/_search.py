@@ -772,7 +772,7 @@ def _search_speculative(lib: Any, con: Any, cache: SearchCache | None, spec: Any
         fut = _executor().submit(_state, cur)
         try:
             res.prefetch(ast)
-            sel = mplan.node(ast, True)
+            sel = mplan.evaluate(ast, limit)
         finally:
             state = fut.result()  # before an error propagates: the cursor is busy
     finally:

@@ -583,6 +583,49 @@ def test_partitioned_matrix_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch, 
             assert set(search(lib, q).column("id").to_pylist()) == want, q
 
 
+def test_rank_pass_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch):
+    """The one-pass ranking (per-partition top lists, the score bound, a one-term query
+    evaluated by the ranking pass itself) returns the SQL path's rows, order, scores and
+    totals at every limit, with superseded motions left out and scores tied (an empty
+    pattern covers nothing: every motion scores 0 and the ids decide)."""
+    import store.search._matrix as sm
+    import store.search._partitions as sp
+
+    partitioned_copy(cmu_lib_dir, tmp_path / "p", 4, monkeypatch)
+    monkeypatch.setattr(sp, "KERNEL_MIN", 0)
+    calls = []
+    real_top = sp.StringMatrix.top
+    monkeypatch.setattr(sp.StringMatrix, "top", lambda self, terms, k, mask=None, hidden=None:
+                        calls.append(mask is None) or real_top(self, terms, k, mask, hidden))
+    with Library.open(tmp_path / "p") as lib:
+        ids = [r[0] for r in lib.con.execute("SELECT id FROM motions ORDER BY id").fetchall()]
+        for old in ids[3:12:4]:  # superseded: hidden from every search
+            lib.con.execute("UPDATE motions SET superseded_by = ? WHERE id = ?", [ids[-1], old])
+        one_term = ['*.Xrotation ~ "UDU"', 'Right*.Zrotation ~ "^S"', 'Hips.Xrotation ~ ""',
+                    '*rotation ~ "D"', 'LeftArm.Zrotation = "S"', 'NoSuch* ~ "U"']
+        masked = ['Right*.Zrotation ~ "S" and category = "walk"',
+                  'RightArm.Xrotation ~ "U" or LeftArm.Xrotation ~ "D"',
+                  'not LeftLeg.Xrotation ~ "^U" or Hips.Xrotation ~ ""']
+        for limit in (1, 2, 3, 5, 8, 50):
+            calls.clear()
+            _assert_limit_equals_sql(lib, one_term + masked, limit)
+            # every one-term query by the pass alone, the others over their masks
+            assert calls.count(True) == len(one_term) and calls.count(False) == len(masked)
+        for cost in (0, 10**9):  # the masks' terms from postings / passes: same answers
+            monkeypatch.setattr(sm, "_POSTING_COST", cost)
+            _assert_limit_equals_sql(lib, masked, 3)
+
+
+def _assert_limit_equals_sql(lib, queries, limit):
+    ps = lib.current_param_set()[0]
+    for q in queries:
+        fast = search(lib, q, limit=limit)
+        slow = search(lib.con, q, limit=limit, param_set=ps)
+        assert fast.schema.metadata[b"engine"] == b"matrix", q
+        assert _comparable(fast) == _comparable(slow), (q, limit)
+        assert len(fast) == min(limit, int(fast.schema.metadata[b"total_matches"])), q
+
+
 def test_partition_codes_use_the_narrowest_dtype(cmu_lib_dir, tmp_path, monkeypatch):
     from store.search._partitions import _code_dtype
 
