@@ -22,7 +22,17 @@ from .ingest import IngestResult, add_motion, add_variant, analyze, ingest, stru
 from .library import Catalog
 from .report import Report, report
 from .search import Matches, Neighbours, search, similar
-from .simulate import Retargeted, Simulation, Validation, retarget_stored, simulate, validate
+from .simulate import (
+    Retargeted,
+    Simulation,
+    Validation,
+    Variation,
+    retarget_stored,
+    simulate,
+    source_from_library,
+    validate,
+    vary_source,
+)
 from .simulate._blend import DEFAULT_BLEND_K
 
 if TYPE_CHECKING:
@@ -387,6 +397,52 @@ class Library(Catalog):
                        blend_scope=blend_scope, blend_fallback=blend_fallback)
         return Validation(rows=doc["rows"], summary=doc["summary"])
 
+    def vary(self, ref: str | int, *, duration_scale: float = 1.0, amplitude_scale: float = 1.0,
+             jitter_time: float = 0.0, jitter_angle: float = 0.0, n: int = 1, seed: int = 0,
+             channels: Sequence[str] = (), out_dir: str | Path | None = None,
+             store: bool = False) -> Variation:
+        """GMP variants of a stored motion: same structure, new duration, magnitude or jitter.
+
+        Boundary points move (docs/analysis.md) and every variant is re-analysed by SMSR
+        under the library's current parameters; a variant whose strings differ from the
+        source's on any channel is not accepted (nor written, nor stored).
+
+        Parameters
+        ----------
+        ref : int or str
+            The motion (id, name or ``name@version``).
+        duration_scale : float
+            Overall duration factor (boundary times scale; same frame rate).
+        amplitude_scale : float
+            Overall magnitude factor of the rotation channels (about their start).
+        jitter_time, jitter_angle : float
+            Random shift of interior boundary times (s) and of boundary angles (deg), at most.
+        n, seed : int
+            Number of variants, random seed.
+        channels : sequence of str
+            Vary only these rotation channels or joints (shell globs, e.g. ``"Right*"``).
+        out_dir : path, optional
+            Write the accepted variants here (BVH; a table format for a motion without
+            skeleton); a variant whose file, as written, changes a string is removed again.
+        store : bool
+            Store the accepted variants as variants of ``ref`` (the library must be writable).
+
+        Returns
+        -------
+        Variation
+            ``.variants`` (:class:`~store.simulate.Variant`: ``.motion .ok .reason .file
+            .stored``), ``.written``; ``.as_dict()`` is the ``vary --json`` document.
+
+        Raises
+        ------
+        MotionLibError
+            ``channels`` matches no rotation channel, or the motion has fewer than 2 frames.
+        """
+        src = source_from_library(self, ref, require_skeleton=False)
+        return vary_source(src, duration_scale=duration_scale, amplitude_scale=amplitude_scale,
+                           jitter_time=jitter_time, jitter_angle=jitter_angle, n=n, seed=seed,
+                           channels=channels, out_dir=out_dir, library=self if store else None)
+
     # ---------------------------------------------------------------- showing
     def report(self, *, param_set: int | None = None) -> Report:
         """The numbers describing the library (size, strings, symbols, durations, outliers).
@@ -398,6 +454,36 @@ class Library(Catalog):
             ``.write_html(path)``.
         """
         return Report(report(self, param_set=param_set))
+
+    def retarget_figure(self, ref: str | int, output: str | Path, *, distance_m: float = 0.3,
+                        slices: int = 4, effector: str | None = None,
+                        mode: str = "support") -> dict[str, Any]:
+        """The paper's Figs. 6/7 for a stored motion: it and its six MoM variants.
+
+        Parameters
+        ----------
+        ref : int or str
+            The motion (id, name or ``name@version``).
+        output : path
+            PNG, SVG or PDF (by the extension).
+        distance_m : float
+            Distance of the six new targets (up, down, forward, backward, left, right in
+            the task frame) from the recorded final effector position, metres.
+        slices : int
+            Time slices drawn per variant.
+        effector : str, optional
+            Joint or End Site (default: the right hand).
+        mode : {"support", "fixed-root"}
+
+        Returns
+        -------
+        dict
+            ``output`` and ``variants`` (``label``, ``ok``, ``reason`` of a refusal).
+        """
+        from .report import retarget_figure
+
+        return retarget_figure(source_from_library(self, ref), output, distance_m=distance_m,
+                               slices=slices, effector=effector, mode=mode)
 
 
 def _triple(values: Iterable[float]) -> tuple[float, float, float]:

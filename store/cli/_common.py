@@ -163,6 +163,17 @@ def open_library(lib: Path, *, read_only: bool = False, write_if_possible: bool 
     return library
 
 
+def require_library(ref: str, lib: Path) -> None:
+    """Raise :class:`NotFound` when ``ref`` (not a file) has no library at ``lib`` to be looked up in."""
+    from analysis import NotFound
+
+    from ..library import CATALOG
+
+    if not (Path(lib) / CATALOG).exists():
+        raise NotFound(f"{ref}: no such file, and no library at {lib} to look it up in "
+                       "(give a motion file, or a library with that ID)")
+
+
 def emit(fmt: str, doc: Any, rows: list[dict[str, Any]]) -> bool:
     """Print ``doc`` as JSON or ``rows`` as CSV when ``fmt`` asks; False for the text table."""
     if fmt == "json":

@@ -6,7 +6,15 @@ from pathlib import Path
 
 import click
 
-from ._common import body_map_option, default_lib, echo_json, main, note, open_library
+from ._common import (
+    body_map_option,
+    default_lib,
+    echo_json,
+    main,
+    note,
+    open_library,
+    require_library,
+)
 from ._search import plot
 
 _TRIPLE = click.Tuple([float, float, float])
@@ -120,10 +128,15 @@ def plot_retarget_cmd(ref: str, distance: float, slices: int, effector: str | No
 
     Example: motionlib plot retarget 02_06.bvh -o fig6.png
     """
-    from ..report import retarget_figure
+    options = {"distance_m": distance, "slices": slices, "effector": effector, "mode": mode}
+    if Path(ref).is_file():
+        from ..report import retarget_figure
 
-    info = retarget_figure(ref, output, lib=lib, distance_m=distance, slices=slices,
-                           effector=effector, mode=mode, skip_frames=skip_frames)
+        info = retarget_figure(ref, output, skip_frames=skip_frames, **options)
+    else:
+        require_library(ref, lib)
+        with open_library(lib, read_only=True) as library:
+            info = library.retarget_figure(ref, output, **options)
     for row in info["variants"]:
         state = "ok" if row["ok"] else f"infeasible ({row['reason']})"
         note(f"  {row['label']:8s} {state}")

@@ -131,15 +131,20 @@ def draw_retarget_figure(motion: Any, frame: Any, effector: str, rows: list[dict
     return output
 
 
-def retarget_figure(ref: str, output: str | Path, *, lib: Path | None = None, distance_m: float = 0.3,
-                    slices: int = 4, effector: str | None = None, mode: str = "support",
+def retarget_figure(source: Any, output: str | Path, *, distance_m: float = 0.3, slices: int = 4,
+                    effector: str | None = None, mode: str = "support",
                     skip_frames: str | int = "auto") -> dict[str, Any]:
-    """Load ``ref``, run the six variants and draw Figs. 6/7; returns a summary."""
+    """Run the six variants of a motion and draw Figs. 6/7; returns a summary.
+
+    ``source`` is a motion file (its converter T-pose dropped by ``skip_frames``, units
+    guessed) or a loaded :class:`store.simulate.Source`; for a library motion use
+    :meth:`store.Library.retarget_figure`.
+    """
     from retarget import find_effector, task_frame
 
-    from ..simulate import load_source
+    from ..simulate import Source, source_from_file
 
-    src = load_source(ref, lib, skip_frames=skip_frames)
+    src = source if isinstance(source, Source) else source_from_file(Path(source), skip_frames=skip_frames)
     motion = src.motion
     eff = find_effector(motion.skeleton, effector or "right_hand")
     frame = task_frame(motion)

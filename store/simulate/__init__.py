@@ -7,6 +7,7 @@
 * ``_validate``: :func:`validate` (leave-one-out: predict real motions from the others).
 * ``_retarget`` / ``_source``: one motion retargeted to a target, and loading a motion
   from a file or a library.
+* ``_vary``: GMP variants of a motion (same structure, new duration, magnitude, jitter).
 
 See docs/simulate.md.
 """
@@ -25,6 +26,7 @@ from ._retrieval import (
 from ._simulate import NoFeasibleCandidate, Simulation, simulate, store_simulation
 from ._source import Source, load_source, source_from_file, source_from_library
 from ._validate import Validation, validate
+from ._vary import Variant, Variation, vary_file, vary_motion, vary_source
 
 __all__ = [
     "Candidate",
@@ -34,6 +36,8 @@ __all__ = [
     "Simulation",
     "Source",
     "Validation",
+    "Variant",
+    "Variation",
     "allowed_ids",
     "build_index",
     "library_fingerprint",
@@ -49,5 +53,8 @@ __all__ = [
     "source_from_library",
     "store_simulation",
     "validate",
+    "vary_file",
+    "vary_motion",
+    "vary_source",
     "world_target",
 ]

@@ -21,7 +21,6 @@ import numpy as np
 from analysis import MotionLibError, RetargetError
 
 from ._source import Source, source_from_file, source_from_library
-from ._source import load_source as _load_source
 
 if TYPE_CHECKING:
     from retarget import Motion
@@ -34,11 +33,6 @@ ROM_SAMPLE_MOTIONS = 200
 ROM_SAMPLE_STRIDE = 4
 
 FRAMES = ("task", "world")
-
-
-def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto") -> Source:
-    """A motion with a skeleton, from a file or a library ID (see :mod:`store.simulate._source`)."""
-    return _load_source(ref, lib, skip_frames=skip_frames, require_skeleton=True)
 
 
 @dataclass(frozen=True, eq=False)

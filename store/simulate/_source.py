@@ -1,7 +1,7 @@
 """Resolve what a user names on the command line: a motion file or a library ID.
 
 Shared by ``retarget``, ``plot retarget`` and ``vary``: a file is loaded with its
-converter T-pose dropped (``--skip-frames``) and its units guessed; an ID is looked up
+converter T-pose dropped (``skip_frames``) and its units guessed; an ID is looked up
 in the library, with the library's current SMSR parameters.
 """
 
@@ -45,7 +45,7 @@ def load_source(ref: str, lib: Path | None, *, skip_frames: str | int = "auto",
     RetargetError
         ``require_skeleton`` and the motion is a bare angle table.
 
-    ``body_map`` (``--body-map``) overrides the landmarks of the naming rules and of the
+    ``body_map`` overrides the landmarks of the naming rules and of the
     body map stored with a library motion's skeleton (docs/body.md).
     """
     path = Path(ref)

@@ -93,3 +93,17 @@ def test_cli_plot_commands(cmu_lib_dir, tmp_path):
     res = CliRunner().invoke(main, ["plot", "structure", "02_06", "--channel", "Nope",
                                     "-o", str(out), "--lib", str(cmu_lib_dir)])
     assert res.exit_code == 1 and "no channel 'Nope'" in res.output
+
+
+def test_cli_plot_retarget_looks_ids_up_in_the_open_library(cmu_lib_dir, tmp_path):
+    """An ID goes to Library.retarget_figure on the library given; no library, no lookup.
+
+    (The figure itself, six MoM runs, is drawn by the demo test from a file.)"""
+    out = tmp_path / "fig6.png"
+    res = CliRunner().invoke(main, ["plot", "retarget", "no_such_motion", "-o", str(out),
+                                    "--lib", str(cmu_lib_dir)])
+    assert res.exit_code == 1 and "no_such_motion" in res.output and "no such file" not in res.output
+    res = CliRunner().invoke(main, ["plot", "retarget", "02_06", "-o", str(out),
+                                    "--lib", str(tmp_path / "none")])
+    assert res.exit_code == 1 and "no such file, and no library at" in res.output
+    assert not out.exists()

@@ -126,8 +126,8 @@ def family(data_dir, tmp_path_factory):
     by 0.5 deg and interior boundary times by 0.05 s), all of one structure with the
     final hand in different places."""
     from store import Library
-    from store.cli._vary import vary_motion
     from store.ingest import ingest
+    from store.simulate import vary_motion
 
     path = tmp_path_factory.mktemp("blendlib") / "lib"
     with Library.open(path, create=True) as lib:
@@ -144,7 +144,7 @@ def family(data_dir, tmp_path_factory):
         for j, amp in enumerate((0.85, 0.9, 0.95, 1.05, 1.1, 1.15)):
             out, _ = vary_motion(cycle, params, pos_m, duration_scale=1.0, amplitude_scale=amp,
                                  jitter_time=0.05, jitter_angle=0.5, n=1, seed=j,
-                                 patterns=("Right*", "Spine*", "LowerBack"))
+                                 channels=("Right*", "Spine*", "LowerBack"))
             for v, ok, _ in out:
                 if ok:
                     n += 1
