@@ -1,7 +1,9 @@
 """Finding motions by structure: the query language, the search engine and its index.
 
 * ``_query``: the language (``all *UpLeg.Xrotation ~ "UDU" and category = "walk"``):
-  tokenizer, parser to an AST, compilation of metadata filters to SQL.
+  tokenizer, parser to an AST (:class:`ChannelMatch`, :class:`Count`, :class:`Meta`,
+  :class:`And`, :class:`Or`, :class:`Not` over :class:`Selector`), compilation of
+  metadata filters to SQL.
 * ``_search``: :func:`search` over the ``motion_strings`` view and the sorted search
   index, :func:`similar` (edit distance between structure strings) and
   :func:`structure_groups`.
@@ -12,7 +14,20 @@
 See docs/search.md.
 """
 
-from ._query import compile_filter, compile_query, matched_spans, parse
+from ._query import (
+    And,
+    ChannelMatch,
+    Count,
+    Meta,
+    Not,
+    Or,
+    Selector,
+    compile_filter,
+    compile_query,
+    matched_spans,
+    parse,
+    tokenize,
+)
 from ._results import Match, Matches, Neighbour, Neighbours
 from ._search import (
     ensure_search_index,
@@ -25,10 +40,17 @@ from ._search import (
 )
 
 __all__ = [
+    "And",
+    "ChannelMatch",
+    "Count",
     "Match",
     "Matches",
+    "Meta",
     "Neighbour",
     "Neighbours",
+    "Not",
+    "Or",
+    "Selector",
     "compile_filter",
     "compile_query",
     "ensure_search_index",
@@ -40,4 +62,5 @@ __all__ = [
     "search_rows",
     "similar",
     "structure_groups",
+    "tokenize",
 ]

@@ -38,7 +38,7 @@ import pyarrow as pa
 
 from analysis import QueryError
 
-from ._query import Count, Match, Node, Selector, _Compiler
+from ._query import ChannelMatch, Count, Node, Selector, _Compiler
 
 __all__ = [
     "MATRIX_FORMAT",
@@ -453,7 +453,7 @@ class MatrixPlan(BooleanPlan):
 
     def _term(self, n: Node, positive: bool) -> np.ndarray:
         ids, cov_list = self.res.strings(n)
-        pattern = isinstance(n, Match)
+        pattern = isinstance(n, ChannelMatch)
         ok, cov = self.lut(ids, cov_list if pattern else None)
         cols = self.columns(n.selector)  # type: ignore[union-attr]
         k = self.n_here()

@@ -34,9 +34,9 @@ from analysis import QueryError
 __all__ = [
     "METADATA_FIELDS",
     "And",
+    "ChannelMatch",
     "Compiled",
     "Count",
-    "Match",
     "Meta",
     "Not",
     "Or",
@@ -155,7 +155,7 @@ class Selector:
 
 
 @dataclass(frozen=True)
-class Match:
+class ChannelMatch:
     """``[any|all] CHANNELS ~ REGEX`` or ``CHANNELS = STRING``."""
 
     quant: str  # "any" | "all"
@@ -205,7 +205,7 @@ class Not:
     item: Node
 
 
-Node = Match | Count | Meta | And | Or | Not
+Node = ChannelMatch | Count | Meta | And | Or | Not
 
 _CMP = ("=", "!=", "<", "<=", ">", ">=")
 _STRING_RE = re.compile(r"[UDS]+")
@@ -335,7 +335,7 @@ class _Parser:
             except re.error as e:
                 raise _error(self.text, val.col + 1 + (e.pos or 0), f"bad regex: {e.msg}") from e
             self.advance()
-            return Match(quant or "any", sel, "~", pattern, start.col)
+            return ChannelMatch(quant or "any", sel, "~", pattern, start.col)
         if val.kind == "string":
             string = str(val.value)
         elif val.kind == "word":
@@ -346,7 +346,7 @@ class _Parser:
             raise _error(self.text, val.col,
                          f"a structure string has only the symbols U, D, S, got {string!r}")
         self.advance()
-        return Match(quant or "any", sel, "=", string, start.col)
+        return ChannelMatch(quant or "any", sel, "=", string, start.col)
 
     def count_term(self, quant: str | None, start: Token) -> Node:
         fn = self.advance().text.lower()
@@ -442,7 +442,7 @@ class Compiled:
         SQL boolean expression over the motions alias.
     params : list
         Values for its ``?`` placeholders, in order.
-    terms : list of (Match | Count, bool)
+    terms : list of (ChannelMatch | Count, bool)
         Structure terms with their polarity (True = not under an odd number of ``not``);
         the positive ones are the terms whose channels a result lists as ``matches``.
     """
@@ -484,7 +484,7 @@ class _Compiler:
         return f"SELECT id FROM channel_names WHERE name {op} ?", [sel.pattern]
 
     def strings(self, term: Node) -> tuple[str, list]:
-        """Ids of the dictionary strings a Match (or per-channel Count) accepts."""
+        """Ids of the dictionary strings a ChannelMatch (or per-channel Count) accepts."""
         if self.resolve is not None:
             return self.id_list(self.resolve("strings", term))
         sql, params = string_predicate(term)
@@ -544,10 +544,10 @@ class _Compiler:
 def string_predicate(term: Node) -> tuple[str, list]:
     """SQL predicate over the ``strings`` dictionary (columns unqualified) for a term.
 
-    For a :class:`Match` it is the regex / equality; for a per-channel :class:`Count`
+    For a :class:`ChannelMatch` it is the regex / equality; for a per-channel :class:`Count`
     (``any``/``all``) the symbol-count comparison.
     """
-    if isinstance(term, Match):
+    if isinstance(term, ChannelMatch):
         if term.op == "~":
             return "regexp_matches(string, ?)", [term.value]
         return "string = ?", [term.value]
@@ -603,8 +603,8 @@ def compile_filter(query_text: str, param_set_id: int, *, alias: str = "m",
 
 # --------------------------------------------------------------------------- highlighting
 
-def _positive_matches(n: Node, positive: bool = True) -> list[Match]:
-    if isinstance(n, Match):
+def _positive_matches(n: Node, positive: bool = True) -> list[ChannelMatch]:
+    if isinstance(n, ChannelMatch):
         return [n] if positive else []
     if isinstance(n, (And, Or)):
         return [m for item in n.items for m in _positive_matches(item, positive)]

@@ -44,7 +44,7 @@ import pyarrow as pa
 from analysis import NotFound, QueryError
 
 from . import _matrix as _sm
-from ._query import Count, Match, Node, Selector, parse
+from ._query import ChannelMatch, Count, Node, Selector, parse
 
 __all__ = ["MOTION_STRINGS_SQL", "ensure_search_index", "ensure_views", "forget_patterns",
            "rebuild_search_index",
@@ -389,18 +389,18 @@ class _Resolver:
 
     @staticmethod
     def _key(term: Node) -> tuple:
-        if isinstance(term, Match):
+        if isinstance(term, ChannelMatch):
             return ("m", term.op, term.value)
         return ("c", term.symbol, term.op, term.value)  # type: ignore[union-attr]
 
     @staticmethod
     def _strings_sql(term: Node) -> tuple[str, list]:
         """``SELECT id, coverage FROM strings WHERE ...`` for a term, and its parameters."""
-        if isinstance(term, Match) and term.op == "~":
+        if isinstance(term, ChannelMatch) and term.op == "~":
             sql = ("SELECT id, length(regexp_extract(string, ?)) / length(string) FROM strings "
                    "WHERE regexp_matches(string, ?) ORDER BY id")
             return sql, [term.value, term.value]
-        if isinstance(term, Match):
+        if isinstance(term, ChannelMatch):
             return "SELECT id, 1.0 FROM strings WHERE string = ?", [term.value]
         from ._query import string_predicate
 
@@ -427,10 +427,10 @@ class _Resolver:
                     walk(x)
             elif isinstance(n, Not):
                 walk(n.item)
-            elif isinstance(n, (Match, Count)):
+            elif isinstance(n, (ChannelMatch, Count)):
                 if n.selector.pattern not in self.names_cache:
                     sels.setdefault(n.selector.pattern, n.selector)
-                if isinstance(n, Match) or n.quant is not None:
+                if isinstance(n, ChannelMatch) or n.quant is not None:
                     key = self._key(n)
                     if key not in self.strings_cache:
                         terms.setdefault(key, n)
@@ -601,7 +601,7 @@ class _MaskPlan(_sm.BooleanPlan):
 
     def term(self, n: Node, positive: bool) -> np.ndarray:
         ids, cov = self.res.strings(n)
-        pattern = isinstance(n, Match)
+        pattern = isinstance(n, ChannelMatch)
         if n.quant == "all":  # type: ignore[union-attr]
             rows = self.fetch(n.selector, None)
             _, ok = self.lookup(ids, cov)

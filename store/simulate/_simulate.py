@@ -203,12 +203,12 @@ def pattern_terms(where: str | None) -> list[Any]:
     """The query's structure-pattern terms (``CHANNELS ~ REGEX`` / ``= STRING``) not under ``not``."""
     if not where:
         return []
-    from ..search._query import And, Match, Not, Or, parse
+    from ..search._query import And, ChannelMatch, Not, Or, parse
 
     out: list[Any] = []
 
     def walk(node: Any) -> None:
-        if isinstance(node, Match):
+        if isinstance(node, ChannelMatch):
             out.append(node)
         elif isinstance(node, (And, Or)):
             for item in node.items:

@@ -6,10 +6,10 @@ import pytest
 from test_search import QUERIES, library_rows, reference_eval
 
 from analysis import QueryError
-from store.search._query import (
+from store.search import (
     And,
+    ChannelMatch,
     Count,
-    Match,
     Meta,
     Not,
     Or,
@@ -17,16 +17,16 @@ from store.search._query import (
     compile_filter,
     compile_query,
     parse,
+    search,
     tokenize,
 )
-from store.search._search import search
 
 
 def test_terms_parse_to_their_nodes():
     assert parse('RightForeArm.Xrotation ~ "^S?U"') == \
-        Match("any", Selector("RightForeArm.Xrotation", 1), "~", "^S?U", 1)
+        ChannelMatch("any", Selector("RightForeArm.Xrotation", 1), "~", "^S?U", 1)
     m = parse('all Right*.Xrotation ~ "^S?U"')
-    assert isinstance(m, Match) and m.quant == "all" and m.selector.is_glob
+    assert isinstance(m, ChannelMatch) and m.quant == "all" and m.selector.is_glob
     assert parse("LeftArm.Zrotation = SDU").value == "SDU"
     assert parse('LeftArm.Zrotation = "SDU"').value == "SDU"
     c = parse("segments(RightArm.Xrotation) >= 3")

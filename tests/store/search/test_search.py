@@ -24,15 +24,20 @@ from naive import catalog_strings
 from analysis import NotFound, QueryError
 from store import Library
 from store.cli import main
-from store.search._query import And, Count, Meta, Not, Or, parse
-from store.search._search import (
-    MOTION_STRINGS_SQL,
+from store.search import (
+    And,
+    Count,
+    Meta,
+    Not,
+    Or,
     ensure_search_index,
+    parse,
     search,
     search_rows,
     similar,
     structure_groups,
 )
+from store.search._search import MOTION_STRINGS_SQL
 
 # --------------------------------------------------------------------------- reference
 
