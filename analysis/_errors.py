@@ -67,8 +67,8 @@ class RetargetError(MotionLibError):
 class DamagedLibrary(MotionLibError):
     """Stored data failed its checks: the catalog file or a frames file is damaged.
 
-    The message names the library and says what to do (``motionlib check``, ``motionlib
-    repair``); the rest of the library keeps working.
+    The message names the library and says what to do (``Library.check()``,
+    ``Library.repair()``; the CLI names its commands); the rest of the library keeps working.
     """
 
 
@@ -95,9 +95,8 @@ class DamagedMotion(DamagedLibrary):
         self.problem = str(problem)
         super().__init__(
             f"library {self.library}: motion {self.motion_id} ({self.name}) is damaged: "
-            f"{self.problem} in frames file {self.file}; run `motionlib check --lib "
-            f"{self.library}` to list the damage and `motionlib repair --lib {self.library}` "
-            "to restore it from its source file")
+            f"{self.problem} in frames file {self.file}; `Library.check()` lists the damage "
+            "and `Library.repair()` restores it from its source file")
 
     def __reduce__(self) -> tuple:  # picklable across worker processes
         return type(self), (self.library, self.motion_id, self.name, self.file, self.problem)

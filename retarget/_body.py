@@ -325,7 +325,7 @@ def missing_message(body: BodyMap, missing: list[str], purpose: str) -> str:
         cands = body.candidates.get(k, ())
         parts.append(f"{k} ({NEEDED_BY.get(k, k)}; candidates: {', '.join(cands) if cands else 'none'})")
     return (f"no joint found for landmark {'; '.join(parts)}, needed by {purpose}; "
-            f"give a body map JSON {{landmark: joint}} (--body-map)")
+            f"give a body map JSON {{landmark: joint}} (body_map)")
 
 
 def landmarks(skeleton: Skeleton, *, scheme: str = "auto", mapping: dict | str | Path | None = None,
@@ -349,7 +349,7 @@ def landmarks(skeleton: Skeleton, *, scheme: str = "auto", mapping: dict | str |
     missing = [k for k in required if k not in body.nodes]
     if missing:
         raise MotionLibError(f"{skeleton.root.name}-rooted skeleton: "
-                             + missing_message(body, missing, purpose))
+                             + missing_message(body, missing, purpose), params=("body_map",))
     used = "mapping" if "body map" in body.how.values() else "rules"
     return used, dict(body.nodes)
 

@@ -49,8 +49,8 @@ def _fresh_dir(out: Path) -> Path:
     """Make ``out`` empty; refuse to wipe a folder the demo did not create."""
     if out.exists():
         if any(out.iterdir()) and not (out / MARKER).exists():
-            raise MotionLibError(f"{out} exists and was not made by `motionlib demo`; "
-                                 "choose another --out")
+            raise MotionLibError(f"{out} exists and was not made by `run_demo()`; "
+                                 "choose another out", params=("out",))
         shutil.rmtree(out)
     out.mkdir(parents=True)
     (out / MARKER).write_text("made by motionlib demo; safe to delete\n")

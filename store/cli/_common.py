@@ -15,17 +15,34 @@ import click
 
 from analysis import MotionLibError
 
+#: Library operations a message may point the user to, and the command that does the same.
+_COMMANDS = {
+    "`Library.check()`": "check",
+    "`store.integrity.check()`": "check",
+    "`Library.repair()`": "repair",
+    "`Library.open(path, migrate=True)`": "db upgrade",
+    "`Library.list_motions()`": "ls",
+}
 
-def cli_message(error: MotionLibError, command: click.Command) -> str:
-    """The error's message with each parameter it names (``error.params``) written as the
-    command's option (``stature`` -> ``--stature``, ``skip_frames`` -> ``--skip-frames``)."""
+
+def cli_message(error: MotionLibError, command: click.Command, lib: Any = None) -> str:
+    """The error's message in the CLI's words.
+
+    Each parameter it names (``error.params``) is written as the command's option
+    (``stature`` -> ``--stature``, ``skip_frames`` -> ``--skip-frames``), and each library
+    operation it points to as the command (``Library.check()`` -> ``motionlib check --lib
+    DIR``, with the error's library, else the command's ``--lib``)."""
     text = str(error)
     for name in getattr(error, "params", ()):
         opts = [o for p in command.params if p.name == name and isinstance(p, click.Option)
                 for o in p.opts if o.startswith("--")]
         if opts:
-            text = re.sub(rf"(?<![\w-]){re.escape(name)}(?![\w-])", max(opts, key=len), text)
-    return text
+            # not inside a word, a flag or brackets (the ``motionlib[cluster]`` extra)
+            text = re.sub(rf"(?<![\w\[-]){re.escape(name)}(?![\w\]-])", max(opts, key=len), text)
+    where = getattr(error, "library", None) or lib
+    for said, cmd in _COMMANDS.items():
+        text = text.replace(said, f"`motionlib {cmd}{f' --lib {where}' if where else ''}`")
+    return text.replace("`run_demo()`", "`motionlib demo`")
 
 
 class _Command(click.Command):
@@ -37,7 +54,7 @@ class _Command(click.Command):
         try:
             return super().invoke(ctx)
         except MotionLibError as e:
-            raise click.ClickException(cli_message(e, self)) from e
+            raise click.ClickException(cli_message(e, self, ctx.params.get("lib"))) from e
         except duckdb.Error as e:
             # DuckDB verifies a checksum per storage block when it reads it: a damaged
             # catalog file can surface in any query, long after the library opened

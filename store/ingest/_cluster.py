@@ -40,8 +40,8 @@ def _distributed() -> Any:
     try:
         import distributed
     except ModuleNotFoundError:
-        raise ClusterError("--cluster needs Dask distributed: pip install 'motionlib[cluster]'"
-                           ) from None
+        raise ClusterError("cluster needs Dask distributed: pip install 'motionlib[cluster]'",
+                           params=("cluster",)) from None
     return distributed
 
 
@@ -67,7 +67,7 @@ def connect(cluster: Any) -> Iterator[Any]:
         except ValueError:
             n = 0
         if n < 1:
-            raise ClusterError(f"--cluster {text}: local:N needs a worker count N >= 1")
+            raise ClusterError(f"cluster {text}: local:N needs a worker count N >= 1", params=("cluster",))
         local = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                          dashboard_address=":0")
         try:

@@ -93,7 +93,7 @@ def catalog_damaged(catalog: Path, error: BaseException) -> DamagedLibrary:
     text = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
     return DamagedLibrary(
         f"library {catalog.parent}: the catalog {catalog} is damaged or not a DuckDB file "
-        f"({text}); `motionlib check --lib {catalog.parent}` reports what it can read; the "
+        f"({text}); `store.integrity.check()` reports what it can read; the "
         "frames files are intact, but the catalog must be restored from a backup")
 
 
@@ -199,8 +199,8 @@ class Catalog:
             todo = [] if at_head else _migrate.pending(lib.engine)
             if todo:
                 if not migrate:
-                    raise SchemaError(f"library {path} needs migrations {', '.join(todo)}; run "
-                                      f"`motionlib db upgrade --lib {path}`")
+                    raise SchemaError(f"library {path} needs migrations {', '.join(todo)}; "
+                                      "`Library.open(path, migrate=True)` applies them")
                 if read_only:
                     # Migrating needs the write lock: do it, then reopen read-only.
                     lib.close()
@@ -416,7 +416,7 @@ class Catalog:
             "SELECT id, version, superseded_by IS NULL AS current, source_path FROM motions "
             "WHERE name = ? ORDER BY version", [name]).fetchall()
         if not rows:
-            raise NotFound(f"no motion named {name!r} (see `motionlib ls`)")
+            raise NotFound(f"no motion named {name!r} (see `Library.list_motions()`)")
         current = [r for r in rows if r[2]]
         if len(current) == 1:
             return int(current[0][0])

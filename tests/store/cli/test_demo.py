@@ -52,8 +52,14 @@ def test_demo_output_bvh_reaches_the_target(demo):
 
 def test_demo_refuses_to_wipe_a_foreign_folder(tmp_path):
     (tmp_path / "precious.txt").write_text("keep me")
-    from store._demo import run_demo
+    from click.testing import CliRunner
 
-    with pytest.raises(MotionLibError, match="not made by `motionlib demo`"):
+    from store import run_demo
+    from store.cli import main
+
+    with pytest.raises(MotionLibError, match=r"not made by `run_demo\(\)`; choose another out$"):
         run_demo(tmp_path)
+    res = CliRunner().invoke(main, ["demo", "--out", str(tmp_path)])
+    assert res.exit_code == 1
+    assert "not made by `motionlib demo`; choose another --out" in res.output
     assert (tmp_path / "precious.txt").read_text() == "keep me"

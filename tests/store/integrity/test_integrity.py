@@ -156,7 +156,10 @@ def test_random_frames_damage_is_detected_by_every_read_and_by_check_and_repaire
                     raised.add(mid)
                     assert e.motion_id == mid and e.name == refs[mid].name
                     assert victim in str(e) and str(lib_dir) in str(e) and "\n" not in str(e)
-                    assert "motionlib check" in str(e) and "motionlib repair" in str(e)
+                    # the library's words (the CLI writes its commands:
+                    # test_unrestorable_motion_is_kept_out_of_query_results_and_noted)
+                    assert "Library.check()" in str(e) and "Library.repair()" in str(e)
+                    assert "motionlib" not in str(e) and "--" not in str(e)
                     continue
                 assert (motion.times.tobytes(), motion.values.tobytes()) == want[mid], (seed, mid)
         assert must_detect <= raised, (seed, kind, must_detect - raised)
@@ -200,6 +203,9 @@ def test_unrestorable_motion_is_kept_out_of_query_results_and_noted(pristine, tm
     run = CliRunner().invoke
     res = run(main, ["export", "02_03", "-o", str(tmp_path / "x.csv"), "--lib", str(lib_dir)])
     assert res.exit_code == 1 and "is damaged" in res.output and "Traceback" not in res.output
+    # the CLI names its commands where the library names its methods
+    assert f"`motionlib check --lib {lib_dir}` lists the damage" in res.output
+    assert f"`motionlib repair --lib {lib_dir}` restores it" in res.output
     assert not (tmp_path / "x.csv").exists()
     for other in neighbours:  # the motions sharing its frames file keep working
         res = run(main, ["export", str(other), "-o", str(tmp_path / f"{other}.csv"),

@@ -11,6 +11,7 @@ import sqlalchemy as sa
 from duckdb_engine import ConnectionWrapper
 from sqlalchemy.pool import StaticPool
 
+from analysis import SchemaError
 from store import Library
 from store.ingest import ingest
 from store.library import _migrate
@@ -138,7 +139,7 @@ def test_open_applies_pending_migrations(tmp_path):
     con = duckdb.connect(str(lib_dir / "catalog.duckdb"))
     _migrate.upgrade(_engine(con), "0001")
     con.close()
-    with pytest.raises(Exception, match="db upgrade"):
+    with pytest.raises(SchemaError, match=r"needs migrations 0002, 0003, 0004, 0005; `Library.open\(path, migrate=True\)`"):
         Library.open(lib_dir, migrate=False)
     with Library.open(lib_dir, read_only=True) as lib:
         assert lib.migrated == ["0002", "0003", "0004", "0005"]
