@@ -1,5 +1,6 @@
 """Skeleton kinematics, body model and the motion modification (MoM) algorithm."""
 
+from ._balance import out_of_balance
 from ._body import (
     LANDMARKS,
     BodyMap,
@@ -62,6 +63,7 @@ __all__ = [
     "interpolate_postures",
     "matrix_from_euler",
     "mom",
+    "out_of_balance",
     "read_rom_file",
     "resolve_body",
     "rom_limits",

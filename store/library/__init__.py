@@ -14,7 +14,7 @@ Nothing here imports the packages above it (ingest, search, simulate, report, cl
 
 from ._catalog import CATALOG, Catalog
 from ._encode import json_from_skeleton, skeleton_from_json, to_json
-from ._frames import FrameReader, frames_dir, motion_table, write_batch
+from ._frames import FrameReader, FrameRef, frames_dir, motion_table, write_batch
 from ._writer import CatalogRows, catalog_rows, commit_batch
 
 __all__ = [
@@ -22,6 +22,7 @@ __all__ = [
     "Catalog",
     "CatalogRows",
     "FrameReader",
+    "FrameRef",
     "catalog_rows",
     "commit_batch",
     "frames_dir",

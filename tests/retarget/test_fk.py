@@ -16,8 +16,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from analysis import MotionLibError
-from retarget import Skeleton, effector_jacobian, forward_kinematics, matrix_from_euler
-from retarget._model import BVH_CHANNELS, POSITION
+from retarget import (
+    BVH_CHANNELS,
+    POSITION,
+    Skeleton,
+    effector_jacobian,
+    forward_kinematics,
+    matrix_from_euler,
+)
 from store.formats import asfamc, bvh
 
 ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX", "ZXZ", "YXY", "ZY", "X"]

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from analysis import MotionLibError, RetargetError
-from retarget import forward_kinematics
-from retarget._ik import chain_channels, interpolate_postures, solve_ik
+from retarget import chain_channels, forward_kinematics, interpolate_postures, solve_ik
 from store.formats import leading_tpose_frames, load
 
 #: CMU BVH (Hahne conversion): ASF units scaled by 0.45, inches -> metres (SOURCES.md)

@@ -24,11 +24,11 @@ from retarget import (
     center_of_mass,
     forward_kinematics,
     mom,
+    out_of_balance,
     rom_limits,
     task_frame,
     with_units,
 )
-from retarget._balance import out_of_balance
 from store.formats import bvh, load
 
 DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (-1, 0, 0),
@@ -357,7 +357,7 @@ def test_cli_stores_a_variant_with_lib(samples_dir, tmp_path):
 
 
 def test_world_target_frames_and_offsets(m0206, frame, final_task):
-    from store.simulate._retarget import world_target
+    from store.simulate import world_target
 
     hand = forward_kinematics(m0206.skeleton, m0206.values[-1:]).position("RightHand")[0]
     unit = m0206.unit_m

@@ -7,8 +7,8 @@ import pytest
 from scipy.optimize import minimize
 
 from analysis import DEFAULT_PARAMS, generalize_trajectory, structure_from_trajectory
-from retarget import forward_kinematics, with_units
-from retarget._balance import out_of_balance, polygon_half_planes
+from retarget import forward_kinematics, out_of_balance, with_units
+from retarget._balance import polygon_half_planes
 from retarget._eq7 import (
     landmark_safe_bounds,
     plan_boundary_values,

@@ -19,8 +19,7 @@ import pytest
 from naive import naive_margins, naive_smsr, read_bvh_motion
 
 from analysis import RetargetError
-from retarget import forward_kinematics, mom, rom_limits, task_frame, with_units
-from retarget._balance import out_of_balance
+from retarget import forward_kinematics, mom, out_of_balance, rom_limits, task_frame, with_units
 from retarget._stance import final_contact_start, longest_final_still
 from store.formats import bvh, load
 
@@ -169,7 +168,7 @@ def test_a_window_too_short_falls_back_to_fixed_root(data_dir):
 
 
 def test_window_settings_off_is_fixed_root(m0108):
-    from retarget._mom import MoMSettings
+    from retarget import MoMSettings
 
     sub = replace(m0108, values=m0108.values[-300:].copy(), times=m0108.times[:300].copy())
     tf = task_frame(sub)

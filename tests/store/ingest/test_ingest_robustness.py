@@ -21,8 +21,8 @@ from analysis import LibraryLocked, NotFound
 from store import Library
 from store.cli import main
 from store.ingest import ingest, read_metadata
+from store.library import FrameReader, FrameRef, frames_dir
 from store.library._checkpoint import MARKER_ENV, PAUSE_ENV
-from store.library._frames import FrameReader, FrameRef, frames_dir
 
 
 def _check_consistent(lib: Library) -> int:

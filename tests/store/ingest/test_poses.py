@@ -23,7 +23,7 @@ from store import Library
 from store.cli import main
 from store.formats import bvh
 from store.search import search, search_rows, similar
-from store.simulate._retrieval import open_index
+from store.simulate import open_index
 
 POSE = DATA_DIR / "derived" / "02_06_tpose.bvh"
 SOURCE = DATA_DIR / "cmu" / "bvh" / "02" / "02_06.bvh"

@@ -29,7 +29,7 @@ from store import Library
 from store.cli import main
 from store.ingest import analyze, ingest
 from store.integrity import check
-from store.library._frames import FrameReader, FrameRef, frames_dir
+from store.library import FrameReader, FrameRef, frames_dir
 
 
 @pytest.fixture(scope="module")
@@ -239,7 +239,7 @@ def test_unrestorable_motion_is_kept_out_of_query_results_and_noted(pristine, tm
         assert mid not in hits and len(hits) == 23  # 22 files + the variant
         near = similar(lib, neighbours[0] if neighbours else variant, limit=None)
         assert mid not in near.column("id").to_pylist()
-        from store.simulate._retrieval import open_index
+        from store.simulate import open_index
 
         assert mid not in open_index(lib, persist=False)[0].motion_ids.tolist()
         with pytest.raises(DamagedMotion):
@@ -326,7 +326,7 @@ def test_damaged_catalog_is_one_clear_line_and_check_reports_it(pristine, tmp_pa
 def test_damaged_index_is_reported_and_rebuilt(pristine, tmp_path):
     lib_dir = _copy(pristine, tmp_path / "i")
     from store.search import search
-    from store.simulate._retrieval import open_index
+    from store.simulate import open_index
 
     with Library.open(lib_dir) as lib:
         before = search(lib, 'Hips.Xrotation ~ "U"').column("id").to_pylist()

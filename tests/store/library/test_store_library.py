@@ -240,7 +240,8 @@ def test_decimal_encoding_kernel_matches_the_plain_numpy_search(data_dir):
 def test_frames_encoding_is_lossless_for_decimal_and_computed_motions(tmp_path, data_dir):
     """Integer rows for printed decimals (with -0.0 kept), float rows otherwise; bit for bit."""
     from store.formats import bvh
-    from store.library._frames import FrameReader, FrameRef, frames_digest, motion_table, write_batch
+    from store.library import FrameReader, FrameRef, motion_table, write_batch
+    from store.library._frames import frames_digest
 
     cmu = bvh.load(data_dir / "cmu" / "bvh" / "02" / "02_01.bvh")
     assert np.any((cmu.values == 0) & np.signbit(cmu.values))  # and "-0.0000" in places

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from analysis import MotionLibError, NotFound
-from analysis._smsr import smsr_steps, structure_from_trajectory
+from analysis import MotionLibError, NotFound, smsr_steps, structure_from_trajectory
 from store.cli import main
 from store.formats import bvh
 from store.report import plot_structure, plot_variant, structure_figure, variant_figure
@@ -50,7 +49,7 @@ def test_svg_and_bad_extension(elbow, tmp_path):
 
 
 def test_fig2_variant_keeps_the_string(elbow, tmp_path):
-    from analysis._generalize import generalize_trajectory
+    from analysis import generalize_trajectory
 
     x, t = elbow
     st = structure_from_trajectory(x, t)

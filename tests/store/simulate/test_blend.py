@@ -12,13 +12,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from analysis import AnalysisError
-from analysis._variability import (
-    boundary_vector,
-    kernel_weights,
-    local_linear_fit,
-    split_boundary_vector,
-)
+from analysis import AnalysisError, kernel_weights, local_linear_fit
+from analysis._variability import boundary_vector, split_boundary_vector
 from tests.naive import (
     naive_errors,
     naive_gaussian_weights,
@@ -154,7 +149,7 @@ def family(data_dir, tmp_path_factory):
 
 
 def _finals(lib, where=None):
-    from store.simulate._retrieval import allowed_ids, open_index
+    from store.simulate import allowed_ids, open_index
 
     index, _ = open_index(lib)
     rows = index.rows_of(index.resolve_effector(None))
@@ -170,7 +165,7 @@ def _naive_strings(motion, names):
 
 def test_simulate_blend_uses_the_k_nearest_sharing_samples(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     where = 'description ~ "vary lift"'
     with Library.open(family, read_only=True) as lib:
@@ -203,8 +198,8 @@ def test_simulate_blend_uses_the_k_nearest_sharing_samples(family) -> None:
 
 def test_blend_prediction_is_the_naive_weighted_fit(family) -> None:
     from store import Library
+    from store.simulate import open_index, rank
     from store.simulate._blend import blend_values, sharing_samples
-    from store.simulate._retrieval import open_index, rank
 
     with Library.open(family, read_only=True) as lib:
         index, _ = open_index(lib)
@@ -247,7 +242,7 @@ def test_blend_prediction_is_the_naive_weighted_fit(family) -> None:
 
 def test_blend_falls_back_and_says_why(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     with Library.open(family, read_only=True) as lib:
         finals = _finals(lib)
@@ -264,7 +259,7 @@ def test_blend_falls_back_and_says_why(family) -> None:
 
 def test_blend_falls_back_to_the_final_posture_of_the_nearest_samples(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     where = 'description ~ "vary lift"'
     with Library.open(family, read_only=True) as lib:
@@ -311,7 +306,7 @@ def test_blend_falls_back_to_the_final_posture_of_the_nearest_samples(family) ->
 
 def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     with Library.open(family, read_only=True) as lib:
         finals = _finals(lib)
@@ -341,7 +336,8 @@ def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
 def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
     from retarget import forward_kinematics, task_frame
     from store import Library
-    from store.simulate._validate import METRICS, PREDICTORS, ik_baseline, joint_angle_columns, validate
+    from store.simulate import validate
+    from store.simulate._validate import METRICS, PREDICTORS, ik_baseline, joint_angle_columns
 
     with Library.open(family, read_only=True) as lib:
         doc = validate(lib, 'description ~ "vary lift"', blend=3)
@@ -406,8 +402,8 @@ def test_channel_scope_equals_motion_scope_when_every_string_is_shared(family) -
     """In the family every channel's string is shared, so fitting each channel from the
     samples sharing its own string picks the same samples and gives the same frames."""
     from store import Library
+    from store.simulate import allowed_ids, open_index, rank
     from store.simulate._blend import blend_per_channel, blend_values, sharing_samples
-    from store.simulate._retrieval import allowed_ids, open_index, rank
 
     with Library.open(family, read_only=True) as lib:
         index, _ = open_index(lib)
@@ -469,8 +465,8 @@ def test_fixed_root_fallback_after_every_candidate_failed(family, monkeypatch) -
     import retarget
     from analysis import RetargetError
     from store import Library
-    from store.simulate._retrieval import open_index, rank
-    from store.simulate._simulate import NoFeasibleCandidate, adapt_first_feasible
+    from store.simulate import NoFeasibleCandidate, open_index, rank
+    from store.simulate._simulate import adapt_first_feasible
 
     real_mom = retarget.mom
     calls = []
@@ -503,10 +499,10 @@ def test_validate_mom_and_blend_errors_recomputed(family) -> None:
     the four errors of each prediction recomputed by the test's own code."""
     from retarget import forward_kinematics, task_frame
     from store import Library
+    from store.simulate import allowed_ids, open_index, rank, validate
     from store.simulate._blend import blend_and_adapt
-    from store.simulate._retrieval import allowed_ids, open_index, rank
     from store.simulate._simulate import adapt_first_feasible
-    from store.simulate._validate import PREDICTORS, joint_angle_columns, validate
+    from store.simulate._validate import PREDICTORS, joint_angle_columns
 
     where = 'description ~ "vary lift"'
     with Library.open(family, read_only=True) as lib:
@@ -564,7 +560,7 @@ def test_blend_starts_from_a_nearer_sample_plain_mom_refused(lift_cycles) -> Non
     takes a farther one; blended to the final posture of the nearest samples, the
     nearest one can be adapted, and the simulation starts from it."""
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     with Library.open(lift_cycles, read_only=True) as lib:
         finals = _finals(lib, 'description ~ "lift cycle"')

@@ -6,14 +6,8 @@ import numpy as np
 import pytest
 
 from analysis import NotFound, QueryError
-from store.simulate._retrieval import (
-    STRUCT_WEIGHT,
-    build_index,
-    index_path,
-    open_index,
-    rank,
-    rank_full_scan,
-)
+from store.simulate import build_index, open_index, rank, rank_full_scan
+from store.simulate._retrieval import STRUCT_WEIGHT, index_path
 
 
 def _rows(n: int, seed: int = 0, *, stature_share: float = 0.5) -> dict[str, np.ndarray]:

@@ -12,8 +12,7 @@ from naive import levenshtein
 
 from analysis import NotFound, RetargetError
 from store import Library
-from store.simulate._retrieval import open_index
-from store.simulate._simulate import NoFeasibleCandidate, simulate
+from store.simulate import NoFeasibleCandidate, open_index, simulate
 
 
 @pytest.fixture(scope="module")
@@ -176,7 +175,7 @@ def test_failure_kinds() -> None:
 
 
 def test_pattern_terms_of_where_give_the_structural_term(lib_dir) -> None:
-    from store.simulate._retrieval import open_index, rank
+    from store.simulate import open_index, rank
     from store.simulate._simulate import pattern_terms, structural_fn
 
     chan = "RightForeArm.Xrotation"

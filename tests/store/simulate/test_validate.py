@@ -92,7 +92,8 @@ def val_lib(data_dir, tmp_path_factory):
 def test_validate_leave_one_out(val_lib) -> None:
     from retarget import task_frame
     from store import Library
-    from store.simulate._validate import effector_path_task_m, validate
+    from store.simulate import validate
+    from store.simulate._validate import effector_path_task_m
 
     with Library.open(val_lib, read_only=True) as lib:
         doc = validate(lib, 'description ~ "scoop"', top=1)
