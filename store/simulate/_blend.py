@@ -464,11 +464,11 @@ def posture_values(samples: list[tuple[Candidate, Any]], target: np.ndarray, cha
     return values, info
 
 
-def blend_first_feasible(lib: Any, index: EffectorIndex, cands: list[Candidate], chosen: Candidate,
-                         chosen_motion: Any, chosen_report: dict, target_task_m: np.ndarray, k: int, *,
+def blend_first_feasible(lib: Any, index: EffectorIndex, cands: list[Candidate], chosen: Candidate | None,
+                         chosen_motion: Any, chosen_report: dict | None, target_task_m: np.ndarray, k: int, *,
                          allowed: np.ndarray | None = None, exclude: list[int] | tuple = (),
                          mom_options: dict | None = None, scope: str = "motion",
-                         fallback: str = "posture") -> tuple[Blend, Candidate, Any]:
+                         fallback: str = "posture") -> tuple[Blend, Candidate | None, Any]:
     """Blend + MoM from the nearest candidate it can adapt, up to the one plain MoM adapted.
 
     Plain MoM takes the first candidate of the ranking it can adapt (``chosen``).  A
@@ -476,29 +476,40 @@ def blend_first_feasible(lib: Any, index: EffectorIndex, cands: list[Candidate],
     posture are moved to the samples' prediction for the target (the structure bounds
     are those of the blended motion, which keeps the candidate's strings), and a nearer
     sample is the better start: so each candidate before ``chosen`` is tried first, with
-    the channels MoM constrained on ``chosen``.
+    the channels MoM constrained on ``chosen``.  With ``chosen`` None (plain MoM adapted
+    no candidate) every candidate is tried, blending the effector chain's channels (the
+    ones MoM constrains in every mode).
 
     Returns
     -------
     blend : Blend
-    base : Candidate
-        The candidate the blend started from.
-    base_motion : Motion
+    base : Candidate or None
+        The candidate the blend started from (None: no candidate, ``blend.used`` False).
+    base_motion : Motion or None
     """
-    channels = list(chosen_report.get("constrained_channels") or [])
+    from retarget._ik import chain_channels
+
+    channels = list((chosen_report or {}).get("constrained_channels") or [])
+    tried = 0
     for c in cands:
-        if c.motion_id == chosen.motion_id:
+        if chosen is not None and c.motion_id == chosen.motion_id:
             break
         motion = lib.load_motion(c.motion_id)
-        if not channels or not all(n in motion.channel_names for n in channels):
+        names = channels or [motion.channel_names[i] for i in chain_channels(motion.skeleton, c.joint)]
+        if not names or not all(n in motion.channel_names for n in names):
             continue
-        b = blend_and_adapt(lib, index, c, motion, {"constrained_channels": channels}, target_task_m, k,
+        tried += 1
+        b = blend_and_adapt(lib, index, c, motion, {"constrained_channels": names}, target_task_m, k,
                             allowed=allowed, exclude=exclude, mom_options=mom_options, scope=scope,
                             fallback=fallback)
         if b.used:
-            note = (f"plain MoM could not adapt {_name(lib, c.motion_id)}, nearer to the target than "
-                    f"{_name(lib, chosen.motion_id)}; blended, it could")
+            than = (f", nearer to the target than {_name(lib, chosen.motion_id)}" if chosen is not None
+                    else " (nor any other candidate)")
+            note = f"plain MoM could not adapt {_name(lib, c.motion_id)}{than}; blended, it could"
             return replace(b, reason=f"{note}; {b.reason}" if b.reason else note), c, motion
+    if chosen is None:
+        return (Blend(k, False, f"neither plain MoM nor blend + MoM could adapt any of the {tried} "
+                                f"candidates tried", (), scope=scope), None, None)
     return (blend_and_adapt(lib, index, chosen, chosen_motion, chosen_report, target_task_m, k,
                             allowed=allowed, exclude=exclude, mom_options=mom_options, scope=scope,
                             fallback=fallback), chosen, chosen_motion)
@@ -507,8 +518,17 @@ def blend_first_feasible(lib: Any, index: EffectorIndex, cands: list[Candidate],
 def _posture_blend(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, target_task_m: np.ndarray,
                    k: int, channels: list[str], opts: dict, params: SMSRParams, allowed: np.ndarray | None,
                    exclude: list[int] | tuple, why: str, checked: int) -> Blend:
-    """The fallback of the motion scope: blend the final posture of the K nearest samples."""
+    """The fallback of the motion scope: blend the final posture of the K nearest samples.
+
+    *Decision (the whole posture)*: every rotation channel of every joint but the root is
+    blended, not only the channels MoM constrains: a final posture is predicted for the
+    whole body (the other arm, the head), and MoM then constrains what it constrains.
+    The root's rotation is where the subject faced, not a posture.
+    """
     target = np.asarray(target_task_m, dtype=np.float64)
+    root = base_motion.skeleton.root.name if base_motion.skeleton is not None else None
+    body = [ch.name for ch in base_motion.channels if ch.kind == "rotation" and ch.joint != root]
+    channels = body or channels
     samples = posture_samples(lib, index, base, base_motion, channels, target, k, allowed=allowed,
                               exclude=exclude)
     rows = [{"id": c.motion_id, "name": _name(lib, c.motion_id), "distance_m": c.distance_m,

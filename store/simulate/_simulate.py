@@ -419,10 +419,24 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         what = f"matching {where!r} and " if where else ""
         raise NotFound(f"no stored motion {what}having the effector {effector or 'right_hand'!r}")
     ranking = ranking_rows(lib, cands)
-    chosen, source, result, target_world, attempts = adapt_first_feasible(lib, cands, target, mom_options)
-    chosen_name = motion_name(lib, chosen.motion_id)
     blended = None
-    if blend is not None:
+    try:
+        chosen, source, result, target_world, attempts = adapt_first_feasible(lib, cands, target, mom_options)
+    except NoFeasibleCandidate as e:
+        if blend is None:
+            raise
+        from ._blend import blend_first_feasible
+
+        # blend + MoM may still adapt a candidate plain MoM refused (other final values)
+        blended, b_base, b_motion = blend_first_feasible(lib, index, cands, None, None, None, target, blend,
+                                                         allowed=allowed, mom_options=mom_options,
+                                                         scope=blend_scope, fallback=blend_fallback)
+        if b_base is None:
+            raise NoFeasibleCandidate(f"{e.args[0]}; {blended.reason}", e.attempts) from None
+        blended = replace(blended, base=lib.ref(b_base.motion_id))
+        chosen, source, result, attempts = b_base, b_motion, None, e.attempts
+    chosen_name = motion_name(lib, chosen.motion_id)
+    if blend is not None and result is not None:
         from ._blend import blend_first_feasible
 
         blended, b_base, b_motion = blend_first_feasible(lib, index, cands, chosen, source, result.report,
@@ -435,8 +449,9 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
             # simulation's sample (and the stored variant's source) is that candidate
             chosen, source = b_base, b_motion
             chosen_name = motion_name(lib, chosen.motion_id)
-    motion_out = blended.motion if blended is not None and blended.used else result.motion
-    report = blended.report if blended is not None and blended.used else dict(result.report)
+    use_blend = blended is not None and blended.used
+    motion_out = blended.motion if use_blend else result.motion
+    report = dict(blended.report) if use_blend else dict(result.report)
     out_path = None
     if output is not None:
         from ..formats import save

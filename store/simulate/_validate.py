@@ -197,7 +197,10 @@ def _summary(rows: list[dict]) -> dict[str, Any]:
             "baseline_ik_final_posture_deg", "baseline_ik_path_cm", "blend_rms_deg", "blend_final_deg",
             "blend_path_cm")
     ok = [r for r in rows if r.get("rms_deg") is not None]
-    out: dict[str, Any] = {"n": len(rows), "n_simulated": len(ok), "n_failed": len(rows) - len(ok)}
+    predicted = [r for r in rows if r.get("rms_deg") is not None or r.get("blend_rms_deg") is not None]
+    out: dict[str, Any] = {"n": len(rows), "n_simulated": len(ok), "n_failed": len(rows) - len(ok),
+                           # rows with a MoM-based prediction: nearest + MoM, or blend + MoM alone
+                           "n_predicted": len(predicted), "n_unpredicted": len(rows) - len(predicted)}
     for k in keys:
         vals = np.asarray([r[k] for r in rows if r.get(k) is not None], dtype=np.float64)
         out[f"mean_{k}"] = float(vals.mean()) if vals.size else None
@@ -351,13 +354,24 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
                 blended = pred  # the fallback: plain nearest-sample MoM
                 row.update(blend_mode=row["mode"], blend_hand_error_m=row["hand_error_m"])
         except NoFeasibleCandidate as e:
-            row.update(predicted_from=None, mode=None, mom_mode=None, mom_error=str(e), blend_used=False,
-                       blend_reason="no candidate could be adapted by MoM",
+            row.update(predicted_from=None, mode=None, mom_mode=None, mom_error=str(e),
                        mom_failures=[{"id": a.id, "name": a.name, "kind": failure_kind(a.reason), "reason": a.reason,
                                       "shortfall_m": a.shortfall_m, "requested_mode": a.requested_mode}
                                      for a in e.attempts])
             short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
             row["mom_shortfall_cm"] = 100.0 * min(short) if short else None
+            # blend + MoM may still adapt a candidate plain MoM refused (other final values)
+            b, b_base, _ = blend_first_feasible(lib, index, cands, None, None, None, target, blend,
+                                                allowed=group_ids, exclude=[mid], mom_options=mom_options,
+                                                scope=blend_scope, fallback=blend_fallback)
+            if b_base is not None:
+                b = replace(b, base=lib.ref(b_base.motion_id))
+                blended = compare(b.motion, effector_path_task_m(b.motion, b_base.joint, task_frame(b.blended)),
+                                  real, real_path)
+            row.update(blend_used=b.used, blend_reason=f"no candidate could be adapted by plain MoM; {b.reason}",
+                       blend=b.as_dict(), blend_level=b.level if b.used else "", blend_from=b.base,
+                       blend_mode=b.report.get("mode") if b.used else None,
+                       blend_hand_error_m=b.report.get("hand_error_m") if b.used else None)
         _put(row, "mom", pred)
         _put(row, "blend", blended)
         _put(row, "nearest", base_a)

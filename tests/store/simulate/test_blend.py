@@ -601,3 +601,26 @@ def test_blend_starts_from_a_nearer_sample_plain_mom_refused(lift_cycles) -> Non
         src = lib.load_motion(nearest)
         names = list(sim.blend.channels)
         assert _naive_strings(sim.motion, names) == _naive_strings(src, names)
+
+
+def test_blend_adapts_a_target_plain_mom_refuses_on_every_candidate(lift_cycles) -> None:
+    """With only the nearest cycle as a candidate (``top=1``), plain MoM refuses hidden
+    cycle 4's final hand; blend + MoM adapts that cycle after moving its final posture."""
+    from analysis import RetargetError
+    from store import Library
+    from store.simulate._simulate import simulate
+
+    with Library.open(lift_cycles, read_only=True) as lib:
+        finals = _finals(lib, 'description ~ "lift cycle"')
+        hidden = lib.resolve("cycle4")
+        target = finals[hidden]
+        where = 'description ~ "lift cycle" and not name = cycle4'
+        nearest = min((i for i in finals if i != hidden), key=lambda i: np.linalg.norm(finals[i] - target))
+        with pytest.raises(RetargetError, match="no candidate could be adapted"):
+            simulate(lib, target, where=where, top=1, store=False)
+        sim = simulate(lib, target, where=where, top=1, blend=4, store=False)
+        assert sim.chosen_motion_id == nearest and sim.blend.used, sim.blend.reason
+        assert "(nor any other candidate)" in sim.blend.reason
+        assert sim.report["hand_error_m"] < 1e-3
+        names = list(sim.blend.channels)
+        assert _naive_strings(sim.motion, names) == _naive_strings(lib.load_motion(nearest), names)
