@@ -9,7 +9,14 @@ import pytest
 from naive import read_bvh_motion
 from test_generalize import smooth_motion
 
-from analysis import AnalysisError, GMPParams, SMSRParams, structures_from_motion, vary
+from analysis import (
+    AnalysisError,
+    GMPParams,
+    MotionLibError,
+    SMSRParams,
+    structures_from_motion,
+    vary,
+)
 
 FPS = 120.0
 
@@ -231,6 +238,12 @@ def test_cli_vary_library_id_and_add(tmp_path, samples_dir):
             assert library.load_motion(mid).n_frames == 2235
     res = runner.invoke(main, ["vary", str(samples_dir / "02_06.bvh"), "--add", "-o", str(tmp_path)])
     assert res.exit_code == 1 and "give a library ID" in res.output
+    # the library's error names its parameter, the CLI's its flag
+    with Library.open(lib, read_only=True) as library, pytest.raises(MotionLibError) as err:
+        library.vary("02_06", channels=["Tail*"])
+    assert str(err.value).startswith("channels Tail* matches no rotation channel of 02_06")
+    res = runner.invoke(main, ["vary", "02_06", "--lib", str(lib), "--channels", "Tail*", "-o", str(tmp_path)])
+    assert res.exit_code == 1 and "Error: --channels Tail* matches no rotation channel of 02_06" in res.output
 
 
 def test_cli_vary_errors(tmp_path):
