@@ -94,6 +94,40 @@ def _better(s1, m1, p1, s2, m2, p2):  # pragma: no cover - compiled
 
 
 @njit(cache=True, inline="always")
+def _push(top_s, top_m, top_p, kept, sc, nm, p):  # pragma: no cover - compiled
+    """Offer a candidate to the heap of the best ``len(top_s)`` (root: the worst kept);
+    returns the new number kept."""
+    k = top_s.shape[0]
+    if kept < k:
+        j = kept
+        # sift up: a parent better than the newcomer moves down
+        while j > 0:
+            q = (j - 1) >> 1
+            if not _better(top_s[q], top_m[q], top_p[q], sc, nm, p):
+                break
+            top_s[j], top_m[j], top_p[j] = top_s[q], top_m[q], top_p[q]
+            j = q
+        top_s[j], top_m[j], top_p[j] = sc, nm, p
+        return kept + 1
+    if _better(sc, nm, p, top_s[0], top_m[0], top_p[0]):
+        # replace the root (the worst kept) and sift down towards the worse child
+        j = 0
+        while True:
+            a = 2 * j + 1
+            if a >= k:
+                break
+            b = a + 1
+            if b < k and _better(top_s[a], top_m[a], top_p[a], top_s[b], top_m[b], top_p[b]):
+                a = b
+            if not _better(sc, nm, p, top_s[a], top_m[a], top_p[a]):
+                break
+            top_s[j], top_m[j], top_p[j] = top_s[a], top_m[a], top_p[a]
+            j = a
+        top_s[j], top_m[j], top_p[j] = sc, nm, p
+    return kept
+
+
+@njit(cache=True, inline="always")
 def _count_into(codes, ok, hits):  # pragma: no cover - compiled
     for i in range(hits.shape[0]):
         hits[i] += ok[codes[i]]
@@ -179,37 +213,53 @@ def top_block(u8, u16, u32, start, width, gain, ok, bound, n, mask, hidden, offs
             sc = 0.0
             for c in range(nc):
                 sc += gain[c, _code(u8, u16, u32, width[c], start[c] + i)]
-            p = i + offset
-            if kept < k:
-                j = kept
-                kept += 1
-                # sift up: a parent better than the newcomer moves down
-                while j > 0:
-                    q = (j - 1) >> 1
-                    if not _better(top_s[q], top_m[q], top_p[q], sc, nm, p):
-                        break
-                    top_s[j], top_m[j], top_p[j] = top_s[q], top_m[q], top_p[q]
-                    j = q
-                top_s[j], top_m[j], top_p[j] = sc, nm, p
-            elif _better(sc, nm, p, top_s[0], top_m[0], top_p[0]):
-                # replace the root (the worst kept) and sift down towards the worse child
-                j = 0
-                while True:
-                    a = 2 * j + 1
-                    if a >= k:
-                        break
-                    b = a + 1
-                    if b < k and _better(top_s[a], top_m[a], top_p[a], top_s[b], top_m[b], top_p[b]):
-                        a = b
-                    if not _better(sc, nm, p, top_s[a], top_m[a], top_p[a]):
-                        break
-                    top_s[j], top_m[j], top_p[j] = top_s[a], top_m[a], top_p[a]
-                    j = a
-                top_s[j], top_m[j], top_p[j] = sc, nm, p
+            kept = _push(top_s, top_m, top_p, kept, sc, nm, i + offset)
             if kept == k:
                 thr = top_s[0]
         if not use_mask:
             while h2 < nh and hidden[h2] < hi:  # the block's hidden candidates were counted
                 count -= hb[hidden[h2] - lo] > 0
                 h2 += 1
+    return count, kept
+
+
+@njit(cache=True, nogil=True)
+def top_rows(n, post, lo, hi, row_gain, hidden, offset, top_s, top_m, top_p,
+             ):  # pragma: no cover - compiled
+    """:func:`top_block` for a one-term query read from its postings: ``post[lo[r]:hi[r]]``
+    are the (local) positions of the partition holding one accepted code of one channel
+    (whose gain is ``row_gain[r]``), the ranges in channel order.  A position's matched
+    channels are its rows, and its score their gains added in channel order (the
+    channels it does not match add 0.0: the same float sum as a pass), so no code is
+    read and the cost grows with the matching rows, not with the partition.  Fewer than
+    128 channels (checked by the caller): the high bit of a count marks a position seen.
+    The same candidates, scores and heap as :func:`top_block`."""
+    hits = np.zeros(n, dtype=np.uint8)
+    acc = np.empty(n)  # only read where hits > 0
+    for r in range(lo.shape[0]):
+        g = row_gain[r]
+        for j in range(lo[r], hi[r]):
+            i = post[j]
+            if hits[i] == 0:
+                acc[i] = 0.0
+            acc[i] += g
+            hits[i] += 1
+    for j in range(hidden.shape[0]):  # hidden positions are no candidates
+        hits[hidden[j]] = 0
+    count = 0
+    kept = 0
+    thr = -np.inf
+    for r in range(lo.shape[0]):
+        for j in range(lo[r], hi[r]):
+            i = post[j]
+            if not 0 < hits[i] < 0x80:  # hidden, or seen in an earlier channel's rows
+                continue
+            nm = np.int64(hits[i])
+            hits[i] |= 0x80
+            count += 1
+            if acc[i] < thr:
+                continue
+            kept = _push(top_s, top_m, top_p, kept, acc[i], nm, i + offset)
+            if kept == top_s.shape[0]:
+                thr = top_s[0]
     return count, kept

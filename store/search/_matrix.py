@@ -70,6 +70,11 @@ _POSTING_COST = 8
 #: at most this many result rows (``limit``): ranked by per-partition top lists kept in
 #: the rank pass (:meth:`StringMatrix.top`) rather than by listing every candidate
 TOP_MAX = 4096
+#: the rank pass reads a one-term query from its postings when its matching rows times
+#: this are fewer than the codes a pass would read: a row is a scattered update of a
+#: partition-sized table (~50 ns at 10^7 under load), a code in a pass ~0.6-1 ns
+#: (measured break-even ~80: 1.4 M rows of 7 x 10^7 codes cost 1.6 passes)
+_ROW_COST = 96
 #: ... and this many times more against the numba passes (~0.6 ms per 2^20 codes, while a
 #: posting costs its scattered write, its coverage and a share of the ranking's bincount)
 _KERNEL_FACTOR = 4
@@ -199,7 +204,7 @@ class MatrixPlan(BooleanPlan):
         (:meth:`top`) then evaluates it itself, so the term costs one pass over its
         channels' codes, ranking included, rather than a pass, a list of every match
         and gathers of their scores (``deferred`` is then set)."""
-        if (isinstance(ast, Match) and ast.quant == "any" and _ranks_top(limit)
+        if (isinstance(ast, ChannelMatch) and ast.quant == "any" and _ranks_top(limit)
                 and self.mat.kernels() is not None):
             ids, cov_list = self.res.strings(ast)
             ok, cov = self.lut(ids, cov_list)
@@ -223,7 +228,11 @@ class MatrixPlan(BooleanPlan):
                   self.cols[nid].local(simple[nid].ok)) for nid in sorted(simple)]
         if not _rank_pass_fits(len(terms), *(g for _, g, _ in terms)):
             return None
-        return self.mat.top(terms, int(limit), sel, hidden)
+        # a deferred term with few matching rows is read from its postings
+        r = self.ranked[0]
+        rows = (sel is None and len(terms) < 128  # (its kernel's counts use 7 bits)
+                and self.n_rows(r.ids, r.columns) * _ROW_COST < self.size * len(terms))
+        return self.mat.top(terms, int(limit), sel, hidden, rows)
 
     # ---------------------------------------------------------------- helpers
     def columns(self, sel: Selector) -> tuple:

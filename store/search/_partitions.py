@@ -70,11 +70,12 @@ class Column:
         Per partition, the code of each of its motions (memory-mapped).
     postings : tuple of (numpy.ndarray, numpy.ndarray)
         Per partition, its local positions grouped by code, and the offsets.
-    files : tuple of (tuple, int)
+    files : tuple of (tuple, int, numpy.ndarray, int)
         Per partition, the partition's whole codes file viewed as ``uint8``, ``uint16``
-        and ``uint32`` (shared by the file's channels) and where this channel's codes
-        start in units of its code width: what the one-pass ranking
-        (:meth:`StringMatrix.top`) reads several channels of mixed widths through.
+        and ``uint32`` (shared by the file's channels), where this channel's codes start
+        in units of its code width, the whole postings file (``int32``) and where this
+        channel's postings start: what the one-pass ranking (:meth:`StringMatrix.top`)
+        reads several channels of mixed widths through.
     """
 
     strings: np.ndarray
@@ -285,7 +286,7 @@ class StringMatrix:
 
     def top(self, terms: list[tuple[Column, np.ndarray, np.ndarray]], k: int,
             mask: np.ndarray | None = None, hidden: np.ndarray | None = None,
-            ) -> tuple[np.ndarray, np.ndarray, int]:
+            rows: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
         """The ``k`` best candidates in one pass per partition (numba loops only).
 
         ``terms``: per ranked channel, in the order its gains are summed, ``(column,
@@ -295,8 +296,9 @@ class StringMatrix:
         positions ``hidden`` (a one-term query evaluated by this pass itself).  Each
         partition keeps its best ``k`` by (score desc, matched channels desc, position
         asc) and the partitions' lists are merged: the same rows, in the same order, as
-        ranking the whole candidate list.  Returns ``(positions, scores, candidates)``,
-        best first.
+        ranking the whole candidate list.  With ``rows`` (no mask) the candidates are
+        read from the postings of the accepted codes (cost: the matching rows) instead of
+        a pass over every code.  Returns ``(positions, scores, candidates)``, best first.
         """
         kern = self.kernels()
         if not terms or not self.n_parts:
@@ -321,10 +323,23 @@ class StringMatrix:
         cut = np.searchsorted(hid, b)
         empty = np.zeros(0, dtype=bool)
 
+        accepted = [np.flatnonzero(o) for _, _, o in terms] if rows else []
+        row_gain = (np.concatenate([g[a] for (_, g, _), a in zip(terms, accepted)])
+                    if rows else gain[:0, 0])
+
         def one(p: int) -> tuple:
             views = terms[0][0].files[p][0]
             start = np.asarray([col.files[p][1] for col, _, _ in terms], dtype=np.int64)
             s, m, at = np.empty(k), np.empty(k, dtype=np.int64), np.empty(k, dtype=np.int64)
+            if rows:
+                offs = [col.postings[p][1] for col, _, _ in terms]
+                base = [col.files[p][3] for col, _, _ in terms]
+                lo = np.concatenate([b0 + o[a] for b0, o, a in zip(base, offs, accepted)])
+                hi = np.concatenate([b0 + o[a + 1] for b0, o, a in zip(base, offs, accepted)])
+                count, kept = kern.top_rows(int(b[p + 1] - b[p]), terms[0][0].files[p][2], lo,
+                                            hi, row_gain, hid[cut[p]:cut[p + 1]] - b[p],
+                                            int(b[p]), s, m, at)
+                return count, s[:kept], m[:kept], at[:kept]
             count, kept = kern.top_block(*views, start, width, gain, ok, bound,
                                          int(b[p + 1] - b[p]),
                                          empty if mask is None else mask[b[p]:b[p + 1]],
@@ -416,6 +431,7 @@ def load_matrix(lib_dir: Path | None, fingerprint: str) -> StringMatrix | None:
             maps = [tuple(_map(d / f"part{k}" / f"ps{int(ps)}.{ext}")
                           for ext in ("codes", "post", "offs")) for k in range(len(parts))]
             views = [_widths(m[0]) for m in maps]
+            post32 = [_widths(m[1])[0][: len(m[1]) // 4 * 4].view(np.int32) for m in maps]
             cols[int(ps)] = {}
             for j, nid in enumerate(spec["names"]):
                 n_codes = spec["n_codes"][j]
@@ -430,7 +446,8 @@ def load_matrix(lib_dir: Path | None, fingerprint: str) -> StringMatrix | None:
                     codes.append(cbuf[c_at:c_at + m * dt.itemsize].view(dt))
                     posts.append((pbuf[p_at:p_at + m * 4].view(np.int32),
                                   obuf[o_at:o_at + (n_codes + 2) * 8].view(np.int64)))
-                    files.append((views[k], c_at // dt.itemsize))  # segments are aligned
+                    # (segments are aligned)
+                    files.append((views[k], c_at // dt.itemsize, post32[k], p_at // 4))
                 cols[int(ps)][int(nid)] = Column(strings[s0:s0 + n_codes + 1], tuple(codes),
                                                  tuple(posts), tuple(files))
     except (OSError, ValueError, KeyError, IndexError):  # half-replaced by a concurrent rebuild

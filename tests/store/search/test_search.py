@@ -600,8 +600,10 @@ def test_rank_pass_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch):
     monkeypatch.setattr(sp, "KERNEL_MIN", 0)
     calls = []
     real_top = sp.StringMatrix.top
-    monkeypatch.setattr(sp.StringMatrix, "top", lambda self, terms, k, mask=None, hidden=None:
-                        calls.append(mask is None) or real_top(self, terms, k, mask, hidden))
+    monkeypatch.setattr(sp.StringMatrix, "top",
+                        lambda self, terms, k, mask=None, hidden=None, rows=False:
+                        calls.append((mask is None, rows))
+                        or real_top(self, terms, k, mask, hidden, rows))
     with Library.open(tmp_path / "p") as lib:
         ids = [r[0] for r in lib.con.execute("SELECT id FROM motions ORDER BY id").fetchall()]
         for old in ids[3:12:4]:  # superseded: hidden from every search
@@ -615,10 +617,16 @@ def test_rank_pass_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch):
             calls.clear()
             _assert_limit_equals_sql(lib, one_term + masked, limit)
             # every one-term query by the pass alone, the others over their masks
-            assert calls.count(True) == len(one_term) and calls.count(False) == len(masked)
-        for cost in (0, 10**9):  # the masks' terms from postings / passes: same answers
+            assert [c[0] for c in calls].count(True) == len(one_term)
+            assert [c[0] for c in calls].count(False) == len(masked)
+        for cost in (0, 10**9):  # terms read from the postings / by passes: same answers
             monkeypatch.setattr(sm, "_POSTING_COST", cost)
-            _assert_limit_equals_sql(lib, masked, 3)
+            monkeypatch.setattr(sm, "_ROW_COST", cost)
+            calls.clear()
+            for limit in (1, 3, 50):
+                _assert_limit_equals_sql(lib, one_term + masked, limit)
+            if cost == 0:  # every one-term query naming a channel (not NoSuch*): postings
+                assert sum(rows for _, rows in calls) == 3 * (len(one_term) - 1)
 
 
 def _assert_limit_equals_sql(lib, queries, limit):
