@@ -116,7 +116,8 @@ def validate_cmd(where, effector, top, blend, blend_scope, blend_fallback, lib, 
         return
     echo_table(validation_table(doc["rows"]))
     s = doc["summary"]
-    click.echo(f"{s['n_simulated']}/{s['n']} simulated by MoM (modes {s['mom_modes']}; "
+    click.echo(f"{s['n_simulated']}/{s['n']} simulated by MoM, {s['n_predicted']}/{s['n']} by MoM or blend + MoM "
+               f"(modes {s['mom_modes']}; "
                f"failures by kind {s['mom_failure_kinds']}; blend used on {s['blend_used']})")
     p = s["paired"]
     if p["n"]:

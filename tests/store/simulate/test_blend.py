@@ -614,3 +614,22 @@ def test_blend_adapts_a_target_plain_mom_refuses_on_every_candidate(lift_cycles)
         assert sim.report["hand_error_m"] < 1e-3
         names = list(sim.blend.channels)
         assert _naive_strings(sim.motion, names) == _naive_strings(lib.load_motion(nearest), names)
+
+
+def test_validate_row_predicted_by_blend_alone(lift_cycles) -> None:
+    """``top=1``: plain MoM refuses hidden cycle 4's only candidate (cycle 5); blend + MoM
+    adapts it, so the row has a prediction and the summary counts it."""
+    from store import Library
+    from store.simulate._validate import validate
+
+    with Library.open(lift_cycles, read_only=True) as lib:
+        doc = validate(lib, 'description ~ "lift cycle"', top=1)
+        rows = {r["name"]: r for r in doc["rows"]}
+        r = rows["cycle4"]
+        assert r["mode"] is None and r["rms_deg"] is None and r["mom_failures"]
+        assert r["blend_used"] and r["blend_from"]["name"] == r["nearest"]["name"] == "cycle5"
+        assert r["blend_end_cm"] < 0.1 and r["blend_rms_deg"] is not None
+        s = doc["summary"]
+        alone = [n for n, x in rows.items() if x["rms_deg"] is None and x["blend_rms_deg"] is not None]
+        assert "cycle4" in alone
+        assert s["n_predicted"] == s["n_simulated"] + len(alone) and s["n_unpredicted"] == s["n"] - s["n_predicted"]
