@@ -2,8 +2,9 @@
 
 The output is checked with the project's FK and body model, at the writer's
 precision: hand error, ROM, balance and every constrained channel's SMSR string.
-A target no final posture can meet is diagnosed here too (out of reach, or
-reachable only by changing the structure) with the closest reachable point.
+A target no final posture can meet is diagnosed here too (out of reach, reachable
+only by changing the structure, or only by losing the balance of frames before the
+last) with the closest reachable point.
 """
 
 from __future__ import annotations
@@ -138,6 +139,14 @@ def infeasible_error(motion: Motion, prob: PostureProblem, x_ref: np.ndarray, co
         reason = ("needs a structure change: the target is within the range of motion but only with "
                   f"channels {', '.join(need[:6])} outside the final values their strings allow")
         kind = "structure"
+    elif prob.frames and dist >= 0.5e-3 and _reaches_without_frames(prob, x_ref, unit):
+        # every final value is inside its interval and the final frame balanced: what
+        # refuses the target is the balance of the frames before it (docs/mom.md)
+        lost = ", ".join(str(fb.frame) for fb in prob.frames)
+        reason = ("out of balance: the final posture reaches the target inside every channel's structure and "
+                  f"ROM interval with the final frame balanced, but the motion to it cannot keep the COM of "
+                  f"frames {lost} inside their base of support (Eq. 6's linearised balance of those frames)")
+        kind = "balance"
     else:
         reason = "out of reach under the range of motion, balance and kinematic-base constraints"
         kind = "reach"
@@ -154,7 +163,19 @@ def infeasible_error(motion: Motion, prob: PostureProblem, x_ref: np.ndarray, co
     err.closest_world = near.hand.copy()  # type: ignore[attr-defined]
     err.closest_distance_m = dist  # type: ignore[attr-defined]
     err.limits = limits  # type: ignore[attr-defined]
+    # the constraints the refusal rests on, so that a caller (or a test) can check it
+    names = [motion.channels[c].name for c in columns]
+    err.final_bounds = {n: (float(a), float(b)) for n, a, b in zip(names, prob.lower, prob.upper)}  # type: ignore[attr-defined]
+    err.closest_final = {n: float(v) for n, v in zip(names, near.x)}  # type: ignore[attr-defined]
+    err.balance_frames = {int(fb.frame): float(fb.margin) * unit for fb in prob.frames}  # type: ignore[attr-defined]
+    err.final_com_margin_m = float(prob.com_margin) * unit if len(prob.edges) else None  # type: ignore[attr-defined]
     return err
+
+
+def _reaches_without_frames(prob: PostureProblem, x_ref: np.ndarray, unit: float) -> bool:
+    """Whether the final posture alone (its bounds, the final frame's balance) meets the target."""
+    free = PostureProblem(**{**prob.__dict__, "frames": ()})
+    return closest_reachable(free, x_ref).hand_error * unit < 0.5e-3
 
 
 def _binding_limits(motion: Motion, prob: PostureProblem, near: PostureSolution, columns: list[int],
@@ -162,15 +183,17 @@ def _binding_limits(motion: Motion, prob: PostureProblem, near: PostureSolution,
     """The bounds and balance constraints the closest reachable posture sits on."""
     limits = []
     tight = 1e-4 / float(motion.unit_m)
+    # balance first: the message shows the first 8 limits, and a frame's balance is
+    # the decisive one when the final posture alone could reach the target
+    if len(prob.edges) and near.com_slack < tight:
+        limits.append("COM at the edge of the base of support in the final frame")
+    for fb, slack in zip(prob.frames, near.frame_slack):
+        if slack < tight:
+            limits.append(f"COM at the edge of the base of support in frame {fb.frame}")
     for i, c in enumerate(columns):
         for bound, side in ((prob.lower[i], "lower"), (prob.upper[i], "upper")):
             if abs(near.x[i] - bound) < 1e-4:
                 at_rom = abs(bound - (rom.lower[c] if side == "lower" else rom.upper[c])) < 1e-6
                 limits.append(f"{motion.channels[c].name} at its {side} "
                               f"{'ROM limit' if at_rom else 'structure/ROM-on-every-frame limit'} {bound:.2f} deg")
-    if len(prob.edges) and near.com_slack < tight:
-        limits.append("COM at the edge of the base of support in the final frame")
-    for fb, slack in zip(prob.frames, near.frame_slack):
-        if slack < tight:
-            limits.append(f"COM at the edge of the base of support in frame {fb.frame}")
     return limits

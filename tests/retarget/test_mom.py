@@ -18,7 +18,6 @@ from click.testing import CliRunner
 
 from analysis import DEFAULT_PARAMS, RetargetError, structures_from_motion
 from retarget import (
-    RomLimits,
     base_of_support,
     body_model,
     center_of_mass,
@@ -108,26 +107,153 @@ def _independent_checks(motion, result, goal):
 def test_paper_experiment_six_targets(six, m0206, label, tmp_path):
     goal, result = six[label]
     if isinstance(result, RetargetError):
-        # an infeasible target: the error gives the reason and the closest point ...
-        assert result.closest_distance_m > 1e-3
-        assert np.linalg.norm(result.closest_world - goal) * m0206.unit_m == pytest.approx(
-            result.closest_distance_m)
-        assert result.limits, "the diagnosis names the binding constraints"
-        assert any("ROM" in lim for lim in result.limits)
-        # ... and the reason is right: without the ROM limits the same target is reached
-        # with every other constraint (balance, strings) satisfied
-        r = rom_limits(m0206)
-        free = RomLimits(names=r.names, lower=np.full(len(r.names), -1e6),
-                         upper=np.full(len(r.names), 1e6), origin=r.origin)
-        unbounded = mom(m0206, goal, rom=free)
-        hand = forward_kinematics(m0206.skeleton, unbounded.motion.values[-1:]).position("RightHand")[0]
-        assert np.linalg.norm(hand - goal) * m0206.unit_m < 1e-3
-        excess = r.excess(unbounded.motion.values)
-        assert excess.max() > 1e-3, "the unbounded solution must leave the normal ROM"
+        _refusal_is_shown(m0206, result, goal)
     else:
         _independent_checks(m0206, result, goal)
         _file_strings_kept(m0206, result, tmp_path)
 
+
+def _refusal_is_shown(motion, err, goal):
+    """A refused target, checked without trusting MoM's diagnosis (02_06 "down").
+
+    What is shown (the test's own solver, FK, COM and base of support):
+
+    1. The final-value intervals MoM kept (``err.final_bounds``: structure, ROM on every
+       frame, the repairs' tightening) do *not* make the target unreachable: a
+       multi-start bounded least-squares over them puts the hand on the target (to
+       1e-6 m; at least 3 of 6 starts with the final frame's COM inside its base of
+       support).  So the refusal is neither "out of reach" nor the structure bounds:
+       MoM must say ``reason == "balance"`` and name the frames.  MoM's closest
+       posture (``err.closest_final``) is inside those intervals and its FK is the
+       reported closest point, 10 cm from the target.
+    2. Those reaching postures, continued to whole motions by the test's own
+       trajectory model (:func:`_offset_trajectory`: boundary frames kept, each
+       segment's symbol step kept, every frame inside the ROM, smallest change), each
+       lose the static balance of some frames (36 to 873 of 2235 here; SPEC's rule: a
+       frame that was inside its base of support stays inside, one that was outside
+       goes at most 1 cm further).
+
+    Not proven: that no motion at all keeps the balance.  The balance of the frames
+    before the last is a non-convex constraint on the whole trajectory; MoM linearises
+    it and the test samples reaching postures and one trajectory for each, so both
+    are evidence for that part, not a proof (docs/mom.md, "Infeasible targets").
+    The strings are not what refuses it (measured when this test was written, not
+    re-run here because Eq. 7's ROM QPs take seconds): MoM's own Eq. 7 trajectories
+    to 8 such postures kept every string for 2 of them, which still lost 311 and 345
+    frames.
+    """
+    from naive import naive_smsr
+    from scipy.optimize import least_squares
+
+    unit = motion.unit_m
+    assert err.reason == "balance" and "out of balance" in str(err)
+    assert err.closest_distance_m > 1e-3
+    assert np.linalg.norm(err.closest_world - goal) * unit == pytest.approx(err.closest_distance_m)
+    assert err.balance_frames and any("COM at the edge of the base of support in frame" in lim
+                                      for lim in err.limits)
+    names = list(err.final_bounds)
+    cols = [motion.channel_index(n) for n in names]
+    lo = np.array([err.final_bounds[n][0] for n in names])
+    hi = np.array([err.final_bounds[n][1] for n in names])
+    x_end = motion.values[-1]
+    assert np.all(lo <= x_end[cols]) and np.all(x_end[cols] <= hi)
+    sk = motion.skeleton
+    closest = np.array([err.closest_final[n] for n in names])
+    assert np.all(lo - 1e-9 <= closest) and np.all(closest <= hi + 1e-9)
+    v = x_end.copy()
+    v[cols] = closest
+    np.testing.assert_allclose(forward_kinematics(sk, v[None, :]).position("RightHand")[0], err.closest_world,
+                               atol=1e-3 / unit)
+    body = body_model(sk)
+
+    def margins(values):
+        pose = forward_kinematics(sk, values)
+        return base_of_support(body, pose, "Y", unit_m=unit).margin(center_of_mass(body, pose))
+
+    def hand_residual(x):
+        v = x_end.copy()
+        v[cols] = x
+        return (forward_kinematics(sk, v[None, :]).position("RightHand")[0] - goal) * unit
+
+    m_in = margins(motion.values)
+    smsr = [naive_smsr(motion.values[:, c], motion.times) for c in cols]
+    rom = rom_limits(motion)
+    rng = np.random.default_rng(0)
+    lost = []
+    for k in range(6):
+        start = np.clip(x_end[cols] + rng.normal(0.0, 10.0, len(cols)) * (k > 0), lo, hi)
+        fit = least_squares(hand_residual, start, bounds=(lo, hi + 1e-12))
+        assert np.linalg.norm(fit.fun) < 1e-6, "the final posture alone reaches the target"
+        out = motion.values.copy()
+        for i, c in enumerate(cols):
+            change = _offset_trajectory(motion.values[:, c], motion.times, fit.x[i], rom.lower[c], rom.upper[c],
+                                        smsr[i])
+            if change is None:
+                break  # no trajectory to this final value inside the ROM on every frame
+            out[:, c] += change
+        else:
+            m_out = margins(out)
+            if rom.excess(out)[cols].max() > 1e-6 or m_out[-1] < 0:
+                continue  # leaves the ROM, or the final frame itself is out: not a motion MoM may choose
+            lost.append(int(out_of_balance(m_in, m_out, 0.01 / unit).sum()))
+    assert len(lost) >= 3, lost
+    assert min(lost) > 0, lost  # every reaching motion loses the balance of some frames
+
+
+def _offset_trajectory(x, t, final, lower, upper, smsr):
+    """The test's own trajectory model: ``x + c(t)`` with ``c`` piecewise linear in time
+    between the naive-SMSR boundary frames, ``c = 0`` at the start and ``final - x[-1]``
+    at the end, every segment's step still ``>= 1`` (U), ``<= -1`` (D) or inside
+    ``(-1, 1)`` (S), every frame inside ``[lower, upper]``; the smallest total step
+    change (an LP; the ROM rows of the frames that leave the ROM are added until none
+    does).  ``smsr``: ``naive_smsr(x, t)``.  Returns the change per frame, or None
+    when there is none."""
+    from scipy.optimize import linprog
+    from scipy.sparse import coo_matrix, hstack, vstack
+
+    string, b = smsr
+    n = len(string)
+    # variables: the offsets c_1..c_n at the boundary frames (c_0 = 0), then u_1..u_n >= |step change|
+    rows, cols, vals = [], [], []
+    for i in range(n):
+        k = np.arange(b[i], b[i + 1] + (i == n - 1))
+        r = (t[k] - t[b[i]]) / (t[b[i + 1]] - t[b[i]])
+        for col, w in ((i - 1, 1 - r), (i, r)):
+            if col >= 0:
+                rows += list(k)
+                cols += [col] * len(k)
+                vals += list(w)
+    to_frames = coo_matrix((vals, (rows, cols)), shape=(len(x), n)).tocsr()
+    diff = coo_matrix((np.r_[np.ones(n), -np.ones(n - 1)],
+                       (np.r_[np.arange(n), np.arange(1, n)], np.r_[np.arange(n), np.arange(n - 1)])),
+                      shape=(n, n)).tocsr()          # step change delta = diff @ c
+    step = np.diff(x[b])
+    eps = 1.0 - 1e-6
+    sym = np.array(list(string))
+    lo = np.select([sym == "U", sym == "S"], [eps - step, -eps - step], -np.inf)
+    hi = np.select([sym == "D", sym == "S"], [-eps - step, eps - step], np.inf)
+    eye, zero = coo_matrix(np.eye(n)), coo_matrix((n, n))
+    steps = vstack([hstack([diff, -eye]), hstack([-diff, -eye]), hstack([-diff, zero]), hstack([diff, zero])]).tocsr()
+    b_steps = np.concatenate([np.zeros(2 * n), -lo, hi])
+    keep = np.isfinite(b_steps)
+    steps, b_steps = steps[keep], b_steps[keep]
+    bounds = [(None, None)] * (n - 1) + [(final - x[-1], final - x[-1])] + [(0, None)] * n
+    rom_rows = np.zeros(len(x), dtype=bool)
+    for _ in range(20):
+        frames = to_frames[rom_rows]
+        pad = coo_matrix((frames.shape[0], n))
+        a_ub = vstack([steps, hstack([frames, pad]), hstack([-frames, pad])]).tocsr()
+        b_ub = np.concatenate([b_steps, upper - x[rom_rows], x[rom_rows] - lower])
+        res = linprog(np.r_[np.zeros(n), np.ones(n)], A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+        if res.status != 0:
+            return None
+        change = to_frames @ res.x[:n]
+        out = x + change
+        leave = (out > upper + 1e-9) | (out < lower - 1e-9)
+        if not leave.any():
+            return change
+        rom_rows |= leave
+    return None
 
 def test_most_targets_succeed(six):
     ok = [k for k, (_, r) in six.items() if not isinstance(r, RetargetError)]
