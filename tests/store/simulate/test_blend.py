@@ -13,13 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from analysis import AnalysisError
-from analysis._variability import (
-    boundary_vector,
-    kernel_weights,
-    local_linear_fit,
-    split_boundary_vector,
-)
+from analysis import AnalysisError, kernel_weights, local_linear_fit
+from analysis._variability import boundary_vector, split_boundary_vector
 from tests.naive import (
     naive_errors,
     naive_gaussian_weights,
@@ -127,8 +122,8 @@ def family(data_dir, tmp_path_factory):
     by 0.5 deg and interior boundary times by 0.05 s), all of one structure with the
     final hand in different places."""
     from store import Library
-    from store.cli._vary import vary_motion
     from store.ingest import ingest
+    from store.simulate import vary_motion
 
     path = tmp_path_factory.mktemp("blendlib") / "lib"
     with Library.open(path, create=True) as lib:
@@ -145,7 +140,7 @@ def family(data_dir, tmp_path_factory):
         for j, amp in enumerate((0.85, 0.9, 0.95, 1.05, 1.1, 1.15)):
             out, _ = vary_motion(cycle, params, pos_m, duration_scale=1.0, amplitude_scale=amp,
                                  jitter_time=0.05, jitter_angle=0.5, n=1, seed=j,
-                                 patterns=("Right*", "Spine*", "LowerBack"))
+                                 channels=("Right*", "Spine*", "LowerBack"))
             for v, ok, _ in out:
                 if ok:
                     n += 1
@@ -155,7 +150,7 @@ def family(data_dir, tmp_path_factory):
 
 
 def _finals(lib, where=None):
-    from store.simulate._retrieval import allowed_ids, open_index
+    from store.simulate import allowed_ids, open_index
 
     index, _ = open_index(lib)
     rows = index.rows_of(index.resolve_effector(None))
@@ -171,7 +166,7 @@ def _naive_strings(motion, names):
 
 def test_simulate_blend_uses_the_k_nearest_sharing_samples(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     where = 'description ~ "vary lift"'
     with Library.open(family, read_only=True) as lib:
@@ -204,8 +199,8 @@ def test_simulate_blend_uses_the_k_nearest_sharing_samples(family) -> None:
 
 def test_blend_prediction_is_the_naive_weighted_fit(family) -> None:
     from store import Library
+    from store.simulate import open_index, rank
     from store.simulate._blend import blend_values, sharing_samples
-    from store.simulate._retrieval import open_index, rank
 
     with Library.open(family, read_only=True) as lib:
         index, _ = open_index(lib)
@@ -248,7 +243,7 @@ def test_blend_prediction_is_the_naive_weighted_fit(family) -> None:
 
 def test_blend_falls_back_and_says_why(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     with Library.open(family, read_only=True) as lib:
         finals = _finals(lib)
@@ -265,7 +260,7 @@ def test_blend_falls_back_and_says_why(family) -> None:
 
 def test_blend_falls_back_to_the_final_posture_of_the_nearest_samples(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     where = 'description ~ "vary lift"'
     with Library.open(family, read_only=True) as lib:
@@ -319,7 +314,7 @@ def test_blend_falls_back_to_the_final_posture_of_the_nearest_samples(family) ->
 
 def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     with Library.open(family, read_only=True) as lib:
         finals = _finals(lib)
@@ -349,13 +344,8 @@ def test_like_term_is_the_edit_distance_on_the_effector_chain(family) -> None:
 def test_validate_compares_four_predictors_on_the_same_rows(family) -> None:
     from retarget import forward_kinematics, task_frame
     from store import Library
-    from store.simulate._validate import (
-        METRICS,
-        PREDICTORS,
-        ik_baseline,
-        joint_angle_columns,
-        validate,
-    )
+    from store.simulate import validate
+    from store.simulate._validate import METRICS, PREDICTORS, ik_baseline, joint_angle_columns
 
     with Library.open(family, read_only=True) as lib:
         doc = validate(lib, 'description ~ "vary lift"', blend=3)
@@ -420,8 +410,8 @@ def test_channel_scope_equals_motion_scope_when_every_string_is_shared(family) -
     """In the family every channel's string is shared, so fitting each channel from the
     samples sharing its own string picks the same samples and gives the same frames."""
     from store import Library
+    from store.simulate import allowed_ids, open_index, rank
     from store.simulate._blend import blend_per_channel, blend_values, sharing_samples
-    from store.simulate._retrieval import allowed_ids, open_index, rank
 
     with Library.open(family, read_only=True) as lib:
         index, _ = open_index(lib)
@@ -485,8 +475,8 @@ def test_fixed_root_fallback_after_every_candidate_failed(family, monkeypatch) -
     import retarget
     from analysis import RetargetError
     from store import Library
-    from store.simulate._retrieval import open_index, rank
-    from store.simulate._simulate import NoFeasibleCandidate, adapt_first_feasible
+    from store.simulate import NoFeasibleCandidate, open_index, rank
+    from store.simulate._simulate import adapt_first_feasible
 
     real_mom = retarget.mom
     calls = []
@@ -519,10 +509,10 @@ def test_validate_mom_and_blend_errors_recomputed(family) -> None:
     the four errors of each prediction recomputed by the test's own code."""
     from retarget import forward_kinematics, task_frame
     from store import Library
+    from store.simulate import allowed_ids, open_index, rank, validate
     from store.simulate._blend import blend_and_adapt
-    from store.simulate._retrieval import allowed_ids, open_index, rank
     from store.simulate._simulate import adapt_first_feasible
-    from store.simulate._validate import PREDICTORS, joint_angle_columns, validate
+    from store.simulate._validate import PREDICTORS, joint_angle_columns
 
     where = 'description ~ "vary lift"'
     with Library.open(family, read_only=True) as lib:
@@ -580,7 +570,7 @@ def test_blend_starts_from_a_nearer_sample_plain_mom_refused(lift_cycles) -> Non
     takes a farther one; blended to the final posture of the nearest samples, the
     nearest one can be adapted, and the simulation starts from it."""
     from store import Library
-    from store.simulate._simulate import simulate
+    from store.simulate import simulate
 
     with Library.open(lift_cycles, read_only=True) as lib:
         finals = _finals(lib, 'description ~ "lift cycle"')
@@ -601,3 +591,26 @@ def test_blend_starts_from_a_nearer_sample_plain_mom_refused(lift_cycles) -> Non
         src = lib.load_motion(nearest)
         names = list(sim.blend.channels)
         assert _naive_strings(sim.motion, names) == _naive_strings(src, names)
+
+
+def test_blend_adapts_a_target_plain_mom_refuses_on_every_candidate(lift_cycles) -> None:
+    """With only the nearest cycle as a candidate (``top=1``), plain MoM refuses hidden
+    cycle 4's final hand; blend + MoM adapts that cycle after moving its final posture."""
+    from analysis import RetargetError
+    from store import Library
+    from store.simulate._simulate import simulate
+
+    with Library.open(lift_cycles, read_only=True) as lib:
+        finals = _finals(lib, 'description ~ "lift cycle"')
+        hidden = lib.resolve("cycle4")
+        target = finals[hidden]
+        where = 'description ~ "lift cycle" and not name = cycle4'
+        nearest = min((i for i in finals if i != hidden), key=lambda i: np.linalg.norm(finals[i] - target))
+        with pytest.raises(RetargetError, match="no candidate could be adapted"):
+            simulate(lib, target, where=where, top=1, store=False)
+        sim = simulate(lib, target, where=where, top=1, blend=4, store=False)
+        assert sim.chosen_motion_id == nearest and sim.blend.used, sim.blend.reason
+        assert "(nor any other candidate)" in sim.blend.reason
+        assert sim.report["hand_error_m"] < 1e-3
+        names = list(sim.blend.channels)
+        assert _naive_strings(sim.motion, names) == _naive_strings(lib.load_motion(nearest), names)
