@@ -143,7 +143,7 @@ def _code(u8, u16, u32, w, at):  # pragma: no cover - compiled
 
 
 @njit(cache=True, nogil=True)
-def top_block(u8, u16, u32, start, width, gain, ok, bound, n, mask, hidden, offset,
+def top_block(u8, u16, u32, start, width, gain, ok, bound, n, hidden, offset,
               top_s, top_m, top_p):  # pragma: no cover - compiled
     """The best ``len(top_s)`` candidates of one partition, without listing them.
 
@@ -151,9 +151,8 @@ def top_block(u8, u16, u32, start, width, gain, ok, bound, n, mask, hidden, offs
     width ``width[c]``) from element ``start[c]``.  A candidate's score is
     ``0.0 + gain[c, code] + ...`` over the channels in their order (the same float sum as
     the gathers of the other paths), its matched channels ``sum(ok[c, code])``.  The
-    candidates are the positions set in ``mask`` or, with an empty ``mask``, those where a
-    channel matched (a one-term query: this pass is then the term's evaluation too), minus
-    the sorted local positions ``hidden`` (only used without a mask).
+    candidates are the positions where a channel matched (a one-term query: this pass is
+    its evaluation too), minus the sorted local positions ``hidden``.
 
     Per block of ``_BLOCK`` positions, one counting pass per channel gives each position's
     matched channels ``m``; ``bound[m]`` (``gmax`` added ``m`` times as a score is summed:
@@ -166,8 +165,6 @@ def top_block(u8, u16, u32, start, width, gain, ok, bound, n, mask, hidden, offs
     """
     k = top_s.shape[0]
     nc = start.shape[0]
-    use_mask = mask.shape[0] > 0
-    m8 = mask.view(np.uint8)
     hits = np.empty(_BLOCK, dtype=np.uint8)  # at most 255 channels (checked by the caller)
     nh = hidden.shape[0]
     h = 0
@@ -189,23 +186,14 @@ def top_block(u8, u16, u32, start, width, gain, ok, bound, n, mask, hidden, offs
                 _count_into(u32[s0 + lo:s0 + hi], ok[c], hb)
         # branch-free but for the rare candidate that may enter (a mispredicted "no
         # match" branch per position cost ~4x the scan): positions without a match are
-        # counted 0 and never pass the bound (bound[0] = -inf without a mask), and the
-        # others pass only when their bound reaches the worst kept score (-inf until k
-        # are kept)
+        # counted 0 and never pass the bound (bound[0] = -inf), and the others pass only
+        # when their bound reaches the worst kept score (-inf until k are kept)
         for i in range(lo, hi):
             nm = np.int64(hb[i - lo])
-            if use_mask:
-                count += m8[i]
-            else:
-                count += nm > 0
-            if bound[nm] < thr:
+            count += nm > 0
+            if bound[nm] < thr or nm == 0:
                 continue
-            if use_mask:
-                if m8[i] == 0:
-                    continue
-            elif nm == 0:
-                continue
-            if not use_mask and nh:
+            if nh:
                 while h < nh and hidden[h] < i:
                     h += 1
                 if h < nh and hidden[h] == i:
@@ -216,10 +204,9 @@ def top_block(u8, u16, u32, start, width, gain, ok, bound, n, mask, hidden, offs
             kept = _push(top_s, top_m, top_p, kept, sc, nm, i + offset)
             if kept == k:
                 thr = top_s[0]
-        if not use_mask:
-            while h2 < nh and hidden[h2] < hi:  # the block's hidden candidates were counted
-                count -= hb[hidden[h2] - lo] > 0
-                h2 += 1
+        while h2 < nh and hidden[h2] < hi:  # the block's hidden candidates were counted
+            count -= hb[hidden[h2] - lo] > 0
+            h2 += 1
     return count, kept
 
 

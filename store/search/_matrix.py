@@ -215,24 +215,20 @@ class MatrixPlan(BooleanPlan):
                 return None
         return self.node(ast, True)
 
-    def top(self, limit: int, sel: np.ndarray | None, hidden: np.ndarray | None = None,
-            ) -> tuple[np.ndarray, np.ndarray, int] | None:
-        """``(positions, scores, total)`` of the best ``limit`` candidates (``sel``, or
-        the deferred term's matches minus the positions ``hidden``) by the rank pass, or
-        None when the ranking is not the simple one (one term per ranked channel,
-        accepting everywhere): the gathers at the listed candidates answer then."""
-        simple = self._simple()
-        if simple is None or self.mat.kernels() is None or (not simple and sel is not None):
-            return None  # (no ranked channel: the candidates are listed by id below)
-        terms = [(self.cols[nid], self.cols[nid].local(simple[nid].gain),
-                  self.cols[nid].local(simple[nid].ok)) for nid in sorted(simple)]
-        if not _rank_pass_fits(len(terms), *(g for _, g, _ in terms)):
-            return None
-        # a deferred term with few matching rows is read from its postings
+    def top(self, limit: int, hidden: np.ndarray | None = None,
+            ) -> tuple[np.ndarray, np.ndarray, int]:
+        """``(positions, scores, total)`` of the best ``limit`` matches of the deferred
+        term (minus the positions ``hidden``) by the rank pass.  (Over the mask of a
+        query of several terms the pass measured slower than listing the candidates:
+        an ``and`` of two terms matches both channels at every candidate, so the bound
+        prunes nothing.)"""
         r = self.ranked[0]
-        rows = (sel is None and len(terms) < 128  # (its kernel's counts use 7 bits)
+        terms = [(col, col.local(r.gain), col.local(r.ok)) for _, col in
+                 sorted(r.columns, key=lambda c: c[0])]
+        # a term with few matching rows is read from its postings
+        rows = (len(terms) < 128  # (its kernel's counts use 7 bits)
                 and self.n_rows(r.ids, r.columns) * _ROW_COST < self.size * len(terms))
-        return self.mat.top(terms, int(limit), sel, hidden, rows)
+        return self.mat.top(terms, int(limit), hidden, rows)
 
     # ---------------------------------------------------------------- helpers
     def columns(self, sel: Selector) -> tuple:
@@ -592,15 +588,10 @@ def matrix_search(plan: MatrixPlan, ast: Node, superseded: list, current_only: b
     hidden = (np.sort(plan.mat.positions(np.asarray(superseded, dtype=np.int64)))
               if current_only and superseded else None)
     if sel is None:  # the one-term query left to the rank pass
-        cand, score, total = plan.top(int(limit), None, hidden)  # type: ignore[misc,arg-type]
+        cand, score, total = plan.top(int(limit), hidden)  # type: ignore[arg-type]
         return plan.mat.motion_ids[cand], score, plan.pairs(cand), total
     if hidden is not None:
         sel[hidden] = False
-    if plan.ranked and _ranks_top(limit):
-        got = plan.top(int(limit), sel)  # type: ignore[arg-type]
-        if got is not None:
-            cand, score, total = got
-            return plan.mat.motion_ids[cand], score, plan.pairs(cand), total
     if not plan.ranked and limit is not None:
         # nothing to rank (count terms only): the answer is the first `limit` positions,
         # the total a count; listing every match of 10^7 would cost ~10x more

@@ -285,25 +285,23 @@ class StringMatrix:
         return out
 
     def top(self, terms: list[tuple[Column, np.ndarray, np.ndarray]], k: int,
-            mask: np.ndarray | None = None, hidden: np.ndarray | None = None,
-            rows: bool = False) -> tuple[np.ndarray, np.ndarray, int]:
+            hidden: np.ndarray | None = None, rows: bool = False,
+            ) -> tuple[np.ndarray, np.ndarray, int]:
         """The ``k`` best candidates in one pass per partition (numba loops only).
 
         ``terms``: per ranked channel, in the order its gains are summed, ``(column,
         gain, ok)`` with ``gain`` (float64) and ``ok`` (bool) tables over the column's
-        codes.  Candidates: the positions set in ``mask`` (over every position), or
-        without one the positions where some channel's code is ``ok`` minus the sorted
-        positions ``hidden`` (a one-term query evaluated by this pass itself).  Each
+        codes.  Candidates: the positions where some channel's code is ``ok``, minus the
+        sorted positions ``hidden`` (a one-term query evaluated by this pass itself).  Each
         partition keeps its best ``k`` by (score desc, matched channels desc, position
         asc) and the partitions' lists are merged: the same rows, in the same order, as
-        ranking the whole candidate list.  With ``rows`` (no mask) the candidates are
+        ranking the whole candidate list.  With ``rows`` the candidates are
         read from the postings of the accepted codes (cost: the matching rows) instead of
         a pass over every code.  Returns ``(positions, scores, candidates)``, best first.
         """
         kern = self.kernels()
         if not terms or not self.n_parts:
-            total = 0 if mask is None else int(np.count_nonzero(mask))
-            return np.zeros(0, dtype=np.int64), np.zeros(0), total
+            return np.zeros(0, dtype=np.int64), np.zeros(0), 0
         width = np.asarray([col.codes[0].dtype.itemsize for col, _, _ in terms], dtype=np.int64)
         wide = max(len(g) for _, g, _ in terms)
         gain = np.zeros((len(terms), wide))
@@ -316,12 +314,10 @@ class StringMatrix:
         gmax = float(gain.max(initial=0.0))
         for m in range(1, len(terms) + 1):
             bound[m] = bound[m - 1] + gmax
-        if mask is None:
-            bound[0] = -np.inf  # no channel matched: not a candidate
+        bound[0] = -np.inf  # no channel matched: not a candidate
         b = self.bounds
         hid = np.zeros(0, dtype=np.int64) if hidden is None else np.asarray(hidden, np.int64)
         cut = np.searchsorted(hid, b)
-        empty = np.zeros(0, dtype=bool)
 
         accepted = [np.flatnonzero(o) for _, _, o in terms] if rows else []
         row_gain = (np.concatenate([g[a] for (_, g, _), a in zip(terms, accepted)])
@@ -342,7 +338,6 @@ class StringMatrix:
                 return count, s[:kept], m[:kept], at[:kept]
             count, kept = kern.top_block(*views, start, width, gain, ok, bound,
                                          int(b[p + 1] - b[p]),
-                                         empty if mask is None else mask[b[p]:b[p + 1]],
                                          hid[cut[p]:cut[p + 1]] - b[p], int(b[p]), s, m, at)
             return count, s[:kept], m[:kept], at[:kept]
 

@@ -589,10 +589,11 @@ def test_partitioned_matrix_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch, 
 
 
 def test_rank_pass_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch):
-    """The one-pass ranking (per-partition top lists, the score bound, a one-term query
-    evaluated by the ranking pass itself) returns the SQL path's rows, order, scores and
+    """The one-pass ranking of a one-term query (per-partition top lists, the score
+    bound; by a pass or from the postings) returns the SQL path's rows, order, scores and
     totals at every limit, with superseded motions left out and scores tied (an empty
-    pattern covers nothing: every motion scores 0 and the ids decide)."""
+    pattern covers nothing: every motion scores 0 and the ids decide); queries of several
+    terms beside them."""
     import store.search._matrix as sm
     import store.search._partitions as sp
 
@@ -601,9 +602,8 @@ def test_rank_pass_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch):
     calls = []
     real_top = sp.StringMatrix.top
     monkeypatch.setattr(sp.StringMatrix, "top",
-                        lambda self, terms, k, mask=None, hidden=None, rows=False:
-                        calls.append((mask is None, rows))
-                        or real_top(self, terms, k, mask, hidden, rows))
+                        lambda self, terms, k, hidden=None, rows=False:
+                        calls.append(rows) or real_top(self, terms, k, hidden, rows))
     with Library.open(tmp_path / "p") as lib:
         ids = [r[0] for r in lib.con.execute("SELECT id FROM motions ORDER BY id").fetchall()]
         for old in ids[3:12:4]:  # superseded: hidden from every search
@@ -616,9 +616,8 @@ def test_rank_pass_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch):
         for limit in (1, 2, 3, 5, 8, 50):
             calls.clear()
             _assert_limit_equals_sql(lib, one_term + masked, limit)
-            # every one-term query by the pass alone, the others over their masks
-            assert [c[0] for c in calls].count(True) == len(one_term)
-            assert [c[0] for c in calls].count(False) == len(masked)
+            # every one-term query by the pass alone (the others list their candidates)
+            assert len(calls) == len(one_term)
         for cost in (0, 10**9):  # terms read from the postings / by passes: same answers
             monkeypatch.setattr(sm, "_POSTING_COST", cost)
             monkeypatch.setattr(sm, "_ROW_COST", cost)
@@ -626,7 +625,7 @@ def test_rank_pass_equals_sql_path(cmu_lib_dir, tmp_path, monkeypatch):
             for limit in (1, 3, 50):
                 _assert_limit_equals_sql(lib, one_term + masked, limit)
             if cost == 0:  # every one-term query naming a channel (not NoSuch*): postings
-                assert sum(rows for _, rows in calls) == 3 * (len(one_term) - 1)
+                assert sum(calls) == 3 * (len(one_term) - 1)
 
 
 def _assert_limit_equals_sql(lib, queries, limit):
