@@ -209,40 +209,29 @@ class StringMatrix:
     def or_into(self, luts: list[tuple[Column, np.ndarray]], out: np.ndarray,
                 at: np.ndarray | None = None) -> None:
         """``out |= lut[code]`` for each ``(column, lut)``, over every position (``out``
-        over all positions) or over the sorted positions ``at`` (``out`` aligned with
-        ``at``).  A partition's channels one after the other: its slice of ``out`` stays
-        in cache."""
-        kern = self.kernels()
-        if at is None:
-            def one(k: int) -> None:
-                sl = slice(int(self.bounds[k]), int(self.bounds[k + 1]))
-                for col, lut in luts:
-                    if kern is not None:
-                        kern.or_lut(col.codes[k], lut, out[sl])
-                    else:
-                        out[sl] |= lut.take(col.codes[k])
-            self.each_part(one)
-            return
-        for k, where, local in self.split(at):
-            for col, lut in luts:
-                if kern is not None:
-                    kern.or_lut_at(col.codes[k], lut, local, out[where])
-                else:
-                    out[where] |= lut.take(col.codes[k].take(local))
+        over all positions) or over the positions ``at`` (``out`` aligned with ``at``).
+        A partition's channels one after the other: its slice of ``out`` stays in cache."""
+        self._lut_into(luts, out, at, "or_lut", "or_lut_at", np.bitwise_or)
 
     def add_into(self, luts: list[tuple[Column, np.ndarray]], out: np.ndarray,
                  at: np.ndarray | None = None) -> None:
         """``out += lut[code]`` for each ``(column, lut)``, over every position or over
-        the sorted positions ``at``."""
+        the positions ``at``."""
+        self._lut_into(luts, out, at, "add_lut", "add_lut_at", np.add)
+
+    def _lut_into(self, luts: list[tuple[Column, np.ndarray]], out: np.ndarray, at: np.ndarray | None,
+                  kernel: str, kernel_at: str, ufunc: np.ufunc) -> None:
+        """``out = ufunc(out, lut[code])`` per partition, by the compiled kernels where the
+        target is a view of ``out`` (all positions, or sorted ``at``: a slice), else numpy."""
         kern = self.kernels()
         if at is None:
             def one(k: int) -> None:
                 sl = slice(int(self.bounds[k]), int(self.bounds[k + 1]))
                 for col, lut in luts:
                     if kern is not None:
-                        kern.add_lut(col.codes[k], lut, out[sl])
+                        getattr(kern, kernel)(col.codes[k], lut, out[sl])
                     else:
-                        out[sl] += lut.take(col.codes[k])
+                        ufunc(out[sl], lut.take(col.codes[k]), out=out[sl])
             self.each_part(one)
             return
         parts = self.split(at)
@@ -250,12 +239,13 @@ class StringMatrix:
             def one_at(i: int) -> None:
                 k, where, local = parts[i]
                 for col, lut in luts:
-                    kern.add_lut_at(col.codes[k], lut, local, out[where])
+                    getattr(kern, kernel_at)(col.codes[k], lut, local, out[where])
             self.each_part(one_at, len(parts))
             return
         for k, where, local in parts:
             for col, lut in luts:
-                out[where] += lut.take(col.codes[k].take(local))
+                # an index array selects a copy: assign the result back
+                out[where] = ufunc(out[where], lut.take(col.codes[k].take(local)))
 
     def take(self, col: Column, lut: np.ndarray, pos: np.ndarray,
              out: np.ndarray | None = None) -> np.ndarray:
