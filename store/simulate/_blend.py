@@ -166,24 +166,40 @@ def sharing_samples(lib: Any, index: EffectorIndex, base: Candidate, base_motion
         pool = np.intersect1d(pool, np.asarray(allowed, dtype=np.int64))
     elif pool is None:
         pool = allowed
+
+    def same_structure(motion: Any) -> Any:
+        try:
+            st = _strings(motion, _columns(motion, channels), params)
+        except QueryError:
+            return None  # another skeleton: not the same structure
+        return st if all(ch.string == want[ch.name] for ch in st.channels) else None
+
+    found, checked = _nearest_accepted(lib, index, base, target, k - 1, pool, exclude, same_structure)
+    return [(base, base_motion, base_struct)] + found, checked
+
+
+def _nearest_accepted(lib: Any, index: EffectorIndex, base: Candidate, target: np.ndarray, n: int,
+                      pool: np.ndarray | None, exclude: list[int] | tuple,
+                      accept: Any) -> tuple[list[tuple[Any, ...]], int]:
+    """Up to ``n`` candidates other than the base, nearest to ``target`` first, for which
+    ``accept(motion)`` is not None: ``[(candidate, motion, accepted), ...]`` and how many
+    were loaded.  The ranking is widened (x4) until ``n`` are found or it is exhausted."""
     skip = sorted({int(m) for m in exclude} | {base.motion_id})
-    out = [(base, base_motion, base_struct)]
-    checked, top, seen = 0, 2 * k, set()
+    out: list[tuple[Any, ...]] = []
+    checked, top, seen = 0, 2 * (n + 1), set()
     limit = None if pool is None else int(np.size(pool))
-    while len(out) < k:
+    while len(out) < n:
         cands = rank(index, target, effector=base.effector, allowed=pool, exclude=skip, top=top)
-        fresh = [c for c in cands if c.motion_id not in seen]
-        for c in fresh:
+        for c in cands:
+            if c.motion_id in seen:
+                continue
             seen.add(c.motion_id)
             motion = lib.load_motion(c.motion_id)
             checked += 1
-            try:
-                st = _strings(motion, _columns(motion, channels), params)
-            except QueryError:
-                continue  # another skeleton: not the same structure
-            if all(ch.string == want[ch.name] for ch in st.channels):
-                out.append((c, motion, st))
-                if len(out) == k:
+            got = accept(motion)
+            if got is not None:
+                out.append((c, motion, got))
+                if len(out) == n:
                     break
         if len(cands) < top or (limit is not None and top >= limit):
             break
@@ -351,24 +367,9 @@ def posture_samples(lib: Any, index: EffectorIndex, base: Candidate, base_motion
     No string has to match: a final posture is comparable across structures.  Samples
     of another skeleton (a channel missing) are passed over.
     """
-    skip = sorted({int(m) for m in exclude} | {base.motion_id})
-    out: list[tuple[Candidate, Any]] = [(base, base_motion)]
-    top, seen = 2 * k, set()
-    while len(out) < k:
-        cands = rank(index, target, effector=base.effector, allowed=allowed, exclude=skip, top=top)
-        for c in cands:
-            if c.motion_id in seen:
-                continue
-            seen.add(c.motion_id)
-            motion = lib.load_motion(c.motion_id)
-            if all(n in motion.channel_names for n in channels):
-                out.append((c, motion))
-                if len(out) == k:
-                    break
-        if len(cands) < top:
-            break
-        top *= 4
-    return out
+    found, _ = _nearest_accepted(lib, index, base, target, k - 1, allowed, exclude,
+                                 lambda m: True if all(n in m.channel_names for n in channels) else None)
+    return [(base, base_motion)] + [(c, m) for c, m, _ in found]
 
 
 def _mean_posture(motion: Any, cols: list[int], finals: np.ndarray, w: np.ndarray) -> np.ndarray:
@@ -381,9 +382,8 @@ def _mean_posture(motion: Any, cols: list[int], finals: np.ndarray, w: np.ndarra
     middle angle close to 90 deg, as in files with turned rest frames) equal rotations
     have very different angles and their mean is another posture.
     """
-    from scipy.spatial.transform import Rotation
-
     from retarget import matrix_from_euler
+    from retarget._kinbase import _nearest_euler
 
     pred = (w[:, None] * finals).sum(axis=0) / w.sum()
     by_joint: dict[str, list[int]] = {}
@@ -401,11 +401,7 @@ def _mean_posture(motion: Any, cols: list[int], finals: np.ndarray, w: np.ndarra
         u, _, vt = np.linalg.svd(r)
         if np.linalg.det(u @ vt) < 0:
             u[:, -1] *= -1
-        a = Rotation.from_matrix(u @ vt).as_euler(order.upper(), degrees=True)
-        b = np.array([a[0] + 180.0, 180.0 - a[1], a[2] + 180.0])
-        best = min((ref[idx] + (e - ref[idx] + 180.0) % 360.0 - 180.0 for e in (a, b)),
-                   key=lambda e: float(np.abs(e - ref[idx]).sum()))
-        pred[idx] = best
+        pred[idx] = _nearest_euler((u @ vt)[None], order, ref[idx][None])[0]
     return pred
 
 
