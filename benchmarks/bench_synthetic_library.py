@@ -43,14 +43,9 @@ sys.path.insert(0, str(REPO))
 
 from analysis import DEFAULT_PARAMS, check_boundary_points, generalize_motion
 from store import Library
-from store.ingest import (
-    _STATE,
-    _results,
-    analyse,
-    default_jobs,
-    ingest,
-    prepare_motion,
-)
+from store.ingest import default_jobs, ingest, prepare_motion
+from store.ingest._ingest import _STATE, _results
+from store.ingest._prepare import analyse
 
 BATCH = 256
 CHUNK = 32
@@ -120,14 +115,15 @@ def _make(i: int):
 def _make_chunk(chunk: list[tuple[int, int]]):
     """Generate and prepare a chunk; its frames go to one Parquet file written here, in
     the worker, as ``ingest`` does (the writer then only commits catalog rows)."""
-    from store.library._frames import motion_table, write_batch
+    from store.library._frames import frames_digest, motion_table, write_batch
 
     made = [_make(i) for i, _ in chunk]
     t0 = time.perf_counter()
     name = write_batch(_STATE["lib_path"], [
         motion_table(mid, p.motion.times, p.motion.values) for (_, mid), (_, _, p) in zip(chunk, made)])
     share = (time.perf_counter() - t0) / len(chunk)
-    return [(g, a + share, replace(p, motion_id=mid, frames=(name, rg)))
+    return [(g, a + share, replace(p, motion_id=mid, frames=(name, rg),
+                                   frames_digest=frames_digest(p.motion.times, p.motion.values)))
             for rg, ((_, mid), (g, a, p)) in enumerate(zip(chunk, made))]
 
 

@@ -54,8 +54,8 @@ def _hand_height_peaks(motion) -> list[int]:
 def build(lib_dir: Path) -> dict[str, str]:
     """The library and its groups (name -> --where query)."""
     from store import Library
-    from store.cli._vary import vary_motion
     from store.ingest import ingest
+    from store.simulate import vary_motion
 
     with Library.open(lib_dir, create=True) as lib:
         res = ingest(lib, sorted((DATA / "bvh").rglob("*.bvh")), metadata=DATA / "trials.csv", jobs=1)
@@ -79,7 +79,7 @@ def build(lib_dir: Path) -> dict[str, str]:
             for j, amp in enumerate((0.85, 0.9, 0.95, 1.05, 1.1, 1.15)):
                 out, _ = vary_motion(base, params, pos_m, duration_scale=1.0, amplitude_scale=amp,
                                      jitter_time=jitter_time, jitter_angle=0.5, n=1, seed=j,
-                                     patterns=("Right*", "Spine*", "LowerBack"))
+                                     channels=("Right*", "Spine*", "LowerBack"))
                 for v, ok, _reason in out:
                     if ok and v is not None:
                         n_var += 1
