@@ -2,7 +2,7 @@
 throughput, interleaved on one corpus of at least 150 MB; then the cost of each stage.
 
 Usage: ``python benchmarks/bench_ingest.py [--rounds N] [--jobs N] [--copies K]
-[--max-load L] [--stages-only] [--compile-bytecode] [DATA_DIR]``
+[--max-load L] [--settle S] [--warmup N] [--stages-only] [--compile-bytecode] [DATA_DIR]``
 
 The corpus is built in a temporary folder from the CMU BVH files under ``DATA_DIR``
 (default ``../shared/data/cmu/bvh``, the larger corpus beside the checkout; the
@@ -18,6 +18,9 @@ Each round, in alternating order, runs
   ``motionlib init`` just before (not timed); the time is the whole process, from spawn to
   exit, start-up (imports, numba cache loads) included.
 
+Before the rounds, ``--warmup`` (default 1) untimed ingests fill numba's kernel cache and
+the page cache.  Before each side the benchmark waits (at most ``--settle`` seconds) for
+the 1-minute load average to fall to ``--max-load``: its own previous side lifts it.
 The 1-minute load average is printed before each side of each round.  A ratio is only
 reported when it was at most ``--max-load`` (default 0.5) before every measurement of the
 round: on a loaded 2-core machine the one-process baseline is slowed more than the
@@ -89,6 +92,20 @@ def load1() -> float:
     return os.getloadavg()[0]
 
 
+def settle(max_load: float, limit_s: float) -> float:
+    """Wait (at most ``limit_s``) until the 1-min load average is at most ``max_load``.
+
+    The benchmark's own previous side (two busy processes for a few seconds) lifts the
+    1-min average by 0.2-0.3, which decays with a 60 s time constant; without this wait an
+    otherwise idle machine reads "loaded" from the second side on.  Returns the seconds
+    waited; the load is still printed and checked after it.
+    """
+    t0 = time.monotonic()
+    while load1() > max_load and time.monotonic() - t0 < limit_s:
+        time.sleep(5)
+    return time.monotonic() - t0
+
+
 def time_pybvh(files: list[Path]) -> float:
     res = subprocess.run([sys.executable, "-c", _PYBVH], input="\n".join(map(str, files)),
                          capture_output=True, text=True, check=True)
@@ -113,7 +130,7 @@ def time_ingest(corpus: Path, lib: Path, jobs: int) -> tuple[float, str]:
 
 
 def rounds(files: list[Path], corpus: Path, work: Path, n_rounds: int, jobs: int,
-           max_load: float) -> None:
+           max_load: float, settle_s: float = 0.0) -> None:
     mb = sum(f.stat().st_size for f in files) / 1e6
     print(f"corpus: {len(files)} BVH files, {mb:.1f} MB; ingest --jobs {jobs}; "
           f"{os.cpu_count()} CPUs")
@@ -122,8 +139,11 @@ def rounds(files: list[Path], corpus: Path, work: Path, n_rounds: int, jobs: int
         loads, times = {}, {}
         order = ("pybvh", "ingest") if r % 2 else ("ingest", "pybvh")
         for side in order:
+            waited = settle(max_load, settle_s) if settle_s > 0 else 0.0
             loads[side] = load1()
-            print(f"round {r}: load average (1 min) {loads[side]:.2f} before {side}", flush=True)
+            print(f"round {r}: load average (1 min) {loads[side]:.2f} before {side}"
+                  + (f" (after waiting {waited:.0f} s for it to settle)" if waited >= 1 else ""),
+                  flush=True)
             if side == "pybvh":
                 times[side] = time_pybvh(files)
             else:
@@ -232,6 +252,10 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=os.cpu_count() or 1)
     ap.add_argument("--copies", type=int, default=10)
     ap.add_argument("--max-load", type=float, default=0.5)
+    ap.add_argument("--settle", type=float, default=240.0,
+                    help="seconds to wait, at most, before each side for the load to settle")
+    ap.add_argument("--warmup", type=int, default=1,
+                    help="untimed ingest runs before the rounds (numba's cache, the page cache)")
     ap.add_argument("--stage-files", type=int, default=60, help="files timed by --stages")
     ap.add_argument("--stages-only", action="store_true")
     ap.add_argument("--compile-bytecode", action="store_true",
@@ -258,7 +282,12 @@ def main() -> None:
                                       " (PYTHONDONTWRITEBYTECODE is set: none is written, each "
                                       "process compiles the modules it imports)"
                                       if os.environ.get("PYTHONDONTWRITEBYTECODE") else "")))
-            rounds(files, corpus, work, args.rounds, args.jobs, args.max_load)
+            for _ in range(args.warmup):
+                seconds, _summary = time_ingest(corpus, work / "lib", args.jobs)
+                print(f"warm-up ingest (not counted): {seconds:.2f} s; the first process after "
+                      "a change compiles the numba kernels into their cache, as an installed "
+                      "library's first run does", flush=True)
+            rounds(files, corpus, work, args.rounds, args.jobs, args.max_load, args.settle)
         stages(files, work, args.stage_files)
     finally:
         shutil.rmtree(work, ignore_errors=True)
