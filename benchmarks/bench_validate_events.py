@@ -11,7 +11,13 @@ load average.  It also compares the two peak definitions the issue names: the fr
 hand is farthest from its frame-0 position (the one used) and the right-arm chain's
 boundary point of largest shoulder-to-hand extension.
 
-Usage: python benchmarks/bench_validate_events.py [--top N] [--json OUT]
+``--layout every4`` validates the same cycles at 30 fps (every 4th frame of CMU's 120 Hz),
+``--layout studio`` at 30 fps in a game studio's MotionBuilder-style layout
+(``tests/studio.py``: a pass-through ``joint_Root``, 6 channels on every joint, bones
+along X, zero End Sites, centimetres): a stand-in for a studio's family of short
+reach-and-return takes, built from public data.
+
+Usage: python benchmarks/bench_validate_events.py [--top N] [--layout cmu|every4|studio] [--json OUT]
 """
 
 from __future__ import annotations
@@ -27,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(REPO), str(REPO / "benchmarks")]
+sys.path[:0] = [str(REPO), str(REPO / "benchmarks"), str(REPO / "tests")]
 
 GROUPS = {"lift cycles (02_06)": 'name ~ "^02_06_c"', "punches (02_05)": 'name ~ "^02_05_c"'}
 METRICS = ("rms_deg", "final_deg", "path_cm", "end_cm")
@@ -56,10 +62,31 @@ def peak_definitions() -> list[dict]:
     return rows
 
 
+def write_layout(out: Path, layout: str) -> list[Path]:
+    """The family at 30 fps, in its own layout (``every4``) or the studio's (``studio``)."""
+    from dataclasses import replace
+
+    from reach_family import TRIALS, cut_trial
+    from studio import resampled, studio_layout
+
+    from store.formats import bvh
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for name in TRIALS:
+        for motion, _ in cut_trial(name):
+            copy = studio_layout(motion).motion if layout == "studio" else resampled(motion)
+            path = out / f"{motion.name}.bvh"
+            bvh.save(replace(copy, name=motion.name), path)
+            paths.append(path)
+    return paths
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--top", type=int, default=5)
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--layout", choices=("cmu", "every4", "studio"), default="cmu")
     a = ap.parse_args()
     from reach_family import write_family
 
@@ -78,7 +105,8 @@ def main() -> int:
           f"{np.abs(d[:, 0] - d[:, 2]).max()} frames; |extension - signal| median "
           f"{np.median(np.abs(d[:, 1] - d[:, 2])):.1f}, max {np.abs(d[:, 1] - d[:, 2]).max()} frames")
     with tempfile.TemporaryDirectory() as tmp:
-        files = write_family(Path(tmp) / "takes")
+        files = write_family(Path(tmp) / "takes") if a.layout == "cmu" else \
+            write_layout(Path(tmp) / "takes", a.layout)
         with Library.open(Path(tmp) / "lib", create=True) as lib:
             ingest(lib, files, jobs=1)
         with Library.open(Path(tmp) / "lib", read_only=True) as lib:
@@ -97,6 +125,13 @@ def main() -> int:
                         print(f"  {name:9s} " + " ".join(f"{means[m]:9.2f}" if means[m] is not None else
                                                        f"{'-':>9s}" for m in METRICS))
                     print(f"  {'winner':9s} " + " ".join(f"{(p['winner'][m] or '-'):>9s}" for m in METRICS))
+                    for r in doc["rows"]:
+                        if r.get("predicted_from") is None:
+                            kinds = sorted({f["kind"] for f in r.get("mom_failures") or []})
+                            print(f"  {r['name']}: plain MoM adapted none of {r.get('mom_attempts')} "
+                                  f"candidates ({', '.join(kinds)}; closest "
+                                  f"{r.get('mom_shortfall_cm') or float('nan'):.1f} cm short); "
+                                  f"blend + MoM {'used' if r.get('blend_used') else 'not used'}")
     if a.json:
         a.json.write_text(json.dumps(out, indent=1, default=float))
     return 0
