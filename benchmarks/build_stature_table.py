@@ -44,6 +44,19 @@ def read_statures(path: Path) -> tuple[str, np.ndarray]:
     return sexes.pop(), stature
 
 
+def toe_fraction(path: Path) -> float:
+    """Mean over the subjects of (foot length - ball-of-foot length) / stature: the toe
+    length (ball of the foot to the tip of the longest toe) as a fraction of stature,
+    ``retarget.body._anthropometry.TOE_FRACTION``."""
+    with open(path, encoding="cp1252", newline="") as f:
+        rows = list(csv.DictReader(f))
+    try:
+        return float(np.mean([(float(r["footlength"]) - float(r["balloffootlength"])) / float(r["stature"])
+                              for r in rows]))
+    except (KeyError, ValueError) as e:
+        raise SystemExit(f"{path}: no usable footlength/balloffootlength/stature ({e})") from e
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("csv", nargs=2, type=Path, help="the two ANSUR II public CSV files")
@@ -62,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         if got != PUBLISHED[sex]:
             raise SystemExit(f"{path}: P5/P50/P95 = {got} mm, not the published {PUBLISHED[sex]}")
         columns[sex] = col
+        print(f"{sex} toe length / stature (TOE_FRACTION): {toe_fraction(path):.4f}")
     if set(columns) != {"female", "male"}:
         raise SystemExit("give one female and one male file")
     with open(args.output, "w", encoding="utf-8", newline="") as f:

@@ -54,6 +54,13 @@ DRILLIS_CONTINI = {
 HIP_HEIGHT = 0.530
 ANKLE_HEIGHT = 0.039
 LEG_FRACTION = HIP_HEIGHT - ANKLE_HEIGHT
+#: Toe length, the ball of the foot (first metatarsophalangeal joint) to the tip of the
+#: longest toe, as a fraction of stature: ANSUR II's foot length minus ball-of-foot length
+#: over stature, mean of each subject's ratio, women 0.0395 (n = 1,986), men 0.0400
+#: (n = 4,082); the public files of ``data/STATURE-SOURCES.md``, recomputed by
+#: ``benchmarks/build_stature_table.py``.  The foot length over stature in the same files
+#: (0.151 / 0.154) is Drillis & Contini's 0.152.
+TOE_FRACTION = 0.040
 
 
 @dataclass(frozen=True, eq=False)
@@ -185,6 +192,12 @@ def leg_length(skeleton: Skeleton) -> float:
     legs = [np.linalg.norm(pos[marks[f"{s}_knee"]] - pos[marks[f"{s}_hip"]])
             + np.linalg.norm(pos[marks[f"{s}_ankle"]] - pos[marks[f"{s}_knee"]]) for s in ("left", "right")]
     return float(np.mean(legs))
+
+
+def toe_length(skeleton: Skeleton) -> float:
+    """Estimated toe length (ball of the foot to toe tip) in file units: ``TOE_FRACTION``
+    of the stature estimated from the legs (:func:`estimate_stature`'s rule)."""
+    return TOE_FRACTION * leg_length(skeleton) / LEG_FRACTION
 
 
 def estimate_stature(skeleton: Skeleton, unit_m: float) -> tuple[float, str]:

@@ -105,6 +105,10 @@ class BodyModel:
     landmarks: dict[str, str]
     segments: tuple[Segment, ...]
     notes: tuple[str, ...] = ()
+    #: side -> (ankle node, toe node, toe length in file units) for a foot whose skeleton
+    #: ends at the toe joint (no toe tip: a zero-OFFSET End Site or none): the base of
+    #: support adds the toe tip estimated in front of it (:func:`retarget.body._support.base_of_support`)
+    toe_tips: dict[str, tuple[str, str, float]] = field(default_factory=dict)
     _weights: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -166,8 +170,39 @@ def body_model(skeleton: Skeleton, scheme: str = "auto", mapping: dict | str | P
                     notes.append(f"{seg}: {'+'.join(options[0])} not found, used {'+'.join(chosen)}")
                 ends.append(tuple(marks[k] for k in chosen))
             segments.append(Segment(seg, mass, ends[0], ends[1], com))
+    toe_tips = _toe_tips(skeleton, marks)
+    if toe_tips:
+        notes.append(f"base of support: the toe tip of the {' and '.join(sorted(toe_tips))} foot estimated "
+                     f"{next(iter(toe_tips.values()))[2]:.4g} file units in front of the toe joint "
+                     "(ANSUR II toe length, 0.040 of the stature estimated from the legs)")
     return BodyModel(scheme=used, fractions=fractions, landmarks=marks, segments=tuple(segments),
-                     notes=tuple(notes))
+                     notes=tuple(notes), toe_tips=toe_tips)
+
+
+def _toe_tips(skeleton: Skeleton, marks: dict[str, str]) -> dict[str, tuple[str, str, float]]:
+    """The feet that end at their toe joint, with the toe length to put in front of it.
+
+    *Decision* (issue 21): a skeleton whose toe chain ends at the toe joint (a studio's
+    zero-OFFSET End Site, which is no landmark) has no point for the toes, so its base of
+    support would end at the ball of the foot, a third smaller than the same body's with a
+    toe End Site (249 against 426 cm2 on CMU 02_05 in both layouts), and balance would
+    bind where the recording stands well inside its feet.  The toe length is ANSUR II's
+    (``TOE_FRACTION`` of the stature estimated from the legs); no estimate when the legs
+    cannot be measured.
+    """
+    sides = [s for s in ("left", "right") if f"{s}_toe" in marks and f"{s}_toe_tip" not in marks
+             and f"{s}_ankle" in marks]
+    if not sides:
+        return {}
+    from ._anthropometry import toe_length
+
+    try:
+        length = toe_length(skeleton)
+    except MotionLibError:
+        return {}
+    if not (np.isfinite(length) and length > 0):
+        return {}
+    return {s: (marks[f"{s}_ankle"], marks[f"{s}_toe"], float(length)) for s in sides}
 
 
 def center_of_mass(body: BodyModel, pose: Pose) -> np.ndarray:

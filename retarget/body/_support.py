@@ -185,6 +185,23 @@ class BaseOfSupport:
         return self.margin(points) >= 0.0
 
 
+def _estimated_toe_tip(pose: Pose, ankle: str, toe: str, length: float, up: int) -> np.ndarray:
+    """The toe tip (F, 3) of a foot whose skeleton ends at the toe joint: ``length`` in
+    front of the toe joint along the foot's heading on the floor (the ankle-to-toe
+    direction without its vertical part), at the toe joint's height.
+
+    *Decision*: toes in contact lie on the floor in front of the ball of the foot, whether
+    the heel is down or raised, so their tip needs only the foot's heading, not the toe
+    joint's orientation (which a position-only pose does not carry); a foot pointing
+    straight down (no heading) gets no extension."""
+    a, t = pose.position(ankle), pose.position(toe)
+    d = t - a
+    d[:, up] = 0.0
+    norm = np.linalg.norm(d, axis=1, keepdims=True)
+    heading = np.divide(d, norm, out=np.zeros_like(d), where=norm > 1e-9 * max(length, 1e-12))
+    return t + length * heading
+
+
 def base_of_support(body: BodyModel, pose: Pose, up_axis: str, *, unit_m: float | None = None,
                     contact_height_m: float = 0.05, floor: str | float | np.ndarray = "local",
                     floor_window_s: float = 1.0, fps: float = 120.0,
@@ -234,6 +251,13 @@ def base_of_support(body: BodyModel, pose: Pose, up_axis: str, *, unit_m: float 
             sides.append(side)
     idx = [pose.index(n) for n in names]
     pos = pose.positions[:, idx]                        # (F, P, 3)
+    if body.toe_tips:
+        tips = [_estimated_toe_tip(pose, ankle, toe, length, u)
+                for ankle, toe, length in body.toe_tips.values()]
+        for side, (_, toe, _) in body.toe_tips.items():
+            names.append(f"{toe} toe tip (estimated)")
+            sides.append(side)
+        pos = np.concatenate([pos, np.stack(tips, axis=1)], axis=1)
     up = pos[..., u]
     lowest = up.min(axis=1)
     if isinstance(floor, str):

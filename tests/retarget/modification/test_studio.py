@@ -224,7 +224,7 @@ def test_six_targets_have_the_same_outcomes_on_the_studio_copy(six_pair, label):
     """The paper's six 30 cm targets on 02_06 (30 fps) in CMU's layout and the studio's: a
     target reached on one is reached on the other (hand within 1 mm of the same task-frame
     target, by the tests' FK of the written file; every rotation string, the ROM and the
-    balance of the file kept), a refused one is refused on both, and for the constraints
+    balance of the file kept), a refused one is refused on both, for the same constraint
     of the motion (structure or balance), never as out of reach: the body is the same."""
     import json
 
@@ -247,8 +247,12 @@ def test_six_targets_have_the_same_outcomes_on_the_studio_copy(six_pair, label):
             reason = ("structure" if "needs a structure change" in res.output else
                       "balance" if "out of balance" in res.output else "reach")
             assert reason != "reach", res.output
-            results[layout] = ("refused", None)
+            results[layout] = ("refused", reason)
+    # reached on both, or refused on both for the same reason (the studio's zero toe End
+    # Sites once gave a third smaller base of support: "balance" where CMU's is "structure")
     assert results["cmu"][0] == results["studio"][0]
+    if results["cmu"][0] == "refused":
+        assert results["cmu"][1] == results["studio"][1], results
     if results["cmu"][0] == "reached":
         # the same target: the task frame is the body's, whatever the layout
         np.testing.assert_allclose(results["studio"][1], results["cmu"][1], atol=1e-6)
