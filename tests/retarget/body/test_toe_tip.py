@@ -73,7 +73,7 @@ def test_without_the_estimate_the_base_is_a_third_smaller(data_dir):
     """What the estimate fixes: the copy's feet end at the ball of the foot."""
     from dataclasses import replace
 
-    cmu, studio = _pair(data_dir, "02_05", 400, 700)
+    _, studio = _pair(data_dir, "02_05", 400, 700)
     body_s = body_model(studio.skeleton)
     pose_s = forward_kinematics(studio.skeleton, studio.values)
     with_tips = base_of_support(body_s, pose_s, "Y", unit_m=studio.unit_m, fps=studio.fps)
