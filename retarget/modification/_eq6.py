@@ -111,13 +111,27 @@ class PostureProblem:
 
 
 class _Evaluator:
-    """Positions and Jacobians of the points that the constraints need, cached on x."""
+    """Positions of the points that the constraints need, and their Jacobians, cached on x.
+
+    Calling the evaluator computes the values (FK of the posture and of the watched
+    frames); :meth:`grad` adds the Jacobians at the same ``x``.  SLSQP asks for values at
+    every line-search point but for Jacobians only at the iterates, so the Jacobians are
+    computed only when asked for (the same arithmetic on the same poses either way)."""
 
     def __init__(self, prob: PostureProblem) -> None:
         self.p = prob
         self.key: bytes | None = None
+        self.grad_key: bytes | None = None
         self.mass_points = np.flatnonzero(prob.com_weights != 0)
         self.points = np.concatenate([[prob.effector], prob.closure_points, self.mass_points]).astype(np.int64)
+        self.w = prob.com_weights[self.mass_points]
+        if prob.frames:
+            self.gains = np.stack([fb.gain for fb in prob.frames])
+            self.frame_base = np.stack([fb.base_values for fb in prob.frames])
+            self.frame_support = None
+            if prob.frames[0].support_pose is not None:
+                self.frame_support = (np.stack([fb.support_pose[0] for fb in prob.frames]),
+                                      np.stack([fb.support_pose[1] for fb in prob.frames]))
 
     def __call__(self, x: np.ndarray) -> None:
         key = x.tobytes()
@@ -127,32 +141,41 @@ class _Evaluator:
         q = p.base_values.copy()
         q[p.kb.variables] = x
         pos, rot = p.kb.pose(q, p.support_pose)
-        jac = p.kb.jacobian(q, pos, rot, self.points)
-        m = len(p.closure_points)
         self.hand = pos[p.effector]
-        self.j_hand = jac[0]
         self.foot = pos[p.closure_points]
-        self.j_foot = jac[1:1 + m]
-        w = p.com_weights[self.mass_points]
-        self.com = w @ pos[self.mass_points]
-        self.j_com = np.einsum("k,kij->ij", w, jac[1 + m:])
+        self.com = self.w @ pos[self.mass_points]
+        self._posture = (q, pos, rot)
         self.frame_com = []
         if p.frames:
-            # all watched frames in one batched FK + Jacobian
+            # all watched frames in one batched FK
             var = p.kb.variables
-            qf = np.stack([fb.base_values for fb in p.frames])
-            gains = np.stack([fb.gain for fb in p.frames])
-            qf[:, var] = qf[:, var] + gains * (x - p.base_values[var])[None, :]
-            sp = None
-            if p.frames[0].support_pose is not None:
-                sp = (np.stack([fb.support_pose[0] for fb in p.frames]),
-                      np.stack([fb.support_pose[1] for fb in p.frames]))
-            pf, rf = p.kb.pose(qf, sp)
-            jf = p.kb.jacobian(qf, pf, rf, self.mass_points)              # (K, k, 3, n)
-            coms = np.einsum("k,fkj->fj", w, pf[:, self.mass_points])
-            jcoms = np.einsum("k,fkij->fij", w, jf) * gains[:, None, :]
-            self.frame_com = [(coms[i], jcoms[i]) for i in range(len(p.frames))]
+            qf = self.frame_base.copy()
+            qf[:, var] = qf[:, var] + self.gains * (x - p.base_values[var])[None, :]
+            pf, rf = p.kb.pose(qf, self.frame_support)
+            coms = np.einsum("k,fkj->fj", self.w, pf[:, self.mass_points])
+            self.frame_com = [coms[i] for i in range(len(p.frames))]
+            self._frames = (qf, pf, rf)
         self.key = key
+
+    def grad(self, x: np.ndarray) -> None:
+        """The Jacobians at ``x`` (``j_hand``, ``j_foot``, ``j_com``, ``frame_jcom``)."""
+        self(x)
+        if self.grad_key == self.key:
+            return
+        p = self.p
+        q, pos, rot = self._posture
+        jac = p.kb.jacobian(q, pos, rot, self.points)
+        m = len(p.closure_points)
+        self.j_hand = jac[0]
+        self.j_foot = jac[1:1 + m]
+        self.j_com = np.einsum("k,kij->ij", self.w, jac[1 + m:])
+        self.frame_jcom = []
+        if p.frames:
+            qf, pf, rf = self._frames
+            jf = p.kb.jacobian(qf, pf, rf, self.mass_points)              # (K, k, 3, n)
+            jcoms = np.einsum("k,fkij->fij", self.w, jf) * self.gains[:, None, :]
+            self.frame_jcom = [jcoms[i] for i in range(len(p.frames))]
+        self.grad_key = self.key
 
 
 def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[dict]:
@@ -164,7 +187,7 @@ def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[
             return (ev.hand - prob.target) * s
 
         def hand_jac(x):
-            ev(x)
+            ev.grad(x)
             return ev.j_hand * s
         cons.append({"type": "eq", "fun": hand, "jac": hand_jac})
     if len(prob.closure_points):
@@ -175,7 +198,7 @@ def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[
             return ((ev.foot - prob.closure_targets) * s)[rows]
 
         def foot_jac(x):
-            ev(x)
+            ev.grad(x)
             return (ev.j_foot * s)[rows]
         cons.append({"type": "eq", "fun": foot, "jac": foot_jac})
     if len(prob.edges):
@@ -187,7 +210,7 @@ def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[
             return (d - n @ ev.com[prob.floor_axes] - prob.com_margin) * s
 
         def balance_jac(x):
-            ev(x)
+            ev.grad(x)
             return -(n @ ev.j_com[prob.floor_axes]) * s
         cons.append({"type": "ineq", "fun": balance, "jac": balance_jac})
     for k, fb in enumerate(prob.frames):
@@ -196,11 +219,11 @@ def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[
 
         def frame_fun(x, k=k, fb=fb):
             ev(x)
-            return (fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][0][prob.floor_axes] - fb.margin) * s
+            return (fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][prob.floor_axes] - fb.margin) * s
 
         def frame_jac(x, k=k, fb=fb):
-            ev(x)
-            return -(fb.edges[:, :2] @ ev.frame_com[k][1][prob.floor_axes]) * s
+            ev.grad(x)
+            return -(fb.edges[:, :2] @ ev.frame_jcom[k][prob.floor_axes]) * s
         cons.append({"type": "ineq", "fun": frame_fun, "jac": frame_jac})
     return cons
 
@@ -228,7 +251,7 @@ def _finish(prob: PostureProblem, ev: _Evaluator, res, objective: float) -> Post
     slack = float(np.min(prob.edges[:, 2] - prob.edges[:, :2] @ ev.com[prob.floor_axes] - prob.com_margin)) \
         if len(prob.edges) else np.inf
     frame_slack = tuple(
-        float(np.min(fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][0][prob.floor_axes] - fb.margin))
+        float(np.min(fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][prob.floor_axes] - fb.margin))
         if len(fb.edges) else np.inf for k, fb in enumerate(prob.frames))
     return PostureSolution(x=x, success=bool(res.success), status=int(res.status), message=str(res.message),
                            iterations=int(res.nit), objective=objective,
@@ -304,7 +327,7 @@ def closest_reachable(prob: PostureProblem, x0: np.ndarray, *, maxiter: int = 30
         return float(r @ r)
 
     def jac(x):
-        ev(x)
+        ev.grad(x)
         r = (ev.hand - prob.target) * s
         return 2.0 * (ev.j_hand * s).T @ r
     res = minimize(fun, np.clip(x0, prob.lower, prob.upper), jac=jac, bounds=_bounds(prob),

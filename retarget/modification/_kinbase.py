@@ -29,6 +29,7 @@ from the support joint for every frame of an output motion.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -153,11 +154,46 @@ class KinematicBase:
                 g[1].append([c for c, _ in cols])
         fk_groups = tuple((o, np.array(js), np.array(cs)) for o, (js, cs) in by_order.items())
         trans = [(j, _AXIS[axis], c) for c, (j, kind, axis, _) in enumerate(owners) if kind == POSITION]
+        # hierarchy levels (joints at depth d and their parents): one stacked product per level
+        depth = np.zeros(len(joints), dtype=np.int64)
+        for j in range(1, len(joints)):
+            depth[j] = depth[joints[j].parent] + 1
+        parents_arr = np.array([jt.parent for jt in joints], dtype=np.int64)
+        levels = tuple((np.flatnonzero(depth == d), parents_arr[depth == d])
+                       for d in range(1, int(depth.max(initial=0)) + 1))
+        # the same plan as flat arrays, for the compiled kernels (:mod:`._kinbase_kernel`)
+        n_j = len(joints)
+        k_rot_cols = np.zeros((n_j, 3), dtype=np.int64)
+        k_rot_axes = np.zeros((n_j, 3), dtype=np.int64)
+        for j, cols in enumerate(rot_cols):
+            for m, (c, axis) in enumerate(cols):
+                k_rot_cols[j, m], k_rot_axes[j, m] = c, _AXIS[axis]
+        k_trans = np.full((n_j, 3), -1, dtype=np.int64)
+        for j, ax, c in trans:
+            k_trans[j, ax] = c  # the last channel of an axis wins, as in the numpy path
+        k_axis = np.tile(np.eye(3), (n_j, 1, 1))
+        for j, jt in enumerate(joints):
+            if jt.axis is not None:
+                k_axis[j] = jt.axis
+        pre_cols = np.zeros((n_var, 3), dtype=np.int64)
+        pre_axes = np.zeros((n_var, 3), dtype=np.int64)
+        n_pre = np.zeros(n_var, dtype=np.int64)
+        for i, c in enumerate(var):
+            j, _, _, r = owners[c]
+            for m, (cc, axis) in enumerate(rot_cols[j][:r]):
+                pre_cols[i, m], pre_axes[i, m] = cc, _AXIS[axis]
+            n_pre[i] = r
+        kernel_pose = (parents_arr, np.array([jt.offset for jt in joints], dtype=np.float64), k_rot_cols,
+                       k_rot_axes, np.array([len(c) for c in rot_cols], dtype=np.int64), k_trans,
+                       np.array([jt.axis is not None for jt in joints]), k_axis, np.array(ends, dtype=np.int64),
+                       np.array([joints[j].end_site for j in ends], dtype=np.float64).reshape(-1, 3))
+        kernel_jac = (joint_of, parent_of, np.ascontiguousarray(a_mats), axis_idx, pre_cols, pre_axes, n_pre)
         fields = {
+            "_kernel_pose": kernel_pose, "_kernel_jac": kernel_jac, "_compiled": [],
             "names": names, "_sign": sign, "_mask": mask, "_joint": joint_of,
             "_parent": parent_of, "_amat": a_mats, "_axis": axis_idx, "_groups": groups,
             "n_channels": col, "_fk_groups": fk_groups, "_trans": trans,
-            "_parents": np.array([jt.parent for jt in joints]),
+            "_parents": parents_arr, "_levels": levels,
             "_offsets": np.array([jt.offset for jt in joints]),
             "_axes_a": [(j, jt.axis) for j, jt in enumerate(joints) if jt.axis is not None],
             "_ends": np.array(ends, dtype=np.int64),
@@ -167,6 +203,19 @@ class KinematicBase:
             object.__setattr__(self, key, value)
 
     # ------------------------------------------------------------------ one posture
+    def compiled(self) -> Any:
+        """The compiled kernels (:mod:`._kinbase_kernel`) when they reproduce this
+        model's numpy path bit for bit, else None.
+
+        Checked once per model on random postures (and support poses): where numba is
+        missing, or another BLAS or numpy build rounds a step differently, the numpy
+        path serves, so that MoM's results never depend on which path ran."""
+        found = self._compiled  # type: ignore[attr-defined]
+        if not found:
+            checked = _checked_kernels(self) if USE_KERNELS else None
+            found[:] = [checked]
+        return found[0]
+
     def index(self, name: str) -> int:
         try:
             return self.names.index(name)  # type: ignore[attr-defined]
@@ -193,17 +242,35 @@ class KinematicBase:
         """
         v = np.asarray(values, dtype=np.float64)
         single = v.ndim == 1
-        pos, rot = self._forward(v.reshape(-1, v.shape[-1]))
+        v = v.reshape(-1, v.shape[-1])
+        if self.support is not None and support_pose is None:
+            raise RetargetError("support mode needs the support joint's recorded pose")
+        kernels = self.compiled()
+        if kernels is not None:
+            if self.support is None:
+                r_rec, p_rec, sup = np.zeros((0, 3, 3)), np.zeros((0, 3)), -1
+            else:
+                r_rec = np.ascontiguousarray(np.asarray(support_pose[0], dtype=np.float64).reshape(-1, 3, 3))
+                p_rec = np.ascontiguousarray(np.asarray(support_pose[1], dtype=np.float64).reshape(-1, 3))
+                sup = int(self.support)
+            pos, rot = kernels.posture_pose(np.ascontiguousarray(v), *self._kernel_pose,  # type: ignore[attr-defined]
+                                            sup, r_rec, p_rec)
+        else:
+            pos, rot = self._numpy_pose(v, support_pose)
+        return (pos[0], rot[0]) if single else (pos, rot)
+
+    def _numpy_pose(self, v: np.ndarray, support_pose: tuple[np.ndarray, np.ndarray] | None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`pose` of K postures (K, C) in numpy (the formulation the kernels reproduce)."""
+        pos, rot = self._forward(v)
         if self.support is not None:
-            if support_pose is None:
-                raise RetargetError("support mode needs the support joint's recorded pose")
             r_rec = np.asarray(support_pose[0]).reshape(-1, 3, 3)
             p_rec = np.asarray(support_pose[1]).reshape(-1, 3)
             r_m = r_rec @ np.swapaxes(rot[:, self.support], 1, 2)                  # (K, 3, 3)
             t_m = p_rec - np.einsum("kij,kj->ki", r_m, pos[:, self.support])
             pos = np.einsum("kij,kpj->kpi", r_m, pos) + t_m[:, None, :]
             rot = r_m[:, None] @ rot
-        return (pos[0], rot[0]) if single else (pos, rot)
+        return pos, rot
 
     def _forward(self, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """FK of K frames (positions (K, P, 3), rotations (K, P, 3, 3)).
@@ -230,13 +297,14 @@ class KinematicBase:
         ends = self._ends  # type: ignore[attr-defined]
         pos = np.empty((k, nj + len(ends), 3))
         rot = np.empty((k, nj + len(ends), 3, 3))
-        parents = self._parents  # type: ignore[attr-defined]
         rot[:, 0] = local[:, 0]
         pos[:, 0] = trans[:, 0]
-        for j in range(1, nj):
-            p = parents[j]
-            rot[:, j] = rot[:, p] @ local[:, j]
-            pos[:, j] = pos[:, p] + (rot[:, p] @ trans[:, j, :, None])[..., 0]
+        # level by level: every 3x3 product is the same BLAS call as joint by joint (a
+        # stacked matmul multiplies each pair on its own), only fewer numpy calls
+        for js, ps in self._levels:  # type: ignore[attr-defined]
+            r_p = rot[:, ps]
+            rot[:, js] = r_p @ local[:, js]
+            pos[:, js] = pos[:, ps] + (r_p @ trans[:, js, :, None])[..., 0]
         if len(ends):
             rot[:, nj:] = rot[:, ends]
             pos[:, nj:] = pos[:, ends] + np.einsum("keij,ej->kei", rot[:, ends], self._end_offsets)  # type: ignore[attr-defined]
@@ -264,6 +332,22 @@ class KinematicBase:
         v = v.reshape(-1, v.shape[-1])
         pos = pos.reshape(v.shape[0], -1, 3)
         rot = rot.reshape(v.shape[0], -1, 3, 3)
+        kernels = self.compiled()
+        if kernels is not None:
+            points = np.asarray(points, dtype=np.int64)
+            factor = np.ascontiguousarray(self._factor(points))
+            j = kernels.posture_jacobian(np.ascontiguousarray(v), np.ascontiguousarray(pos), np.ascontiguousarray(rot),
+                                         points, *self._kernel_jac, factor)  # type: ignore[attr-defined]
+        else:
+            j = self._numpy_jacobian(v, pos, rot, points)
+        return j[0] if single else j
+
+    def _factor(self, points: np.ndarray) -> np.ndarray:
+        """(n, k): each variable's sign, whether it moves each point, degrees to radians."""
+        return (self._sign[:, None] * self._mask[:, points]) * DEG  # type: ignore[attr-defined]
+
+    def _numpy_jacobian(self, v: np.ndarray, pos: np.ndarray, rot: np.ndarray, points: np.ndarray) -> np.ndarray:
+        """:meth:`jacobian` of K postures in numpy (the formulation the kernels reproduce)."""
         n = len(self.variables)
         frames = np.empty((v.shape[0], n, 3, 3))
         r_parent = rot[:, self._parent] @ self._amat  # type: ignore[attr-defined]
@@ -277,9 +361,40 @@ class KinematicBase:
         origin = pos[:, self._joint]  # type: ignore[attr-defined]
         lever = pos[:, points][:, None, :, :] - origin[:, :, None, :]      # (K, n, k, 3)
         j = np.cross(omega[:, :, None, :], lever)                          # (K, n, k, 3)
-        j *= (self._sign[:, None] * self._mask[:, points])[None, :, :, None] * DEG  # type: ignore[attr-defined]
-        j = j.transpose(0, 2, 3, 1)
-        return j[0] if single else j
+        j *= self._factor(points)[None, :, :, None]
+        return j.transpose(0, 2, 3, 1)
+
+
+#: Use the compiled posture kernels where they reproduce the numpy path (False: numpy
+#: always; the tests and benchmarks compare both).
+USE_KERNELS = True
+#: Random postures the kernels are checked on, per model.
+CHECK_POSTURES = 4
+
+
+def _checked_kernels(kb: KinematicBase) -> Any:
+    """:mod:`._kinbase_kernel` if its pose and Jacobian equal the numpy path's exactly."""
+    try:
+        from . import _kinbase_kernel as kernels
+    except ImportError:  # numba missing: the numpy path
+        return None
+    rng = np.random.default_rng(20040923)
+    v = rng.uniform(-180.0, 180.0, (CHECK_POSTURES, kb.n_channels))  # type: ignore[attr-defined]
+    sp = None
+    if kb.support is not None:
+        sp = (Rotation.random(CHECK_POSTURES, random_state=rng.integers(1 << 31)).as_matrix(),
+              rng.uniform(-100.0, 100.0, (CHECK_POSTURES, 3)))
+    points = np.arange(len(kb.names))
+    want_pos, want_rot = kb._numpy_pose(v, sp)
+    want_jac = kb._numpy_jacobian(v, want_pos, want_rot, points)
+    kb._compiled[:] = [kernels]  # type: ignore[attr-defined]
+    try:
+        pos, rot = kb.pose(v, sp)
+        jac = kb.jacobian(v, pos, rot, points)
+    finally:
+        kb._compiled[:] = []  # type: ignore[attr-defined]
+    same = (np.array_equal(pos, want_pos) and np.array_equal(rot, want_rot) and np.array_equal(jac, want_jac))
+    return kernels if same else None
 
 
 # ---------------------------------------------------------------------- whole motion
