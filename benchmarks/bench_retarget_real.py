@@ -206,12 +206,12 @@ def main() -> int:
             subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(tmp / "old"), a.base],
                            check=True, capture_output=True)
             rev = subprocess.run(["git", "-C", str(tmp / "old"), "log", "-1", "--format=%h %s"],
-                                 capture_output=True, text=True).stdout.strip()
+                                 check=False, capture_output=True, text=True).stdout.strip()
             print(f"old: {rev[:100]}")
             workers["old"] = Remote(tmp / "old", a.frames, "old")
         workers["new"] = Remote(REPO, a.frames, "new")
         rev = subprocess.run(["git", "-C", str(REPO), "log", "-1", "--format=%h %s"],
-                             capture_output=True, text=True).stdout.strip()
+                             check=False, capture_output=True, text=True).stdout.strip()
         print(f"new: {rev[:100]} (+ uncommitted changes, if any)")
         hello = workers["new"].hello
         for name, why in hello["skipped"].items():
@@ -252,7 +252,7 @@ def main() -> int:
             w.close()
         if tmp is not None:
             subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tmp / "old")],
-                           capture_output=True)
+                           check=False, capture_output=True)
     print(f"load average at end: {_load()}")
     return 0
 

@@ -338,6 +338,7 @@ class KinematicBase:
             factor = np.ascontiguousarray(self._factor(points))
             j = kernels.posture_jacobian(np.ascontiguousarray(v), np.ascontiguousarray(pos), np.ascontiguousarray(rot),
                                          points, *self._kernel_jac, factor)  # type: ignore[attr-defined]
+            j = j.transpose(0, 2, 3, 1)  # the numpy path's layout (downstream sums depend on it)
         else:
             j = self._numpy_jacobian(v, pos, rot, points)
         return j[0] if single else j
@@ -393,7 +394,9 @@ def _checked_kernels(kb: KinematicBase) -> Any:
         jac = kb.jacobian(v, pos, rot, points)
     finally:
         kb._compiled[:] = []  # type: ignore[attr-defined]
-    same = (np.array_equal(pos, want_pos) and np.array_equal(rot, want_rot) and np.array_equal(jac, want_jac))
+    # the same bits and the same memory layout (numpy's sums downstream depend on the strides)
+    same = all(a.tobytes() == b.tobytes() and a.strides == b.strides
+               for a, b in ((pos, want_pos), (rot, want_rot), (jac, want_jac)))
     return kernels if same else None
 
 

@@ -14,7 +14,10 @@ order**, so that MoM's results stay bit-identical to the numpy formulation:
 * each three-term ``einsum`` contraction as numpy's pairwise loop sums it,
   ``(p0 + p2) + p1``.
 
-Those orders belong to the BLAS and numpy builds in use, so
+The outputs also have the numpy path's memory layout (the Jacobian is a transposed
+view): numpy's reductions downstream (the COM's ``einsum``, the constraint products) sum
+in an order that depends on the strides, so equal values in another layout would
+still change MoM's results.  Those orders belong to the BLAS and numpy builds in use, so
 :class:`._kinbase.KinematicBase` checks the kernels against its numpy path, bit for bit,
 on every skeleton before it uses them (:func:`retarget.modification._kinbase.KinematicBase.compiled`)
 and keeps the numpy path where they differ.  The module is imported lazily (numba costs
@@ -139,12 +142,13 @@ def posture_pose(v, parents, offsets, rot_cols, rot_axes, n_rot, trans_cols, has
 @njit(cache=True)
 def posture_jacobian(v, pos, rot, points, joint_of, parent_of, amat, axis_idx, pre_cols, pre_axes, n_pre,
                      factor):  # pragma: no cover - compiled
-    """Jacobian (K, k, 3, n) of the points ``points`` (:meth:`._kinbase.KinematicBase.jacobian`;
-    ``factor`` (n, k): sign x mask x degrees-to-radians of each variable and point)."""
+    """Jacobian of the points ``points`` as (K, n, k, 3) (:meth:`._kinbase.KinematicBase.jacobian`
+    returns it transposed to (K, k, 3, n), the numpy path's layout; ``factor`` (n, k): sign x
+    mask x degrees-to-radians of each variable and point)."""
     k_count = v.shape[0]
     n = joint_of.shape[0]
     n_p = points.shape[0]
-    out = np.empty((k_count, n_p, 3, n))
+    out = np.empty((k_count, n, n_p, 3))
     r_parent = np.empty((3, 3))
     pre = np.empty((3, 3))
     frame = np.empty((3, 3))
@@ -165,7 +169,7 @@ def posture_jacobian(v, pos, rot, points, joint_of, parent_of, amat, axis_idx, p
                 pt = pos[f, points[q]]
                 l0, l1, l2 = pt[0] - org[0], pt[1] - org[1], pt[2] - org[2]
                 g = factor[i, q]
-                out[f, q, 0, i] = (o1 * l2 - o2 * l1) * g
-                out[f, q, 1, i] = (o2 * l0 - o0 * l2) * g
-                out[f, q, 2, i] = (o0 * l1 - o1 * l0) * g
+                out[f, i, q, 0] = (o1 * l2 - o2 * l1) * g
+                out[f, i, q, 1] = (o2 * l0 - o0 * l2) * g
+                out[f, i, q, 2] = (o0 * l1 - o1 * l0) * g
     return out

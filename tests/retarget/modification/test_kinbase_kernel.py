@@ -70,14 +70,15 @@ def test_kernels_equal_the_numpy_path_bit_for_bit(skeleton_case, k):
         if k == 1:  # one posture, as Eq. 6 evaluates it (no leading axis)
             pos, rot = kb.pose(v[0], None if sp is None else (sp[0][0], sp[1][0]))
             jac = kb.jacobian(v[0], pos, rot, points)
-            pos, rot, jac = pos[None], rot[None], jac[None]
+            want_pos, want_rot, want_jac = want_pos[0], want_rot[0], want_jac[0]
         else:
             pos, rot = kb.pose(v, sp)
             jac = kb.jacobian(v, pos, rot, points)
-        # the same bits, not merely close: compare the raw bytes
-        assert pos.tobytes() == want_pos.tobytes(), name
-        assert rot.tobytes() == want_rot.tobytes(), name
-        assert jac.tobytes() == want_jac.tobytes(), name
+        # the same bits, not merely close: compare the raw bytes; and the same memory
+        # layout (numpy's sums over these arrays downstream depend on the strides)
+        for got, want in ((pos, want_pos), (rot, want_rot), (jac, want_jac)):
+            assert got.tobytes() == want.tobytes(), name
+            assert got.strides == want.strides, name
 
 
 def test_a_kernel_that_rounds_differently_is_not_used(data_dir, monkeypatch):
