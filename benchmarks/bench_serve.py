@@ -18,6 +18,16 @@ Usage: ``python benchmarks/bench_serve.py [--motions 1000000] [--dir D] [--reuse
 4. Frames: a second, small library holding one 10 s, 120 Hz, 96-channel motion (the
    first 1200 frames of the bundled sample 02_06); ``GET /api/motions/{id}/frames``
    and ``/track`` timed over 30 requests each, as a browser would load them.
+5. Simulate (``--simulate-only`` runs this alone): the bundled sample library (the five
+   samples, ingested by the CLI as a user would), ``POST /api/simulate`` for each
+   sample's recorded final right hand moved 30 cm up, down, forward, backward, left
+   and right (task frame) and for the demo's reach: 31 requests, each the whole answer
+   a browser waits for (ranking, MoM on the first candidate it adapts, fallbacks
+   included; a target no candidate reaches answers 422 after every candidate was
+   tried).  With ``--base REV`` (default: ``bench_retarget_real.BASE``, the code before
+   the issue 24 speed work; ``none``: skip) a second server runs that checkout
+   (``git worktree``) on a copy of the library and the requests alternate between the
+   two, so that the figures compare under the same load.
 
 The load average (``os.getloadavg``) is printed before and after: the machine is shared.
 """
@@ -25,9 +35,11 @@ The load average (``os.getloadavg``) is printed before and after: the machine is
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -151,6 +163,99 @@ def frames(tmp: Path, repeat: int = 30) -> None:
                   f"{statistics.median(times):.0f} ms, p95 {_pct(times, 0.95):.0f} ms ({_load()})")
 
 
+SIM_DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (-1, 0, 0),
+            "left": (0, 1, 0), "right": (0, -1, 0)}
+
+
+def _sample_targets(lib_dir: Path) -> list[tuple[str, list[float]]]:
+    """Each sample's final right hand (task frame, as stored) moved 30 cm six ways, and
+    the demo's reach."""
+    import duckdb
+    import numpy as np
+
+    from store._demo import DEMO_OFFSET_M, DEMO_SOURCE
+
+    con = duckdb.connect(str(lib_dir / "catalog.duckdb"), read_only=True)
+    rows = con.execute("SELECT m.name, e.x_m, e.y_m, e.z_m FROM effectors e JOIN motions m ON m.id = e.motion_id "
+                       "WHERE e.effector = 'right_hand' ORDER BY m.name").fetchall()
+    con.close()
+    out = []
+    for name, *xyz in rows:
+        for label, d in SIM_DIRS.items():
+            out.append((f"{name} {label}", (np.asarray(xyz) + 0.3 * np.asarray(d, float)).tolist()))
+        if name == DEMO_SOURCE:
+            out.append((f"{name} demo", (np.asarray(xyz) + np.asarray(DEMO_OFFSET_M)).tolist()))
+    return out
+
+
+def simulate_latency(tmp: Path, base: str) -> None:
+    """``POST /api/simulate`` on the bundled sample library, old and new code alternated."""
+    import json
+
+    from bench_retarget_real import BASE
+    from webserver import build_sample_library, post_json
+
+    lib_dir = build_sample_library(tmp / "samples")
+    targets = _sample_targets(lib_dir)
+    roots = {"new": REPO}
+    rev = BASE if base == "default" else base
+    if rev != "none":
+        old = tmp / "old-checkout"
+        subprocess.run(["git", "-C", str(REPO), "worktree", "add", "--detach", str(old), rev], check=True,
+                       capture_output=True)
+        roots = {"old": old, "new": REPO}
+    libs = {}
+    for side in roots:
+        libs[side] = tmp / f"library-{side}"
+        shutil.copytree(lib_dir, libs[side])
+    print(f"simulate: the bundled sample library ({len(targets)} targets: each sample's final right hand "
+          f"+ 30 cm six ways, and the demo's reach); {_load()}")
+    saved = os.environ.get("PYTHONPATH")
+    try:
+        with contextlib.ExitStack() as stack:
+            bases = {}
+            for side, root in roots.items():
+                os.environ["PYTHONPATH"] = str(root)
+                bases[side] = stack.enter_context(running_server(libs[side], start_timeout=300))
+            for side, b in bases.items():  # warm-up: kernels loaded, the effector index built
+                post_json(f"{b}/api/simulate", {"target": targets[0][1]})
+            times: dict[str, list[float]] = {side: [] for side in bases}
+            statuses: dict[str, dict[int, int]] = {side: {} for side in bases}
+            same = 0
+            for i, (label, target) in enumerate(targets):
+                order = list(bases) if i % 2 == 0 else list(bases)[::-1]
+                answers = {}
+                for side in order:
+                    t = time.perf_counter()
+                    status, doc = post_json(f"{bases[side]}/api/simulate", {"target": target})
+                    times[side].append(time.perf_counter() - t)
+                    statuses[side][status] = statuses[side].get(status, 0) + 1
+                    rep = doc.get("verification") or {}
+                    answers[side] = (status, json.dumps([doc.get("chosen"), rep.get("mode"), rep.get("hand_error_m"),
+                                                         rep.get("final_effector_world"), doc.get("error")],
+                                                        sort_keys=True, default=str))
+                same += len({a for a in answers.values()}) == 1
+        for side, ts in times.items():
+            print(f"POST /api/simulate, {side} code: p50 {statistics.median(ts):.2f} s, p95 "
+                  f"{_pct(ts, 0.95):.2f} s, max {max(ts):.2f} s over {len(ts)} requests "
+                  f"(statuses {dict(sorted(statuses[side].items()))}) "
+                  f"[under 1 s: {sum(t < 1.0 for t in ts)} of {len(ts)}]")
+        if len(times) == 2:
+            ratio = statistics.median(n / o for n, o in zip(times["new"], times["old"]))
+            print(f"new/old per request (median): {ratio:.2f}x; same answer (status, chosen sample, mode, hand "
+                  f"error and position): {same} of "
+                  f"{len(targets)}")
+        print(f"simulate done: {_load()}")
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = saved
+        if rev != "none":
+            subprocess.run(["git", "-C", str(REPO), "worktree", "remove", "--force", str(tmp / "old-checkout")],
+                           check=False, capture_output=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--motions", type=int, default=1_000_000)
@@ -158,11 +263,17 @@ def main() -> None:
     ap.add_argument("--reuse", action="store_true", help="reuse the library in --dir")
     ap.add_argument("--concurrency", type=int, default=50)
     ap.add_argument("--requests", type=int, default=500)
-    ap.add_argument("--skip-big", action="store_true", help="only the frames timing")
+    ap.add_argument("--skip-big", action="store_true", help="only the frames and simulate timings")
+    ap.add_argument("--simulate-only", action="store_true", help="only POST /api/simulate on the samples")
+    ap.add_argument("--base", default="default",
+                    help="git revision of the old code the simulate timing alternates with ('none': skip)")
     args = ap.parse_args()
     os.environ.setdefault("NUMBA_CACHE_DIR", str(Path(tempfile.gettempdir()) / "numba-bench"))
     tmp = Path(tempfile.mkdtemp(prefix="bench_serve_"))
     try:
+        simulate_latency(tmp, args.base)
+        if args.simulate_only:
+            return
         frames(tmp)
         if args.skip_big:
             return

@@ -213,18 +213,19 @@ def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[
             ev.grad(x)
             return -(n @ ev.j_com[prob.floor_axes]) * s
         cons.append({"type": "ineq", "fun": balance, "jac": balance_jac})
-    for k, fb in enumerate(prob.frames):
-        if not len(fb.edges):
-            continue
-
-        def frame_fun(x, k=k, fb=fb):
+    watched = [(k, fb) for k, fb in enumerate(prob.frames) if len(fb.edges)]
+    if watched:
+        # every watched frame's rows in one constraint (SLSQP stacks the constraints'
+        # rows in order either way: the same problem, fewer calls)
+        def frames_fun(x):
             ev(x)
-            return (fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][prob.floor_axes] - fb.margin) * s
+            return np.concatenate([(fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][prob.floor_axes] - fb.margin) * s
+                                   for k, fb in watched])
 
-        def frame_jac(x, k=k, fb=fb):
+        def frames_jac(x):
             ev.grad(x)
-            return -(fb.edges[:, :2] @ ev.frame_jcom[k][prob.floor_axes]) * s
-        cons.append({"type": "ineq", "fun": frame_fun, "jac": frame_jac})
+            return np.vstack([-(fb.edges[:, :2] @ ev.frame_jcom[k][prob.floor_axes]) * s for k, fb in watched])
+        cons.append({"type": "ineq", "fun": frames_fun, "jac": frames_jac})
     return cons
 
 

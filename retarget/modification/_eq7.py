@@ -395,7 +395,7 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
                          lower: np.ndarray, upper: np.ndarray,
                          safe: np.ndarray | None = None, params: SMSRParams | None = None,
                          round_margin: float = 0.0, tails: list[Tail | None] | None = None,
-                         ) -> tuple[list[np.ndarray], np.ndarray, list[int]]:
+                         cache: dict | None = None) -> tuple[list[np.ndarray], np.ndarray, list[int]]:
     """New boundary values of the chosen channels (Eq. 7 with tau = T).
 
     Parameters
@@ -420,6 +420,10 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
         (:func:`analysis.rounding_margin`), kept from every threshold.
     tails : list of Tail or None, optional
         Per channel: its structure is the tail of a longer trajectory (stance window).
+    cache : dict, optional
+        Each channel's weights, step bounds and ROM rows, which depend on everything
+        but ``finals``: kept here between calls with the same other arguments (MoM's
+        repair rounds and balance probes plan one motion many times).
 
     Returns
     -------
@@ -438,15 +442,21 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
     hi = np.zeros((k, n_max))
     total = np.empty(k)
     failed: list[int] = []
+    parts = []
     for i, (st, c) in enumerate(zip(structures, columns)):
         n = len(st.string)
-        tail = tails[i] if tails is not None else None
-        w[i, :n] = segment_weights(values[:, c], times, st)
-        if safe is not None and safe[i]:
-            lo[i, :n], hi[i, :n] = landmark_safe_bounds(values[:, c], times, st, float(eps[i]), params,
-                                                        round_margin=round_margin, tail=tail)
-        else:
-            lo[i, :n], hi[i, :n] = segment_step_bounds(st, float(eps[i]), round_margin=round_margin, tail=tail)
+        key = (int(c), bool(safe is not None and safe[i]))
+        part = cache.get(key) if cache is not None else None
+        if part is None:
+            tail = tails[i] if tails is not None else None
+            bounds = (landmark_safe_bounds(values[:, c], times, st, float(eps[i]), params,
+                                           round_margin=round_margin, tail=tail) if key[1] else
+                      segment_step_bounds(st, float(eps[i]), round_margin=round_margin, tail=tail))
+            part = (segment_weights(values[:, c], times, st), *bounds, _rom_rows(values[:, c], st))
+            if cache is not None:
+                cache[key] = part
+        parts.append(part)
+        w[i, :n], lo[i, :n], hi[i, :n] = part[0], part[1], part[2]
         total[i] = finals[i] - st.boundary_values[-1]
         if not (lo[i, :n].sum() - 1e-9 <= total[i] <= hi[i, :n].sum() + 1e-9):
             failed.append(i)
@@ -456,7 +466,7 @@ def plan_boundary_values(values: np.ndarray, times: np.ndarray, structures: list
     for i, st in enumerate(structures):
         n = len(st.string)
         di = d[i, :n]
-        rows = _rom_rows(values[:, columns[i]], st)
+        rows = parts[i][3]
         if i not in failed and not _rom_ok(*rows, np.concatenate([[0.0], np.cumsum(di)]),
                                            float(lower[i]), float(upper[i])):
             fixed = _qp_with_rom(w[i, :n], lo[i, :n], hi[i, :n], float(total[i]), rows,

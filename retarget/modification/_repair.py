@@ -177,7 +177,8 @@ def trajectories(plan: Plan, finals: np.ndarray, safe: np.ndarray,
     motion, structure, columns, rom, params = plan.motion, plan.planning, plan.columns, plan.rom, plan.request.params
     sts = [structure[c] for c in columns]
     cols = np.array(columns)
-    plan_values = plan_boundary_values if plan.forms is None else partial(plan_event_values, forms=plan.forms)
+    plan_values = (partial(plan_boundary_values, cache=plan.eq7_cache) if plan.forms is None
+                   else partial(plan_event_values, forms=plan.forms))
     betas, _, failed = plan_values(motion.values, motion.times, sts, cols, finals, eps=plan.eps[cols],
                                    lower=rom.lower[cols], upper=rom.upper[cols],
                                    safe=safe, params=params, round_margin=plan.round_m,

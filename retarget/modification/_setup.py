@@ -14,7 +14,7 @@ the window helpers carry the whole motion's boundary points into the window's pl
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -195,6 +195,9 @@ class Plan:
     #: the structure Eq. 7 plans on: ``structure`` with the event as a via-point where
     #: it splits a segment (:func:`._event.with_event`); None: ``structure`` itself
     planned: MotionStructure | None = None
+    #: Eq. 7's per-channel parts that do not depend on the final values (weights, step
+    #: bounds, ROM rows), filled by the first plan (:func:`._eq7.plan_boundary_values`)
+    eq7_cache: dict = field(default_factory=dict)
 
     @property
     def planning(self) -> MotionStructure:
