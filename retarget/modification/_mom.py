@@ -198,7 +198,7 @@ def _mom(motion: Motion, target_world: np.ndarray, request: Request, whole: Whol
     target = checked_target(motion, target_world, request.mode)
     if whole is None:
         request = replace(request, event=checked_event(motion, request.event))
-    balance = BalanceModel(motion, request.body)
+    balance = BalanceModel(motion, request.body, request.settings.length_scale)
     effector = request.effector if request.effector is not None else balance.right_hand()
     pose_in = forward_kinematics(motion.skeleton, motion.values)
     if not pose_in.has(effector):

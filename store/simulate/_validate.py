@@ -46,6 +46,15 @@ from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind, 
 
 #: Points of the common normalised time base.
 N_SAMPLES = 101
+#: ``validate(body=OWN_BODY)``: predict each hidden motion on its own subject's skeleton.
+OWN_BODY = "own"
+#: The blend keys of a row predicted on a new body (blend + MoM is not run there).
+NO_BLEND_ON_A_BODY = {"blend_used": False, "blend_reason": "blend + MoM is not run on a new body",
+                      "blend_level": "", "blend_mode": None, "blend_hand_error_m": None}
+
+
+class _NoBlend(Exception):
+    """Blend + MoM is skipped for this row (a new body)."""
 
 
 @dataclass(frozen=True)
@@ -310,13 +319,38 @@ class RowSpec:
     blend_fallback: str
     #: "final" or "peak": where the hidden takes' targets are and the samples meet them
     event: str = "final"
+    #: The body every row is predicted on (a BodyRequest, OWN_BODY or None).
+    body: Any = None
+    #: Motion id -> the ids hidden with it (its subject's, with ``by_subject``).
+    hidden: dict | None = None
+
+
+def _row_body(body: Any, real: Any) -> Any:
+    """The body a hidden motion is predicted on: ``body``, or its own skeleton for :data:`OWN_BODY`."""
+    if not (isinstance(body, str) and body == OWN_BODY):
+        return body
+    from retarget import BodyRequest
+
+    return BodyRequest(skeleton=real.skeleton, skeleton_unit_m=float(real.unit_m),
+                       skeleton_source=f"{real.name} (the hidden motion's own)")
+
+
+def _same_subject(lib: Any, group_ids: np.ndarray) -> dict[int, tuple[int, ...]]:
+    """Each group member -> the members of its subject (metadata ``subject``; itself when none)."""
+    subjects = {int(r["id"]): r.get("subject") for r in lib.list_motions()}
+    out = {}
+    for m in (int(x) for x in group_ids):
+        mine = subjects.get(m)
+        out[m] = (m,) if mine in (None, "") else tuple(int(o) for o in group_ids if subjects.get(int(o)) == mine)
+    return out
 
 
 def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
              top: int | None = DEFAULT_TOP, stature: float | None = None, mom_options: dict | None = None,
              blend: int = DEFAULT_BLEND_K, blend_scope: str = "motion", blend_fallback: str = "posture",
              jobs: int | None = None, cluster: Any = None,
-             on_progress: Callable[[int, int], None] | None = None, at: str = "final") -> dict[str, Any]:
+             on_progress: Callable[[int, int], None] | None = None, at: str = "final", body: Any = None,
+             by_subject: bool = False) -> dict[str, Any]:
     """Leave-one-out validation over the motions matching ``where``.
 
     Parameters
@@ -349,6 +383,14 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
         ranked by their peaks and adapted there, and the ``final_*`` / ``end`` errors
         are at the events (the prediction's event frame against the hidden take's);
         the RMS and the path stay over the whole time-normalised motion.
+    body : retarget.BodyRequest or "own", optional
+        Predict every hidden motion on this body (each sample carried over onto it before
+        MoM and before the unmodified-nearest and IK baselines), or with ``"own"`` on the
+        hidden motion's own skeleton.  Blend + MoM is not run on a new body (its row
+        keys are None, ``blend_reason`` says why).
+    by_subject : bool
+        Leave one *subject* out: a hidden motion's candidates exclude every motion of
+        its subject (metadata ``subject``), not only itself.
 
     Returns
     -------
@@ -380,7 +422,8 @@ def validate(lib: Any, where: str | None = None, *, effector: str | None = None,
     spec = RowSpec(effector=name, group_ids=group_ids,
                    n_try=group_ids.size - 1 if top is None else min(int(top), group_ids.size - 1),
                    stature=stature, mom_options=mom_options, blend=blend, blend_scope=blend_scope,
-                   blend_fallback=blend_fallback, event=event)
+                   blend_fallback=blend_fallback, event=event, body=body,
+                   hidden=_same_subject(lib, group_ids) if by_subject else None)
     view = GroupView.from_library(lib, index, group_ids)
     items = [(spec, int(r), int(mid)) for r, mid in zip(rows_idx, group_ids)]
     rows = run_rows(view, validate_row, items, jobs=jobs, cluster=cluster, on_progress=on_progress)
@@ -404,9 +447,14 @@ def validate_row(lib: Any, spec: RowSpec, r: int, mid: int) -> dict[str, Any]:
     real = lib.load_motion(mid)
     real_joint = index.joint(r)
     real_path = effector_path_task_m(real, real_joint, task_frame(real))
-    cands = rank(index, target, effector=name, allowed=group_ids, exclude=[mid],
+    hidden = list(spec.hidden[mid]) if spec.hidden else [mid]
+    row_body = _row_body(spec.body, real)
+    cands = rank(index, target, effector=name, allowed=group_ids, exclude=hidden,
                  stature=spec.stature, top=spec.n_try)
     row: dict[str, Any] = {**lib.ref(mid), "target_task_m": [float(v) for v in target]}
+    if not cands:
+        raise NotFound(f"validation: no candidate for {row['name']} once the {len(hidden)} motions of "
+                       "its subject are hidden")
     if spec.event != "final":
         row.update(at=spec.event, event_frame=real_event)
 
@@ -415,6 +463,11 @@ def validate_row(lib: Any, spec: RowSpec, r: int, mid: int) -> dict[str, Any]:
         return compare(pred, effector_path_task_m(pred, joint, frame), real, real_path, pred_event, real_event)
     nearest = cands[0]
     sample = lib.load_motion(nearest.motion_id)
+    if row_body is not None:
+        from ._body import onto_body
+
+        sample, _, sample_body = onto_body(sample, row_body)
+        row.update(body=sample_body["request"], hidden_subject_motions=len(hidden))
     sample_frame = task_frame(sample)
     row["nearest"] = lib.ref(nearest.motion_id)
     row["nearest_distance_m"] = nearest.distance_m
@@ -429,17 +482,19 @@ def validate_row(lib: Any, spec: RowSpec, r: int, mid: int) -> dict[str, Any]:
     pred = blended = None
     try:
         chosen, source, result, _tw, attempts = adapt_first_feasible(lib, cands, target, mom_options,
-                                                                     fixed_root_fallback=True)
+                                                                     fixed_root_fallback=True, body=row_body)
         frame = sample_frame if chosen.motion_id == nearest.motion_id else task_frame(source)
         pred = errors(result.motion, chosen.joint, frame, chosen.event_frame)
         row.update(predicted_from=lib.ref(chosen.motion_id), mode=result.report.get("mode"),
                    mom_mode=result.report.get("mode"), hand_error_m=result.report.get("hand_error_m"),
                    mom_attempts=len(attempts))
+        if row_body is not None:
+            raise _NoBlend
         # the blended motion gets the kinematic base the sample was adapted with
         opts = {**(mom_options or {}), **({"mode": attempts[-1].requested_mode}
                                           if attempts[-1].requested_mode else {})}
         b, b_base, _ = blend_first_feasible(lib, index, cands, chosen, source, result.report, target, blend,
-                                            allowed=group_ids, exclude=[mid], mom_options=opts,
+                                            allowed=group_ids, exclude=hidden, mom_options=opts,
                                             scope=blend_scope, fallback=blend_fallback)
         b = replace(b, base=lib.ref(b_base.motion_id))
         row.update(blend_used=b.used, blend_reason=b.reason, blend=b.as_dict(),
@@ -450,6 +505,8 @@ def validate_row(lib: Any, spec: RowSpec, r: int, mid: int) -> dict[str, Any]:
         else:
             blended = pred  # the fallback: plain nearest-sample MoM
             row.update(blend_mode=row["mode"], blend_hand_error_m=row["hand_error_m"])
+    except _NoBlend:
+        row.update(NO_BLEND_ON_A_BODY)
     except NoFeasibleCandidate as e:
         row.update(predicted_from=None, mode=None, mom_mode=None, mom_error=str(e), mom_attempts=len(e.attempts),
                    mom_failures=[{"id": a.id, "name": a.name, "kind": failure_kind(a.reason), "reason": a.reason,
@@ -458,16 +515,20 @@ def validate_row(lib: Any, spec: RowSpec, r: int, mid: int) -> dict[str, Any]:
         short = [a.shortfall_m for a in e.attempts if a.shortfall_m is not None]
         row["mom_shortfall_cm"] = 100.0 * min(short) if short else None
         # blend + MoM may still adapt a candidate plain MoM refused (other final values)
-        b, b_base, _ = blend_first_feasible(lib, index, cands, None, None, None, target, blend,
-                                            allowed=group_ids, exclude=[mid], mom_options=mom_options,
-                                            scope=blend_scope, fallback=blend_fallback)
+        b, b_base, _ = (blend_first_feasible(lib, index, cands, None, None, None, target, blend,
+                                             allowed=group_ids, exclude=hidden, mom_options=mom_options,
+                                             scope=blend_scope, fallback=blend_fallback)
+                        if row_body is None else (None, None, None))
         if b_base is not None:
             b = replace(b, base=lib.ref(b_base.motion_id))
             blended = errors(b.motion, b_base.joint, task_frame(b.blended), _event_of(b.report))
-        row.update(blend_used=b.used, blend_reason=f"no candidate could be adapted by plain MoM; {b.reason}",
-                   blend=b.as_dict(), blend_level=b.level if b.used else "", blend_from=b.base,
-                   blend_mode=b.report.get("mode") if b.used else None,
-                   blend_hand_error_m=b.report.get("hand_error_m") if b.used else None)
+        if b is None:
+            row.update(NO_BLEND_ON_A_BODY)
+        else:
+            row.update(blend_used=b.used, blend_reason=f"no candidate could be adapted by plain MoM; {b.reason}",
+                       blend=b.as_dict(), blend_level=b.level if b.used else "", blend_from=b.base,
+                       blend_mode=b.report.get("mode") if b.used else None,
+                       blend_hand_error_m=b.report.get("hand_error_m") if b.used else None)
     _put(row, "mom", pred)
     _put(row, "blend", blended)
     _put(row, "nearest", base_a)

@@ -242,9 +242,11 @@ def _wait_for(marker: Path, proc, limit_s: float = 600.0) -> dict:
 
 #: (point@n, workers, motions the catalog holds after the kill): with one file per batch,
 #: the k-th file handed over finds k-1 committed; the k-th frames file is written after
-#: k-1 commits; inside the k-th transaction k-1 are committed.
-_KILLS = [("prepare@3", 1, 2), ("frames-written@4", 1, 3), ("commit@5", 1, 4),
-          ("committed@7", 1, 7), ("committed@2", 2, 2)]
+#: k-1 commits (left under its temporary name for the writer) and made durable by the
+#: writer before the k-th commit; inside the k-th transaction k-1 are committed.
+_KILLS = [("prepare@3", 1, 2), ("frames-written@4", 1, 3), ("frames-durable@4", 1, 3),
+          ("frames-durable@3", 2, 2), ("commit@5", 1, 4), ("committed@7", 1, 7),
+          ("committed@2", 2, 2)]
 
 
 @pytest.mark.parametrize(("pause", "jobs", "stored"), _KILLS)
@@ -265,7 +267,7 @@ def test_kill_9_at_a_point_of_progress_leaves_no_partial_motion(tmp_path, sample
     with Library.open(lib_dir) as lib:          # replays the WAL, drops orphan frames files
         # the catalog was incomplete at the kill, exactly as far as the point says
         assert _check_consistent(lib) == stored < len(files)
-        if pause.startswith(("frames-written", "commit@")):
+        if pause.startswith(("frames-written", "frames-durable", "commit@")):
             # the interrupted batch's frames file was durable and is now gone
             assert lib.removed_orphans and set(lib.removed_orphans) <= on_disk
     # a re-run finishes the job: the rest ingested, nothing twice
@@ -371,3 +373,31 @@ def test_chunks_cover_every_file_once_and_shrink(tmp_path, monkeypatch):
     # at most one file
     assert all(t < 2_000_000 + 400_000 for t in totals)
     assert totals[0] > 2 * totals[-2]  # guided: later chunks are smaller
+
+
+def test_hand_peaks_from_the_bounded_frames_are_the_all_frames_ones(all_bvh_files):
+    """Ingest finds each hand's peak on the frames its bound cannot rule out; on every
+    BVH file here the frame and the position equal the every-frame computation (and the
+    bound did rule frames out, or the test would prove nothing)."""
+    from retarget import find_effector, task_frame
+    from store.formats import bvh
+    from store.ingest import HAND_ROLES, resolve_skip_frames
+    from store.ingest._prepare import _peak_candidates, hand_events, subsample_pose
+
+    checked = pruned = 0
+    for path in all_bvh_files:
+        motion = bvh.load(path)
+        motion = motion.drop_frames(resolve_skip_frames(motion, "auto")[0])
+        try:
+            joints = {role: find_effector(motion.skeleton, role) for role in HAND_ROLES}
+            frame = task_frame(motion)
+        except Exception:  # noqa: BLE001 - no hands or no task frame: ingest stores no peaks
+            continue
+        sub = subsample_pose(motion)
+        fast = hand_events(motion, joints, frame, sub)
+        assert fast == hand_events(motion, joints, frame), path
+        cands = _peak_candidates(motion, list(joints.values()), sub)
+        if cands is not None:
+            pruned += len(cands) < motion.n_frames
+        checked += 1
+    assert checked >= 23 and pruned >= 23
