@@ -46,8 +46,10 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "tests" / "data"
-#: The code before the issue 24 speed work (main when the work started).
-BASE = "7890e83"
+#: The code before the issue 24 speed work: main just before the speed work was merged
+#: (1d898de, with the stance window's balance of issue 21 part 4, so that old and new
+#: give the same results; 7890e83, where the work started, predates that change)
+BASE = "1d898de"
 #: The paper's six targets (task frame), as in benchmarks/golden_mom.py.
 DIRS = {"up": (0, 0, 1), "down": (0, 0, -1), "forward": (1, 0, 0), "backward": (-1, 0, 0),
         "left": (0, 1, 0), "right": (0, -1, 0)}

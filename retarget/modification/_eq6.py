@@ -125,9 +125,11 @@ class _Evaluator:
         self.mass_points = np.flatnonzero(prob.com_weights != 0)
         self.points = np.concatenate([[prob.effector], prob.closure_points, self.mass_points]).astype(np.int64)
         self.w = prob.com_weights[self.mass_points]
+        self.base_var = prob.base_values[prob.kb.variables]
         if prob.frames:
             self.gains = np.stack([fb.gain for fb in prob.frames])
             self.frame_base = np.stack([fb.base_values for fb in prob.frames])
+            self.frame_base_var = self.frame_base[:, prob.kb.variables]
             self.frame_support = None
             if prob.frames[0].support_pose is not None:
                 self.frame_support = (np.stack([fb.support_pose[0] for fb in prob.frames]),
@@ -148,12 +150,11 @@ class _Evaluator:
         self.frame_com = []
         if p.frames:
             # all watched frames in one batched FK
-            var = p.kb.variables
             qf = self.frame_base.copy()
-            qf[:, var] = qf[:, var] + self.gains * (x - p.base_values[var])[None, :]
+            qf[:, p.kb.variables] = self.frame_base_var + self.gains * (x - self.base_var)[None, :]
             pf, rf = p.kb.pose(qf, self.frame_support)
             coms = np.einsum("k,fkj->fj", self.w, pf[:, self.mass_points])
-            self.frame_com = [coms[i] for i in range(len(p.frames))]
+            self.frame_com = coms  # row k: frame k's COM
             self._frames = (qf, pf, rf)
         self.key = key
 
@@ -174,7 +175,7 @@ class _Evaluator:
             qf, pf, rf = self._frames
             jf = p.kb.jacobian(qf, pf, rf, self.mass_points)              # (K, k, 3, n)
             jcoms = np.einsum("k,fkij->fij", self.w, jf) * self.gains[:, None, :]
-            self.frame_jcom = [jcoms[i] for i in range(len(p.frames))]
+            self.frame_jcom = jcoms
         self.grad_key = self.key
 
 
@@ -213,18 +214,26 @@ def _constraints(prob: PostureProblem, ev: _Evaluator, with_hand: bool) -> list[
             ev.grad(x)
             return -(n @ ev.j_com[prob.floor_axes]) * s
         cons.append({"type": "ineq", "fun": balance, "jac": balance_jac})
-    watched = [(k, fb) for k, fb in enumerate(prob.frames) if len(fb.edges)]
+    watched = [(k, fb.edges[:, :2]) for k, fb in enumerate(prob.frames) if len(fb.edges)]
     if watched:
         # every watched frame's rows in one constraint (SLSQP stacks the constraints'
-        # rows in order either way: the same problem, fewer calls)
+        # rows in order either way: the same problem, fewer calls).  Each frame's
+        # product with its edge normals is the same matmul as on its own; the
+        # elementwise steps after it are done once on all rows (the same operations on
+        # each element, so the same bits)
+        offset = np.concatenate([fb.edges[:, 2] for fb in prob.frames if len(fb.edges)])
+        margin = np.concatenate([np.full(len(fb.edges), fb.margin) for fb in prob.frames if len(fb.edges)])
+        axes = prob.floor_axes
+
         def frames_fun(x):
             ev(x)
-            return np.concatenate([(fb.edges[:, 2] - fb.edges[:, :2] @ ev.frame_com[k][prob.floor_axes] - fb.margin) * s
-                                   for k, fb in watched])
+            coms = ev.frame_com
+            return (offset - np.concatenate([n_k @ coms[k][axes] for k, n_k in watched]) - margin) * s
 
         def frames_jac(x):
             ev.grad(x)
-            return np.vstack([-(fb.edges[:, :2] @ ev.frame_jcom[k][prob.floor_axes]) * s for k, fb in watched])
+            jcoms = ev.frame_jcom
+            return -np.vstack([n_k @ jcoms[k][axes] for k, n_k in watched]) * s
         cons.append({"type": "ineq", "fun": frames_fun, "jac": frames_jac})
     return cons
 
@@ -317,8 +326,15 @@ def solve_final_posture(prob: PostureProblem, x0: np.ndarray, *, start: np.ndarr
     return _finish(prob, ev, res, float(np.sum((np.clip(res.x, prob.lower, prob.upper) - ref) ** 2)))
 
 
-def closest_reachable(prob: PostureProblem, x0: np.ndarray, *, maxiter: int = 300) -> PostureSolution:
-    """``min |FK(x) - E|^2`` under the same bounds, closure and balance (no target equality)."""
+#: SLSQP iterations of :func:`closest_reachable` unless told otherwise (the refusal's diagnosis)
+CLOSEST_MAXITER = 300
+
+
+def closest_reachable(prob: PostureProblem, x0: np.ndarray, *, maxiter: int = CLOSEST_MAXITER) -> PostureSolution:
+    """``min |FK(x) - E|^2`` under the same bounds, closure and balance (no target equality).
+
+    Deterministic: the same problem, start and ``maxiter`` give the same solution, so a
+    caller that already has it may pass it on instead of solving again."""
     ev = _Evaluator(prob)
     s = prob.scale
 

@@ -21,6 +21,7 @@ from analysis import RetargetError, generalize_motion, written_values
 
 from ..body._balance import polygon_half_planes
 from ._eq6 import (
+    CLOSEST_MAXITER,
     FrameBalance,
     PostureProblem,
     PostureSolution,
@@ -136,6 +137,7 @@ def _final_posture(plan: Plan, prob: PostureProblem, rounds: Rounds) -> PostureS
     the lost frames): the target is infeasible, and the diagnosis names the closest
     reachable point."""
     settings, unit, x_ref = plan.settings, plan.unit, plan.x_ref
+    closest = None
     sol = solve_final_posture(prob, x_ref, maxiter=settings.maxiter if plan.whole is None
                               else settings.window_maxiter)
     rounds.eq6_iters += sol.iterations
@@ -165,7 +167,10 @@ def _final_posture(plan: Plan, prob: PostureProblem, rounds: Rounds) -> PostureS
                             f"reaches the target under its constraints (Eq. 6 ended "
                             f"{sol.hand_error * unit * 100:.1f} cm away after {len(repairs)} repairs"
                             + (f", the last: {repairs[-1]}" if repairs else "") + ")")
-    raise infeasible_error(plan.motion, prob, x_ref, plan.columns, plan.rom, plan.effector, repairs)
+    # the diagnosis starts with the closest reachable posture of this very problem: the one
+    # just solved, when it ran as many iterations as the diagnosis would (it is deterministic)
+    near = closest if settings.maxiter == CLOSEST_MAXITER else None
+    raise infeasible_error(plan.motion, prob, x_ref, plan.columns, plan.rom, plan.effector, repairs, near=near)
 
 
 # ---------------------------------------------------------------------- Eq. 7

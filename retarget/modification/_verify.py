@@ -19,7 +19,7 @@ from ..body._balance import out_of_balance
 from ..body._rom import RomLimits
 from ..kinematics._fk import forward_kinematics
 from ..kinematics._model import ROTATION, Motion
-from ._eq6 import PostureProblem, PostureSolution, closest_reachable
+from ._eq6 import CLOSEST_MAXITER, PostureProblem, PostureSolution, closest_reachable
 from ._setup import Plan
 
 #: ROM excess below this counts as zero (degrees): float rounding of values on a limit.
@@ -163,14 +163,21 @@ def violations(check: dict[str, Any], unit: float, hand_tolerance_m: float) -> l
 
 
 def infeasible_error(motion: Motion, prob: PostureProblem, x_ref: np.ndarray, columns: list[int],
-                     rom: RomLimits, effector: str, repairs: list[str]) -> RetargetError:
-    """Why Eq. 6 has no solution, as the error to raise (with the closest reachable point)."""
+                     rom: RomLimits, effector: str, repairs: list[str],
+                     near: PostureSolution | None = None) -> RetargetError:
+    """Why Eq. 6 has no solution, as the error to raise (with the closest reachable point).
+
+    ``near``: ``closest_reachable(prob, x_ref)`` when the caller has already solved it
+    (with :data:`._eq6.CLOSEST_MAXITER` iterations); solved here otherwise."""
     unit = float(motion.unit_m)
-    near = closest_reachable(prob, x_ref)
+    if near is None:
+        near = closest_reachable(prob, x_ref, maxiter=CLOSEST_MAXITER)
     cols = np.array(columns)
     rom_only = PostureProblem(**{**prob.__dict__, "lower": np.minimum(rom.lower[cols], x_ref),
                                  "upper": np.maximum(rom.upper[cols], x_ref)})
-    near_rom = closest_reachable(rom_only, x_ref)
+    same_bounds = np.array_equal(rom_only.lower, prob.lower) and np.array_equal(rom_only.upper, prob.upper)
+    # the structure's intervals may be the ROM's own: then it is the same problem
+    near_rom = near if same_bounds else closest_reachable(rom_only, x_ref, maxiter=CLOSEST_MAXITER)
     dist = near.hand_error * unit
     where = ", ".join(f"{v:.4f}" for v in near.hand * unit)
     if near_rom.hand_error * unit < 0.5e-3 and dist >= 0.5e-3:
