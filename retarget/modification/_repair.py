@@ -65,6 +65,7 @@ class Rounds:
     safe: np.ndarray
     ro_fails: dict[int, int] = field(default_factory=dict)
     watched: dict[int, float] = field(default_factory=dict)   # frame -> required COM margin
+    lost: dict[int, tuple[float, float]] = field(default_factory=dict)  # frame -> (required, short) when last lost
     frames: tuple[FrameBalance, ...] = ()
     eq6_iters: int = 0
     repairs: list[str] = field(default_factory=list)
@@ -273,7 +274,7 @@ def _repair_balance(plan: Plan, rounds: Rounds, check: dict[str, Any], sol: Post
     """Frames out of balance: the worst become linearised COM constraints of Eq. 6 (the
     final frame by a larger COM margin)."""
     unit = plan.unit
-    new = _watch_frames(check, rounds.watched, plan.margins_in, plan.settings, unit, plan.event)
+    new = _watch_frames(check, rounds.watched, plan.margins_in, plan.settings, unit, plan.event, rounds.lost)
     if plan.event in new:
         rounds.com_margin = rounds.com_margin + max(check["balance_deficit"], 0.002 * plan.settings.length_scale / unit)
     probe = _probe_values(plan, sol.x, rounds.safe)
@@ -285,9 +286,25 @@ def _repair_balance(plan: Plan, rounds: Rounds, check: dict[str, Any], sol: Post
                           f"of frames {', '.join(str(f + off) for f in sorted(new))} inside their base of support")
 
 
+#: Smallest response of a frame's COM shortfall to its required margin that the repair
+#: assumes when it corrects the requirement by the secant of the last two losses.
+MIN_RESPONSE = 0.25
+
+
 def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: np.ndarray,
-                  settings: MoMSettings, unit: float, last: int) -> list[int]:
-    """Add the worst lost frames (at most 6, 10 frames apart) to the watched set."""
+                  settings: MoMSettings, unit: float, last: int,
+                  lost: dict[int, tuple[float, float]] | None = None) -> list[int]:
+    """Add the worst lost frames (at most 6, 10 frames apart) to the watched set.
+
+    A frame lost again gets its required margin raised by its shortfall divided by how
+    much the shortfall answered the last raise (the secant of its last two losses, at
+    least ``MIN_RESPONSE``): Eq. 6 meets a frame's constraint in its linearised model of
+    that frame, and where the model is off (a frame next to the event, whose values Eq. 7
+    shapes from both postures) the plain "shortfall + 2 mm" raise was met again and again
+    by a fraction of it (CMU 02_05 punch in the studio layout: frame 16 lost eight rounds
+    in a row, 0.1 cm short each time).  A frame lost next to a watched one (within 3
+    frames) starts at that frame's requirement rather than at the base margin."""
+    lost = {} if lost is None else lost
     short = check["balance_short"]
     order = np.argsort(-short)
     new: list[int] = []
@@ -300,9 +317,19 @@ def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: 
         m_in = float(margins_in[f])
         base = (0.5 * min(m_in, settings.margin_m / unit) if m_in >= 0
                 else m_in - 0.5 * settings.slack_m / unit)
-        # a frame lost again needs more than the linearised estimate gave it (plus 2 mm,
-        # so that a near miss of the linearisation does not repeat)
-        watched[f] = watched[f] + float(short[f]) + 0.002 * settings.length_scale / unit if f in watched else base
+        cushion = 0.002 * settings.length_scale / unit
+        if f in watched:
+            # a frame lost again needs more than the linearised estimate gave it (plus 2 mm,
+            # so that a near miss of the linearisation does not repeat)
+            response = 1.0
+            if f in lost and watched[f] > lost[f][0]:
+                response = (lost[f][1] - float(short[f])) / (watched[f] - lost[f][0])
+                response = min(1.0, max(MIN_RESPONSE, response))
+            lost[f] = (watched[f], float(short[f]))
+            watched[f] = watched[f] + float(short[f]) / response + cushion
+        else:
+            near = [watched[g] for g in watched if abs(g - f) <= 3]
+            watched[f] = max([base, *near])
         new.append(f)
     return new
 
