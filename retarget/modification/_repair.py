@@ -287,8 +287,11 @@ def _repair_balance(plan: Plan, rounds: Rounds, check: dict[str, Any], sol: Post
 
 
 #: Smallest response of a frame's COM shortfall to its required margin that the repair
-#: assumes when it corrects the requirement by the secant of the last two losses.
-MIN_RESPONSE = 0.25
+#: assumes when it corrects the requirement by the secant of the last two losses: a raise
+#: is at most twice the shortfall.  Measured on the golden runs (benchmarks/golden_mom.py,
+#: 400): 0.5 adapts 5 more and loses none; 0.25 (up to four times) over-tightens the
+#: balance constraints, 7 more and 15 fewer.
+MIN_RESPONSE = 0.5
 
 
 def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: np.ndarray,
@@ -302,8 +305,7 @@ def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: 
     that frame, and where the model is off (a frame next to the event, whose values Eq. 7
     shapes from both postures) the plain "shortfall + 2 mm" raise was met again and again
     by a fraction of it (CMU 02_05 punch in the studio layout: frame 16 lost eight rounds
-    in a row, 0.1 cm short each time).  A frame lost next to a watched one (within 3
-    frames) starts at that frame's requirement rather than at the base margin."""
+    in a row, 0.1 cm short each time)."""
     lost = {} if lost is None else lost
     short = check["balance_short"]
     order = np.argsort(-short)
@@ -328,8 +330,7 @@ def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: 
             lost[f] = (watched[f], float(short[f]))
             watched[f] = watched[f] + float(short[f]) / response + cushion
         else:
-            near = [watched[g] for g in watched if abs(g - f) <= 3]
-            watched[f] = max([base, *near])
+            watched[f] = base
         new.append(f)
     return new
 

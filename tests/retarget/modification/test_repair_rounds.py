@@ -75,8 +75,15 @@ def test_the_raise_follows_the_secant_of_the_last_two_losses():
     lose(16, 0.0009)                      # answered 0.01 cm of a 0.3 cm raise: the floor
     r2 = r1 + 0.09 / MIN_RESPONSE + cushion
     assert watched[16] == pytest.approx(r2)
-    lose(16, 0.0004)                      # answered 0.05 of the last raise's 0.56 cm
+    lose(16, 0.0004)                      # answered 0.05 of the last raise's 0.38 cm
     response = max(MIN_RESPONSE, (0.09 - 0.04) / (r2 - r1))
+    assert response == MIN_RESPONSE
     assert watched[16] == pytest.approx(r2 + 0.04 / response + cushion)
-    lose(18, 0.002)                       # a neighbour starts at the watched frame's requirement
-    assert watched[18] == pytest.approx(watched[16])
+    lose(30, 0.01)                        # another frame starts at the base margin
+    assert watched[30] == pytest.approx(base)
+    lose(30, 0.01)
+    q1 = base + 1.0 + cushion
+    lose(30, 0.003)                       # answered 0.7 of a 1.2 cm raise: the secant itself
+    response = (1.0 - 0.3) / (q1 - base)
+    assert MIN_RESPONSE < response < 1.0
+    assert watched[30] == pytest.approx(q1 + 0.3 / response + cushion)
