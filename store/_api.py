@@ -19,6 +19,7 @@ from analysis import SMSRParams
 from retarget import Motion
 
 from .ingest import IngestResult, add_motion, add_variant, analyze, ingest, structure_report
+from .ingest._analyse import angles_entry
 from .library import Catalog
 from .report import Report, report
 from .search import Matches, Neighbours, search, similar
@@ -42,20 +43,25 @@ if TYPE_CHECKING:
     from .integrity import CheckReport, RepairReport
 
 
-def angle_parameterisation(motion: Motion) -> dict[str, Any]:
-    """Which angles SMSR strings and MoM work on for this motion (see docs/mom.md).
+def angle_parameterisation(lib: Catalog, motion: Motion, motion_id: int) -> dict[str, Any]:
+    """Which angles a stored motion's strings and MoM are in (the ``angles`` entry of
+    ``show`` and ``skeleton``, docs/json.md; docs/store.md, "Which angles the strings are of").
 
-    SMSR (and so search) always analyses the file's channels: what is exported, what
-    a user reads.  MoM, IK, ROM and balance work on angles relative to the motion's
-    mean posture for joints whose Euler channels sit near gimbal lock.
+    The converted joints' rotation channels are stored (and searched) in angles relative
+    to the stored reference, every other channel in the file's channels; MoM uses the
+    same reference.  A motion stored before the rule has no reference: its strings are all
+    of the file's channels (until ``motionlib analyze``), MoM converts about its own mean
+    posture.
     """
-    from retarget.modification._conditioning import MIDDLE_DEG, ill_conditioned
+    from .library._angles import reference_of, stored_angles
 
-    joints = list(ill_conditioned(motion))
-    return {"smsr": "file channels",
-            "mom": "relative to the motion's mean posture of each converted joint" if joints else "file channels",
-            "converted_joints": joints,
-            "rule": f"a joint is converted when the median |middle Euler angle| exceeds {MIDDLE_DEG:g} deg"}
+    angles = stored_angles(lib, motion_id)
+    if angles is None:
+        return angles_entry(motion, None, "not stored: the motion was analysed before one representation "
+                                          "per joint; run motionlib analyze")
+    of = reference_of(lib, motion_id)
+    return angles_entry(motion, angles, "the motion's own mean posture" if of is None
+                        else "the mean posture of the variant's source", None if of is None else lib.ref(of))
 
 
 class Library(Catalog):
@@ -180,6 +186,14 @@ class Library(Catalog):
                        else eps_dx_position_m)
 
     # ---------------------------------------------------------------- reading
+    def angle_reference(self, ref: str | int) -> Any:
+        """The stored reference of a motion's converted joints
+        (:class:`retarget.modification.AngleReference`; empty: every string of the file's
+        channels), or None for a motion stored before the rule (docs/store.md)."""
+        from .library._angles import stored_angles
+
+        return stored_angles(self, self.resolve(ref))
+
     def motion(self, ref: str | int) -> Motion:
         """A stored motion by integer id, name or ``name@version``.
 
@@ -201,12 +215,16 @@ class Library(Catalog):
         motion = self._motion(info["id"], info, np.zeros(n),
                               np.broadcast_to(0.0, (n, info["n_channels"])))
         pid = self.param_set(param_set)[0]
+        angles = self.angle_reference(info["id"])
         doc = structure_report(motion, self.structure(info["id"], pid),
-                               file=info["source_path"] or info["name"])
+                               file=info["source_path"] or info["name"], angles=angles)
         doc["params"]["eps_dx_position_m"] = self.param_set(pid)[2]
         doc["param_set"] = pid
         if motion.skeleton is not None:
-            doc["angles"] = angle_parameterisation(motion)
+            # stored before the rule: which joints MoM converts needs the frames
+            frames = angles is None and not info["damaged"]
+            doc["angles"] = angle_parameterisation(self, self.load_motion(info["id"]) if frames else motion,
+                                                   info["id"])
         doc.update({k: v for k, v in info.items() if k not in doc})
         return doc
 
@@ -232,7 +250,7 @@ class Library(Catalog):
                           if k in body.nodes},
             "missing": {k: list(body.candidates.get(k, ())) for k in LANDMARKS if k not in body.nodes},
             "weak": list(body.weak), "warnings": list(body.warnings),
-            "angles": angle_parameterisation(motion),
+            "angles": angle_parameterisation(self, motion, info["id"]),
             # the effectors retrieval knows, with the frame of each one's peak (docs/simulate.md)
             "effectors": {role: {"joint": e["joint"], "peak": e.get("peak")}
                           for role, e in info["effectors"].items()},
@@ -265,8 +283,11 @@ class Library(Catalog):
         QueryError
             The query does not parse; the message points at the column.
         """
-        return Matches(search(self, query, limit=limit, param_set=param_set,
-                              current_only=not all_versions))
+        from .library._angles import stored_angles_of
+
+        table = search(self, query, limit=limit, param_set=param_set, current_only=not all_versions)
+        ids = table.column("id").to_pylist() if table.num_rows else []
+        return Matches(table, {m: a.joints for m, a in stored_angles_of(self, ids).items()})
 
     def similar(self, ref: str | int, *, channels: str = "*", limit: int | None = 20,
                 param_set: int | None = None) -> Neighbours:

@@ -23,17 +23,23 @@ from __future__ import annotations
 __all__ = [
     "DEFAULT_SETTINGS",
     "MIDDLE_DEG",
+    "AngleReference",
     "Conditioning",
     "MoMResult",
     "MoMSettings",
+    "angle_reference",
     "condition",
+    "file_values",
     "ill_conditioned",
     "mom",
+    "relative_values",
 ]
 
 _WHERE = {"DEFAULT_SETTINGS": "._setup", "MoMSettings": "._setup", "MoMResult": "._mom", "mom": "._mom",
           "MIDDLE_DEG": "._conditioning", "Conditioning": "._conditioning",
-          "condition": "._conditioning", "ill_conditioned": "._conditioning"}
+          "condition": "._conditioning", "ill_conditioned": "._conditioning",
+          "AngleReference": "._conditioning", "angle_reference": "._conditioning",
+          "relative_values": "._conditioning", "file_values": "._conditioning"}
 
 
 def __getattr__(name: str) -> object:

@@ -21,6 +21,14 @@ exceeds :data:`MIDDLE_DEG` (60 deg).  Joints below stay as they are (their frame
 follow the parent's turn).  The result is converted back to the file's own channels,
 choosing per frame the Euler branch and the 360 deg turn nearest the input's angles, so
 that an unchanged joint comes back as it went in (to 1e-9 deg).  See docs/mom.md.
+
+**One representation per joint** (docs/mom.md, "One structure per joint"): the library
+stores the SMSR strings of a converted joint's three rotation channels in these same
+reference-relative angles (:func:`relative_values`), with the reference
+(:class:`AngleReference`: which joints, each one's ``R_ref`` and principal axes) stored
+with the motion; a variant is analysed with its source's reference, and MoM on a
+library motion is built from the stored one (``condition(motion, reference=...)``), so
+that ingest, search, MoM, ``vary`` and stored variants read the same strings.
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from analysis import MotionLibError
+
 from ..kinematics._fk import matrix_from_euler
 from ..kinematics._model import POSITION, ROTATION, Joint, Motion, Skeleton
 
@@ -38,17 +48,32 @@ MIDDLE_DEG = 60.0
 _POS = ("Xposition", "Yposition", "Zposition")
 
 
-def middle_angles(motion: Motion) -> dict[str, float]:
-    """Median |middle Euler angle| (degrees) of every joint with three rotation channels."""
-    out = {}
-    if motion.skeleton is None:
-        return out
+def _middle_columns(motion: Motion) -> tuple[list[str], list[int]]:
+    names, cols = [], []
     for j in motion.skeleton.joints:
         rot = [k for k in j.channels if k.endswith(ROTATION)]
         if len(rot) == 3:
-            c = motion.channel_index(f"{j.name}.{rot[1]}")
-            out[j.name] = float(np.median(np.abs(_wrap(motion.values[:, c]))))
-    return out
+            names.append(j.name)
+            cols.append(motion.channel_index(f"{j.name}.{rot[1]}"))
+    return names, cols
+
+
+def middle_angles(motion: Motion, above: float | None = None) -> dict[str, float]:
+    """Median |middle Euler angle| (degrees) of every joint with three rotation channels
+    (with ``above``: only of the joints whose median can exceed it)."""
+    if motion.skeleton is None:
+        return {}
+    names, cols = _middle_columns(motion)
+    if not cols:
+        return {}
+    values = motion.values[:, cols]
+    if above is not None:
+        # the median of |wrapped angle| is at most the largest |angle|: a column that
+        # never leaves +-above cannot exceed it (most files: a few columns are left)
+        keep = np.flatnonzero(np.abs(values).max(axis=0) > above)
+        names, values = [names[i] for i in keep], values[:, keep]
+    med = np.median(np.abs(_wrap(values)), axis=0)
+    return dict(zip(names, (float(v) for v in med)))
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
@@ -57,7 +82,7 @@ def _wrap(a: np.ndarray) -> np.ndarray:
 
 def ill_conditioned(motion: Motion, threshold: float = MIDDLE_DEG) -> tuple[str, ...]:
     """Joints whose Euler channels sit near gimbal lock over the motion."""
-    return tuple(n for n, m in middle_angles(motion).items() if m > threshold)
+    return tuple(n for n, m in middle_angles(motion, above=threshold).items() if m > threshold)
 
 
 def _chordal_mean(rs: np.ndarray) -> np.ndarray:
@@ -114,6 +139,189 @@ def _nearest_branch(angles: np.ndarray, ref: np.ndarray) -> np.ndarray:
     return np.where((d1 < d0)[:, None], out[1], out[0])
 
 
+def _joint_rotations(motion: Motion, j: Joint, rot: list[str]) -> np.ndarray:
+    """The joint's local rotations ``a0 R a0^T`` of every frame (the ``axis`` folded in)."""
+    r = matrix_from_euler(motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]],
+                          "".join(k[0] for k in rot))
+    a0 = j.axis
+    return a0 @ r @ a0.T if a0 is not None else r
+
+
+def _relative_angles(q: np.ndarray, r_ref: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """Euler angles (``_INNER``) of ``q`` relative to ``r_ref`` about ``axes``, (F, 3)."""
+    rel = np.swapaxes(r_ref, 0, 1)[None] @ q
+    return euler_from_matrix(axes.T[None] @ rel @ axes[None], _INNER)
+
+
+def _file_angles(rel_angles: np.ndarray, r_ref: np.ndarray, axes: np.ndarray, a0: np.ndarray | None,
+                 order: str) -> np.ndarray:
+    """The inverse of :func:`_relative_angles`: the file's Euler angles (``order``), one branch."""
+    rel = axes @ matrix_from_euler(rel_angles, _INNER) @ axes.T
+    q = r_ref @ rel
+    local = np.swapaxes(a0, -1, -2) @ q @ a0 if a0 is not None else q
+    return euler_from_matrix(local, order)
+
+
+@dataclass(frozen=True, eq=False)
+class AngleReference:
+    """Which joints are read in reference-relative angles, and their reference.
+
+    Chosen once per motion (at ingest, from the motion's own mean posture by the rule of
+    :func:`ill_conditioned`) and then used by every reader: the library's strings of a
+    converted joint's rotation channels are the SMSR strings of
+    :func:`relative_values`, a stored variant is analysed with its source's reference,
+    and MoM on a library motion is built from it (``condition(motion, reference=...)``).
+
+    Attributes
+    ----------
+    rotations : dict of str to ndarray (3, 3)
+        ``R_ref`` of each converted joint (its chordal mean local rotation), in skeleton order.
+    axes : dict of str to ndarray (3, 3)
+        The joint's principal axes of motion (columns: most, least, middle variance).
+    middle_deg : dict of str to float
+        The median |middle Euler angle| that made each joint converted (informative).
+    threshold_deg : float
+        The rule's threshold (:data:`MIDDLE_DEG`).
+    """
+
+    rotations: dict[str, np.ndarray]
+    axes: dict[str, np.ndarray]
+    middle_deg: dict[str, float]
+    threshold_deg: float = MIDDLE_DEG
+
+    @property
+    def joints(self) -> tuple[str, ...]:
+        return tuple(self.rotations)
+
+    def as_dict(self) -> dict:
+        """A JSON-able document; floats are written with ``repr`` so they read back exactly."""
+        return {"threshold_deg": float(self.threshold_deg),
+                "joints": {j: {"rotation": self.rotations[j].reshape(-1).tolist(),
+                               "axes": self.axes[j].reshape(-1).tolist(),
+                               "middle_deg": float(self.middle_deg.get(j, float("nan")))}
+                           for j in self.rotations}}
+
+    @classmethod
+    def from_dict(cls, doc: dict) -> AngleReference:
+        joints = doc.get("joints") or {}
+        return cls(rotations={j: np.asarray(d["rotation"], dtype=np.float64).reshape(3, 3) for j, d in joints.items()},
+                   axes={j: np.asarray(d["axes"], dtype=np.float64).reshape(3, 3) for j, d in joints.items()},
+                   middle_deg={j: float(d.get("middle_deg", float("nan"))) for j, d in joints.items()},
+                   threshold_deg=float(doc.get("threshold_deg", MIDDLE_DEG)))
+
+
+def angle_reference(motion: Motion, threshold: float = MIDDLE_DEG) -> AngleReference:
+    """The reference of ``motion`` from its own mean posture, by the rule: the joints
+    :func:`ill_conditioned` flags, each with the ``R_ref`` and principal axes that
+    :func:`condition` computes (bit for bit)."""
+    rotations, axes, middle = {}, {}, {}
+    if motion.skeleton is not None:
+        mids = middle_angles(motion, above=threshold)
+        for j in motion.skeleton.joints:
+            rot = [k for k in j.channels if k.endswith(ROTATION)]
+            if len(rot) == 3 and mids.get(j.name, 0.0) > threshold:
+                q = _joint_rotations(motion, j, rot)
+                r_ref = _chordal_mean(q)
+                rotations[j.name] = r_ref
+                axes[j.name] = _principal_axes(np.swapaxes(r_ref, 0, 1)[None] @ q)
+                middle[j.name] = mids[j.name]
+    return AngleReference(rotations=rotations, axes=axes, middle_deg=middle, threshold_deg=threshold)
+
+
+def _converted(motion: Motion, reference: AngleReference):
+    """``(joint, rotation channel names, file columns)`` of each converted joint of ``motion``."""
+    sk = motion.skeleton
+    if sk is None or not reference.rotations:
+        return []
+    out = []
+    for name in reference.joints:
+        if not sk.has(name):
+            raise MotionLibError(f"{motion.source or motion.name}: the angle reference names joint "
+                                 f"{name!r}, which the skeleton does not have")
+        j = sk.joints[sk.index(name)]
+        rot = [k for k in j.channels if k.endswith(ROTATION)]
+        if len(rot) != 3:
+            raise MotionLibError(f"{motion.source or motion.name}: joint {name!r} of the angle reference "
+                                 f"has {len(rot)} rotation channels, not 3")
+        out.append((j, rot, [motion.channel_index(f"{name}.{k}") for k in rot]))
+    return out
+
+
+def reference_for(work: Motion, reference: AngleReference, root_re_expressed: bool = False) -> AngleReference:
+    """``reference`` for the motion MoM works on (:mod:`._layout`'s ``internal``): joints
+    it does not have (pass-through joints above the body root, kept as recorded) are
+    left out, and a body root whose channels the layout re-expressed (its world pose,
+    not the file's channels) is converted about its own mean posture by the rule, as
+    without a reference (MoM never constrains the root's rotation)."""
+    sk = work.skeleton
+    keep = [j for j in reference.joints if sk.has(j) and (not root_re_expressed or j != sk.root.name)]
+    rotations = {j: reference.rotations[j] for j in keep}
+    axes = {j: reference.axes[j] for j in keep}
+    middle = {j: reference.middle_deg.get(j, float("nan")) for j in keep}
+    if root_re_expressed:
+        own = angle_reference(work, reference.threshold_deg)
+        if sk.root.name in own.rotations:
+            r = sk.root.name
+            rotations = {r: own.rotations[r], **rotations}
+            axes = {r: own.axes[r], **axes}
+            middle = {r: own.middle_deg[r], **middle}
+    order = {j.name: i for i, j in enumerate(sk.joints)}
+    names = sorted(rotations, key=order.__getitem__)
+    return AngleReference(rotations={j: rotations[j] for j in names}, axes={j: axes[j] for j in names},
+                          middle_deg={j: middle[j] for j in names}, threshold_deg=reference.threshold_deg)
+
+
+def condition_for(work: Motion, angles: AngleReference | None = None,
+                  root_re_expressed: bool = False) -> Conditioning | None:
+    """:func:`condition` of the motion MoM works on: about its own mean posture (``angles``
+    None, a file), or with a stored reference (:func:`reference_for`)."""
+    if angles is None:
+        return condition(work)
+    return condition(work, reference=reference_for(work, angles, root_re_expressed))
+
+
+def relative_values(motion: Motion, reference: AngleReference) -> np.ndarray:
+    """The values whose SMSR strings the library stores: ``motion.values`` with each
+    converted joint's three rotation columns replaced by its reference-relative angles
+    (the column of ``J.Xrotation`` holds the angle ``Conditioning.internal`` calls
+    ``J.Xrotation``).  Without converted joints, ``motion.values`` itself.
+
+    With the motion's own reference (:func:`angle_reference`) the converted columns are
+    bit for bit those of ``condition(motion).internal``."""
+    conv = _converted(motion, reference)
+    if not conv:
+        return motion.values
+    out = motion.values.copy()
+    for j, rot, _ in conv:
+        ang = _relative_angles(_joint_rotations(motion, j, rot), reference.rotations[j.name],
+                               reference.axes[j.name])
+        for n, a in enumerate(_INNER):
+            out[:, motion.channel_index(f"{j.name}.{a}rotation")] = ang[:, n]
+    return out
+
+
+def file_values(motion: Motion, values: np.ndarray, reference: AngleReference,
+                like: np.ndarray | None = None) -> np.ndarray:
+    """The inverse of :func:`relative_values`: ``values`` (same layout as the motion's,
+    converted joints in reference-relative angles) with those columns back in the file's
+    Euler channels.  Per frame the Euler branch and 360 deg turn nearest ``like`` (file
+    values, same shape; default ``motion.values`` when the frame counts agree, else its
+    last frame) are taken, as :meth:`Conditioning.to_file` does."""
+    v = np.asarray(values, dtype=np.float64)
+    conv = _converted(motion, reference)
+    if not conv:
+        return v
+    out = v.copy()
+    if like is None:
+        like = motion.values if len(motion.values) == len(v) else np.broadcast_to(motion.values[-1], v.shape)
+    for j, rot, cols in conv:
+        rel = v[:, [motion.channel_index(f"{j.name}.{a}rotation") for a in _INNER]]
+        ang = _file_angles(rel, reference.rotations[j.name], reference.axes[j.name], j.axis,
+                           "".join(k[0] for k in rot))
+        out[:, cols] = _nearest_branch(ang, np.asarray(like)[:, cols])
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class Conditioning:
     """The change of coordinates of one motion (see the module docstring).
@@ -132,6 +340,15 @@ class Conditioning:
     internal: Motion
     joints: tuple[str, ...]
     _frames: dict  # joint -> (C_parent, C_joint, R_ref, A0, principal axes)
+    _middle: dict | None = None  # joint -> median |middle angle| that converted it
+
+    @property
+    def reference(self) -> AngleReference:
+        """The converted joints' ``R_ref`` and principal axes (what the library stores)."""
+        mids = self._middle if self._middle is not None else middle_angles(self.source)
+        return AngleReference(rotations={j: self._frames[j][2] for j in self.joints},
+                              axes={j: self._frames[j][4] for j in self.joints},
+                              middle_deg={j: mids.get(j, float("nan")) for j in self.joints})
 
     def to_file(self, internal_values: np.ndarray) -> np.ndarray:
         """Channel values of the internal skeleton -> the file's channels."""
@@ -147,10 +364,7 @@ class Conditioning:
             if j.name in self.joints:
                 order = "".join(k[0] for k in rot)
                 inner_rot = [k for k in ij.channels if k.endswith(ROTATION)]
-                rel = axes @ matrix_from_euler(v[:, [cols[k] for k in inner_rot]], _INNER) @ axes.T
-                q = r_ref @ rel
-                local = np.swapaxes(a0, -1, -2) @ q @ a0 if a0 is not None else q
-                ang = euler_from_matrix(local, order)
+                ang = _file_angles(v[:, [cols[k] for k in inner_rot]], r_ref, axes, a0, order)
                 ref = src.values[:, [src.channel_index(f"{j.name}.{k}") for k in rot]]
                 if len(ref) != len(ang):
                     ref = np.broadcast_to(ref[-1], ang.shape)
@@ -236,7 +450,8 @@ class Conditioning:
                          margin_deg=rom.margin_deg, percentiles=rom.percentiles)
 
 
-def condition(motion: Motion, joints: tuple[str, ...] | None = None) -> Conditioning | None:
+def condition(motion: Motion, joints: tuple[str, ...] | None = None, *,
+              reference: AngleReference | None = None) -> Conditioning | None:
     """The well-conditioned re-expression of ``motion``, or None when it needs none.
 
     Parameters
@@ -244,10 +459,20 @@ def condition(motion: Motion, joints: tuple[str, ...] | None = None) -> Conditio
     motion : Motion
         With a skeleton.
     joints : tuple of str, optional
-        Joints to convert (default :func:`ill_conditioned`).
+        Joints to convert (default :func:`ill_conditioned`), each about its own mean
+        posture over ``motion``.
+    reference : AngleReference, optional
+        A stored reference (the library's, or a variant's source's): its joints are
+        converted about its ``R_ref`` and axes instead of this motion's mean posture;
+        without joints, None (the file's channels).  Not with ``joints``.
     """
     if motion.skeleton is None:
         return None
+    if reference is not None:
+        if joints is not None:
+            raise ValueError("condition: give joints or reference, not both")
+        _converted(motion, reference)  # the joints exist and have three rotation channels
+        joints = reference.joints
     joints = ill_conditioned(motion) if joints is None else tuple(joints)
     if not joints:
         return None
@@ -263,15 +488,15 @@ def condition(motion: Motion, joints: tuple[str, ...] | None = None) -> Conditio
         a0 = j.axis
         convert = j.name in joints and len(rot) == 3
         if convert:
-            order = "".join(k[0] for k in rot)
-            r = matrix_from_euler(motion.values[:, [motion.channel_index(f"{j.name}.{k}") for k in rot]], order)
-            q = a0 @ r @ a0.T if a0 is not None else r
-            r_ref = _chordal_mean(q)
-            rel = np.swapaxes(r_ref, 0, 1)[None] @ q
-            axes = _principal_axes(rel)
+            q = _joint_rotations(motion, j, rot)
+            if reference is None:
+                r_ref = _chordal_mean(q)
+                axes = _principal_axes(np.swapaxes(r_ref, 0, 1)[None] @ q)
+            else:
+                r_ref, axes = reference.rotations[j.name], reference.axes[j.name]
             c_joint = r_ref.T @ c_parent
             axis = c_parent.T @ r_ref @ axes
-            rot_block = euler_from_matrix(axes.T[None] @ rel @ axes[None], _INNER)
+            rot_block = _relative_angles(q, r_ref, axes)
             rot = [f"{a}rotation" for a in _INNER]
         else:
             r_ref = axes = None
@@ -296,5 +521,6 @@ def condition(motion: Motion, joints: tuple[str, ...] | None = None) -> Conditio
         cols.append(np.hstack(block))
     skeleton = Skeleton(tuple(new_joints), body_map=sk.body_map)
     internal = replace(motion, channels=skeleton.channels(), values=np.hstack(cols), skeleton=skeleton)
-    return Conditioning(source=motion, internal=internal, joints=tuple(joints), _frames=frames)
+    return Conditioning(source=motion, internal=internal, joints=tuple(joints), _frames=frames,
+                        _middle=None if reference is None else dict(reference.middle_deg))
 

@@ -53,7 +53,7 @@ from ..body._balance import BalanceModel
 from ..body._rom import RomLimits, rom_limits
 from ..kinematics._fk import forward_kinematics
 from ..kinematics._model import Motion
-from ._conditioning import MIDDLE_DEG, Conditioning, condition
+from ._conditioning import MIDDLE_DEG, AngleReference, Conditioning, condition_for
 from ._layout import normalise
 from ._repair import Rounds, solve_with_repairs
 from ._setup import (
@@ -108,7 +108,7 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
         support: str = "auto", mode: str = "support", rom: RomLimits | None = None,
         params: SMSRParams = DEFAULT_PARAMS, settings: MoMSettings = DEFAULT_SETTINGS,
         s_mode: str = "additive", strict: bool = True, body: Any = None,
-        event: int | None = None) -> MoMResult:
+        event: int | None = None, angles: AngleReference | None = None) -> MoMResult:
     """Modify ``motion`` so that the effector ends at ``target_world`` (or reaches it at
     frame ``event``).
 
@@ -140,6 +140,12 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
         the posture at that frame, Eq. 7 shapes ``[0, t_e]`` from the initial posture and
         ``[t_e, T]`` back to the recorded final posture, and every constraint is verified
         on every frame.  Default: the last frame (the paper's MoM).
+    angles : AngleReference, optional
+        Which joints to solve in reference-relative angles and their reference: a
+        library motion's stored one (``Library.angle_reference``; a variant's is its
+        source's), so that MoM keeps the strings the library stores (docs/mom.md, "One
+        structure per joint").  Default: computed from this motion's own mean posture
+        (:func:`retarget.modification._conditioning.condition`).
 
     Returns
     -------
@@ -159,13 +165,16 @@ def mom(motion: Motion, target_world: np.ndarray, *, effector: str | None = None
     work = layout.internal if layout is not None else motion
     if layout is not None and rom is not None:
         request = replace(request, rom=layout.rom_limits(rom))
-    cond = condition(work) if work.skeleton is not None else None
+    cond = None if work.skeleton is None else condition_for(
+        work, angles, layout is not None and layout.converted_root)
     if cond is not None:
         request = replace(request, rom=cond.rom_limits(request.rom if request.rom is not None
                                                        else rom_limits(work)))
     with single_blas_thread():
         result = _mom(cond.internal if cond is not None else work, target_world, request)
     result = in_file_channels(result, work, cond)
+    if angles is not None:  # (the report of a motion outside a library is as it was)
+        result.report["angles"]["reference"] = "given (a library motion's stored reference)"
     return layout.in_file(result) if layout is not None else result
 
 

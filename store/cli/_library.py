@@ -338,12 +338,13 @@ def show_cmd(ref: str, lib: Path, param_set: int | None, as_json: bool) -> None:
     if doc.get("angles"):
         a = doc["angles"]
         click.echo(f"  angles: SMSR on {a['smsr']}; MoM on {a['mom']}"
-                   + (f" ({len(a['converted_joints'])} joints)" if a["converted_joints"] else ""))
+                   + (f" ({len(a['converted_joints'])} joints; reference: {a['reference']})"
+                      if a["converted_joints"] else ""))
     p = doc["params"]
     click.echo(f"  parameter set {doc['param_set']}: eps_slope={p['eps_slope']:g} "
                f"eps_time={p['eps_time']:g} eps_dx={p['eps_dx']:g}")
-    echo_table([{"channel": c["name"], "segments": len(c["string"]), "string": c["string"]}
-                for c in doc["channels"]])
+    echo_table([{"channel": c["name"] + (" (rel)" if c["representation"] == "reference-relative" else ""),
+                 "segments": len(c["string"]), "string": c["string"]} for c in doc["channels"]])
 
 
 @main.command("skeleton")
@@ -372,7 +373,8 @@ def skeleton_cmd(ref: str, lib: Path, as_json: bool) -> None:
         click.echo(f"  warning: {w}")
     a = doc["angles"]
     click.echo(f"  angles: SMSR on {a['smsr']}; MoM on {a['mom']}"
-               + (f" ({', '.join(a['converted_joints'])})" if a["converted_joints"] else ""))
+               + (f" ({', '.join(a['converted_joints'])}; reference: {a['reference']})"
+                  if a["converted_joints"] else ""))
     for role, e in doc.get("effectors", {}).items():
         if e.get("peak"):
             click.echo(f"  {role} ({e['joint']}) peak: frame {e['peak']['frame']} "

@@ -58,7 +58,9 @@ def search_cmd(query: str, lib: Path, fmt: str, limit: int, param_set: int | Non
     note(f"{total} motion(s) matched" + (f", showing {len(rows)}" if len(rows) < total else ""))
     echo_table([{"id": r["id"], "motion": label, "score": f"{r['score']:.3f}",
                  "category": r["category"] or "",
-                 "matches": _short("; ".join(f"{c}={s}" for c, s in r["matches"].items()), 70)}
+                 # a channel of reference-relative angles is marked (rel) (docs/store.md)
+                 "matches": _short("; ".join(f"{c}{' (rel)' if c in r['relative_channels'] else ''}={s}"
+                                             for c, s in r["matches"].items()), 70)}
                 for r, label in zip(rows, labels)])
 
 

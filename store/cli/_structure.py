@@ -46,8 +46,8 @@ def structure_cmd(file: Path, fmt: str, skip_frames: str, units: str | None, up:
     params = SMSRParams(eps_slope=eps_slope, eps_time=eps_time, eps_dx=eps_dx)
     doc, notes = structure_of_file(file, skip_frames=skip_frames, params=params, units=units,
                                    up=up.upper() if up else None, body_map=body_map)
-    rows = [{"channel": c["name"], "kind": c["kind"], "segments": len(c["string"]),
-             "string": c["string"]} for c in doc["channels"]]
+    rows = [{"channel": c["name"], "kind": c["kind"], "representation": c["representation"],
+             "segments": len(c["string"]), "string": c["string"]} for c in doc["channels"]]
     if emit(fmt, doc, rows):
         return
     for n in notes:
@@ -59,4 +59,9 @@ def structure_cmd(file: Path, fmt: str, skip_frames: str, units: str | None, up:
         return
     click.echo(f"{doc['file']}: {doc['n_frames']} frames at {doc['fps']:g} fps "
                f"(first analysed frame {doc['first_frame']})")
+    a = doc.get("angles") or {}
+    if a.get("relative_channels"):
+        # one representation per joint, as ingest stores it (docs/store.md)
+        click.echo(f"  {len(a['relative_channels'])} channels of {len(a['converted_joints'])} joints near "
+                   "gimbal lock are in angles relative to the motion's mean posture (reference-relative)")
     echo_table(rows)

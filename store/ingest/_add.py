@@ -37,9 +37,18 @@ def add_variant(lib: Catalog, source: str | int, motion: Motion, kind: str, targ
     """Store a motion derived from ``source`` (MoM) with its frames; returns its motion id.
 
     The variant is analysed under the current parameter set and gets effectors like
-    any motion, so it can be searched and exported.
+    any motion, so it can be searched and exported.  Its converted joints are analysed
+    with its **source's** stored reference, not its own mean posture (docs/store.md,
+    "Which angles the strings are of"), so a variant keeps its source's strings where
+    MoM or ``vary`` kept them; the row it gets names the motion whose mean posture that
+    is.  A source stored before the rule (no reference) gives a variant analysed like
+    it, in the file's channels, and no reference either, until ``analyze``.
     """
+    from ..library._angles import reference_of, stored_angles
+
     src = lib.resolve(source)
+    angles = stored_angles(lib, src)
+    of = (reference_of(lib, src) or src) if angles is not None else None
     pid, sparams, pos_m = lib.param_set()
     src_row = lib.con.execute("SELECT subject, trial, description, category FROM motions "
                               "WHERE id = ?", [src]).fetchone()
@@ -50,8 +59,16 @@ def add_variant(lib: Catalog, source: str | int, motion: Motion, kind: str, targ
     n_prev = lib.con.execute("SELECT count(*) FROM variants WHERE source_motion_id = ?",
                              [src]).fetchone()[0]
     motion = replace(motion, name=f"{src_name}+{kind}{int(n_prev) + 1}")
-    prepared = prepare_motion(motion, params=sparams, param_set_id=pid, eps_dx_position_m=pos_m,
-                              metadata=metadata, origin="variant")
+    if angles is None and motion.skeleton is not None:  # the source's strings are the file's
+        from retarget.modification._conditioning import AngleReference
+
+        prepared = prepare_motion(motion, params=sparams, param_set_id=pid, eps_dx_position_m=pos_m,
+                                  metadata=metadata, origin="variant",
+                                  angles=AngleReference(rotations={}, axes={}, middle_deg={}))
+        prepared = replace(prepared, angles=None)
+    else:
+        prepared = prepare_motion(motion, params=sparams, param_set_id=pid, eps_dx_position_m=pos_m,
+                                  metadata=metadata, origin="variant", angles=angles, angles_of=of)
     prepared = replace(prepared, variant={"source_motion_id": src, "kind": str(kind),
                                           "target": target, "params": params, "report": report})
     return lib.commit_batch([prepared])[0]

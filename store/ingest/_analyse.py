@@ -1,11 +1,20 @@
 """Analysing one motion: the SMSR thresholds per channel and the structure of every channel.
 
-Shared by ``motionlib structure`` (a file, no library), ingest and ``analyze`` so that a
-motion analysed anywhere gets the same strings.
+Shared by ``motionlib structure`` (a file, no library), ingest, stored variants and
+``analyze`` so that a motion analysed anywhere gets the same strings.
+
+**One representation per joint** (docs/store.md, "Which angles the strings are of"): a
+joint whose Euler channels sit near gimbal lock (``retarget.modification.ill_conditioned``:
+median |middle angle| above 60 deg) has the strings of its three rotation channels taken
+of its angles relative to a reference posture (the angles MoM solves in,
+:func:`retarget.modification.relative_values`), every other channel of the file's
+values.  The reference is the motion's own mean posture (a file), or the one given (a
+stored variant: its source's).
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +29,7 @@ from analysis import (
     pose_structure,
     structures_from_motion,
 )
-from retarget import POSITION, Motion
+from retarget import POSITION, ROTATION, Motion
 
 
 def channel_eps_dx(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
@@ -40,9 +49,37 @@ def channel_eps_dx(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
     return eps
 
 
+def motion_angles(motion: Motion, angles: Any = None) -> Any:
+    """The reference the motion's strings are analysed with: ``angles`` when given (a
+    stored one), else by the rule from the motion's own mean posture
+    (:func:`retarget.modification.angle_reference`); None without a skeleton."""
+    if motion.skeleton is None:
+        return None
+    if angles is not None:
+        return angles
+    from retarget.modification._conditioning import angle_reference
+
+    return angle_reference(motion)
+
+
+def analysis_values(motion: Motion, angles: Any = None) -> np.ndarray:
+    """The values whose SMSR strings the library stores: the file's channels, with the
+    converted joints' rotation columns in reference-relative angles (``angles``, default
+    by the rule: :func:`motion_angles`)."""
+    angles = motion_angles(motion, angles)
+    if angles is None or not angles.joints:
+        return motion.values
+    from retarget.modification._conditioning import relative_values
+
+    return relative_values(motion, angles)
+
+
 def analyse_motion(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
-                   eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M) -> MotionStructure:
-    """SMSR of every channel of ``motion`` with per-kind thresholds (see :func:`channel_eps_dx`).
+                   eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M, angles: Any = None
+                   ) -> MotionStructure:
+    """SMSR of every channel of ``motion`` with per-kind thresholds (see :func:`channel_eps_dx`),
+    converted joints in reference-relative angles (:func:`analysis_values`; ``angles``
+    default: by the rule from the motion's own mean posture).
 
     A one-frame motion is a pose: its channels have no segments (empty strings, no
     boundary points; docs/store.md).  A motion without frames is an error.
@@ -52,8 +89,8 @@ def analyse_motion(motion: Motion, params: SMSRParams = DEFAULT_PARAMS,
     if motion.n_frames < 1:
         raise MotionLibError(f"{motion.source or motion.name}: the motion has no frames")
     return structures_from_motion(
-        motion.values, motion.times, names=list(motion.channel_names), params=params,
-        eps_dx=channel_eps_dx(motion, params, eps_dx_position_m),
+        analysis_values(motion, angles), motion.times, names=list(motion.channel_names),
+        params=params, eps_dx=channel_eps_dx(motion, params, eps_dx_position_m),
     )
 
 
@@ -82,20 +119,69 @@ def resolve_skip_frames(motion: Motion, skip: str | int) -> tuple[int, str | Non
     return skip, (f"skipped {skip} leading frame{'s' if skip != 1 else ''}" if skip else None)
 
 
+def changed_strings(a: Motion, b: Motion, angles: Any, channels: Sequence[str], params: SMSRParams,
+                    eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M) -> list[str]:
+    """Those of ``channels`` whose strings differ between motions ``a`` and ``b`` (same
+    skeleton) read in the library's angles (``angles``: the reference both are read with)."""
+    cols = [a.channel_index(n) for n in channels]
+    eps = channel_eps_dx(a, params, eps_dx_position_m)[cols]
+    sa = structures_from_motion(analysis_values(a, angles)[:, cols], a.times, names=list(channels),
+                                params=params, eps_dx=eps)
+    sb = structures_from_motion(analysis_values(b, angles)[:, cols], b.times, names=list(channels),
+                                params=params, eps_dx=eps)
+    return [x.name for x, y in zip(sa.channels, sb.channels) if x.string != y.string]
+
+
+#: ``representation`` of a channel row (show/structure --json)
+FILE, RELATIVE = "file", "reference-relative"
+
+
+def relative_channels(motion: Motion, angles: Any) -> list[str]:
+    """The channels whose strings are of reference-relative angles (the converted
+    joints' rotation channels)."""
+    joints = set(angles.joints) if angles is not None else set()
+    return [ch.name for ch in motion.channels if ch.joint in joints and ch.kind == ROTATION]
+
+
+def angles_entry(motion: Motion, angles: Any, reference: str, reference_of: Any = None) -> dict[str, Any]:
+    """The ``angles`` entry of ``show``, ``skeleton`` and ``structure --json`` (docs/json.md).
+
+    ``angles`` is the reference the strings were analysed with (None: a library motion
+    stored before the rule, whose strings are all of the file's channels; MoM then
+    converts the joints the rule flags about the motion's own mean posture);
+    ``reference`` says where it comes from, ``reference_of`` whose mean posture it is.
+    """
+    from retarget.modification._conditioning import MIDDLE_DEG, ill_conditioned
+
+    relative = relative_channels(motion, angles)
+    mom_joints = list(angles.joints) if angles is not None else list(ill_conditioned(motion))
+    return {"smsr": ("reference-relative angles of the converted joints' rotation channels, "
+                     "file channels elsewhere") if relative else "file channels",
+            "mom": ("relative to the reference posture of each converted joint" if mom_joints
+                    else "file channels"),
+            "converted_joints": mom_joints,
+            "rule": f"a joint is converted when the median |middle Euler angle| exceeds {MIDDLE_DEG:g} deg",
+            "reference": reference, "reference_of": reference_of, "relative_channels": relative}
+
+
 def structure_report(motion: Motion, structure: MotionStructure, *, file: str | None = None,
-                     original_first_frame: int = 0) -> dict[str, Any]:
+                     original_first_frame: int = 0, angles: Any = None) -> dict[str, Any]:
     """The ``structure --json`` / ``show --json`` document.
 
     ``boundary_frames`` are indices into the file's frames (offset by ``first_frame``);
-    ``boundary_times`` are seconds from the first analysed frame.
+    ``boundary_times`` are seconds from the first analysed frame.  A channel's
+    ``representation`` is ``"reference-relative"`` when its string is of the angles of
+    ``angles`` (the reference the structure was analysed with), else ``"file"``.
     """
     first = motion.first_frame
+    relative = set(relative_channels(motion, angles))
     channels = []
     for ch, cs in zip(motion.channels, structure.channels):
         channels.append({
             "name": ch.name,
             "joint": ch.joint,
             "kind": ch.kind,
+            "representation": RELATIVE if ch.name in relative else FILE,
             "string": cs.string,
             "boundary_frames": [int(f) + first for f in cs.boundary_frames],
             "boundary_times": [float(t) for t in cs.boundary_times],
@@ -134,8 +220,12 @@ def structure_of_file(path: str | Path, *, skip_frames: str | int = "auto",
         motion, unit_report = with_units(motion, units=units, up=up)
         if isinstance(unit_report, dict) and unit_report.get("summary"):
             notes.append(str(unit_report["summary"]))
-    structure = analyse_motion(motion, params)
-    doc = structure_report(motion, structure, file=str(path))
+    # the same rule as ingest: converted joints about the file's own mean posture
+    angles = motion_angles(motion)
+    structure = analyse_motion(motion, params, angles=angles)
+    doc = structure_report(motion, structure, file=str(path), angles=angles)
+    if angles is not None:
+        doc["angles"] = angles_entry(motion, angles, "the motion's own mean posture")
     doc["notes"] = notes
     doc["unit_m"] = motion.unit_m
     doc["up_axis"] = motion.up_axis

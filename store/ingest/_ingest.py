@@ -530,14 +530,31 @@ def _analyze(lib: Catalog, params: SMSRParams, eps_dx_position_m: float, jobs: i
     pid = int(row[0]) if resumed else lib.create_param_set(
         params, eps_dx_position_m=eps_dx_position_m, complete=False,
         note="motionlib analyze")
+    # one representation per joint (docs/store.md): motions stored before the rule get
+    # their references first (a variant its source's), then every motion is analysed
+    # with its own; a converted motion's task carries its skeleton and reference
+    from ..library._angles import fill_angle_references
+
+    fill_angle_references(lib)
+    skeletons: dict[int, Any] = {}
+
+    def angles_of(skeleton_id: int | None, n_joints: int | None, reference: str | None) -> tuple:
+        if not n_joints or skeleton_id is None:
+            return None, None
+        if skeleton_id not in skeletons:
+            skeletons[skeleton_id] = lib._skeleton(skeleton_id)
+        return skeletons[skeleton_id], reference
+
     # a motion marked damaged (its frames could not be restored) is not analysed: its
     # frames would fail their digest; ``check`` and ``repair`` report it
-    tasks = [(*r[:7], [tuple(c) for c in r[7]]) for r in lib.con.execute(
+    tasks = [(*r[:7], [tuple(c) for c in r[7]], *angles_of(r[8], r[9], r[10])) for r in lib.con.execute(
         """
         SELECT m.id, m.name, m.frames_file, m.frames_row_group, d.digest, m.fps, m.unit_m,
-               list([n.name, n.joint, n.kind, n.axis] ORDER BY c.idx)
+               list([n.name, n.joint, n.kind, n.axis] ORDER BY c.idx), m.skeleton_id, a.n_joints,
+               a.reference
         FROM motions m JOIN channels c ON c.motion_id = m.id JOIN channel_names n ON n.id = c.name_id
         LEFT JOIN frame_digests d ON d.motion_id = m.id
+        LEFT JOIN angle_references a ON a.motion_id = m.id
         WHERE NOT EXISTS (SELECT 1 FROM structures s WHERE s.param_set_id = ? AND s.motion_id = m.id)
           AND NOT EXISTS (SELECT 1 FROM damaged_motions x WHERE x.motion_id = m.id)
         GROUP BY ALL ORDER BY m.frames_file, m.frames_row_group

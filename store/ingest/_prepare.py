@@ -29,7 +29,7 @@ from retarget import Channel, Motion
 
 from ..library import PreparedMotion
 from ..library._checkpoint import checkpoint
-from ._analyse import analyse_motion, resolve_skip_frames
+from ._analyse import analyse_motion, motion_angles, resolve_skip_frames
 
 if TYPE_CHECKING:
     from ..library._frames import FramesStore
@@ -53,9 +53,11 @@ class IngestOptions:
 
 
 # ------------------------------------------------------------------ analysis bits
-def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M):
-    """SMSR of every channel (rotation eps_dx in degrees, translations 1 cm in file units)."""
-    return analyse_motion(motion, params, eps_dx_position_m)
+def analyse(motion: Motion, params: SMSRParams, eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M,
+            angles: Any = None):
+    """SMSR of every channel (rotation eps_dx in degrees, translations 1 cm in file units;
+    converted joints in reference-relative angles, :func:`store.ingest.analyse_motion`)."""
+    return analyse_motion(motion, params, eps_dx_position_m, angles)
 
 
 #: Forward kinematics for the task frame runs on every FK_STRIDE-th frame (plus the last).
@@ -206,11 +208,19 @@ def prepare_motion(motion: Motion, *, params: SMSRParams, param_set_id: int | No
                    metadata: dict[str, Any] | None = None, origin: str = "file",
                    content_hash: str | None = None, file_size: int | None = None,
                    source_path: str | None = None, file_fps: float | None = None,
-                   notes: Sequence[str] = (), sub: tuple[np.ndarray, Any] | None = None
-                   ) -> PreparedMotion:
-    """Analyse ``motion`` (unless ``structure`` is given) and compute its effectors."""
+                   notes: Sequence[str] = (), sub: tuple[np.ndarray, Any] | None = None,
+                   angles: Any = None, angles_of: int | None = None) -> PreparedMotion:
+    """Analyse ``motion`` (unless ``structure`` is given, which must then be of the
+    library's representation) and compute its effectors.
+
+    ``angles`` (a :class:`retarget.modification.AngleReference`; a stored variant gets
+    its source's, ``angles_of`` naming the motion whose mean posture it is) says which
+    joints' strings are reference-relative; default: by the rule from the motion's own
+    mean posture (docs/store.md, "Which angles the strings are of").
+    """
+    angles = motion_angles(motion, angles)
     if structure is None:
-        structure = analyse(motion, params, eps_dx_position_m)
+        structure = analyse(motion, params, eps_dx_position_m, angles)
     elif tuple(structure.names) != motion.channel_names:
         raise MotionLibError(f"{motion.name}: structure channels do not match the motion's")
     effectors, roles, eff_notes, events = hand_effectors(motion, sub)
@@ -220,7 +230,7 @@ def prepare_motion(motion: Motion, *, params: SMSRParams, param_set_id: int | No
         motion=motion, structure=structure, param_set_id=param_set_id, content_hash=content_hash,
         origin=origin, source_path=source_path, file_size=file_size, file_fps=file_fps,
         metadata=dict(metadata or {}), notes=tuple(notes) + tuple(eff_notes), effectors=effectors,
-        events=events, segment_map=roles)
+        events=events, segment_map=roles, angles=angles, angles_of=angles_of if angles is not None else None)
 
 
 def file_hash(path: Path) -> tuple[str, int]:
@@ -373,6 +383,20 @@ def _size(path: Path) -> int:
         return 0
 
 
+def _no_joints() -> Any:
+    from retarget.modification._conditioning import AngleReference
+
+    return AngleReference(rotations={}, axes={}, middle_deg={})
+
+
+def _reference(text: str) -> Any:
+    import json
+
+    from retarget.modification._conditioning import AngleReference
+
+    return AngleReference.from_dict(json.loads(text))
+
+
 def analyze_one(task: tuple, reader: Any, params: SMSRParams, pos_m: float
                 ) -> tuple[int, Any, DamagedMotion | None]:
     """``(motion id, structure, None)`` of one stored motion, from its frames (``reader``,
@@ -380,11 +404,13 @@ def analyze_one(task: tuple, reader: Any, params: SMSRParams, pos_m: float
     damaged motion must not stop the analysis of the others."""
     from ..library._frames import FrameRef
 
-    mid, name, frames_file, row_group, digest, fps, unit_m, channels = task
+    mid, name, frames_file, row_group, digest, fps, unit_m, channels, skeleton, reference = task
     try:
         times, values = reader.read(FrameRef(mid, name, frames_file, row_group, digest))
     except DamagedMotion as e:
         return mid, None, e
     motion = Motion(name=name, channels=tuple(Channel(*c) for c in channels), values=values,
-                    times=times, fps=fps, unit_m=unit_m)
-    return mid, analyse(motion, params, pos_m), None
+                    times=times, fps=fps, unit_m=unit_m, skeleton=skeleton)
+    # the stored reference of the converted joints (docs/store.md); none: the file's channels
+    angles = _no_joints() if reference is None else _reference(reference)
+    return mid, analyse_motion(motion, params, pos_m, angles), None

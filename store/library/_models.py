@@ -239,6 +239,26 @@ class EffectorEventRow(Base):
     z_m: Mapped[float] = mapped_column(Double, nullable=False)
 
 
+class AngleReferenceRow(Base):
+    """Which joints' strings are reference-relative, and the reference (migration 0007).
+
+    One row per motion analysed under the rule of one representation per joint
+    (docs/store.md): ``reference`` is the JSON of
+    :class:`retarget.modification.AngleReference`; ``reference_of`` the motion whose mean
+    posture it is (NULL: the motion's own; a variant: its source's).  No row: stored
+    before the rule, every string of the file's channels until ``analyze``.  No foreign
+    key to ``motions`` (it would block DuckDB ALTERs of that table)."""
+
+    __tablename__ = "angle_references"
+
+    motion_id: Mapped[int] = mapped_column(BigInteger, primary_key=True, autoincrement=False)
+    reference_of: Mapped[int | None] = mapped_column(BigInteger)
+    #: converted joints (0: every string of the file's channels)
+    n_joints: Mapped[int] = mapped_column(Integer, nullable=False)
+    #: JSON {"threshold_deg", "joints": {JOINT: {"rotation": [9], "axes": [9], "middle_deg"}}}
+    reference: Mapped[str] = mapped_column(String, nullable=False)
+
+
 class VariantRow(Base):
     """A motion produced from another one (MoM); its frames are an ordinary motion row."""
 
@@ -285,6 +305,6 @@ class DamagedMotionRow(Base):
 #: Tables in dependency order (parents first), for copying and row counts.
 TABLES = ("skeletons", "skeleton_body_maps", "motions", "channel_names", "channels",
           "param_sets", "strings", "structures", "effectors", "effector_events", "variants",
-          "frame_digests", "damaged_motions")
+          "frame_digests", "damaged_motions", "angle_references")
 
 metadata = Base.metadata

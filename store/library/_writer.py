@@ -92,6 +92,12 @@ class PreparedMotion:
     events: tuple[tuple[str, str, str, int, float, float, float, float], ...] = ()
     segment_map: dict[str, str] = field(default_factory=dict)
     variant: dict[str, Any] | None = None
+    #: The joints whose strings are reference-relative and their reference
+    #: (``retarget.modification.AngleReference``; table ``angle_references``), None for a
+    #: motion without a skeleton; ``angles_of``: the motion whose mean posture it is
+    #: (None: this one's own; a variant: its source's).
+    angles: Any = None
+    angles_of: int | None = None
     #: Set when a worker already wrote the frames: the motion id it used and
     #: ``(frames file, row group)``; otherwise the writer allocates and writes them.
     motion_id: int | None = None
@@ -127,6 +133,8 @@ class CatalogRows:
     bounds: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
     effectors: tuple[tuple[str, str, float, float, float], ...] = ()
     events: tuple[tuple[str, str, str, int, float, float, float, float], ...] = ()
+    #: ``(reference_of, n_joints, reference JSON)`` of the ``angle_references`` row
+    angles: tuple[int | None, int, str] | None = None
 
 
 def catalog_rows(p: PreparedMotion) -> CatalogRows:
@@ -164,7 +172,9 @@ def catalog_rows(p: PreparedMotion) -> CatalogRows:
         strings=strings, bounds=bounds,
         effectors=tuple((r, j, float(x), float(y), float(z)) for r, j, x, y, z in p.effectors),
         events=tuple((r, j, str(e), int(f), float(t), float(x), float(y), float(z))
-                     for r, j, e, f, t, x, y, z in p.events))
+                     for r, j, e, f, t, x, y, z in p.events),
+        angles=None if p.angles is None else (p.angles_of, len(p.angles.joints),
+                                              json.dumps(p.angles.as_dict())))
 
 
 def _doc_json(doc: list[dict[str, Any]]) -> str:
@@ -212,6 +222,7 @@ class _Columns:
     structures: dict[str, list[Any]]
     effectors: dict[str, list[Any]]
     events: dict[str, list[Any]]
+    angles: dict[str, list[Any]]
     variants: dict[str, list[Any]]
     versions: dict[str, int]
     paths: dict[str, tuple[int, str]]
@@ -266,6 +277,7 @@ def _catalog_columns(batch: Sequence[PreparedMotion], rows: list[CatalogRows], i
         effectors={k: [] for k in ("motion_id", "effector", "joint", "x_m", "y_m", "z_m")},
         events={k: [] for k in ("motion_id", "effector", "joint", "event", "frame", "time_s",
                                 "x_m", "y_m", "z_m")},
+        angles={k: [] for k in ("motion_id", "reference_of", "n_joints", "reference")},
         variants={k: [] for k in ("motion_id", "source_motion_id", "kind", "target", "params",
                                   "report", "created_at")},
         versions={}, paths={}, superseded=[], tables=[], digests=[])
@@ -303,6 +315,9 @@ def _catalog_columns(batch: Sequence[PreparedMotion], rows: list[CatalogRows], i
         for role, joint, event, frame, t, x, y, z in r.events:
             for k, v in zip(cols.events, (mid, role, joint, event, frame, t, x, y, z)):
                 cols.events[k].append(v)
+        if r.angles is not None:
+            for k, v in zip(cols.angles, (mid, *r.angles)):
+                cols.angles[k].append(v)
         if p.variant is not None:
             v = p.variant
             for k, val in zip(cols.variants, (mid, v["source_motion_id"], v["kind"],
@@ -379,6 +394,11 @@ def _insert_rows(con: duckdb.DuckDBPyConnection, new: _NewEntries, ids: _Ids, co
         })
     _insert(con, "effectors", cols.effectors)
     _insert(con, "effector_events", cols.events)
+    _insert(con, "angle_references", {
+        "motion_id": pa.array(cols.angles["motion_id"], pa.int64()),
+        "reference_of": pa.array(cols.angles["reference_of"], pa.int64()),
+        "n_joints": pa.array(cols.angles["n_joints"], pa.int32()),
+        "reference": pa.array(cols.angles["reference"], pa.string())})
     _insert(con, "frame_digests", {"motion_id": pa.array(ids.motions, pa.int64()),
                                    "digest": pa.array(cols.digests, pa.string())})
     cols.variants["created_at"] = pa.array(cols.variants["created_at"], ts)

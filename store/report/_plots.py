@@ -180,15 +180,37 @@ def _eps_dx(motion: Any, col: int, params: SMSRParams) -> float:
     return float(channel_eps_dx(motion, params)[col])
 
 
+def _stored_values(lib: Any, motion: Any, mid: int) -> tuple[np.ndarray, Any]:
+    """The values whose strings the library stores (converted joints in reference-relative
+    angles, docs/store.md) and the stored reference (None: stored before the rule, the
+    file's channels)."""
+    from ..ingest._analyse import analysis_values
+    from ..library._angles import stored_angles
+
+    angles = stored_angles(lib, mid)
+    if angles is None or motion.skeleton is None:
+        return motion.values, None
+    return analysis_values(motion, angles), angles
+
+
+def _label(motion: Any, channel: str, angles: Any) -> str:
+    joint = motion.channels[_channel_column(motion, channel)].joint
+    return f"{channel} (relative to the reference posture)" if angles is not None and joint in angles.joints \
+        else channel
+
+
 def structure_figure(lib: Any, ref: Any, channel: str, path: str | Path) -> dict:
-    """Fig. 1 for channel ``channel`` of a stored motion; returns a summary dict."""
-    motion = lib.load_motion(ref)
+    """Fig. 1 for channel ``channel`` of a stored motion, in the angles its stored string
+    is of (reference-relative for a converted joint); returns a summary dict."""
+    mid = lib.resolve(ref)
+    motion = lib.load_motion(mid)
     if motion.n_frames < 2:
         raise MotionLibError(f"{motion.name} is a pose (one frame): its channels have no "
                              "segments to draw")
     _, params = lib.current_param_set()
     col = _channel_column(motion, channel)
-    fig = plot_structure(motion.values[:, col], motion.times, name=f"{motion.name} {channel}",
+    values, angles = _stored_values(lib, motion, mid)
+    fig = plot_structure(values[:, col], motion.times, name=f"{motion.name} {_label(motion, channel, angles)}",
                          params=params, eps_dx=_eps_dx(motion, col, params),
                          unit=_unit(motion, col), path=path)
     title = fig._suptitle.get_text() if fig._suptitle is not None else ""
@@ -220,20 +242,22 @@ def variant_figure(lib: Any, ref: Any, channel: str, path: str | Path, *,
         col = _channel_column(orig, channel)
         vcol = _channel_column(var, channel)
         eps = _eps_dx(orig, col, params)
-        so = structure_from_trajectory(orig.values[:, col], orig.times, params=params,
-                                       eps_dx=eps, name=channel)
-        sv = structure_from_trajectory(var.values[:, vcol], var.times, params=params,
-                                       eps_dx=eps, name=channel)
-        x, t, xv, tv = orig.values[:, col], orig.times, var.values[:, vcol], var.times
+        # each in the angles its stored strings are of (a variant: its source's reference)
+        ov, angles = _stored_values(lib, orig, lib.resolve(source))
+        vv, _ = _stored_values(lib, var, vid)
+        so = structure_from_trajectory(ov[:, col], orig.times, params=params, eps_dx=eps, name=channel)
+        sv = structure_from_trajectory(vv[:, vcol], var.times, params=params, eps_dx=eps, name=channel)
+        x, t, xv, tv = ov[:, col], orig.times, vv[:, vcol], var.times
         new_pts = (sv.boundary_times, sv.boundary_values)
-        name = f"{orig.name} -> {var.name} {channel}"
+        name = f"{orig.name} -> {var.name} {_label(orig, channel, angles)}"
     else:
         if not (time_scale > 0 and np.isfinite(time_scale) and np.isfinite(value_shift)):
             raise AnalysisError("time_scale must be positive and value_shift finite")
         orig = lib.load_motion(vid)
         col = _channel_column(orig, channel)
         eps = _eps_dx(orig, col, params)
-        x, t = orig.values[:, col], orig.times
+        x, _ = _stored_values(lib, orig, vid)
+        x, t = x[:, col], orig.times
         so = structure_from_trajectory(x, t, params=params, eps_dx=eps, name=channel)
         tau = so.boundary_times[0] + (so.boundary_times - so.boundary_times[0]) * time_scale
         beta = np.asarray(so.boundary_values, dtype=np.float64).copy()

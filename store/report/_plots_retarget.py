@@ -28,8 +28,9 @@ def six_targets(final_task_m: np.ndarray, distance_m: float = 0.3) -> dict[str, 
 
 
 def run_six(motion: Any, effector: str, frame: Any, distance_m: float = 0.3, mode: str = "support",
-            rom: Any = None) -> list[dict[str, Any]]:
-    """MoM for the six targets: ``[{label, target_task_m, result | None, error | None}]``."""
+            rom: Any = None, angles: Any = None) -> list[dict[str, Any]]:
+    """MoM for the six targets: ``[{label, target_task_m, result | None, error | None}]``
+    (``angles``: a library motion's stored reference, docs/store.md)."""
     from retarget import forward_kinematics, mom
 
     final = frame.to_task(forward_kinematics(motion.skeleton, motion.values[-1:]).position(effector)[0])
@@ -37,7 +38,8 @@ def run_six(motion: Any, effector: str, frame: Any, distance_m: float = 0.3, mod
     for label, goal in six_targets(final, distance_m).items():
         row: dict[str, Any] = {"label": label, "target_task_m": goal, "result": None, "error": None}
         try:
-            row["result"] = mom(motion, frame.to_world(goal), effector=effector, mode=mode, rom=rom)
+            row["result"] = mom(motion, frame.to_world(goal), effector=effector, mode=mode, rom=rom,
+                                **({} if angles is None else {"angles": angles}))
         except RetargetError as e:
             row["error"] = e
         rows.append(row)
@@ -148,7 +150,7 @@ def retarget_figure(source: Any, output: str | Path, *, distance_m: float = 0.3,
     motion = src.motion
     eff = find_effector(motion.skeleton, effector or "right_hand")
     frame = task_frame(motion)
-    rows = run_six(motion, eff, frame, distance_m, mode=mode)
+    rows = run_six(motion, eff, frame, distance_m, mode=mode, angles=src.angles)
     draw_retarget_figure(motion, frame, eff, rows, output, slices=slices)
     return {"output": str(output), "variants": [
         {"label": r["label"], "ok": r["result"] is not None,

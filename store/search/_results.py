@@ -47,6 +47,10 @@ class Match:
         Structure string of each matched channel.
     category, description : str or None
     duration_s : float
+    relative : tuple of str
+        The matched channels whose strings are of reference-relative angles (a joint
+        near gimbal lock, docs/store.md "Which angles the strings are of"); the others
+        are of the file's channels.
     """
 
     id: int
@@ -58,13 +62,14 @@ class Match:
     category: str | None
     description: str | None
     duration_s: float
+    relative: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         """The ``search --json`` row (docs/json.md)."""
         return {"id": self.id, "name": self.name, "version": self.version, "score": self.score,
                 "n_matched": self.n_matched, "matches": dict(self.matches),
                 "category": self.category, "description": self.description,
-                "duration_s": self.duration_s}
+                "duration_s": self.duration_s, "relative_channels": list(self.relative)}
 
 
 class Matches(list):
@@ -76,8 +81,16 @@ class Matches(list):
         Motions that matched before the limit.
     """
 
-    def __init__(self, table: pa.Table) -> None:
-        super().__init__(Match(**row) for row in search_rows(table))
+    def __init__(self, table: pa.Table, joints: dict[int, tuple[str, ...]] | None = None) -> None:
+        """``joints``: motion id -> its converted joints (whose rotation channels' strings
+        are reference-relative)."""
+        joints = joints or {}
+
+        def relative(row: dict) -> tuple[str, ...]:
+            conv = joints.get(row["id"], ())
+            return tuple(c for c in row["matches"] if c.rsplit(".", 1)[0] in conv and c.endswith("rotation"))
+
+        super().__init__(Match(**row, relative=relative(row)) for row in search_rows(table))
         self._table = table
         self.total = int(table.schema.metadata[b"total_matches"])
 

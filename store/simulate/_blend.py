@@ -37,6 +37,8 @@ from analysis._variability import (
     stack_channels,
 )
 
+from ..ingest._analyse import changed_strings
+from ..library._angles import file_channels_only, stored_angles
 from ._retrieval import Candidate, EffectorIndex, rank
 
 #: A target is 3 numbers: K = 4 samples determine a linear function of it (the default).
@@ -124,13 +126,17 @@ def _strings(motion: Any, cols: list[int], params: SMSRParams) -> Any:
 
 
 def _stored_sharing(lib: Any, strings: dict[str, str], params: SMSRParams) -> np.ndarray | None:
-    """Ids whose stored strings equal ``strings`` (None when the library's parameters differ)."""
+    """Ids whose stored strings equal ``strings`` on the channels stored in the file's
+    channels everywhere (None when the library's parameters differ, or no such channel)."""
     try:
         pid, lib_params = lib.current_param_set()
     except (AttributeError, AnalysisError):
         return None
     if lib_params != params:
         return None  # stored strings were computed with other thresholds
+    strings = {n: strings[n] for n in file_channels_only(lib, list(strings))}
+    if not strings:
+        return None
     names, strs = list(strings), list(strings.values())
     rows = lib.con.execute(
         "WITH ref AS (SELECT unnest(?::VARCHAR[]) AS name, unnest(?::VARCHAR[]) AS string) "
@@ -336,7 +342,8 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
             why = info.get("reason") or (f"no constrained channel has {k} samples sharing its string "
                                          f"({len(channels)} channels)")
             return Blend(k, False, f"{why}: plain nearest-sample MoM", tuple(channels), **common)
-        return _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common)
+        return _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common,
+                              angles=stored_angles(lib, base.motion_id))
     samples, checked = sharing_samples(lib, index, base, base_motion, channels, target_task_m, k,
                                        allowed=allowed, exclude=exclude, params=params)
     rows = [{"id": c.motion_id, "name": _name(lib, c.motion_id), "distance_m": c.distance_m,
@@ -356,7 +363,8 @@ def blend_and_adapt(lib: Any, index: EffectorIndex, base: Candidate, base_motion
               "residuals": info["residuals"], "shrunk": info["shrunk"], "scanned": checked,
               "channels_blended": tuple(n for n in channels if info["shrunk"].get(n, 1.0) > 0),
               "level": "boundary points"}
-    return _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common)
+    return _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common,
+                          angles=stored_angles(lib, base.motion_id))
 
 
 def posture_samples(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, channels: list[str],
@@ -615,14 +623,15 @@ def _posture_blend(lib: Any, index: EffectorIndex, base: Candidate, base_motion:
               "channels_blended": tuple(n for n in channels if info["shrunk"].get(n, 1.0) > 0),
               "level": "event posture" if at_event else "final posture"}
     out = _adapt_blended(base, base_motion, values, target_task_m, opts, k, channels, common,
-                         event=base.event_frame)
+                         event=base.event_frame, angles=stored_angles(lib, base.motion_id))
     what = "posture at the peak" if at_event else "final posture"
     note = f"{why}: the {what} of the {len(samples)} nearest samples is blended instead"
     return replace(out, reason=note if out.used else f"{note}; {out.reason}")
 
 
 def _adapt_blended(base: Candidate, base_motion: Any, values: np.ndarray, target_task_m: np.ndarray,
-                   opts: dict, k: int, channels: list[str], common: dict, event: int | None = None) -> Blend:
+                   opts: dict, k: int, channels: list[str], common: dict, event: int | None = None,
+                   angles: Any = None) -> Blend:
     """MoM on the blended frames; a refusal falls back with the reason.
 
     With the samples ranked by their peak, MoM meets the target at ``event`` (the base's
@@ -630,6 +639,17 @@ def _adapt_blended(base: Candidate, base_motion: Any, values: np.ndarray, target
     import retarget
 
     blended = base_motion.with_values(values, name=f"{base_motion.name}+blend")
+    if angles is not None and angles.joints:
+        # the blend kept the constrained channels' strings in the file's channels; the
+        # library stores a converted joint's in its reference-relative angles, which MoM
+        # then keeps: a blend that changed those would store a variant without its
+        # source's strings (docs/store.md)
+        changed = changed_strings(base_motion, blended, angles, channels, opts.get("params", DEFAULT_PARAMS))
+        if changed:
+            return Blend(k, False, f"the blend changed the strings of {', '.join(changed[:3])} in the "
+                                   "library's reference-relative angles; plain nearest-sample MoM",
+                         tuple(channels), blended=blended, **common)
+        opts = {**opts, "angles": angles}
     try:
         frame = retarget.task_frame(blended)
         target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
@@ -653,7 +673,10 @@ def _name(lib: Any, motion_id: int) -> str:
 # --------------------------------------------------------------------------- per-channel scope
 
 def _stored_per_channel(lib: Any, strings: dict[str, str], params: SMSRParams) -> dict[str, np.ndarray] | None:
-    """Channel -> ids whose stored string on it equals ``strings[channel]`` (None: other parameters)."""
+    """Channel -> ids whose stored string on it equals ``strings[channel]`` (None: other
+    parameters); a channel stored reference-relative somewhere
+    (:func:`store.library._angles.file_channels_only`)
+    maps to None: its samples are not pre-selected."""
     try:
         pid, lib_params = lib.current_param_set()
     except (AttributeError, AnalysisError):
@@ -668,7 +691,8 @@ def _stored_per_channel(lib: Any, strings: dict[str, str], params: SMSRParams) -
         "GROUP BY cn.name", [list(strings), list(strings.values()), pid]).fetchall()
     out = {n: np.zeros(0, dtype=np.int64) for n in strings}
     out.update({n: np.asarray(ids, dtype=np.int64) for n, ids in rows})
-    return out
+    filed = set(file_channels_only(lib, list(strings)))
+    return {n: (ids if n in filed else None) for n, ids in out.items()}
 
 
 def blend_per_channel(lib: Any, index: EffectorIndex, base: Candidate, base_motion: Any, channels: list[str],
@@ -702,6 +726,9 @@ def blend_per_channel(lib: Any, index: EffectorIndex, base: Candidate, base_moti
     allow = None if allowed is None else np.asarray(allowed, dtype=np.int64)
     chosen: dict[str, list[Candidate]] = {}
     for name, ids in stored.items():
+        if ids is None:  # not pre-selected: the nearest samples, checked from their frames
+            chosen[name] = rank(index, target, effector=base.effector, allowed=allow, exclude=skip, top=k - 1)
+            continue
         if allow is not None:
             ids = np.intersect1d(ids, allow)
         ids = np.setdiff1d(ids, skip)

@@ -117,7 +117,7 @@ def world_target(motion: Any, effector: str, *, target: tuple[float, float, floa
             "given": {"target" if target is not None else "offset": vec.tolist()}}
 
 
-def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, Any]:
+def check_written(path: Path, source: Any, report: dict[str, Any], angles: Any = None) -> dict[str, Any]:
     """The written file read back by the project's reader and re-analysed by SMSR.
 
     MoM verifies its output at the writer's precision and returns exactly those values,
@@ -128,38 +128,36 @@ def check_written(path: Path, source: Any, report: dict[str, Any]) -> dict[str, 
     with an ``axis`` is written to BVH as axis-folded Euler angles, whose strings are not
     the source channel's).  ``angles`` says which angles were compared: where MoM worked
     on reference-relative angles of converted joints (near gimbal lock, docs/mom.md), the
-    file's values are converted the same way (the source's references and axes) and
-    those strings, the ones MoM keeps, are compared.
+    file's values are read in the same angles, the library's (``angles``, the source's
+    stored reference; default the rule on the source's own mean posture, as ingest and
+    ``structure`` read a file: :func:`store.ingest.analysis_values`), and those strings,
+    the ones MoM keeps and the library stores, are compared.
     """
     from analysis import SMSRParams, structures_from_motion
 
     from ..formats import load
-    from ..ingest._analyse import channel_eps_dx
+    from ..ingest._analyse import analysis_values, channel_eps_dx, motion_angles
 
     params = SMSRParams(**{k: report["params"][k] for k in ("eps_slope", "eps_time", "eps_dx")})
     back = load(path)
     back = back.with_values(back.values, unit_m=source.unit_m)
     converted = tuple((report.get("angles") or {}).get("converted_joints") or ())
-    angles = "file channels"
-    src_motion, src_values, back_values, back_times = source, source.values, back.values, back.times
+    what = "file channels"
+    src_values, back_values = source.values, back.values
     if converted and back.channel_names == source.channel_names:
-        from retarget.modification._conditioning import condition
-
-        cond = condition(source, joints=converted)
-        src_motion, src_values = cond.internal, cond.internal.values
-        back_values = cond.from_file(back.values)
-        back = cond.internal
-        angles = "reference-relative angles of the converted joints (as MoM)"
+        ref = motion_angles(source, angles)
+        src_values = analysis_values(source, ref)
+        back_values = analysis_values(source.with_values(back.values, times=back.times), ref)
+        what = "reference-relative angles of the converted joints (as MoM and the library)"
     names = [n for n in report["constrained_channels"] if n in back.channel_names]
-    cols_src = [src_motion.channel_index(n) for n in names]
+    cols_src = [source.channel_index(n) for n in names]
     cols_back = [back.channel_index(n) for n in names]
-    eps_src = channel_eps_dx(src_motion, params)[cols_src]
     want = structures_from_motion(src_values[:, cols_src], source.times, names=names, params=params,
-                                  eps_dx=eps_src)
-    got = structures_from_motion(back_values[:, cols_back], back_times, names=names, params=params,
+                                  eps_dx=channel_eps_dx(source, params)[cols_src])
+    got = structures_from_motion(back_values[:, cols_back], back.times, names=names, params=params,
                                  eps_dx=channel_eps_dx(back, params)[cols_back])
     changed = [a.name for a, b in zip(want, got) if a.string != b.string]
-    return {"strings_equal": not changed, "changed": changed, "angles": angles,
+    return {"strings_equal": not changed, "changed": changed, "angles": what,
             "not_in_file": [n for n in report["constrained_channels"] if n not in back.channel_names]}
 
 
@@ -213,7 +211,7 @@ def retarget_source(src: Source, *, target: tuple[float, float, float] | None = 
     rom = rom_limits(motion, samples=samples, overrides=rom_file, margin_deg=margin_deg)
     try:
         result = mom(motion, goal["target_world"], effector=eff, support=support, mode=mode, rom=rom,
-                     event=None if event.is_final else event.frame)
+                     event=None if event.is_final else event.frame, angles=src.angles)
     except RetargetError as e:
         closest = getattr(e, "closest_world", None)
         if closest is not None:
@@ -240,10 +238,10 @@ def retarget_source(src: Source, *, target: tuple[float, float, float] | None = 
     return Retargeted(motion=result.motion, report=report)
 
 
-def _write(r: Retargeted, output: str | Path | None, source: Motion) -> None:
+def _write(r: Retargeted, output: str | Path | None, source: Motion, angles: Any = None) -> None:
     if output is not None:
         path = r.save(output)
-        r.report["file_check"] = check_written(path, source, r.report)
+        r.report["file_check"] = check_written(path, source, r.report, angles)
         if r.report["file_check"]["changed"]:
             # never ship a file whose strings differ from what the report says
             path.unlink()
@@ -284,7 +282,7 @@ def retarget_stored(lib: Catalog, ref: str | int, *, store: bool = False,
     src = source_from_library(lib, ref, require_skeleton=True, body_map=body_map)
     samples = library_samples(lib, src.motion, exclude=src.motion_id)
     r = retarget_source(src, samples=samples, **options)
-    _write(r, output, src.motion)
+    _write(r, output, src.motion, src.angles)
     if store:
         from ..ingest import add_variant
 

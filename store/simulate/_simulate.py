@@ -353,8 +353,11 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
     passes: list[dict] = [dict(mom_options or {})]
     if fixed_root_fallback and "mode" not in passes[0]:
         passes.append({**passes[0], "mode": "fixed-root"})
+    from ..library._angles import stored_angles
+
     attempts: list[Attempt] = []
     motions: dict[int, Any] = {}
+    angles: dict[int, Any] = {}
     for opts in passes:
         asked = opts.get("mode")
         done = {a.id for a in attempts if a.mode == asked} if asked else set()
@@ -365,12 +368,17 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
             label = motion_name(lib, c.motion_id)
             if c.motion_id not in motions:
                 motions[c.motion_id] = lib.load_motion(c.motion_id)
+                angles[c.motion_id] = stored_angles(lib, c.motion_id)
             motion = motions[c.motion_id]
             try:
                 frame = retarget.task_frame(motion)
                 target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
                                           dtype=np.float64).reshape(3)
                 event = {} if c.event_frame is None else {"event": c.event_frame}
+                # the library's reference of the converted joints (docs/store.md): MoM keeps
+                # the strings the library stores
+                if angles[c.motion_id] is not None:
+                    event["angles"] = angles[c.motion_id]
                 result = mom(motion, target_world, effector=c.joint, **event, **opts)
             except RetargetError as e:
                 closest = getattr(e, "closest_world", None)
@@ -507,7 +515,9 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         # the file against the strings MoM kept: the sample's, or the blended motion's (which
         # has the sample's strings on every constrained channel it blended)
         mom_input = blended.blended if blended is not None and blended.used else source
-        check = check_written(Path(output), mom_input, report)
+        from ..library._angles import stored_angles
+
+        check = check_written(Path(output), mom_input, report, stored_angles(lib, chosen.motion_id))
         report["file_check"] = check
         if check is not None and check["changed"]:
             # never ship a file whose strings differ from what the report says

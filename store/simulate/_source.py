@@ -24,6 +24,12 @@ class Source:
     notes: tuple[str, ...]
     params: SMSRParams = DEFAULT_PARAMS
     eps_dx_position_m: float = DEFAULT_EPS_DX_POSITION_M
+    #: The reference of the joints read in reference-relative angles
+    #: (``retarget.modification.AngleReference``): a library motion's stored one (a
+    #: variant's is its source's); None for a file (MoM and ``vary`` then take the rule
+    #: on the motion's own mean posture, as ``structure`` and ingest do) or a library
+    #: motion stored before the rule.
+    angles: Any = None
 
     @property
     def ref(self) -> dict[str, Any] | None:
@@ -80,15 +86,19 @@ def source_from_file(path: Path, *, skip_frames: str | int = "auto",
 def source_from_library(lib: Any, ref: str | int, *, require_skeleton: bool = True,
                         body_map: Any = None) -> Source:
     """A motion of the open library ``lib`` (a :class:`~store.library.Catalog`), by reference."""
+    from ..library._angles import stored_angles
+
     motion_id = lib.resolve(ref)
     motion = lib.load_motion(motion_id)
     _, params, pos_m = lib.param_set()
     origin = f"{lib.path}:{lib.display_ids([motion_id])[0]}"
-    return _finish(motion, origin, motion_id, [], params, pos_m, require_skeleton, body_map)
+    return _finish(motion, origin, motion_id, [], params, pos_m, require_skeleton, body_map,
+                   stored_angles(lib, motion_id))
 
 
 def _finish(motion: Any, origin: str, motion_id: int | None, notes: list[str],
-            params: SMSRParams, pos_m: float, require_skeleton: bool, body_map: Any = None) -> Source:
+            params: SMSRParams, pos_m: float, require_skeleton: bool, body_map: Any = None,
+            angles: Any = None) -> Source:
     from dataclasses import replace
 
     from retarget import with_body_map, with_units
@@ -101,4 +111,4 @@ def _finish(motion: Any, origin: str, motion_id: int | None, notes: list[str],
         motion, report = with_units(motion)
         notes.append(report["summary"])
     return Source(motion=motion, origin=origin, motion_id=motion_id, notes=tuple(notes),
-                  params=params, eps_dx_position_m=pos_m)
+                  params=params, eps_dx_position_m=pos_m, angles=angles)

@@ -40,6 +40,7 @@ import numpy as np
 
 from analysis import NotFound, QueryError, RetargetError
 
+from ..library._angles import stored_angles
 from ._blend import DEFAULT_BLEND_K, blend_first_feasible
 from ._retrieval import _event_name, allowed_ids, fill_effector_events, open_index, rank
 from ._simulate import NoFeasibleCandidate, adapt_first_feasible, failure_kind, retrieval_event
@@ -145,7 +146,7 @@ def compare(pred: Any, pred_path_m: np.ndarray, real: Any, real_path_m: np.ndarr
 
 
 def ik_baseline(sample: Any, joint: str, target_world: np.ndarray,
-                event: int | None = None) -> tuple[Any, Any]:
+                event: int | None = None, angles: Any = None) -> tuple[Any, Any]:
     """Baseline (b): DLS IK of the sample's final posture, linear from its start posture.
 
     With ``event`` (a target at the sample's peak): IK of the posture at the event,
@@ -156,17 +157,19 @@ def ik_baseline(sample: Any, joint: str, target_world: np.ndarray,
     motion : Motion
         Same frames, times and skeleton as ``sample``.
     ik : retarget.ik._ik.IKResult
+
+    ``angles``: the sample's stored reference (docs/store.md), as MoM takes it.
     """
     from retarget.ik._ik import interpolate_postures, solve_ik
-    from retarget.modification._conditioning import condition
+    from retarget.modification._conditioning import condition_for
     from retarget.modification._layout import normalise
 
     # as MoM does (docs/mom.md): the body's own layout (rooted at the pelvis, constant
     # position channels folded), joints near gimbal lock in angles relative to the mean
-    # posture; then back to the file's channels
+    # posture (the stored reference); then back to the file's channels
     layout = normalise(sample)
     work = sample if layout is None else layout.internal
-    cond = condition(work)
+    cond = condition_for(work, angles, layout is not None and layout.converted_root)
     base = work if cond is None else cond.internal
     e = sample.n_frames - 1 if event is None else int(event)
     ik = solve_ik(base.skeleton, base.values[e], joint, target_world, unit_m=sample.unit_m)
@@ -421,7 +424,8 @@ def validate_row(lib: Any, spec: RowSpec, r: int, mid: int) -> dict[str, Any]:
     base_a = errors(sample, nearest.joint, sample_frame, nearest.event_frame)
     target_world = np.asarray(sample_frame.to_world(target[None, :]), dtype=np.float64).reshape(3)
     try:
-        ik_motion, ik = ik_baseline(sample, nearest.joint, target_world, nearest.event_frame)
+        ik_motion, ik = ik_baseline(sample, nearest.joint, target_world, nearest.event_frame,
+                                    stored_angles(lib, nearest.motion_id))
         base_b = errors(ik_motion, nearest.joint, sample_frame, nearest.event_frame)
         row["baseline_ik_error_m"] = ik.error_m
     except RetargetError as e:

@@ -26,6 +26,8 @@ _TABLES = {
     "channel_names": "id BIGINT, name VARCHAR",
     "strings": "id BIGINT, string VARCHAR",
     "structures": "param_set_id BIGINT, motion_id BIGINT, name_id BIGINT, string_id BIGINT",
+    # the group's stored references (MoM and the IK baseline read them: docs/store.md)
+    "angle_references": "motion_id BIGINT, reference_of BIGINT, n_joints INTEGER, reference VARCHAR",
 }
 
 
@@ -80,7 +82,10 @@ class GroupView:
             "WHERE s.param_set_id = ? AND s.motion_id IN (SELECT unnest(?::BIGINT[]))", [pid, ids]).fetchall()
         tables = {"structures": [r[:4] for r in rows],
                   "channel_names": sorted({(r[2], r[4]) for r in rows}),
-                  "strings": sorted({(r[3], r[5]) for r in rows})}
+                  "strings": sorted({(r[3], r[5]) for r in rows}),
+                  "angle_references": lib.con.execute(
+                      "SELECT motion_id, reference_of, n_joints, reference FROM angle_references "
+                      "WHERE motion_id IN (SELECT unnest(?::BIGINT[]))", [ids]).fetchall()}
         return cls(index, motions, names, (pid, params), tables)
 
     def __getstate__(self) -> dict[str, Any]:

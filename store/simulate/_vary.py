@@ -113,13 +113,20 @@ class Variation:
 def vary_motion(motion: Motion, params: SMSRParams, eps_dx_position_m: float, *, duration_scale: float = 1.0,
                 amplitude_scale: float = 1.0, jitter_time: float = 0.0, jitter_angle: float = 0.0, n: int = 1,
                 seed: int = 0, channels: Sequence[str] = (), decimals: int | None = None,
-                ) -> tuple[list[tuple[Motion | None, bool, str]], dict[str, str]]:
+                angles: Any = None) -> tuple[list[tuple[Motion | None, bool, str]], dict[str, str]]:
     """GMP variants of a motion as ``(Motion or None, ok, reason)``, and the source's
     strings (channel name -> string).
 
     Rotation channels (of every joint, the root's included) are scaled in amplitude and
     jittered; translation channels are only stretched in time with the duration, so the
     root keeps its recorded path (a larger amplitude would make the feet slide).
+
+    **In the library's angles** (docs/store.md, "Which angles the strings are of"): the
+    rotation channels of converted joints (``angles``, the stored reference; default the
+    rule on the motion's own mean posture, as ingest and ``structure`` read a file) are
+    varied in their reference-relative angles and converted back to the file's
+    channels; every variant is verified there, after rounding the file's values to
+    ``decimals``, so that it keeps its source's strings where the library looks.
 
     Parameters
     ----------
@@ -151,11 +158,14 @@ def vary_motion(motion: Motion, params: SMSRParams, eps_dx_position_m: float, *,
     from retarget import ROTATION
 
     from ..ingest import channel_eps_dx
+    from ..ingest._analyse import analysis_values, motion_angles
 
     if motion.n_frames < 2:
         raise MotionLibError(f"{motion.source or motion.name}: need at least 2 frames to vary")
     eps = channel_eps_dx(motion, params, eps_dx_position_m)
-    structure = structures_from_motion(motion.values, motion.times,
+    angles = motion_angles(motion, angles)
+    converted = angles is not None and bool(angles.joints)
+    structure = structures_from_motion(analysis_values(motion, angles), motion.times,
                                        names=list(motion.channel_names), params=params, eps_dx=eps)
     rotations = [c.name for c in motion.channels if c.kind == ROTATION]
     if channels:
@@ -167,20 +177,53 @@ def vary_motion(motion: Motion, params: SMSRParams, eps_dx_position_m: float, *,
     gmp = GMPParams(duration_scale=duration_scale, amplitude_scale=amplitude_scale,
                     jitter_time=jitter_time, jitter_angle=jitter_angle, n=n, seed=seed,
                     channels=rotations, decimals=decimals)
-    results = vary(motion.values, motion.times, structure, gmp, params=params)
+    results = vary(analysis_values(motion, angles), motion.times, structure, gmp, params=params)
     out = []
     for i, v in enumerate(results):
         if v.values is None:
             out.append((None, False, v.reason))
             continue
+        values, ok, reason = v.values, v.ok, v.reason
+        if converted:
+            values, ok, reason = _in_file_channels(motion, v, angles, structure, params, eps, decimals)
         meta = dict(motion.meta)
         meta["gmp_variant"] = {"of": motion.name, "index": i + 1, "seed": seed,
                                "duration_scale": duration_scale, "amplitude_scale": amplitude_scale,
                                "jitter_time": jitter_time, "jitter_angle": jitter_angle}
-        variant = motion.with_values(v.values, times=v.times, name=f"{motion.name}_v{i + 1:03d}",
+        variant = motion.with_values(values, times=v.times, name=f"{motion.name}_v{i + 1:03d}",
                                      first_frame=0, source=None, meta=meta)
-        out.append((variant, v.ok, v.reason))
+        out.append((variant, ok, reason))
     return out, structure.strings()
+
+
+def _in_file_channels(motion: Motion, v: Any, angles: Any, structure: Any, params: SMSRParams,
+                      eps: Any, decimals: int | None) -> tuple[Any, bool, str]:
+    """A variant made in the library's angles, back in the file's channels (rounded to
+    ``decimals``) and verified again in those angles: ``(values, ok, reason)``."""
+    import numpy as np
+
+    from analysis import structures_from_motion
+    from retarget.modification._conditioning import file_values
+
+    from ..ingest._analyse import analysis_values
+
+    # the Euler branch of each frame nearest the source's at the same phase of the motion
+    n_src, n_var = motion.n_frames, len(v.values)
+    near = np.rint(np.arange(n_var) * ((n_src - 1) / max(n_var - 1, 1))).astype(int)
+    values = file_values(motion, v.values, angles, like=motion.values[near])
+    if decimals is not None:
+        values = np.round(values, decimals)
+    if not v.ok:
+        return values, False, v.reason
+    back = analysis_values(motion.with_values(values, times=v.times), angles)
+    got = structures_from_motion(back, v.times, names=list(structure.names), params=params, eps_dx=eps)
+    changed = [(a.name, a.string, b.string) for a, b in zip(structure.channels, got.channels)
+               if a.string != b.string]
+    if not changed:
+        return values, True, ""
+    shown = "; ".join(f"{nm}: {a} -> {b}" for nm, a, b in changed[:3])
+    return values, False, (f"{len(changed)} channel(s) changed structure in the file's channels "
+                           f"(read in the library's angles): {shown}")
 
 
 def vary_source(src: Source, *, duration_scale: float = 1.0, amplitude_scale: float = 1.0,
@@ -195,11 +238,19 @@ def vary_source(src: Source, *, duration_scale: float = 1.0, amplitude_scale: fl
     """
     motion = src.motion
     channels = tuple(channels)
+    angles = src.angles
+    if angles is None and src.motion_id is not None and motion.skeleton is not None:
+        # a library motion stored before the rule: its strings (and so its variants') are
+        # of the file's channels until ``analyze`` (docs/store.md)
+        from retarget.modification._conditioning import AngleReference
+
+        angles = AngleReference(rotations={}, axes={}, middle_deg={})
     # BVH stores 6 decimals (store.formats.bvh.save): verify what will be written
     results, expected = vary_motion(motion, src.params, src.eps_dx_position_m, duration_scale=duration_scale,
                                     amplitude_scale=amplitude_scale, jitter_time=jitter_time,
                                     jitter_angle=jitter_angle, n=n, seed=seed, channels=channels,
-                                    decimals=BVH_DECIMALS if motion.skeleton is not None else None)
+                                    decimals=BVH_DECIMALS if motion.skeleton is not None else None,
+                                    angles=angles)
     out = Path(out_dir) if out_dir is not None else None
     suffix = Path(motion.source).suffix.lower() if motion.source else ""
     gmp = {"duration_scale": duration_scale, "amplitude_scale": amplitude_scale,
@@ -209,7 +260,7 @@ def vary_source(src: Source, *, duration_scale: float = 1.0, amplitude_scale: fl
     for i, (variant, ok, reason) in enumerate(results):
         path = _save(variant, out, suffix) if ok and out is not None else None
         if path is not None:
-            changed = _changed_when_written(path, motion, src.params, src.eps_dx_position_m, expected)
+            changed = _changed_when_written(path, motion, src.params, src.eps_dx_position_m, expected, angles)
             if changed:  # the file's precision changed a string: do not leave it behind
                 path.unlink()
                 path, ok = None, False
@@ -247,16 +298,21 @@ def _save(motion: Motion, out_dir: Path, source_suffix: str) -> Path:
 
 
 def _changed_when_written(path: Path, motion: Motion, params: SMSRParams, eps_dx_position_m: float,
-                          expected: dict[str, str]) -> list[str]:
+                          expected: dict[str, str], angles: Any = None) -> list[str]:
     """Channels whose string changed in the file as written (numbers printed with finite
-    precision), read back with the project's reader; empty when all are equal."""
+    precision), read back with the project's reader (in the library's angles, ``angles``
+    as :func:`vary_motion`); empty when all are equal."""
     from analysis import structures_from_motion
 
     from ..formats import load
     from ..ingest import channel_eps_dx
+    from ..ingest._analyse import analysis_values
 
     back = load(path)
     back = back.with_values(back.values, unit_m=motion.unit_m)
-    got = structures_from_motion(back.values, back.times, names=list(back.channel_names),
+    values = back.values
+    if motion.skeleton is not None and back.channel_names == motion.channel_names:
+        values = analysis_values(motion.with_values(back.values, times=back.times), angles)
+    got = structures_from_motion(values, back.times, names=list(back.channel_names),
                                  params=params, eps_dx=channel_eps_dx(back, params, eps_dx_position_m))
     return [ch.name for ch in got if expected.get(ch.name) != ch.string]

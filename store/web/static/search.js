@@ -36,7 +36,9 @@ function render() {
     el("td", { class: "num", text: fmt(r.duration_s, 2) }),
     el("td", { text: r.category || "" }),
     el("td", {}, ...Object.entries(r.matches).map(([chan, s]) => el("span",
-      { class: "match", "data-channel": chan }, el("span", { class: "chan", text: `${chan} ` }),
+      { class: "match", "data-channel": chan },
+      // (rel): the string is of the joint's angles relative to its stored reference posture
+      el("span", { class: "chan", text: `${chan}${(r.relative_channels || []).includes(chan) ? " (rel)" : ""} ` }),
       highlighted(s, r.spans[chan] || [])))))));
   for (const th of document.querySelectorAll("th.sortable")) {
     th.classList.toggle("sorted", th.dataset.sort === sortKey);

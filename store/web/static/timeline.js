@@ -35,8 +35,11 @@ export class Timeline {
       pic.append(svg("line", { x1: t - t0, x2: t - t0, y1: 0, y2: 10, stroke: "#222", "stroke-width": 1,
         "vector-effect": "non-scaling-stroke" }));
     }
-    const row = el("div", { class: "trow", "data-channel": c.name, title: `${c.name}: ${c.string}` },
-      el("span", { class: "tlabel mono", text: `${c.name} ${c.string}` }), pic);
+    // a converted joint's string is of its angles relative to the stored reference posture
+    const rel = c.representation === "reference-relative";
+    const row = el("div", { class: "trow", "data-channel": c.name, "data-representation": c.representation || "file",
+      title: `${c.name}${rel ? " (reference-relative angle)" : ""}: ${c.string}` },
+      el("span", { class: "tlabel mono", text: `${c.name}${rel ? " (rel)" : ""} ${c.string}` }), pic);
     row.addEventListener("click", () => {
       for (const r of this.box.querySelectorAll(".trow.open")) r.classList.remove("open");
       row.classList.add("open");

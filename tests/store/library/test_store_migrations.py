@@ -45,8 +45,8 @@ def _schema(con: duckdb.DuckDBPyConnection) -> dict:
 def test_migrations_produce_the_models_schema(tmp_path):
     migrated = duckdb.connect(str(tmp_path / "migrated.duckdb"))
     applied = _migrate.upgrade(_engine(migrated))
-    assert applied == ["0001", "0002", "0003", "0004", "0005", "0006"] == _migrate.revisions()
-    assert _migrate.current(_engine(migrated)) == _migrate.head() == "0006"
+    assert applied == ["0001", "0002", "0003", "0004", "0005", "0006", "0007"] == _migrate.revisions()
+    assert _migrate.current(_engine(migrated)) == _migrate.head() == "0007"
     # the documented view for plain DuckDB exists from the start (it is not in the models)
     view_cols = [r[0] for r in migrated.execute(
         "SELECT column_name FROM information_schema.columns WHERE table_name = 'motion_strings' "
@@ -73,7 +73,7 @@ def test_downgrade_to_base_removes_everything(tmp_path):
     con = duckdb.connect(str(tmp_path / "c.duckdb"))
     eng = _engine(con)
     _migrate.upgrade(eng)
-    assert _migrate.downgrade(eng, "base") == ["0006", "0005", "0004", "0003", "0002", "0001"]
+    assert _migrate.downgrade(eng, "base") == ["0007", "0006", "0005", "0004", "0003", "0002", "0001"]
     left = con.execute("SELECT table_name FROM information_schema.tables").fetchall()
     assert left == [("alembic_version",)]
     assert con.execute("SELECT count(*) FROM duckdb_sequences()").fetchone()[0] == 0
@@ -107,25 +107,29 @@ def test_populated_library_survives_downgrade_and_upgrade(tmp_path, samples_dir)
         strings_before = lib.structure("02_01").strings()
         assert len(before["structures"]) == 2 * 96
 
-        assert _migrate.downgrade(lib.engine, "0001") == ["0006", "0005", "0004", "0003", "0002"]
+        assert _migrate.downgrade(lib.engine, "0001") == ["0007", "0006", "0005", "0004", "0003", "0002"]
         inline = lib.con.execute(
             "SELECT motion_id, channel_idx, string, n_segments FROM structures ORDER BY ALL").fetchall()
         assert len(inline) == len(before["structures"])
         assert {r[2] for r in inline} == {r[0] for r in before["strings"]}
         assert all(len(r[2]) == r[3] for r in inline)
 
-        assert _migrate.upgrade(lib.engine) == ["0002", "0003", "0004", "0005", "0006"]
-        # the digests went with 0004's downgrade (the next writer recomputes them) and the
-        # effector peaks with 0006's (retrieval at the peak recomputes them)
-        assert _snapshot(lib.con) == {**before, "frame_digests": [], "effector_events": []}
+        assert _migrate.upgrade(lib.engine) == ["0002", "0003", "0004", "0005", "0006", "0007"]
+        # the digests went with 0004's downgrade (the next writer recomputes them), the
+        # effector peaks with 0006's (retrieval at the peak recomputes them) and the angle
+        # references with 0007's (``analyze`` stores them again)
+        assert _snapshot(lib.con) == {**before, "frame_digests": [], "effector_events": [],
+                                      "angle_references": []}
 
     # The re-upgraded library works as before, including a new ingest (sequences intact).
     with Library.open(lib_dir) as lib:
         assert lib.backfilled == 2
-        assert _snapshot(lib.con) == {**before, "effector_events": []}
+        assert _snapshot(lib.con) == {**before, "effector_events": [], "angle_references": []}
+        from store.library._angles import fill_angle_references
         from store.simulate._retrieval import fill_effector_events
 
         assert fill_effector_events(lib) == 2
+        assert fill_angle_references(lib) == 2  # CMU's: rows without a converted joint
         assert _snapshot(lib.con) == before
         assert lib.structure("02_01").strings() == strings_before
         result = ingest(lib, [samples_dir / "02_02.bvh"], jobs=1)
@@ -144,11 +148,11 @@ def test_open_applies_pending_migrations(tmp_path):
     con = duckdb.connect(str(lib_dir / "catalog.duckdb"))
     _migrate.upgrade(_engine(con), "0001")
     con.close()
-    with pytest.raises(SchemaError, match=r"needs migrations 0002, 0003, 0004, 0005, 0006; `Library.open\(path, migrate=True\)`"):
+    with pytest.raises(SchemaError, match=r"needs migrations 0002, 0003, 0004, 0005, 0006, 0007; `Library.open\(path, migrate=True\)`"):
         Library.open(lib_dir, migrate=False)
     with Library.open(lib_dir, read_only=True) as lib:
-        assert lib.migrated == ["0002", "0003", "0004", "0005", "0006"]
-        assert lib.revision() == "0006"
+        assert lib.migrated == ["0002", "0003", "0004", "0005", "0006", "0007"]
+        assert lib.revision() == "0007"
         assert lib.current_param_set()[0] == 1
 
 
@@ -164,19 +168,19 @@ def test_db_commands(tmp_path, samples_dir):
     assert run(main, ["ingest", str(samples_dir / "02_01.bvh"), "--lib", lib,
                       "--jobs", "1"]).exit_code == 0
     res = run(main, ["db", "current", "--lib", lib])
-    assert res.exit_code == 0 and res.output.startswith("0006 (head 0006, up to date)")
+    assert res.exit_code == 0 and res.output.startswith("0007 (head 0007, up to date)")
     res = run(main, ["db", "downgrade", "0001", "--lib", lib])
-    assert res.exit_code == 0 and "reverted 0006, 0005, 0004, 0003, 0002; now at 0001" in res.output, res.output
+    assert res.exit_code == 0 and "reverted 0007, 0006, 0005, 0004, 0003, 0002; now at 0001" in res.output, res.output
     res = run(main, ["db", "current", "--lib", lib])
-    assert "pending 0002, 0003, 0004, 0005, 0006" in res.output and "motionlib db upgrade" in res.output, res.output
+    assert "pending 0002, 0003, 0004, 0005, 0006, 0007" in res.output and "motionlib db upgrade" in res.output, res.output
     # any other command migrates by itself and says so
     res = run(main, ["show", "02_01", "--lib", lib, "--json"])
     assert res.exit_code == 0, res.output
-    assert "applied migrations 0002, 0003, 0004, 0005, 0006" in res.stderr, res.stderr
+    assert "applied migrations 0002, 0003, 0004, 0005, 0006, 0007" in res.stderr, res.stderr
     assert json.loads(res.stdout)["n_frames"] == 343  # 344 in the file minus the T-pose frame
     assert run(main, ["db", "downgrade", "base", "--lib", lib]).exit_code == 0
     res = run(main, ["db", "upgrade", "--lib", lib])
-    assert res.exit_code == 0 and "applied 0001, 0002, 0003, 0004, 0005, 0006; now at 0006" in res.output
+    assert res.exit_code == 0 and "applied 0001, 0002, 0003, 0004, 0005, 0006, 0007; now at 0007" in res.output
     res = run(main, ["db", "downgrade", "0099", "--lib", lib])
     assert res.exit_code == 1 and "unknown revision" in res.output
 
