@@ -521,3 +521,27 @@ def catalog_strings(lib) -> dict[int, dict[str, str]]:
             "WHERE s.param_set_id = ?", [ps]).fetchall():
         strings.setdefault(mid, {})[ch] = s
     return strings
+
+
+# ---------------------------------------------------------------- reference-relative angles
+def naive_chordal_mean(rotations):
+    """The rotation nearest the arithmetic mean of rotation matrices (F, 3, 3): the mean
+    projected back onto SO(3) by an SVD (docs/mom.md, "Well-conditioned joint angles")."""
+    import numpy as np
+
+    u, _, vt = np.linalg.svd(np.mean(rotations, axis=0))
+    d = np.sign(np.linalg.det(u @ vt))
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def naive_relative_angles(file_angles, order, r_ref, axes):
+    """Angles (F, 3) relative to ``r_ref`` about ``axes`` (columns), XYZ-intrinsic, of the
+    rotations whose intrinsic Euler angles in the file's ``order`` are ``file_angles``
+    (degrees): ``R_rel = R_ref^T R``, read in the axes' frame.  scipy, not the project's
+    rotation code."""
+    import numpy as np
+    from scipy.spatial.transform import Rotation
+
+    r = Rotation.from_euler(order.upper(), np.asarray(file_angles, dtype=float), degrees=True).as_matrix()
+    rel = np.asarray(axes).T @ np.asarray(r_ref).T @ r @ np.asarray(axes)
+    return Rotation.from_matrix(rel).as_euler("XYZ", degrees=True)

@@ -198,7 +198,7 @@ class AngleReference:
         return {"threshold_deg": float(self.threshold_deg),
                 "joints": {j: {"rotation": self.rotations[j].reshape(-1).tolist(),
                                "axes": self.axes[j].reshape(-1).tolist(),
-                               "middle_deg": float(self.middle_deg.get(j, float("nan")))}
+                               "middle_deg": _finite_or_none(self.middle_deg.get(j))}
                            for j in self.rotations}}
 
     @classmethod
@@ -206,8 +206,13 @@ class AngleReference:
         joints = doc.get("joints") or {}
         return cls(rotations={j: np.asarray(d["rotation"], dtype=np.float64).reshape(3, 3) for j, d in joints.items()},
                    axes={j: np.asarray(d["axes"], dtype=np.float64).reshape(3, 3) for j, d in joints.items()},
-                   middle_deg={j: float(d.get("middle_deg", float("nan"))) for j, d in joints.items()},
+                   middle_deg={j: float("nan") if d.get("middle_deg") is None else float(d["middle_deg"])
+                               for j, d in joints.items()},
                    threshold_deg=float(doc.get("threshold_deg", MIDDLE_DEG)))
+
+
+def _finite_or_none(v: float | None) -> float | None:
+    return None if v is None or not np.isfinite(v) else float(v)
 
 
 def angle_reference(motion: Motion, threshold: float = MIDDLE_DEG) -> AngleReference:

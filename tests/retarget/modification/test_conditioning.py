@@ -90,6 +90,44 @@ def test_six_targets_have_the_same_outcomes(pair):
         "relative to the motion's mean posture of each converted joint"}
 
 
+def test_a_stored_reference_rebuilds_the_same_conditioning(pair):
+    """The library stores the converted joints' reference (JSON) and reads the strings of
+    their reference-relative angles; MoM on a library motion is built from it.  Both must
+    be, bit for bit, what ``condition(motion)`` computes from the motion itself."""
+    import json
+
+    from retarget.modification._conditioning import (
+        AngleReference,
+        angle_reference,
+        file_values,
+        relative_values,
+    )
+
+    motion, turned = pair
+    assert angle_reference(motion).joints == ()
+    np.testing.assert_array_equal(relative_values(motion, angle_reference(motion)), motion.values)
+    cond = condition(turned)
+    ref = AngleReference.from_dict(json.loads(json.dumps(angle_reference(turned).as_dict())))
+    assert ref.joints == cond.joints == ill_conditioned(turned)
+    for j in ref.joints:
+        np.testing.assert_array_equal(ref.rotations[j], cond.reference.rotations[j])
+        np.testing.assert_array_equal(ref.axes[j], cond.reference.axes[j])
+    again = condition(turned, reference=ref)
+    np.testing.assert_array_equal(again.internal.values, cond.internal.values)
+    rel = relative_values(turned, ref)
+    for n in turned.channel_names:
+        if n.split(".")[0] in ref.joints and n.endswith("rotation"):
+            np.testing.assert_array_equal(rel[:, turned.channel_index(n)],
+                                          cond.internal.values[:, cond.internal.channel_index(n)])
+        else:
+            np.testing.assert_array_equal(rel[:, turned.channel_index(n)], turned.values[:, turned.channel_index(n)])
+    # and back to the file's channels: the same rotations, on the recorded Euler branch
+    np.testing.assert_allclose(file_values(turned, rel, ref), turned.values, atol=1e-8)
+    # another motion read with this reference is not re-centred on its own mean posture
+    later = replace(turned, values=turned.values[-300:], times=turned.times[-300:])
+    assert not np.allclose(condition(later).internal.values, condition(later, reference=ref).internal.values)
+
+
 def test_converted_rom_limits_bound_the_relative_angles(pair):
     _, turned = pair
     cond = condition(turned)
@@ -126,7 +164,9 @@ def test_validate_simulates_as_many_rows(data_dir, tmp_path):
             assert res.ingested == len(originals) and not res.failed
             doc = validate(lib, top=1)
             angles = lib.skeleton("02_06")["angles"]
-        assert angles["smsr"] == "file channels"
+        # one representation per joint: the turned take's converted joints are stored in
+        # the angles MoM solves in (docs/store.md)
+        assert (angles["smsr"] == "file channels") == (kind == "original")
         assert (len(angles["converted_joints"]) > 25) == (kind == "turned")
         assert doc["summary"]["n"] == len(originals)
         outcomes[kind] = {r["name"]: (r["predicted_from"] or {}).get("name") for r in doc["rows"]}
@@ -209,7 +249,7 @@ def test_retarget_output_of_a_turned_file_is_checked_in_moms_angles(data_dir, tm
     assert res.exit_code == 0, res.output
     doc = json.loads(res.output)
     assert doc["angles"]["converted_joints"] and doc["file_check"]["strings_equal"]
-    assert doc["file_check"]["angles"] == "reference-relative angles of the converted joints (as MoM)"
+    assert doc["file_check"]["angles"] == "reference-relative angles of the converted joints (as MoM and the library)"
     source, _ = with_units(load(path))
     written = load(out)
     names = doc["constrained_channels"]

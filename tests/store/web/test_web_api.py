@@ -248,10 +248,8 @@ def test_openapi_lists_every_api_route(server):
                                    'not LeftLeg.Xrotation ~ "U" or RightForeArm.Xrotation ~ "DU$"'])
 def test_repeated_searches_answer_as_the_library_does(server, lib_dir, query):
     """The server's per-request read-only opens share a search cache: still the same rows."""
-    from store.search import search, search_rows
-
     with Library.open(lib_dir, read_only=True) as lib:
-        expected = search_rows(search(lib, query, limit=100))
+        expected = [h.as_dict() for h in lib.search(query, limit=100)]
     for _ in range(3):
         status, doc = get_json(f"{server}/api/search?{_q(q=query)}")
         assert status == 200
