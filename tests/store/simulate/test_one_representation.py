@@ -121,6 +121,7 @@ def test_converted_joints_are_stored_with_their_reference_and_strings(made):
     assert relative == {n for n in names if n.split(".")[0] in ref.joints and n.endswith("rotation")}
     assert doc["angles"]["relative_channels"] == [n for n in names if n in relative]
     assert doc["angles"]["reference"] == "the motion's own mean posture"
+    assert lib.skeleton("02_06")["angles"] == doc["angles"]
     oracle, _, _ = _oracle_strings(made["file"], ref)
     stored = _stored(lib, "02_06")
     assert {n: stored[n] for n in oracle} == oracle
@@ -130,6 +131,12 @@ def test_converted_joints_are_stored_with_their_reference_and_strings(made):
     sdoc, _ = structure_of_file(made["file"])
     assert [(c["name"], c["representation"], c["string"]) for c in sdoc["channels"]] == \
         [(c["name"], c["representation"], c["string"]) for c in doc["channels"]]
+    # the web page's Fig. 1 of a channel draws the angles its stored string is of
+    from store.report import structure_figure
+
+    fig = structure_figure(lib, "02_06", "Spine.Xrotation", made["tmp"] / "fig1.png")
+    assert f": {stored['Spine.Xrotation']} " in fig["title"]
+    assert ("(relative to the reference posture)" in fig["title"]) == (kind == "turned")
 
 
 def test_mom_variants_keep_their_sources_strings_where_the_library_looks(made):
@@ -140,7 +147,7 @@ def test_mom_variants_keep_their_sources_strings_where_the_library_looks(made):
     names0, values0, _ = read_bvh_motion(made["file"])
     t = _times(len(values0))
     raw_src = {n: naive_smsr(values0[:, i], t)[0] for i, n in enumerate(names0)}
-    raw_changed = 0
+    raw_changed = []
     for label, (vid, path, constrained) in made["variants"].items():
         assert len(constrained) == 21
         stored = _stored(lib, vid)
@@ -154,12 +161,13 @@ def test_mom_variants_keep_their_sources_strings_where_the_library_looks(made):
         assert all(np.array_equal(vref.rotations[j], ref.rotations[j]) for j in ref.joints)
         assert lib.show(vid)["angles"]["reference_of"]["name"] == "02_06"
         raw = {n: naive_smsr(values[:, i], t)[0] for i, n in enumerate(names)}
-        raw_changed += sum(raw[n] != raw_src[n] for n in constrained)
+        raw_changed.append(sum(raw[n] != raw_src[n] for n in constrained))
     if kind == "turned":
-        # in the file's Euler channels MoM's variants do change strings: the rule is needed
-        assert raw_changed >= 5
+        # in the file's Euler channels every variant changes strings (7-9 of 21 measured):
+        # a library of file-channel strings would not find them by their source's
+        assert min(raw_changed) >= 1
     else:
-        assert raw_changed == 0
+        assert raw_changed == [0] * len(made["variants"])
 
 
 def test_search_finds_every_variant_by_its_sources_strings(made):
