@@ -82,8 +82,11 @@ def polygon_half_planes(vertices: np.ndarray) -> np.ndarray:
 class BalanceModel:
     """COM, base of support and effector/feet lookup for one motion's skeleton."""
 
-    def __init__(self, motion: Motion, body: Any = None) -> None:
+    def __init__(self, motion: Motion, body: Any = None, length_scale: float = 1.0) -> None:
         self.motion = motion
+        #: body size relative to the one the base of support's contact thresholds (metres)
+        #: are meant for: a new body scaled by s judges contact s times as far (SPEC 5)
+        self.length_scale = float(length_scale)
         self.skeleton = motion.skeleton
         mass = motion.meta.get("mass_kg") or motion.meta.get("subject_mass_kg")
         if body is None:
@@ -129,8 +132,8 @@ class BalanceModel:
         for p, bos in cache:
             if p is pose:
                 return bos
-        bos = base_of_support(self.body, pose, self.up_axis, unit_m=self.motion.unit_m,
-                              fps=self.motion.fps)
+        unit = self.motion.unit_m if self.motion.unit_m is None else self.motion.unit_m / self.length_scale
+        bos = base_of_support(self.body, pose, self.up_axis, unit_m=unit, fps=self.motion.fps)
         cache.append((pose, bos))
         del cache[:-3]
         return bos
@@ -138,6 +141,24 @@ class BalanceModel:
     def margins(self, pose: Pose) -> np.ndarray:
         """Signed COM margin (file units, positive inside) of every frame, shape (F,)."""
         return np.asarray(self.base(pose).margin(self.com(pose)), dtype=np.float64)
+
+    def margins_kept(self, pose_out: Pose, pose_in: Pose, start: int) -> np.ndarray:
+        """Margins (F,) of an output whose frames before ``start`` are the recording ``pose_in``'s.
+
+        Those frames are the recording, number for number, so their margins are the
+        recording's.  The others are judged on the recording's floor and rest heights
+        (:meth:`BaseOfSupport.scene`): the contact rule estimates both from the whole
+        motion (a percentile of each point's height, the floor within 1 s), and
+        re-estimating them from the output let a changed window move the floor under
+        the frames before it, which then counted as out of balance although MoM never
+        touched them.
+        """
+        bos_in = self.base(pose_in)
+        bos = base_of_support(self.body, pose_out, self.up_axis, unit_m=self.motion.unit_m,
+                              fps=self.motion.fps, **bos_in.scene())
+        out = np.asarray(bos.margin(self.com(pose_out)), dtype=np.float64)
+        out[:start] = self.margins(pose_in)[:start]
+        return out
 
     def edges(self, pose: Pose, frame: int) -> np.ndarray:
         """Half planes of the base of support at one frame, in floor-axis coordinates."""

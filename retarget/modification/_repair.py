@@ -269,12 +269,14 @@ def _repair_balance(plan: Plan, rounds: Rounds, check: dict[str, Any], sol: Post
     unit = plan.unit
     new = _watch_frames(check, rounds.watched, plan.margins_in, plan.settings, unit, plan.event)
     if plan.event in new:
-        rounds.com_margin = rounds.com_margin + max(check["balance_deficit"], 0.002 / unit)
+        rounds.com_margin = rounds.com_margin + max(check["balance_deficit"], 0.002 * plan.settings.length_scale / unit)
     probe = _probe_values(plan, sol.x, rounds.safe)
     rounds.frames = _frame_constraints(plan, values, probe, sol.x, rounds.watched, com_out)
+    off = check.get("frame_offset", 0)  # window frames named as the motion's
+    worst = check["balance_worst_frame"]
     rounds.repairs.append(f"round {round_ + 1}: {check['frames_out_of_balance']} frames out of balance "
-                          f"(worst at frame {check['balance_worst_frame']}); Eq. 6 now also keeps the COM "
-                          f"of frames {', '.join(str(f) for f in sorted(new))} inside their base of support")
+                          f"(worst at frame {None if worst is None else worst + off}); Eq. 6 now also keeps the COM "
+                          f"of frames {', '.join(str(f + off) for f in sorted(new))} inside their base of support")
 
 
 def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: np.ndarray,
@@ -290,11 +292,11 @@ def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: 
             continue
         f = int(f)
         m_in = float(margins_in[f])
-        base = (0.5 * min(m_in, settings.balance_margin_m / unit) if m_in >= 0
-                else m_in - 0.5 * settings.balance_slack_m / unit)
+        base = (0.5 * min(m_in, settings.margin_m / unit) if m_in >= 0
+                else m_in - 0.5 * settings.slack_m / unit)
         # a frame lost again needs more than the linearised estimate gave it (plus 2 mm,
         # so that a near miss of the linearisation does not repeat)
-        watched[f] = watched[f] + float(short[f]) + 0.002 / unit if f in watched else base
+        watched[f] = watched[f] + float(short[f]) + 0.002 * settings.length_scale / unit if f in watched else base
         new.append(f)
     return new
 

@@ -191,7 +191,7 @@ def test_search_finds_every_variant_by_its_sources_strings(made):
 
 
 def test_vary_varies_in_the_library_angles_and_keeps_every_string(made):
-    lib, kind = made["lib"], made["kind"]
+    lib = made["lib"]
     v = made["varied"].variants[0]
     assert v.ok and v.stored is not None, v.reason
     src = _stored(lib, "02_06")
