@@ -203,21 +203,55 @@ def test_vary_varies_in_the_library_angles_and_keeps_every_string(made):
     assert np.abs(values - source_values).max() > 1.0  # it did vary (amplitude x1.1)
 
 
+def test_a_variant_retargeted_again_keeps_its_first_sources_strings(made):
+    """MoM on a stored variant is built from the variant's stored reference (its source's),
+    not from the variant's own mean posture (measured on the turned cut: about its own mean
+    posture the written file changes 3-6 of the source's strings in the library's angles,
+    and ``retarget -o`` refuses it); the second variant keeps the first source's strings in
+    the written file and in the library, and search finds it by them."""
+    lib = made["lib"]
+    first, _, _ = made["variants"]["up"]
+    path = made["tmp"] / "again.bvh"
+    r = lib.retarget(first, offset=(0.1, 0.0, 0.0), store=True, output=path)
+    second, constrained = r.report["variant"]["id"], r.report["constrained_channels"]
+    src = _stored(lib, "02_06")
+    stored = _stored(lib, second)
+    assert {n: stored[n] for n in constrained} == {n: src[n] for n in constrained}
+    oracle, _, _ = _oracle_strings(path, lib.angle_reference("02_06"))
+    assert {n: oracle[n] for n in constrained} == {n: src[n] for n in constrained}
+    assert lib.show(second)["angles"]["reference_of"]["name"] == "02_06"
+    query = " and ".join(f'{n} = "{src[n]}"' for n in constrained)
+    assert second in {h.id for h in lib.search(query)}
+
+
 def test_analyze_applies_the_rule_to_a_library_stored_before_it(made, tmp_path):
-    """A library from before migration 0007 has no references; a variant stored then is
-    analysed in the file's channels, like its source; ``analyze`` stores the references
-    (the variant's is its source's) and re-analyses every motion in them."""
+    """A library from before migration 0007: every string of the file's channels (ingested
+    as the code before the rule did), no references; a variant stored then is analysed in
+    the file's channels, like its source, and search does not find it by its source's
+    strings.  After the migration ``analyze`` stores the references (the variant's is its
+    source's) and re-analyses every motion in them: the strings a new library stores, and
+    search finds the variant."""
     from store import Library
+    from store.ingest import _prepare
     from store.library import _migrate
 
     lib, kind = made["lib"], made["kind"]
     vid_made, _, constrained = next(iter(made["variants"].values()))
     variant = lib.motion(vid_made)
+    new = _stored(lib, "02_06")
     with Library.open(tmp_path / "old", create=True) as old:
-        old.ingest([made["file"]], jobs=1)
-        before = _stored(old, "02_06")
+        with pytest.MonkeyPatch.context() as mp:  # the ingest before the rule
+            mp.setattr(_prepare, "motion_angles", lambda motion, angles=None: _prepare._no_joints())
+            assert old.ingest([made["file"]], jobs=1).ingested == 1
         _migrate.downgrade(old.engine, "0006")
         _migrate.upgrade(old.engine)
+        before = _stored(old, "02_06")
+        names, values, _ = read_bvh_motion(made["file"])
+        t = _times(len(values))
+        # the oracle: every rotation string of the file's Euler channels
+        assert {n: before[n] for n in names if n.endswith("rotation")} == \
+            {n: naive_smsr(values[:, i], t)[0] for i, n in enumerate(names) if n.endswith("rotation")}
+        assert (before != new) == (kind == "turned")
         assert old.angle_reference("02_06") is None
         assert old.show("02_06")["angles"]["reference"].startswith("not stored")
         vid = old.add_variant("02_06", variant, "mom", None, {}, {})
@@ -225,10 +259,13 @@ def test_analyze_applies_the_rule_to_a_library_stored_before_it(made, tmp_path):
         in_file = _stored(old, vid)
         changed = [n for n in constrained if in_file[n] != before[n]]
         assert bool(changed) == (kind == "turned")
+        query = " and ".join(f'{n} = "{new[n]}"' for n in constrained)
+        assert (vid in {h.id for h in old.search(query)}) == (kind == "cmu")
         old.analyze()
         assert old.angle_reference("02_06").joints == lib.angle_reference("02_06").joints
         assert old.show(vid)["angles"]["reference_of"]["name"] == "02_06"
         after = _stored(old, vid)
-        assert _stored(old, "02_06") == before
-        assert {n: after[n] for n in constrained} == {n: before[n] for n in constrained}
+        assert _stored(old, "02_06") == new
+        assert {n: after[n] for n in constrained} == {n: new[n] for n in constrained}
+        assert {old.resolve("02_06"), vid} <= {h.id for h in old.search(query)}
     shutil.rmtree(tmp_path / "old")
