@@ -205,10 +205,11 @@ def test_vary_varies_in_the_library_angles_and_keeps_every_string(made):
 
 def test_a_variant_retargeted_again_keeps_its_first_sources_strings(made):
     """MoM on a stored variant is built from the variant's stored reference (its source's),
-    not from the variant's own mean posture (measured on the turned cut: about its own mean
-    posture the written file changes 3-6 of the source's strings in the library's angles,
-    and ``retarget -o`` refuses it); the second variant keeps the first source's strings in
-    the written file and in the library, and search finds it by them."""
+    not from the variant's own mean posture (about that, on the turned cut, the written file
+    changes some of the source's strings in the library's angles, e.g. ``LowerBack.Zrotation``
+    and ``Spine.Zrotation`` at +10 cm forward, and ``retarget -o`` refuses it); the second
+    variant keeps the first source's strings in the written file and in the library, and
+    search finds it by them."""
     lib = made["lib"]
     first, _, _ = made["variants"]["up"]
     path = made["tmp"] / "again.bvh"
