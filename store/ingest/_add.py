@@ -44,7 +44,7 @@ def add_variant(lib: Catalog, source: str | int, motion: Motion, kind: str, targ
     is.  A source stored before the rule (no reference) gives a variant analysed like
     it, in the file's channels, and no reference either, until ``analyze``.
     """
-    from ..library._angles import reference_of, stored_angles
+    from ..library._angles import no_joints, reference_of, stored_angles
 
     src = lib.resolve(source)
     angles = stored_angles(lib, src)
@@ -60,11 +60,8 @@ def add_variant(lib: Catalog, source: str | int, motion: Motion, kind: str, targ
                              [src]).fetchone()[0]
     motion = replace(motion, name=f"{src_name}+{kind}{int(n_prev) + 1}")
     if angles is None and motion.skeleton is not None:  # the source's strings are the file's
-        from retarget.modification._conditioning import AngleReference
-
         prepared = prepare_motion(motion, params=sparams, param_set_id=pid, eps_dx_position_m=pos_m,
-                                  metadata=metadata, origin="variant",
-                                  angles=AngleReference(rotations={}, axes={}, middle_deg={}))
+                                  metadata=metadata, origin="variant", angles=no_joints())
         prepared = replace(prepared, angles=None)
     else:
         prepared = prepare_motion(motion, params=sparams, param_set_id=pid, eps_dx_position_m=pos_m,

@@ -493,25 +493,12 @@ def _size(path: Path) -> int:
         return 0
 
 
-def _no_joints() -> Any:
-    from retarget.modification._conditioning import AngleReference
-
-    return AngleReference(rotations={}, axes={}, middle_deg={})
-
-
-def _reference(text: str) -> Any:
-    import json
-
-    from retarget.modification._conditioning import AngleReference
-
-    return AngleReference.from_dict(json.loads(text))
-
-
 def analyze_one(task: tuple, reader: Any, params: SMSRParams, pos_m: float
                 ) -> tuple[int, Any, DamagedMotion | None]:
     """``(motion id, structure, None)`` of one stored motion, from its frames (``reader``,
     which verifies them), or ``(motion id, None, error)`` when they are damaged: one
     damaged motion must not stop the analysis of the others."""
+    from ..library._angles import no_joints, reference_from_json
     from ..library._frames import FrameRef
 
     mid, name, frames_file, row_group, digest, fps, unit_m, channels, skeleton, reference = task
@@ -522,5 +509,5 @@ def analyze_one(task: tuple, reader: Any, params: SMSRParams, pos_m: float
     motion = Motion(name=name, channels=tuple(Channel(*c) for c in channels), values=values,
                     times=times, fps=fps, unit_m=unit_m, skeleton=skeleton)
     # the stored reference of the converted joints (docs/store.md); none: the file's channels
-    angles = _no_joints() if reference is None else _reference(reference)
+    angles = no_joints() if reference is None else reference_from_json(reference)
     return mid, analyse_motion(motion, params, pos_m, angles), None

@@ -19,10 +19,19 @@ from typing import Any
 import duckdb
 
 
-def _reference(text: str) -> Any:
+def reference_from_json(text: str) -> Any:
+    """The :class:`~retarget.modification.AngleReference` of a stored ``reference`` JSON."""
     from retarget.modification._conditioning import AngleReference
 
     return AngleReference.from_dict(json.loads(text))
+
+
+def no_joints() -> Any:
+    """The reference that converts no joint: every string of the file's channels (a
+    motion stored before the rule, or one analysed like it)."""
+    from retarget.modification._conditioning import AngleReference
+
+    return AngleReference(rotations={}, axes={}, middle_deg={})
 
 
 def stored_angles(lib: Any, motion_id: int) -> Any:
@@ -41,7 +50,7 @@ def stored_angles_of(lib: Any, motion_ids: Sequence[int]) -> dict[int, Any]:
                                "WHERE motion_id IN (SELECT unnest(?::BIGINT[]))", [ids]).fetchall()
     except duckdb.CatalogException:  # a view without the table: nothing stored
         return {}
-    return {int(m): _reference(text) for m, text in rows}
+    return {int(m): reference_from_json(text) for m, text in rows}
 
 
 def converted_anywhere(lib: Any) -> set[str]:

@@ -242,9 +242,9 @@ def vary_source(src: Source, *, duration_scale: float = 1.0, amplitude_scale: fl
     if angles is None and src.motion_id is not None and motion.skeleton is not None:
         # a library motion stored before the rule: its strings (and so its variants') are
         # of the file's channels until ``analyze`` (docs/store.md)
-        from retarget.modification._conditioning import AngleReference
+        from ..library._angles import no_joints
 
-        angles = AngleReference(rotations={}, axes={}, middle_deg={})
+        angles = no_joints()
     # BVH stores 6 decimals (store.formats.bvh.save): verify what will be written
     results, expected = vary_motion(motion, src.params, src.eps_dx_position_m, duration_scale=duration_scale,
                                     amplitude_scale=amplitude_scale, jitter_time=jitter_time,

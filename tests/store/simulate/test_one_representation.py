@@ -235,6 +235,7 @@ def test_analyze_applies_the_rule_to_a_library_stored_before_it(made, tmp_path):
     from store import Library
     from store.ingest import _prepare
     from store.library import _migrate
+    from store.library._angles import no_joints
 
     lib, kind = made["lib"], made["kind"]
     vid_made, _, constrained = next(iter(made["variants"].values()))
@@ -242,7 +243,7 @@ def test_analyze_applies_the_rule_to_a_library_stored_before_it(made, tmp_path):
     new = _stored(lib, "02_06")
     with Library.open(tmp_path / "old", create=True) as old:
         with pytest.MonkeyPatch.context() as mp:  # the ingest before the rule
-            mp.setattr(_prepare, "motion_angles", lambda motion, angles=None: _prepare._no_joints())
+            mp.setattr(_prepare, "motion_angles", lambda motion, angles=None: no_joints())
             assert old.ingest([made["file"]], jobs=1).ingested == 1
         _migrate.downgrade(old.engine, "0006")
         _migrate.upgrade(old.engine)
