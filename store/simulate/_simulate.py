@@ -380,8 +380,11 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
     passes: list[dict] = [dict(mom_options or {})]
     if fixed_root_fallback and "mode" not in passes[0]:
         passes.append({**passes[0], "mode": "fixed-root"})
+    from ..library._angles import stored_angles
+
     attempts: list[Attempt] = []
     motions: dict[int, Any] = {}
+    angles: dict[int, Any] = {}
     for opts in passes:
         asked = opts.get("mode")
         done = {a.id for a in attempts if a.mode == asked} if asked else set()
@@ -392,12 +395,18 @@ def adapt_first_feasible(lib: Any, cands: list[Candidate], target_task_m: np.nda
             label = motion_name(lib, c.motion_id)
             if (c.motion_id, asked) not in motions:
                 motions[(c.motion_id, asked)] = _sample(lib, c.motion_id, body, opts)
+            if c.motion_id not in angles:
+                angles[c.motion_id] = stored_angles(lib, c.motion_id)
             motion, body_opts, body_report = motions[(c.motion_id, asked)]
             try:
                 frame = retarget.task_frame(motion)
                 target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
                                           dtype=np.float64).reshape(3)
                 event = {} if c.event_frame is None else {"event": c.event_frame}
+                # the library's reference of the converted joints (docs/store.md): MoM keeps
+                # the strings the library stores (a carried-over sample keeps its angles)
+                if angles[c.motion_id] is not None:
+                    event["angles"] = angles[c.motion_id]
                 result = mom(motion, target_world, effector=c.joint, **event, **{**opts, **body_opts})
             except RetargetError as e:
                 closest = getattr(e, "closest_world", None)
@@ -428,6 +437,7 @@ def closest_answer(lib: Any, attempts: list[Attempt], target_task_m: np.ndarray,
     """
     import retarget
 
+    from ..library._angles import stored_angles
     from ._body import closest_instead, unreachable_report
 
     near = sorted((a for a in attempts if a.shortfall_m is not None and a.error is not None),
@@ -439,6 +449,9 @@ def closest_answer(lib: Any, attempts: list[Attempt], target_task_m: np.ndarray,
         target_world = np.asarray(frame.to_world(np.asarray(target_task_m, dtype=np.float64)[None, :]),
                                   dtype=np.float64).reshape(3)
         event = {} if a.candidate.event_frame is None else {"event": a.candidate.event_frame}
+        angles = stored_angles(lib, a.id)  # as the refused run (docs/store.md)
+        if angles is not None:
+            event["angles"] = angles
         result = closest_instead(motion, a.error, {"effector": a.candidate.joint, **event, **opts, **body_opts})
         if result is None:
             continue
@@ -592,7 +605,9 @@ def simulate(lib: Any, target_task_m: Iterable[float], *, effector: str | None =
         # the file against the strings MoM kept: the sample's, or the blended motion's (which
         # has the sample's strings on every constrained channel it blended)
         mom_input = blended.blended if blended is not None and blended.used else source
-        check = check_written(Path(output), mom_input, report)
+        from ..library._angles import stored_angles
+
+        check = check_written(Path(output), mom_input, report, stored_angles(lib, chosen.motion_id))
         report["output"] = str(output)
         report["file_check"] = check
         if check is not None and check["changed"]:
