@@ -14,6 +14,7 @@ from ._errors import (
 )
 from ._generalize import (
     SAFETY_MARGIN,
+    MotionGeneralizer,
     boundary_time_bounds,
     boundary_value_bounds,
     check_boundary_points,
@@ -51,6 +52,7 @@ __all__ = [
     "GMPParams",
     "LibraryLocked",
     "LocalFit",
+    "MotionGeneralizer",
     "MotionLibError",
     "MotionStructure",
     "NotFound",

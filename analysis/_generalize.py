@@ -391,6 +391,16 @@ def generalize_trajectory(x: object, times: object, structure: ChannelStructure,
         The variant.  It passes exactly through every ``(tau_i, beta_i)`` that lies on the
         output axis; ``x(s)`` between samples is linear interpolation (docs/analysis.md).
     """
+    xa, t, T, B = _checked_channel(x, times, structure, s_mode)
+    where = f"channel {structure.name}"
+    tau, beta = _points(new_times, new_values, T.shape[0], where)
+    tout = _out_axis(t, tau, out_times, where)
+    return _ChannelVariant(xa, t, T, B, structure.string, tau, tout, s_mode)(beta)
+
+
+def _checked_channel(x: object, times: object, structure: ChannelStructure, s_mode: str,
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`generalize_trajectory`'s checks of its channel: samples, times, boundary points."""
     if not isinstance(structure, ChannelStructure):
         raise AnalysisError(f"structure must be a ChannelStructure, got {type(structure).__name__}")
     name = structure.name
@@ -404,41 +414,72 @@ def generalize_trajectory(x: object, times: object, structure: ChannelStructure,
     if frames[-1] >= xa.shape[0] or T[0] < t[0] or T[-1] > t[-1]:
         raise AnalysisError(f"{where}: structure does not belong to this trajectory "
                             f"(boundary frames up to {frames[-1]}, {xa.shape[0]} samples)")
-    tau, beta = _points(new_times, new_values, T.shape[0], where)
-    if out_times is None:
-        tout = variant_times(t, tau[0], tau[-1])
-    else:
-        tout = np.asarray(out_times, dtype=np.float64)
-        if tout.ndim != 1 or not np.all(np.isfinite(tout)):
-            raise AnalysisError(f"{where}: out_times must be a finite 1-D array")
+    return xa, t, T, B
 
-    if (tout.shape == t.shape and np.array_equal(tout, t) and np.array_equal(tau, T)
-            and np.array_equal(beta, B)):
-        # Identity: return the samples themselves, not a re-evaluation that differs by
-        # rounding (1e-14 on a plateau is enough to create a spurious extreme).
-        return xa.copy()
-    n = T.shape[0] - 1
-    tc = np.clip(tout, tau[0], tau[-1])
-    seg = np.clip(np.searchsorted(tau, tc, side="right") - 1, 0, n - 1)
-    T0, T1, t0, t1 = T[seg], T[seg + 1], tau[seg], tau[seg + 1]
-    B0, B1, b0, b1 = B[seg], B[seg + 1], beta[seg], beta[seg + 1]
-    frac = (tc - t0) / (t1 - t0)
-    s = np.clip(T0 + (T1 - T0) * frac, T0, T1)
-    xs = np.interp(s, t, xa)
-    dB = B1 - B0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio_form = np.where(dB != 0, b0 + (b1 - b0) / np.where(dB != 0, dB, 1.0) * (xs - B0), b0)
-    if s_mode == "additive":
-        is_s = np.frombuffer(structure.string.encode("ascii"), dtype=np.uint8)[seg] == ord("S")
-        additive = xs - B0 + b0 + ((b1 - b0) - dB) * frac
-        out = np.where(is_s, additive, ratio_form)
-    else:
-        out = ratio_form
-    # Exact pass-through at the new boundary times (rounding of s would leave ~1e-13).
-    hit = np.searchsorted(tau, tout)
-    on = (hit <= n) & (tau[np.minimum(hit, n)] == tout)
-    out[on] = beta[hit[on]]
-    return out
+
+def _out_axis(t: np.ndarray, tau: np.ndarray, out_times: object, where: str) -> np.ndarray:
+    if out_times is None:
+        return variant_times(t, tau[0], tau[-1])
+    tout = np.asarray(out_times, dtype=np.float64)
+    if tout.ndim != 1 or not np.all(np.isfinite(tout)):
+        raise AnalysisError(f"{where}: out_times must be a finite 1-D array")
+    return tout
+
+
+def _channel_variant(x: np.ndarray, times: np.ndarray, structure: ChannelStructure, new_times: object,
+                     s_mode: str, out_times: np.ndarray) -> _ChannelVariant:
+    """The checks and the value-independent part of :func:`generalize_trajectory`."""
+    xa, t, T, B = _checked_channel(x, times, structure, s_mode)
+    where = f"channel {structure.name}"
+    tau, _ = _points(new_times, new_times, T.shape[0], where)  # the times' own checks
+    return _ChannelVariant(xa, t, T, B, structure.string, tau, _out_axis(t, tau, out_times, where), s_mode)
+
+
+class _ChannelVariant:
+    """Eq. 1 for one channel with its new boundary *times* fixed: everything that does not
+    depend on the new boundary values, computed once; calling it with the values gives
+    :func:`generalize_trajectory`'s output (the same operations on the same numbers)."""
+
+    def __init__(self, xa: np.ndarray, t: np.ndarray, T: np.ndarray, B: np.ndarray, string: str,
+                 tau: np.ndarray, tout: np.ndarray, s_mode: str) -> None:
+        self.xa, self.B = xa, B
+        # Identity (with the values unchanged too): the samples themselves, not a
+        # re-evaluation that differs by rounding (1e-14 on a plateau is enough to create a
+        # spurious extreme).
+        self.same_axes = tout.shape == t.shape and np.array_equal(tout, t) and np.array_equal(tau, T)
+        n = T.shape[0] - 1
+        tc = np.clip(tout, tau[0], tau[-1])
+        seg = np.clip(np.searchsorted(tau, tc, side="right") - 1, 0, n - 1)
+        T0, T1, t0, t1 = T[seg], T[seg + 1], tau[seg], tau[seg + 1]
+        B0, B1 = B[seg], B[seg + 1]
+        self.seg, self.seg1 = seg, seg + 1
+        self.frac = (tc - t0) / (t1 - t0)
+        s = np.clip(T0 + (T1 - T0) * self.frac, T0, T1)
+        xs = np.interp(s, t, xa)
+        self.dB = B1 - B0
+        self.nonzero = self.dB != 0
+        self.den = np.where(self.nonzero, self.dB, 1.0)
+        self.xs_b0 = xs - B0
+        self.is_s = (np.frombuffer(string.encode("ascii"), dtype=np.uint8)[seg] == ord("S")
+                     if s_mode == "additive" else None)
+        # exact pass-through at the new boundary times (rounding of s would leave ~1e-13)
+        hit = np.searchsorted(tau, tout)
+        self.on = (hit <= n) & (tau[np.minimum(hit, n)] == tout)
+        self.hit_on = hit[self.on]
+
+    def __call__(self, beta: np.ndarray) -> np.ndarray:
+        if self.same_axes and np.array_equal(beta, self.B):
+            return self.xa.copy()
+        b0, b1 = beta[self.seg], beta[self.seg1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio_form = np.where(self.nonzero, b0 + (b1 - b0) / self.den * self.xs_b0, b0)
+        if self.is_s is not None:
+            additive = self.xs_b0 + b0 + ((b1 - b0) - self.dB) * self.frac
+            out = np.where(self.is_s, additive, ratio_form)
+        else:
+            out = ratio_form
+        out[self.on] = beta[self.hit_on]
+        return out
 
 
 def generalize_motion(values: object, times: object, structure: MotionStructure,
@@ -466,32 +507,72 @@ def generalize_motion(values: object, times: object, structure: MotionStructure,
         span changes they are stretched uniformly in time (values unchanged), so every
         column shares the output axis.
     """
-    if not isinstance(structure, MotionStructure):
-        raise AnalysisError(f"structure must be a MotionStructure, got {type(structure).__name__}")
-    vals = np.asarray(values, dtype=np.float64)
-    if vals.ndim != 2 or vals.shape[1] != len(structure):
-        raise AnalysisError(f"values must have shape (n_frames, {len(structure)}), got {vals.shape}")
-    t = np.asarray(times, dtype=np.float64)
-    if t.shape != (vals.shape[0],):
-        raise AnalysisError(f"times must have shape ({vals.shape[0]},), got {t.shape}")
-    unknown = [k for k in new_points if k not in structure]
-    if unknown:
-        raise AnalysisError(f"new_points names channels not in the structure: {unknown[:5]}")
-    spans = {(float(np.asarray(p[0], dtype=np.float64)[0]), float(np.asarray(p[0], dtype=np.float64)[-1]))
-             for p in new_points.values()}
-    if len(spans) > 1:
-        raise AnalysisError(f"new_points disagree on the variant's span: {sorted(spans)[:3]}")
-    start, end = spans.pop() if spans else (float(t[0]), float(t[-1]))
-    tout = variant_times(t, start, end) if out_times is None else np.asarray(out_times, dtype=np.float64)
-    out = np.empty((tout.shape[0], vals.shape[1]))
-    for c, ch in enumerate(structure.channels):
-        if ch.name in new_points:
-            nt, nv = new_points[ch.name]
-            out[:, c] = generalize_trajectory(vals[:, c], t, ch, nt, nv, s_mode=s_mode,
-                                              out_times=tout)
-        elif tout.shape == t.shape and np.array_equal(tout, t):
-            out[:, c] = vals[:, c]
-        else:
-            s = t[0] + (np.clip(tout, start, end) - start) * (t[-1] - t[0]) / (end - start)
-            out[:, c] = np.interp(s, t, vals[:, c])
-    return out
+    names = {k: p[0] for k, p in new_points.items()}
+    return MotionGeneralizer(values, times, structure, names, s_mode=s_mode, out_times=out_times)(
+        {k: p[1] for k, p in new_points.items()})
+
+
+class MotionGeneralizer:
+    """:func:`generalize_motion` for one motion, structure and set of new boundary *times*,
+    called with one set of new boundary values after another.
+
+    Everything that does not depend on the values (the checks, each sample's segment and
+    its place in it, the original resampled there) is computed once; each call does the
+    rest, the same operations on the same numbers as :func:`generalize_motion`, so its
+    output is bit for bit the same.  MoM's repair rounds plan one motion many times with
+    the boundary times fixed (``tau = T``).
+
+    Parameters
+    ----------
+    values, times, structure, s_mode, out_times
+        As for :func:`generalize_motion`.
+    new_times : dict
+        ``{channel name: new boundary times (n+1,)}``: the channels to move.
+
+    Calling it with ``{channel name: new boundary values (n+1,)}`` (the same channels)
+    returns the variant, shape (M, C).
+    """
+
+    def __init__(self, values: object, times: object, structure: MotionStructure,
+                 new_times: Mapping[str, Sequence[float]], *, s_mode: str = "additive",
+                 out_times: object = None) -> None:
+        if not isinstance(structure, MotionStructure):
+            raise AnalysisError(f"structure must be a MotionStructure, got {type(structure).__name__}")
+        vals = np.asarray(values, dtype=np.float64)
+        if vals.ndim != 2 or vals.shape[1] != len(structure):
+            raise AnalysisError(f"values must have shape (n_frames, {len(structure)}), got {vals.shape}")
+        t = np.asarray(times, dtype=np.float64)
+        if t.shape != (vals.shape[0],):
+            raise AnalysisError(f"times must have shape ({vals.shape[0]},), got {t.shape}")
+        unknown = [k for k in new_times if k not in structure]
+        if unknown:
+            raise AnalysisError(f"new_points names channels not in the structure: {unknown[:5]}")
+        spans = {(float(np.asarray(nt, dtype=np.float64)[0]), float(np.asarray(nt, dtype=np.float64)[-1]))
+                 for nt in new_times.values()}
+        if len(spans) > 1:
+            raise AnalysisError(f"new_points disagree on the variant's span: {sorted(spans)[:3]}")
+        start, end = spans.pop() if spans else (float(t[0]), float(t[-1]))
+        tout = variant_times(t, start, end) if out_times is None else np.asarray(out_times, dtype=np.float64)
+        self.names = set(new_times)
+        # the channels left alone, as generalize_motion leaves them
+        self._base = np.empty((tout.shape[0], vals.shape[1]))
+        self._moved: list[tuple[int, str, object, _ChannelVariant]] = []
+        for c, ch in enumerate(structure.channels):
+            if ch.name in new_times:
+                self._moved.append((c, ch.name, new_times[ch.name],
+                                    _channel_variant(vals[:, c], t, ch, new_times[ch.name], s_mode, tout)))
+            elif tout.shape == t.shape and np.array_equal(tout, t):
+                self._base[:, c] = vals[:, c]
+            else:
+                s = t[0] + (np.clip(tout, start, end) - start) * (t[-1] - t[0]) / (end - start)
+                self._base[:, c] = np.interp(s, t, vals[:, c])
+
+    def __call__(self, new_values: Mapping[str, Sequence[float]]) -> np.ndarray:
+        if set(new_values) != self.names:
+            raise AnalysisError(f"new values must name the channels given with the new times, "
+                                f"got {sorted(set(new_values) ^ self.names)[:5]} too many or missing")
+        out = self._base.copy()
+        for c, name, nt, variant in self._moved:
+            _, beta = _points(nt, new_values[name], variant.B.shape[0], f"channel {name}")
+            out[:, c] = variant(beta)
+        return out

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from analysis import RetargetError, generalize_motion, written_values
+from analysis import MotionGeneralizer, RetargetError, written_values
 
 from ..body._balance import polygon_half_planes
 from ._eq6 import (
@@ -189,7 +189,14 @@ def trajectories(plan: Plan, finals: np.ndarray, safe: np.ndarray,
                                    safe=safe, params=params, round_margin=plan.round_m,
                                    tails=[plan.tails.get(c) for c in columns])
     points = {st.name: (np.asarray(st.boundary_times, dtype=np.float64), b) for st, b in zip(sts, betas)}
-    values = generalize_motion(motion.values, motion.times, structure, points, s_mode=plan.request.s_mode)
+    # Eq. 1 with tau = T: the boundary times never change between rounds, so what does
+    # not depend on the boundary values is prepared once per plan (the same output bits)
+    eq1 = plan.eq7_cache.get("eq1")
+    if eq1 is None:
+        eq1 = plan.eq7_cache["eq1"] = MotionGeneralizer(motion.values, motion.times, structure,
+                                                        {n: tau for n, (tau, _) in points.items()},
+                                                        s_mode=plan.request.s_mode)
+    values = eq1({n: b for n, (_, b) in points.items()})
     return values, points, failed
 
 

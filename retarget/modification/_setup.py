@@ -225,7 +225,9 @@ class Plan:
     #: it splits a segment (:func:`._event.with_event`); None: ``structure`` itself
     planned: MotionStructure | None = None
     #: Eq. 7's per-channel parts that do not depend on the final values (weights, step
-    #: bounds, ROM rows), filled by the first plan (:func:`._eq7.plan_boundary_values`)
+    #: bounds, ROM rows), filled by the first plan (:func:`._eq7.plan_boundary_values`),
+    #: and under ``"eq1"`` Eq. 1 prepared for the plan's boundary times
+    #: (:class:`analysis.MotionGeneralizer`, :func:`._repair.trajectories`)
     eq7_cache: dict = field(default_factory=dict)
 
     @property

@@ -14,6 +14,7 @@ from analysis import (
     DEFAULT_PARAMS,
     SAFETY_MARGIN,
     AnalysisError,
+    MotionGeneralizer,
     SMSRParams,
     boundary_time_bounds,
     boundary_value_bounds,
@@ -146,6 +147,32 @@ def test_generalize_motion_moves_only_named_channels():
     out = generalize_motion(values, t, ms, {"a": (stretched, sa.boundary_values)})
     assert out.shape == (181, 2)
     np.testing.assert_allclose(out[::3, 1], b[::2], atol=1e-12)
+
+
+def test_motion_generalizer_one_motion_many_value_sets():
+    """Prepared once for the boundary times, called with one value set after another: each
+    call gives Eq. 1's closed form (as above), the recorded values give the samples
+    themselves, and no call leaves anything behind for the next."""
+    x = np.concatenate([np.linspace(0, 10, 61), np.linspace(10, 0, 61)[1:]])
+    b = smooth_motion([("D", 80, 5), ("S", 40, 0)])[:x.size]
+    values = np.stack([x, b], axis=1)
+    t = np.arange(x.size) / FPS
+    ms = structures_from_motion(values, t, names=["a", "b"])
+    sa = ms["a"]
+    assert sa.string == "UD"
+    gen = MotionGeneralizer(values, t, ms, {"a": sa.boundary_times})
+    doubled = gen({"a": [0.0, 20.0, 0.0]})
+    np.testing.assert_allclose(doubled[:, 0], 2 * x, atol=1e-12)
+    np.testing.assert_array_equal(doubled[:, 1], b)
+    np.testing.assert_array_equal(gen({"a": sa.boundary_values})[:, 0], x)
+    moved = gen({"a": [5.0, 10.0, -5.0]})
+    np.testing.assert_allclose(moved[:61, 0], 5 + 0.5 * x[:61], atol=1e-12)
+    np.testing.assert_allclose(moved[60:, 0], 10 + 1.5 * (x[60:] - 10), atol=1e-12)
+    assert gen({"a": [0.0, 20.0, 0.0]}).tobytes() == doubled.tobytes()
+    with pytest.raises(AnalysisError, match="new_values"):
+        gen({"a": [0.0, np.nan, 0.0]})
+    with pytest.raises(AnalysisError, match="name the channels"):
+        gen({"b": ms["b"].boundary_values})
 
 
 def test_bad_generalization_inputs():
