@@ -188,12 +188,35 @@ def _sample_targets(lib_dir: Path) -> list[tuple[str, list[float]]]:
     return out
 
 
+#: Seconds a simulate request may take (the old code's refusals, every candidate tried
+#: twice, take minutes under load); a request still unanswered counts as this long.
+SIMULATE_TIMEOUT_S = 900
+
+
+def _post_simulate(url: str, target: list[float]) -> tuple[int, dict]:
+    """``POST /api/simulate``: (status, JSON answer); an HTTP error is an answer, a
+    timeout is status 0."""
+    import json
+    import urllib.error
+    import urllib.request
+
+    req = urllib.request.Request(url, data=json.dumps({"target": target}).encode(),
+                                 headers={"content-type": "application/json"}, method="POST")
+    try:
+        with urllib.request.urlopen(req, timeout=SIMULATE_TIMEOUT_S) as res:
+            return res.status, json.loads(res.read())
+    except urllib.error.HTTPError as e:
+        return e.code, json.loads(e.read() or b"{}")
+    except TimeoutError:
+        return 0, {}
+
+
 def simulate_latency(tmp: Path, base: str) -> None:
     """``POST /api/simulate`` on the bundled sample library, old and new code alternated."""
     import json
 
     from bench_retarget_real import BASE
-    from webserver import build_sample_library, post_json
+    from webserver import build_sample_library
 
     lib_dir = build_sample_library(tmp / "samples")
     targets = _sample_targets(lib_dir)
@@ -218,7 +241,7 @@ def simulate_latency(tmp: Path, base: str) -> None:
                 os.environ["PYTHONPATH"] = str(root)
                 bases[side] = stack.enter_context(running_server(libs[side], start_timeout=300))
             for side, b in bases.items():  # warm-up: kernels loaded, the effector index built
-                post_json(f"{b}/api/simulate", {"target": targets[0][1]})
+                _post_simulate(f"{b}/api/simulate", targets[0][1])
             times: dict[str, list[float]] = {side: [] for side in bases}
             statuses: dict[str, dict[int, int]] = {side: {} for side in bases}
             same = 0
@@ -227,9 +250,10 @@ def simulate_latency(tmp: Path, base: str) -> None:
                 answers = {}
                 for side in order:
                     t = time.perf_counter()
-                    status, doc = post_json(f"{bases[side]}/api/simulate", {"target": target})
+                    status, doc = _post_simulate(f"{bases[side]}/api/simulate", target)
                     times[side].append(time.perf_counter() - t)
                     statuses[side][status] = statuses[side].get(status, 0) + 1
+                    print(f"  {label:24s} {side}: {status} in {times[side][-1]:.2f} s", flush=True)
                     rep = doc.get("verification") or {}
                     answers[side] = (status, json.dumps([doc.get("chosen"), rep.get("mode"), rep.get("hand_error_m"),
                                                          rep.get("final_effector_world"), doc.get("error")],
