@@ -104,6 +104,61 @@ def euler_from_matrix(r: np.ndarray, order: str) -> np.ndarray:
     return flat.reshape(r.shape[:-2] + (3,))
 
 
+def _tait_bryan(r: np.ndarray, order: str) -> np.ndarray:
+    """Intrinsic Tait-Bryan angles (degrees) of rotation matrices ``(N, 3, 3)``, plain numpy.
+
+    ``R = R_i(a) R_j(b) R_k(c)``: the middle angle is ``atan2`` of its sine over the norm
+    of row ``i``'s other two entries (accurate at every angle), the third from row ``i``,
+    and the first from ``R R_k(c)^T = R_i(a) R_j(b)``, whose column ``j`` is ``R_i(a) e_j``
+    whatever the precision of ``c``, so that the three angles reproduce ``R`` to rounding
+    even next to gimbal lock; at lock (``cos b`` below 1e-12) the third angle is 0.  Used
+    for the reference-relative angles (far from lock by construction: the middle angle is
+    the axis the joint turns least about), which ingest computes for every converted joint:
+    importing scipy.spatial for them cost each ingest worker 0.2-0.3 s (issue 24).  Equal
+    to scipy's ``as_euler`` to 1e-12 deg away from lock (tests/retarget/modification/test_conditioning.py).
+    """
+    i, j, k = ("XYZ".index(c) for c in order)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0      # an even permutation of XYZ
+    m = np.asarray(r, dtype=np.float64).reshape(-1, 3, 3)
+    b = np.arctan2(sign * m[:, i, k], np.hypot(m[:, i, i], m[:, i, j]))
+    c = np.where(np.hypot(m[:, i, i], m[:, i, j]) < 1e-12, 0.0, np.arctan2(-sign * m[:, i, j], m[:, i, i]))
+    cc, sc = np.cos(c), np.sin(c)
+    col_j = m[:, :, j] * cc[:, None] + sign * m[:, :, i] * sc[:, None]   # R_i(a) e_j
+    a = np.arctan2(sign * col_j[:, k], col_j[:, j])
+    return np.degrees(np.stack([a, b, c], axis=-1)).reshape(np.shape(r)[:-2] + (3,))
+
+
+def rotvec_from_matrix(r: np.ndarray) -> np.ndarray:
+    """Rotation vectors (axis times angle, radians) of rotation matrices ``(N, 3, 3)``,
+    plain numpy, through the unit quaternion (Shepperd: built from its largest component,
+    so no division is ill-conditioned), the angle as ``2 atan2(|v|, w)``; equal to scipy's
+    ``as_rotvec`` to rounding (tests)."""
+    m = np.asarray(r, dtype=np.float64).reshape(-1, 3, 3)
+    tr = np.trace(m, axis1=1, axis2=2)
+    diag = np.stack([m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]], axis=1)
+    q = np.empty((len(m), 4))                  # x, y, z, w
+    choice = np.argmax(np.concatenate([diag, tr[:, None]], axis=1), axis=1)
+    sel = choice == 3
+    q[sel, 3] = 1.0 + tr[sel]
+    q[sel, 0] = m[sel, 2, 1] - m[sel, 1, 2]
+    q[sel, 1] = m[sel, 0, 2] - m[sel, 2, 0]
+    q[sel, 2] = m[sel, 1, 0] - m[sel, 0, 1]
+    for ax in range(3):
+        sel = choice == ax
+        b, c = (ax + 1) % 3, (ax + 2) % 3
+        q[sel, ax] = 1.0 - tr[sel] + 2.0 * m[sel, ax, ax]
+        q[sel, b] = m[sel, b, ax] + m[sel, ax, b]
+        q[sel, c] = m[sel, c, ax] + m[sel, ax, c]
+        q[sel, 3] = m[sel, c, b] - m[sel, b, c]
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    q[q[:, 3] < 0] *= -1.0                     # the angle in [0, pi]
+    v = q[:, :3]
+    norm = np.linalg.norm(v, axis=1)
+    safe = np.where(norm > 1e-12, norm, 1.0)
+    scale = np.where(norm > 1e-12, 2.0 * np.arctan2(norm, q[:, 3]) / safe, 2.0)
+    return v * scale[:, None]
+
+
 #: Euler sequence of the relative rotations: the joint's principal axes of motion in the
 #: order (largest, smallest, middle), so that the middle angle turns least
 _INNER = "XYZ"
@@ -116,9 +171,7 @@ def _principal_axes(rel: np.ndarray) -> np.ndarray:
     anatomical axis (elbow, knee flexion) gets that axis first, as CMU's channels have it,
     so a channel's structure string follows one movement, not a mixture of three.
     """
-    from scipy.spatial.transform import Rotation
-
-    w = Rotation.from_matrix(rel).as_rotvec()
+    w = rotvec_from_matrix(rel)
     _, vecs = np.linalg.eigh(w.T @ w / max(len(w), 1))   # ascending variance
     axes = np.column_stack([vecs[:, 2], vecs[:, 0], vecs[:, 1]])
     if np.linalg.det(axes) < 0:
@@ -150,7 +203,7 @@ def _joint_rotations(motion: Motion, j: Joint, rot: list[str]) -> np.ndarray:
 def _relative_angles(q: np.ndarray, r_ref: np.ndarray, axes: np.ndarray) -> np.ndarray:
     """Euler angles (``_INNER``) of ``q`` relative to ``r_ref`` about ``axes``, (F, 3)."""
     rel = np.swapaxes(r_ref, 0, 1)[None] @ q
-    return euler_from_matrix(axes.T[None] @ rel @ axes[None], _INNER)
+    return _tait_bryan(axes.T[None] @ rel @ axes[None], _INNER)
 
 
 def _file_angles(rel_angles: np.ndarray, r_ref: np.ndarray, axes: np.ndarray, a0: np.ndarray | None,
@@ -417,7 +470,7 @@ class Conditioning:
                 q = matrix_from_euler(v[:, file_cols], "".join(k[0] for k in rot))
                 q = a0 @ q @ a0.T if a0 is not None else q
                 rel = np.swapaxes(r_ref, 0, 1)[None] @ q
-                ang = euler_from_matrix(axes.T[None] @ rel @ axes[None], _INNER)
+                ang = _tait_bryan(axes.T[None] @ rel @ axes[None], _INNER)
                 ref = inner.values[:, inner_cols]
                 if len(ref) != len(ang):
                     ref = np.broadcast_to(ref[-1], ang.shape)

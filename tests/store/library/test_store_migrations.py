@@ -217,9 +217,8 @@ def test_quick_revision_checks_agree_with_alembic(tmp_path):
 def test_everyday_commands_import_neither_alembic_nor_scipy(tmp_path, samples_dir):
     """Alembic/SQLAlchemy (~0.25 s), scipy.optimize (~0.3 s) and scipy.spatial (~0.4 s)
     load only when a migration runs, a motion is retargeted or simulated, not for
-    ingest, ls, show or search.  (Ingesting a file with a joint near gimbal lock, such as
-    CMU 06_03's ``LThumb``, loads scipy.spatial: its strings are of reference-relative
-    angles, docs/store.md; 02_02 has no such joint.)"""
+    ingest, ls, show or search.  06_03 has a joint near gimbal lock (``LThumb``), whose
+    strings ingest computes in reference-relative angles (docs/store.md) with plain numpy.)"""
     import subprocess
     import sys
 
@@ -230,7 +229,7 @@ def test_everyday_commands_import_neither_alembic_nor_scipy(tmp_path, samples_di
         "import sys\n"
         "from store.cli import main\n"
         f"lib = {str(lib_dir)!r}\n"
-        f"src = {str(samples_dir / '02_02.bvh')!r}\n"
+        f"src = {str(samples_dir / '06_03.bvh')!r}\n"
         "for args in (['ingest', src, '--jobs', '1'], ['ls'], ['show', '02_01'],\n"
         "             ['search', 'RightForeArm.Xrotation ~ \"D\"']):\n"
         "    try:\n"
