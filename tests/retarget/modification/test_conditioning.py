@@ -274,3 +274,29 @@ def test_retarget_output_of_a_turned_file_is_checked_in_moms_angles(data_dir, tm
     bvh.save(written.with_values(cond.to_file(inner)), bumped)
     check = check_written(bumped, source, doc)
     assert check["changed"] == [name]
+
+
+@pytest.mark.parametrize("order", ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"])
+def test_numpy_euler_and_rotation_vectors_equal_scipys(order):
+    """The reference-relative angles and principal axes are computed without scipy (ingest
+    does not import scipy.spatial for them): scipy's as_euler/as_rotvec are the oracle,
+    and near and at gimbal lock the angles still give back the matrix."""
+    import warnings
+
+    from scipy.spatial.transform import Rotation
+
+    from retarget.modification._conditioning import _tait_bryan, rotvec_from_matrix
+
+    mats = Rotation.random(5000, random_state=7).as_matrix()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        expected = Rotation.from_matrix(mats).as_euler(order, degrees=True)
+    np.testing.assert_allclose(_tait_bryan(mats, order), expected, atol=1e-9)
+    np.testing.assert_allclose(rotvec_from_matrix(mats), Rotation.from_matrix(mats).as_rotvec(), atol=1e-12)
+    rng = np.random.default_rng(3)
+    mid = rng.choice([90.0, -90.0], 500) + rng.normal(0.0, 1e-7, 500)
+    for middle in (mid, np.sign(mid) * 90.0):
+        angles = np.column_stack([rng.uniform(-180, 180, 500), middle, rng.uniform(-180, 180, 500)])
+        m = Rotation.from_euler(order, angles, degrees=True).as_matrix()
+        back = Rotation.from_euler(order, _tait_bryan(m, order), degrees=True).as_matrix()
+        assert np.abs(back - m).max() < 1e-11
