@@ -64,22 +64,10 @@ def peak_definitions() -> list[dict]:
 
 def write_layout(out: Path, layout: str) -> list[Path]:
     """The family at 30 fps, in its own layout (``every4``) or the studio's (``studio``)."""
-    from dataclasses import replace
-
-    from reach_family import TRIALS, cut_trial
+    from reach_family import write_family
     from studio import resampled, studio_layout
 
-    from store.formats import bvh
-
-    out.mkdir(parents=True, exist_ok=True)
-    paths = []
-    for name in TRIALS:
-        for motion, _ in cut_trial(name):
-            copy = studio_layout(motion).motion if layout == "studio" else resampled(motion)
-            path = out / f"{motion.name}.bvh"
-            bvh.save(replace(copy, name=motion.name), path)
-            paths.append(path)
-    return paths
+    return write_family(out, (lambda m: studio_layout(m).motion) if layout == "studio" else resampled)
 
 
 def main() -> int:

@@ -68,8 +68,11 @@ def cut_trial(name: str) -> list[tuple[object, int]]:
     return out
 
 
-def write_family(out: Path) -> list[Path]:
-    """Every cycle of :data:`TRIALS` as ``OUT/<trial>_c<k>.bvh``; returns the paths."""
+def write_family(out: Path, convert=None) -> list[Path]:
+    """Every cycle of :data:`TRIALS` as ``OUT/<trial>_c<k>.bvh`` (each first passed
+    through ``convert(motion) -> motion`` when given, keeping its name); returns the paths."""
+    from dataclasses import replace
+
     from store.formats import bvh
 
     out.mkdir(parents=True, exist_ok=True)
@@ -77,7 +80,7 @@ def write_family(out: Path) -> list[Path]:
     for name in TRIALS:
         for motion, _ in cut_trial(name):
             path = out / f"{motion.name}.bvh"
-            bvh.save(motion, path)
+            bvh.save(motion if convert is None else replace(convert(motion), name=motion.name), path)
             paths.append(path)
     return paths
 

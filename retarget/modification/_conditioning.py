@@ -120,8 +120,9 @@ def _tait_bryan(r: np.ndarray, order: str) -> np.ndarray:
     i, j, k = ("XYZ".index(c) for c in order)
     sign = 1.0 if (j - i) % 3 == 1 else -1.0      # an even permutation of XYZ
     m = np.asarray(r, dtype=np.float64).reshape(-1, 3, 3)
-    b = np.arctan2(sign * m[:, i, k], np.hypot(m[:, i, i], m[:, i, j]))
-    c = np.where(np.hypot(m[:, i, i], m[:, i, j]) < 1e-12, 0.0, np.arctan2(-sign * m[:, i, j], m[:, i, i]))
+    cos_b = np.hypot(m[:, i, i], m[:, i, j])
+    b = np.arctan2(sign * m[:, i, k], cos_b)
+    c = np.where(cos_b < 1e-12, 0.0, np.arctan2(-sign * m[:, i, j], m[:, i, i]))
     cc, sc = np.cos(c), np.sin(c)
     col_j = m[:, :, j] * cc[:, None] + sign * m[:, :, i] * sc[:, None]   # R_i(a) e_j
     a = np.arctan2(sign * col_j[:, k], col_j[:, j])

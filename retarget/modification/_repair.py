@@ -303,7 +303,7 @@ MIN_RESPONSE = 0.5
 
 def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: np.ndarray,
                   settings: MoMSettings, unit: float, last: int,
-                  lost: dict[int, tuple[float, float]] | None = None) -> list[int]:
+                  lost: dict[int, tuple[float, float]]) -> list[int]:
     """Add the worst lost frames (at most 6, 10 frames apart) to the watched set.
 
     A frame lost again gets its required margin raised by its shortfall divided by how
@@ -313,7 +313,6 @@ def _watch_frames(check: dict[str, Any], watched: dict[int, float], margins_in: 
     shapes from both postures) the plain "shortfall + 2 mm" raise was met again and again
     by a fraction of it (CMU 02_05 punch in the studio layout: frame 16 lost eight rounds
     in a row, 0.1 cm short each time)."""
-    lost = {} if lost is None else lost
     short = check["balance_short"]
     order = np.argsort(-short)
     new: list[int] = []

@@ -413,6 +413,18 @@ def _mean_posture(motion: Any, cols: list[int], finals: np.ndarray, w: np.ndarra
     return pred
 
 
+def _posture_fit_info(w: np.ndarray, h: float, shrunk: dict[str, float], res: np.ndarray,
+                      pred: np.ndarray, ref: np.ndarray) -> dict[str, Any]:
+    """The report of a posture blend: its weights, bandwidth, shrunk channels and the
+    residuals ``res`` (samples x channels, deg) of the predicted posture ``pred``."""
+    per = np.sqrt(np.mean(res ** 2, axis=1))
+    wn = w / w.sum()
+    return {"weights": w, "bandwidth_m": h, "shrunk": shrunk,
+            "per_sample": [{"residual_rms_deg": float(r)} for r in per],
+            "residuals": {"values_wrms_deg": float(np.sqrt(wn @ per ** 2)), "values_max_deg": float(np.abs(res).max()),
+                          "predicted_shift_rms_deg": float(np.sqrt(np.mean((pred - ref) ** 2)))}}
+
+
 def posture_values(samples: list[tuple[Candidate, Any]], target: np.ndarray, channels: list[str],
                    params: SMSRParams = DEFAULT_PARAMS) -> tuple[np.ndarray, dict[str, Any]]:
     """The base's frames with each constrained channel's final value moved to the predicted posture.
@@ -459,12 +471,7 @@ def posture_values(samples: list[tuple[Candidate, Any]], target: np.ndarray, cha
         if alpha < 1.0:
             shrunk[ch.name] = alpha
     res = finals - pred
-    per = np.sqrt(np.mean(res ** 2, axis=1))
-    wn = w / w.sum()
-    info = {"weights": w, "bandwidth_m": h, "shrunk": shrunk,
-            "per_sample": [{"residual_rms_deg": float(r)} for r in per],
-            "residuals": {"values_wrms_deg": float(np.sqrt(wn @ per ** 2)), "values_max_deg": float(np.abs(res).max()),
-                          "predicted_shift_rms_deg": float(np.sqrt(np.mean((pred - ref) ** 2)))}}
+    info = _posture_fit_info(w, h, shrunk, res, pred, ref)
     return values, info
 
 
@@ -532,12 +539,7 @@ def event_posture_values(samples: list[tuple[Candidate, Any]], target: np.ndarra
     for j in todo:
         shrunk[base_motion.channels[cols0[j]].name] = 0.0
     res = events - pred
-    per = np.sqrt(np.mean(res ** 2, axis=1))
-    wn = w / w.sum()
-    info = {"weights": w, "bandwidth_m": h, "shrunk": shrunk,
-            "per_sample": [{"residual_rms_deg": float(r)} for r in per],
-            "residuals": {"values_wrms_deg": float(np.sqrt(wn @ per ** 2)), "values_max_deg": float(np.abs(res).max()),
-                          "predicted_shift_rms_deg": float(np.sqrt(np.mean((pred - ref) ** 2)))}}
+    info = _posture_fit_info(w, h, shrunk, res, pred, ref)
     return out, info
 
 
