@@ -12,12 +12,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from studio import studio_layout, world_fk
+from studio import read_bvh, studio_layout, world_fk
 
 from retarget import effector_peak, find_effector, forward_kinematics, mom, task_frame, with_units
 from retarget.modification._repair import MIN_RESPONSE, _watch_frames
 from retarget.modification._setup import DEFAULT_SETTINGS
-from store.formats import load
+from store.formats import bvh, load
 
 #: the cycles' frames in 02_05 after its T-pose frame (reach_family.cut_trial: first frame, length)
 C5, C7 = (784, 175), (1129, 183)
@@ -35,7 +35,7 @@ def punches(data_dir):
     return out
 
 
-def test_a_punch_next_to_its_event_is_balanced_within_the_rounds(punches):
+def test_a_punch_next_to_its_event_is_balanced_within_the_rounds(punches, tmp_path):
     c5, c7 = punches
     hand = find_effector(c5.skeleton, "right_hand")
     pose7 = forward_kinematics(c7.skeleton, c7.values)
@@ -47,9 +47,11 @@ def test_a_punch_next_to_its_event_is_balanced_within_the_rounds(punches):
     result = mom(c5, target, event=event, mode="support")   # strict: raises if any constraint fails
     assert result.report["frames_out_of_balance"] == 0
     assert result.report["mode"] == "support"
-    # the hand at the event, by the tests' plain FK of the output values
-    joints = c5.skeleton.joints
-    pos, _ = world_fk(c5.skeleton, result.motion.values)
+    # the hand at the event, by the tests' own reader and plain FK of the written file
+    path = tmp_path / "c5_to_c7.bvh"
+    bvh.save(result.motion, path)
+    joints, values, _ = read_bvh(path)
+    pos, _ = world_fk(joints, values)
     k = [j.name for j in joints].index(hand)
     assert np.linalg.norm(pos[event, k] - target) * c5.unit_m < 1e-3
 
